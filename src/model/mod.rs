@@ -1,0 +1,15 @@
+//! The vehicle model shared by the plant and the autopilot: parameters, frames, equations of
+//! motion and their linearisation about hover. Pure: no I/O, no clock.
+
+pub mod allocation;
+pub mod atmosphere;
+pub mod dynamics;
+pub mod geodesy;
+pub mod linear;
+pub mod rotation;
+pub mod vehicle;
+
+pub use allocation::{Allocation, Rotor};
+pub use dynamics::{RigidBodyDerivative, RigidBodyState, Wrench};
+pub use rotation::Euler;
+pub use vehicle::{FrameGeometry, Vehicle, VehicleError};
