@@ -1,5 +1,9 @@
 //! Kestrel: a software-in-the-loop quadrotor autopilot.
 //!
-//! `model` is shared with the plant (`firmware-sim`): the seeds' vehicle, frames and equations.
+//! `model` (the seeds' vehicle, frames and equations) and `link::codec` (MAVLink framing) are
+//! shared with the plant, `firmware-sim`.
 
+pub mod link;
 pub mod model;
+
+pub use mavlink;

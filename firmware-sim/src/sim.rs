@@ -1,0 +1,254 @@
+//! The simulation without I/O: plant, sensors and scenario on one simulated clock.
+//!
+//! One call to [`Simulator::advance`] is one sensor period; the HIL shell sends what
+//! [`Simulator::sample`] measures and feeds back what the autopilot commands. The same
+//! configuration and the same commands give the same run, bit for bit.
+
+use kestrel::model::dynamics::RigidBodyState;
+use kestrel::model::Vehicle;
+use nalgebra::{UnitQuaternion, Vector3, Vector4};
+
+use crate::dynamics::{Disturbance, Plant, PlantState};
+use crate::scenario::{Environment, Event, EventKind, InitialRotors, Scenario};
+use crate::sensors::{GpsSample, ImuSample, SensorConfig, SensorSuite, Truth};
+
+/// Everything a run is made of.
+#[derive(Clone, Debug)]
+pub struct SimConfig {
+    pub vehicle: Vehicle,
+    pub sensors: SensorConfig,
+    pub seed: u64,
+    /// HIL_SENSOR rate, Hz (the autopilot's loop rate in lockstep).
+    pub sensor_rate: f64,
+    /// RK4 steps per sensor period.
+    pub physics_substeps: u32,
+    pub scenario: Scenario,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            vehicle: Vehicle::draganflyer(),
+            sensors: SensorConfig::default(),
+            seed: 1,
+            sensor_rate: 250.0,
+            physics_substeps: 4,
+            scenario: Scenario::default(),
+        }
+    }
+}
+
+/// What the sensors produced for one period.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensorOutputs {
+    pub imu: ImuSample,
+    pub gps: Option<GpsSample>,
+}
+
+/// The true state at one instant, for logs, ground truth and tests.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TruthRecord {
+    /// Simulated time, µs.
+    pub time_us: u64,
+    /// World NED, m.
+    pub position: Vector3<f64>,
+    /// World NED, m/s.
+    pub velocity: Vector3<f64>,
+    /// World NED, m/s².
+    pub acceleration: Vector3<f64>,
+    pub attitude: UnitQuaternion<f64>,
+    pub body_rates: Vector3<f64>,
+    pub rotor_speed: Vector4<f64>,
+    pub wind: Vector3<f64>,
+    pub landed: bool,
+}
+
+pub struct Simulator {
+    pub plant: Plant,
+    pub sensors: SensorSuite,
+    environment: Environment,
+    events: Vec<Event>,
+    next_event: usize,
+    time_us: u64,
+    period_us: u64,
+    substeps: u32,
+    /// RK4 steps taken.
+    pub physics_steps: u64,
+    last_specific_force: Vector3<f64>,
+    last_acceleration: Vector3<f64>,
+}
+
+impl Simulator {
+    pub fn new(config: SimConfig) -> Result<Self, String> {
+        config.vehicle.validate().map_err(|e| e.to_string())?;
+        config.sensors.validate()?;
+        if !(config.sensor_rate.is_finite() && (100.0..=1000.0).contains(&config.sensor_rate)) {
+            return Err(format!("sensor rate {} Hz: must be in [100, 1000]", config.sensor_rate));
+        }
+        let period_us = (1e6 / config.sensor_rate).round() as u64;
+        if (period_us as f64 - 1e6 / config.sensor_rate).abs() > 1e-6 {
+            return Err(format!("sensor rate {} Hz: its period must be a whole number of µs", config.sensor_rate));
+        }
+        if !(1..=100).contains(&config.physics_substeps) {
+            return Err(format!("physics substeps {}: must be in 1..=100", config.physics_substeps));
+        }
+        let init = &config.scenario.initial;
+        let attitude = UnitQuaternion::from_euler_angles(init.attitude[0], init.attitude[1], init.attitude[2]);
+        let airborne = init.position[2] < 0.0;
+        let rotor = match (init.rotors, airborne) {
+            (InitialRotors::Hover, _) | (InitialRotors::Auto, true) => config.vehicle.hover_rotor_speed(),
+            _ => 0.0,
+        };
+        let state = PlantState {
+            body: RigidBodyState {
+                position: Vector3::from(init.position),
+                velocity: attitude.inverse() * Vector3::from(init.velocity),
+                attitude,
+                body_rates: Vector3::from(init.body_rates),
+            },
+            rotor_speed: Vector4::repeat(rotor),
+        };
+        let mut plant = Plant::new(config.vehicle.clone(), state);
+        plant.rotor_command = Vector4::repeat(rotor);
+        let sensors = SensorSuite::new(config.sensors.clone(), config.seed);
+        let mut sim = Self {
+            plant,
+            sensors,
+            environment: Environment::new(Vector3::from(config.scenario.wind)),
+            events: config.scenario.events.clone(),
+            next_event: 0,
+            time_us: 0,
+            period_us,
+            substeps: config.physics_substeps,
+            physics_steps: 0,
+            last_specific_force: Vector3::zeros(),
+            last_acceleration: Vector3::zeros(),
+        };
+        sim.last_specific_force = sim.plant.specific_force(&sim.disturbance(0.0));
+        sim.last_acceleration = sim.acceleration();
+        Ok(sim)
+    }
+
+    pub fn time_us(&self) -> u64 {
+        self.time_us
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time_us as f64 * 1e-6
+    }
+
+    pub fn period_us(&self) -> u64 {
+        self.period_us
+    }
+
+    /// Commands the motors: `controls` in [0, 1] of the maximum rotor speed while `armed`,
+    /// stopped otherwise.
+    pub fn set_motors(&mut self, controls: &[f64; 4], armed: bool) {
+        if armed {
+            self.plant.command(controls);
+        } else {
+            self.plant.command(&[0.0; 4]);
+        }
+    }
+
+    fn disturbance(&self, t: f64) -> Disturbance {
+        Disturbance {
+            wind: self.environment.wind(t),
+            force: self.environment.force(t),
+            torque: self.environment.torque(t),
+        }
+    }
+
+    fn apply_due_events(&mut self, t: f64) {
+        while let Some(event) = self.events.get(self.next_event) {
+            if event.time > t + 1e-9 {
+                break;
+            }
+            let event = event.clone();
+            self.next_event += 1;
+            let body = &mut self.plant.state.body;
+            match event.kind {
+                EventKind::WindStep { wind } => self.environment.set_wind(Vector3::from(wind)),
+                EventKind::Gust { wind, duration } => {
+                    self.environment.add_gust(event.time, duration, Vector3::from(wind))
+                }
+                EventKind::VelocityKick { velocity } => {
+                    body.velocity += body.attitude.inverse() * Vector3::from(velocity);
+                    self.plant.landed = false;
+                }
+                EventKind::RateKick { body_rates } => {
+                    body.body_rates += Vector3::from(body_rates);
+                    self.plant.landed = false;
+                }
+                EventKind::ForceImpulse { force, duration } => {
+                    self.environment.add_force(event.time, duration, Vector3::from(force))
+                }
+                EventKind::TorqueImpulse { torque, duration } => {
+                    self.environment.add_torque(event.time, duration, Vector3::from(torque))
+                }
+                EventKind::MotorFailure { motor } => self.plant.rotor_efficiency[motor - 1] = 0.0,
+                EventKind::MotorEfficiency { motor, efficiency } => {
+                    self.plant.rotor_efficiency[motor - 1] = efficiency
+                }
+            }
+        }
+    }
+
+    /// Steps the physics through one sensor period.
+    pub fn advance(&mut self) {
+        let h_us = self.period_us as f64 / self.substeps as f64;
+        let h = h_us * 1e-6;
+        for k in 0..self.substeps {
+            let t = (self.time_us as f64 + h_us * k as f64) * 1e-6;
+            self.apply_due_events(t);
+            let d = self.disturbance(t);
+            self.plant.step(h, &d);
+            self.physics_steps += 1;
+        }
+        self.time_us += self.period_us;
+        let d = self.disturbance(self.time());
+        self.last_specific_force = self.plant.specific_force(&d);
+        self.last_acceleration = self.acceleration();
+    }
+
+    /// World acceleration implied by the specific force: a = R f + g.
+    fn acceleration(&self) -> Vector3<f64> {
+        let g = Vector3::new(0.0, 0.0, self.plant.vehicle.gravity);
+        self.plant.state.body.attitude * self.last_specific_force + g
+    }
+
+    fn sensor_truth(&self) -> Truth {
+        let body = &self.plant.state.body;
+        Truth {
+            time: self.time(),
+            position: body.position,
+            velocity: body.world_velocity(),
+            attitude: body.attitude,
+            body_rates: body.body_rates,
+            specific_force: self.last_specific_force,
+        }
+    }
+
+    /// Measures the current state: IMU (with mag and baro when due) and GPS when a fix is due.
+    pub fn sample(&mut self) -> SensorOutputs {
+        let truth = self.sensor_truth();
+        let imu = self.sensors.sample_imu(&truth);
+        let gps = self.sensors.sample_gps(&truth, self.period_us as f64 * 1e-6);
+        SensorOutputs { imu, gps }
+    }
+
+    pub fn truth(&self) -> TruthRecord {
+        let body = &self.plant.state.body;
+        TruthRecord {
+            time_us: self.time_us,
+            position: body.position,
+            velocity: body.world_velocity(),
+            acceleration: self.last_acceleration,
+            attitude: body.attitude,
+            body_rates: body.body_rates,
+            rotor_speed: self.plant.state.rotor_speed,
+            wind: self.environment.wind(self.time()),
+            landed: self.plant.landed,
+        }
+    }
+}
