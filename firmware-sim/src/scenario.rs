@@ -84,6 +84,10 @@ struct RawScenario {
     #[serde(default)]
     wind: Option<[f64; 3]>,
     #[serde(default)]
+    turbulence: Option<f64>,
+    #[serde(default)]
+    turbulence_time_constant: Option<f64>,
+    #[serde(default)]
     event: Vec<toml::Spanned<toml::Value>>,
 }
 
@@ -94,6 +98,10 @@ pub struct Scenario {
     pub initial: Initial,
     /// Steady wind from t = 0, world NED, m/s.
     pub wind: [f64; 3],
+    /// σ of the seeded turbulence added to the wind on each axis, m/s (0: none).
+    pub turbulence: f64,
+    /// Correlation time of the turbulence, s.
+    pub turbulence_time_constant: f64,
     pub events: Vec<Event>,
 }
 
@@ -245,12 +253,22 @@ impl Scenario {
                 return Err(err(0, "wind", "must be finite".into()));
             }
         }
+        let turbulence = raw.turbulence.unwrap_or(0.0);
+        if !(turbulence.is_finite() && turbulence >= 0.0) {
+            return Err(err(0, "turbulence", "must be finite and not negative".into()));
+        }
+        let turbulence_time_constant = raw.turbulence_time_constant.unwrap_or(2.0);
+        if !(turbulence_time_constant.is_finite() && turbulence_time_constant > 0.0) {
+            return Err(err(0, "turbulence_time_constant", "must be positive".into()));
+        }
         // stable: events at the same time keep the file's order
         events.sort_by(|a, b| a.time.total_cmp(&b.time));
         Ok(Self {
             name: raw.name.unwrap_or_else(|| path.to_string()),
             initial,
             wind: raw.wind.unwrap_or([0.0; 3]),
+            turbulence,
+            turbulence_time_constant,
             events,
         })
     }
@@ -260,6 +278,8 @@ impl Scenario {
 #[derive(Clone, Debug, Default)]
 pub struct Environment {
     steady_wind: Vector3<f64>,
+    /// Current turbulence velocity, world NED, m/s.
+    pub turbulence: Vector3<f64>,
     gusts: Vec<(f64, f64, Vector3<f64>)>,
     forces: Vec<(f64, f64, Vector3<f64>)>,
     torques: Vec<(f64, f64, Vector3<f64>)>,
@@ -291,7 +311,7 @@ impl Environment {
 
     /// Wind at time `t`, world NED, m/s.
     pub fn wind(&self, t: f64) -> Vector3<f64> {
-        let mut w = self.steady_wind;
+        let mut w = self.steady_wind + self.turbulence;
         for &(start, duration, peak) in &self.gusts {
             if t >= start && t < start + duration {
                 let phase = (t - start) / duration;

@@ -205,13 +205,11 @@ impl Schedule {
             next: 0.0,
         }
     }
-    /// True when a sample is due at `time`; tolerant of float steps.
+    /// True when a sample is due at `time`: samples fall on multiples of the period (a first
+    /// call late in time fires once, then returns to the grid).
     fn due(&mut self, time: f64) -> bool {
         if time + 1e-9 >= self.next {
-            self.next += self.period;
-            if self.next <= time {
-                self.next = time + self.period;
-            }
+            self.next = ((time + 1e-9) / self.period).floor() * self.period + self.period;
             true
         } else {
             false

@@ -76,6 +76,34 @@ pub struct Simulator {
     pub physics_steps: u64,
     last_specific_force: Vector3<f64>,
     last_acceleration: Vector3<f64>,
+    turbulence: Turbulence,
+}
+
+/// First-order Gauss-Markov turbulence per axis, from its own stream of the seed.
+struct Turbulence {
+    sigma: f64,
+    time_constant: f64,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl Turbulence {
+    fn new(sigma: f64, time_constant: f64, seed: u64) -> Self {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(6);
+        Self { sigma, time_constant, rng }
+    }
+
+    fn step(&mut self, current: Vector3<f64>, dt: f64) -> Vector3<f64> {
+        use rand_distr::{Distribution, StandardNormal};
+        if self.sigma == 0.0 {
+            return Vector3::zeros();
+        }
+        let a = (-dt / self.time_constant).exp();
+        let mut n = || -> f64 { StandardNormal.sample(&mut self.rng) };
+        let noise = Vector3::new(n(), n(), n());
+        current * a + noise * (self.sigma * (1.0 - a * a).sqrt())
+    }
 }
 
 impl Simulator {
@@ -123,6 +151,11 @@ impl Simulator {
             physics_steps: 0,
             last_specific_force: Vector3::zeros(),
             last_acceleration: Vector3::zeros(),
+            turbulence: Turbulence::new(
+                config.scenario.turbulence,
+                config.scenario.turbulence_time_constant,
+                config.seed,
+            ),
         };
         sim.last_specific_force = sim.plant.specific_force(&sim.disturbance(0.0));
         sim.last_acceleration = sim.acceleration();
@@ -196,6 +229,8 @@ impl Simulator {
 
     /// Steps the physics through one sensor period.
     pub fn advance(&mut self) {
+        let period = self.period_us as f64 * 1e-6;
+        self.environment.turbulence = self.turbulence.step(self.environment.turbulence, period);
         let h_us = self.period_us as f64 / self.substeps as f64;
         let h = h_us * 1e-6;
         for k in 0..self.substeps {
