@@ -108,9 +108,16 @@ impl Plant {
         (wrench, rotor_accel)
     }
 
-    fn derivative(&self, state: &PlantState, d: &Disturbance) -> (RigidBodyDerivative, Vector4<f64>) {
+    fn derivative(
+        &self,
+        state: &PlantState,
+        d: &Disturbance,
+    ) -> (RigidBodyDerivative, Vector4<f64>) {
         let (wrench, rotor_accel) = self.wrench(state, d);
-        (newton_euler(&self.vehicle, &state.body, &wrench), rotor_accel)
+        (
+            newton_euler(&self.vehicle, &state.body, &wrench),
+            rotor_accel,
+        )
     }
 
     /// Specific force in body FRD at the current state, m/s² (what an ideal accelerometer reads).
@@ -239,9 +246,16 @@ mod tests {
         p.vehicle.gravity = 9.81;
         p.state.body.body_rates = Vector3::new(0.3, 4.0, 0.2);
         let j = Vector3::from(v.inertia);
-        let energy = |p: &Plant| 0.5 * p.state.body.body_rates.dot(&j.component_mul(&p.state.body.body_rates));
+        let energy = |p: &Plant| {
+            0.5 * p
+                .state
+                .body
+                .body_rates
+                .dot(&j.component_mul(&p.state.body.body_rates))
+        };
         // angular momentum is conserved in the world frame; its norm in any frame
-        let momentum = |p: &Plant| p.state.body.attitude * j.component_mul(&p.state.body.body_rates);
+        let momentum =
+            |p: &Plant| p.state.body.attitude * j.component_mul(&p.state.body.body_rates);
         let (e0, h0) = (energy(&p), momentum(&p));
         for _ in 0..10_000 {
             p.step(0.001, &Disturbance::default());
@@ -249,7 +263,10 @@ mod tests {
         let (e1, h1) = (energy(&p), momentum(&p));
         assert!(((e1 - e0) / e0).abs() < 1e-6, "energy {e0} -> {e1}");
         assert!(((h1.norm() - h0.norm()) / h0.norm()).abs() < 1e-6);
-        assert!((h1 - h0).norm() / h0.norm() < 1e-6, "world momentum {h0} -> {h1}");
+        assert!(
+            (h1 - h0).norm() / h0.norm() < 1e-6,
+            "world momentum {h0} -> {h1}"
+        );
         // and the body really tumbled
         assert!(p.state.body.body_rates.y.abs() < 3.9 || p.state.body.body_rates.x.abs() > 0.5);
     }
@@ -257,7 +274,13 @@ mod tests {
     #[test]
     fn rests_on_ground_until_thrust_exceeds_weight() {
         let v = Vehicle::draganflyer();
-        let mut p = Plant::new(v.clone(), PlantState { body: RigidBodyState::default(), rotor_speed: Vector4::zeros() });
+        let mut p = Plant::new(
+            v.clone(),
+            PlantState {
+                body: RigidBodyState::default(),
+                rotor_speed: Vector4::zeros(),
+            },
+        );
         assert!(p.landed);
         // 95 % of hover speed: thrust 90 % of weight, stays put
         let below = 0.95 * v.hover_rotor_speed() / v.max_rotor_speed;
@@ -292,7 +315,10 @@ mod tests {
         }
         // sqrt(2 g h) = 14 m/s
         let speed = p.last_touchdown_speed.unwrap();
-        assert!((speed - (2.0f64 * 9.81 * 10.0).sqrt()).abs() < 0.05, "{speed}");
+        assert!(
+            (speed - (2.0f64 * 9.81 * 10.0).sqrt()).abs() < 0.05,
+            "{speed}"
+        );
         assert_eq!(p.hard_landings, 1);
     }
 
@@ -315,7 +341,10 @@ mod tests {
         let v = Vehicle::draganflyer();
         let mut p = airborne(&v, 100.0, v.hover_rotor_speed());
         p.command(&[v.hover_rotor_speed() / v.max_rotor_speed; 4]);
-        let d = Disturbance { wind: Vector3::new(5.0, 0.0, 0.0), ..Default::default() };
+        let d = Disturbance {
+            wind: Vector3::new(5.0, 0.0, 0.0),
+            ..Default::default()
+        };
         for _ in 0..200 {
             p.step(0.001, &d);
         }

@@ -1,0 +1,943 @@
+//! The HIL link: PX4's simulator MAVLink API over UDP (default) or TCP, lockstep or free-running.
+//!
+//! The plant answers whoever first sends it a HEARTBEAT or HIL_ACTUATOR_CONTROLS (the peer).
+//! Until the peer's first actuator message it freewheels: it repeats the sample of t = 0 at
+//! real-time pace and holds its clock, so a vehicle that starts in the air waits for its
+//! autopilot and a run does not depend on when the autopilot came up. In lockstep it then sends
+//! the sample for t, waits for the HIL_ACTUATOR_CONTROLS answering t, steps one period, and sends
+//! t + dt. Everything received is untrusted: refused input is counted, never fatal.
+
+use std::io::Write;
+use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use kestrel::link::codec::{decode_datagram, encode_v2, header, Decoded, DecodedDatagram};
+use kestrel::mavlink::dialects::common::*;
+use kestrel::mavlink::{MavHeader, MavlinkVersion};
+use kestrel::model::geodesy::GeoPoint;
+
+use crate::sensors::{GpsSample, ImuSample};
+use crate::sim::{Simulator, TruthRecord};
+use crate::truth::TruthLog;
+
+/// The plant's MAVLink identity (PX4 ignores it; tools can tell the plant apart by it).
+pub const PLANT_SYSTEM_ID: u8 = 1;
+pub const PLANT_COMPONENT_ID: u8 = 51;
+
+/// How fast simulated time runs against the wall clock.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Speed {
+    /// Simulated seconds per wall second.
+    Factor(f64),
+    /// As fast as the two processes exchange messages.
+    Max,
+}
+
+impl std::str::FromStr for Speed {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "max" {
+            return Ok(Speed::Max);
+        }
+        match s.parse::<f64>() {
+            Ok(f) if f.is_finite() && f > 0.0 && f <= 10_000.0 => Ok(Speed::Factor(f)),
+            _ => Err(format!(
+                "'{s}' is not a speed: give a factor in (0, 10000] or 'max'"
+            )),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TransportKind {
+    Udp,
+    Tcp,
+}
+
+/// How the link runs.
+#[derive(Clone, Debug)]
+pub struct HilConfig {
+    /// Where the plant listens (PX4: 4560).
+    pub bind: SocketAddr,
+    pub transport: TransportKind,
+    pub lockstep: bool,
+    pub speed: Speed,
+    /// Where ground truth goes for tools (PX4's built-in simulator: 19410); None: nowhere.
+    pub truth_addr: Option<SocketAddr>,
+    /// HIL_STATE_QUATERNION rate, Hz, to the truth port and (until it asks otherwise) the peer.
+    pub truth_rate: f64,
+    /// Stop after this much simulated time, s.
+    pub duration: Option<f64>,
+    /// Resend the pending sample when no answer came for this long (datagrams get lost).
+    pub resend_after: Duration,
+    /// A peer silent this long may be replaced by a new one.
+    pub peer_timeout: Duration,
+    pub home: GeoPoint,
+    /// Which sensor groups are sent.
+    pub send_mag: bool,
+    pub send_baro: bool,
+    pub send_gps: bool,
+}
+
+impl Default for HilConfig {
+    fn default() -> Self {
+        Self {
+            bind: "127.0.0.1:4560".parse().unwrap(),
+            transport: TransportKind::Udp,
+            lockstep: true,
+            speed: Speed::Factor(1.0),
+            truth_addr: Some("127.0.0.1:19410".parse().unwrap()),
+            truth_rate: 50.0,
+            duration: None,
+            resend_after: Duration::from_millis(500),
+            peer_timeout: Duration::from_secs(5),
+            home: GeoPoint::default(),
+            send_mag: true,
+            send_baro: true,
+            send_gps: true,
+        }
+    }
+}
+
+/// What the link saw; printed at exit.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Counters {
+    pub sensor_messages: u64,
+    pub gps_messages: u64,
+    pub truth_messages: u64,
+    pub actuator_messages: u64,
+    /// Actuator messages that answered the pending sample and stepped the plant.
+    pub lockstep_answers: u64,
+    /// Actuator messages for an earlier sample (duplicates, answers to resends).
+    pub stale_actuators: u64,
+    /// Free-running: actuator messages that arrived after the plant had moved on.
+    pub late_actuators: u64,
+    /// Free-running: sensor periods that passed without any actuator message.
+    pub missed_periods: u64,
+    pub resent_samples: u64,
+    pub garbage_datagrams: u64,
+    pub bad_frames: u64,
+    pub mavlink1_refused: u64,
+    pub foreign_messages: u64,
+    pub unhandled_messages: u64,
+    pub refused_controls: u64,
+    pub clamped_controls: u64,
+    pub refused_connections: u64,
+}
+
+/// The motor part of a HIL_ACTUATOR_CONTROLS, checked.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ControlsVerdict {
+    Accepted {
+        controls: [f64; 4],
+        armed: bool,
+        clamped: bool,
+    },
+    /// NaN or infinite motor commands: the message is refused and the old command kept.
+    Refused,
+}
+
+/// Checks the first four `controls` (motors, [0, 1]) and the armed flag of `mode`.
+pub fn motor_controls(msg: &HIL_ACTUATOR_CONTROLS_DATA) -> ControlsVerdict {
+    let mut controls = [0.0; 4];
+    let mut clamped = false;
+    for (i, c) in msg.controls.iter().take(4).enumerate() {
+        if !c.is_finite() {
+            return ControlsVerdict::Refused;
+        }
+        let c = *c as f64;
+        clamped |= !(0.0..=1.0).contains(&c);
+        controls[i] = c.clamp(0.0, 1.0);
+    }
+    ControlsVerdict::Accepted {
+        controls,
+        armed: msg.mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
+        clamped,
+    }
+}
+
+/// HIL_SENSOR for one IMU sample, `fields_updated` by PX4's groups.
+pub fn hil_sensor(imu: &ImuSample, time_us: u64, send_mag: bool, send_baro: bool) -> MavMessage {
+    let mut fields = HilSensorUpdatedFlags::empty();
+    fields |= HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XACC
+        | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_YACC
+        | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_ZACC
+        | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XGYRO
+        | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_YGYRO
+        | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_ZGYRO;
+    let mut msg = HIL_SENSOR_DATA {
+        time_usec: time_us,
+        xacc: imu.accel.x as f32,
+        yacc: imu.accel.y as f32,
+        zacc: imu.accel.z as f32,
+        xgyro: imu.gyro.x as f32,
+        ygyro: imu.gyro.y as f32,
+        zgyro: imu.gyro.z as f32,
+        xmag: 0.0,
+        ymag: 0.0,
+        zmag: 0.0,
+        abs_pressure: 0.0,
+        diff_pressure: 0.0,
+        pressure_alt: 0.0,
+        temperature: 0.0,
+        fields_updated: HilSensorUpdatedFlags::empty(),
+        id: 0,
+    };
+    if let (Some(m), true) = (imu.mag, send_mag) {
+        msg.xmag = m.x as f32;
+        msg.ymag = m.y as f32;
+        msg.zmag = m.z as f32;
+        fields |= HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XMAG
+            | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_YMAG
+            | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_ZMAG;
+    }
+    if let (Some(b), true) = (imu.baro, send_baro) {
+        msg.abs_pressure = b.pressure as f32;
+        msg.pressure_alt = b.pressure_altitude as f32;
+        msg.temperature = b.temperature as f32;
+        fields |= HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_ABS_PRESSURE
+            | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_PRESSURE_ALT
+            | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_TEMPERATURE;
+    }
+    msg.fields_updated = fields;
+    MavMessage::HIL_SENSOR(msg)
+}
+
+fn saturate_i16(x: f64) -> i16 {
+    x.round().clamp(i16::MIN as f64, i16::MAX as f64) as i16
+}
+
+fn saturate_u16(x: f64) -> u16 {
+    x.round().clamp(0.0, u16::MAX as f64) as u16
+}
+
+/// HIL_GPS for one fix: degE7, mm MSL, cm/s, eph/epv in cm, 3D fix.
+pub fn hil_gps(gps: &GpsSample, time_us: u64) -> MavMessage {
+    let v = gps.velocity;
+    let ground_speed = (v.x * v.x + v.y * v.y).sqrt();
+    let cog = if ground_speed > 0.1 {
+        let deg = v.y.atan2(v.x).to_degrees().rem_euclid(360.0);
+        saturate_u16(deg * 100.0) % 36000
+    } else {
+        u16::MAX
+    };
+    MavMessage::HIL_GPS(HIL_GPS_DATA {
+        time_usec: time_us,
+        lat: (gps.position.latitude * 1e7).round() as i32,
+        lon: (gps.position.longitude * 1e7).round() as i32,
+        alt: (gps.position.altitude * 1000.0).round() as i32,
+        eph: saturate_u16(gps.eph * 100.0),
+        epv: saturate_u16(gps.epv * 100.0),
+        vel: saturate_u16(ground_speed * 100.0),
+        vn: saturate_i16(v.x * 100.0),
+        ve: saturate_i16(v.y * 100.0),
+        vd: saturate_i16(v.z * 100.0),
+        cog,
+        fix_type: 3,
+        satellites_visible: gps.satellites,
+        id: 0,
+        yaw: 0,
+    })
+}
+
+/// HIL_STATE_QUATERNION of the true state; accelerations are the body specific force in mG.
+pub fn hil_state_quaternion(truth: &TruthRecord, home: &GeoPoint, gravity: f64) -> MavMessage {
+    let q = truth.attitude.quaternion();
+    let geo = home.offset(&truth.position);
+    let g = nalgebra::Vector3::new(0.0, 0.0, gravity);
+    let specific_force = truth.attitude.inverse() * (truth.acceleration - g);
+    let air = (truth.velocity - truth.wind).norm();
+    let mg = |a: f64| saturate_i16(a / gravity * 1000.0);
+    MavMessage::HIL_STATE_QUATERNION(HIL_STATE_QUATERNION_DATA {
+        time_usec: truth.time_us,
+        attitude_quaternion: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        rollspeed: truth.body_rates.x as f32,
+        pitchspeed: truth.body_rates.y as f32,
+        yawspeed: truth.body_rates.z as f32,
+        lat: (geo.latitude * 1e7).round() as i32,
+        lon: (geo.longitude * 1e7).round() as i32,
+        alt: (geo.altitude * 1000.0).round() as i32,
+        vx: saturate_i16(truth.velocity.x * 100.0),
+        vy: saturate_i16(truth.velocity.y * 100.0),
+        vz: saturate_i16(truth.velocity.z * 100.0),
+        ind_airspeed: saturate_u16(air * 100.0),
+        true_airspeed: saturate_u16(air * 100.0),
+        xacc: mg(specific_force.x),
+        yacc: mg(specific_force.y),
+        zacc: mg(specific_force.z),
+    })
+}
+
+/// A byte transport to the autopilot: datagrams (UDP) or a framed stream (TCP).
+pub trait Transport {
+    /// The next batch of messages, or None when `timeout` passed first.
+    fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)>;
+    fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]);
+    /// Connections refused (TCP: a second autopilot while one is connected).
+    fn refused_connections(&self) -> u64 {
+        0
+    }
+    fn local_addr(&self) -> SocketAddr;
+}
+
+pub struct UdpTransport {
+    socket: UdpSocket,
+    buf: Vec<u8>,
+}
+
+impl UdpTransport {
+    pub fn bind(addr: SocketAddr) -> std::io::Result<Self> {
+        let socket = UdpSocket::bind(addr)?;
+        Ok(Self {
+            socket,
+            buf: vec![0; 65536],
+        })
+    }
+}
+
+impl Transport for UdpTransport {
+    fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)> {
+        let timeout = timeout.max(Duration::from_micros(1));
+        self.socket.set_read_timeout(Some(timeout)).ok()?;
+        match self.socket.recv_from(&mut self.buf) {
+            Ok((n, from)) => Some((from, decode_datagram(&self.buf[..n]))),
+            Err(_) => None,
+        }
+    }
+
+    fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
+        // a peer that went away shows up as an error on loopback: nothing to do about it here
+        let _ = self.socket.send_to(bytes, peer);
+    }
+
+    fn local_addr(&self) -> SocketAddr {
+        self.socket
+            .local_addr()
+            .expect("a bound socket has an address")
+    }
+}
+
+/// A TCP server taking one autopilot at a time, as PX4's simulators serve it.
+pub struct TcpTransport {
+    local: SocketAddr,
+    incoming: Receiver<(SocketAddr, DecodedDatagram)>,
+    active: Arc<Mutex<Option<(SocketAddr, TcpStream)>>>,
+    refused: Arc<AtomicU64>,
+}
+
+impl TcpTransport {
+    pub fn bind(addr: SocketAddr) -> std::io::Result<Self> {
+        let listener = TcpListener::bind(addr)?;
+        let local = listener.local_addr()?;
+        let (tx, incoming) = mpsc::sync_channel(1024);
+        let active: Arc<Mutex<Option<(SocketAddr, TcpStream)>>> = Arc::new(Mutex::new(None));
+        let refused = Arc::new(AtomicU64::new(0));
+        let (active2, refused2) = (active.clone(), refused.clone());
+        std::thread::Builder::new()
+            .name("hil-tcp-accept".into())
+            .spawn(move || {
+                for stream in listener.incoming() {
+                    let Ok(stream) = stream else { continue };
+                    let Ok(peer) = stream.peer_addr() else {
+                        continue;
+                    };
+                    let mut slot = active2.lock().unwrap_or_else(|e| e.into_inner());
+                    if slot.is_some() {
+                        refused2.fetch_add(1, Ordering::Relaxed);
+                        continue; // dropped: closed
+                    }
+                    let _ = stream.set_nodelay(true);
+                    let Ok(reader) = stream.try_clone() else {
+                        continue;
+                    };
+                    *slot = Some((peer, stream));
+                    drop(slot);
+                    let (tx, active3) = (tx.clone(), active2.clone());
+                    std::thread::spawn(move || {
+                        read_stream(reader, peer, &tx);
+                        let mut slot = active3.lock().unwrap_or_else(|e| e.into_inner());
+                        if slot.as_ref().is_some_and(|(p, _)| *p == peer) {
+                            *slot = None;
+                        }
+                    });
+                }
+            })?;
+        Ok(Self {
+            local,
+            incoming,
+            active,
+            refused,
+        })
+    }
+}
+
+/// Reads frames off `stream` until it closes, one message per batch.
+fn read_stream(
+    stream: TcpStream,
+    peer: SocketAddr,
+    tx: &mpsc::SyncSender<(SocketAddr, DecodedDatagram)>,
+) {
+    let mut reader = kestrel::mavlink::MavlinkReader::new(stream);
+    loop {
+        match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => {
+                let version = raw.version();
+                let mut batch = DecodedDatagram::default();
+                match <MavMessage as kestrel::mavlink::Message>::parse(
+                    version,
+                    raw.message_id(),
+                    raw.payload(),
+                ) {
+                    Ok(message) => batch.messages.push(Decoded {
+                        header: MavHeader {
+                            system_id: raw.system_id(),
+                            component_id: raw.component_id(),
+                            sequence: raw.sequence(),
+                        },
+                        version,
+                        message,
+                    }),
+                    Err(_) => batch.bad_frames = 1,
+                }
+                if tx.send((peer, batch)).is_err() {
+                    return;
+                }
+            }
+            Err(_) => return,
+        }
+    }
+}
+
+impl Transport for TcpTransport {
+    fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)> {
+        match self.incoming.recv_timeout(timeout) {
+            Ok(batch) => Some(batch),
+            Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => None,
+        }
+    }
+
+    fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
+        let mut slot = self.active.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((p, stream)) = slot.as_mut() {
+            if *p == peer && stream.write_all(bytes).is_err() {
+                *slot = None;
+            }
+        }
+    }
+
+    fn refused_connections(&self) -> u64 {
+        self.refused.load(Ordering::Relaxed)
+    }
+
+    fn local_addr(&self) -> SocketAddr {
+        self.local
+    }
+}
+
+struct Peer {
+    addr: SocketAddr,
+    last_heard: Instant,
+}
+
+/// What an incoming batch meant for the loop.
+#[derive(Default)]
+struct Received {
+    /// An actuator message from the peer: (time_usec, verdict).
+    actuators: Vec<(u64, ControlsVerdict)>,
+}
+
+/// The running link: simulator, transport, peer, pacing and counters.
+pub struct HilSession<T: Transport> {
+    pub sim: Simulator,
+    pub transport: T,
+    pub config: HilConfig,
+    pub counters: Counters,
+    peer: Option<Peer>,
+    truth_socket: Option<UdpSocket>,
+    truth_log: Option<TruthLog<Box<dyn Write + Send>>>,
+    /// Interval the peer asked for HIL_STATE_QUATERNION, µs (0: off).
+    peer_truth_interval_us: u64,
+    truth_interval_us: u64,
+    next_peer_truth_us: u64,
+    next_truth_us: u64,
+    sequence: u8,
+    /// The frames of the sample now pending an answer.
+    pending: Vec<Vec<u8>>,
+    pub wall_started: Option<Instant>,
+    pub lockstep_started: bool,
+}
+
+impl<T: Transport> HilSession<T> {
+    pub fn new(sim: Simulator, transport: T, config: HilConfig) -> Self {
+        let truth_socket = config
+            .truth_addr
+            .and_then(|_| UdpSocket::bind("127.0.0.1:0").ok());
+        let truth_interval_us = if config.truth_rate > 0.0 {
+            (1e6 / config.truth_rate).round() as u64
+        } else {
+            0
+        };
+        Self {
+            sim,
+            transport,
+            counters: Counters::default(),
+            peer: None,
+            truth_socket,
+            truth_log: None,
+            peer_truth_interval_us: truth_interval_us,
+            truth_interval_us,
+            next_peer_truth_us: 0,
+            next_truth_us: 0,
+            sequence: 0,
+            pending: Vec::new(),
+            wall_started: None,
+            lockstep_started: false,
+            config,
+        }
+    }
+
+    /// Writes the truth log to `out` from now on (a row per sensor period).
+    pub fn log_truth_to(&mut self, out: Box<dyn Write + Send>) -> std::io::Result<()> {
+        let mut log = TruthLog::new(out)?;
+        log.record(&self.sim.truth())?;
+        self.truth_log = Some(log);
+        Ok(())
+    }
+
+    pub fn peer_addr(&self) -> Option<SocketAddr> {
+        self.peer.as_ref().map(|p| p.addr)
+    }
+
+    fn next_header(&mut self) -> MavHeader {
+        let h = header(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID, self.sequence);
+        self.sequence = self.sequence.wrapping_add(1);
+        h
+    }
+
+    fn encode(&mut self, msg: &MavMessage) -> Vec<u8> {
+        let h = self.next_header();
+        encode_v2(h, msg)
+    }
+
+    /// Measures the current state and prepares its frames as the pending sample.
+    fn prepare_sample(&mut self) {
+        let t_us = self.sim.time_us();
+        let out = self.sim.sample();
+        let mut frames = Vec::with_capacity(3);
+        let sensor = hil_sensor(&out.imu, t_us, self.config.send_mag, self.config.send_baro);
+        frames.push(self.encode(&sensor));
+        self.counters.sensor_messages += 1;
+        if let (Some(gps), true) = (out.gps, self.config.send_gps) {
+            let m = hil_gps(&gps, t_us);
+            frames.push(self.encode(&m));
+            self.counters.gps_messages += 1;
+        }
+        let truth = self.sim.truth();
+        let state = hil_state_quaternion(&truth, &self.config.home, self.sim.plant.vehicle.gravity);
+        if self.peer_truth_interval_us > 0 && t_us >= self.next_peer_truth_us {
+            self.next_peer_truth_us = t_us + self.peer_truth_interval_us;
+            frames.push(self.encode(&state));
+            self.counters.truth_messages += 1;
+        }
+        if self.truth_interval_us > 0 && t_us >= self.next_truth_us {
+            self.next_truth_us = t_us + self.truth_interval_us;
+            if let (Some(sock), Some(addr)) = (&self.truth_socket, self.config.truth_addr) {
+                let bytes = encode_v2(header(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID, 0), &state);
+                let _ = sock.send_to(&bytes, addr);
+            }
+        }
+        self.pending = frames;
+    }
+
+    fn send_pending(&mut self) {
+        if let Some(peer) = self.peer_addr() {
+            for f in &self.pending {
+                self.transport.send_to(peer, f);
+            }
+        }
+    }
+
+    /// Takes one batch from the transport and sorts it.
+    fn handle(&mut self, from: SocketAddr, batch: DecodedDatagram) -> Received {
+        let mut received = Received::default();
+        if batch.garbage {
+            self.counters.garbage_datagrams += 1;
+        }
+        self.counters.bad_frames += batch.bad_frames as u64;
+        for Decoded {
+            header,
+            version,
+            message,
+        } in batch.messages
+        {
+            if version == MavlinkVersion::V1 {
+                self.counters.mavlink1_refused += 1;
+                continue;
+            }
+            let starts_session = matches!(
+                message,
+                MavMessage::HEARTBEAT(_) | MavMessage::HIL_ACTUATOR_CONTROLS(_)
+            );
+            let now = Instant::now();
+            match &mut self.peer {
+                Some(p) if p.addr == from => p.last_heard = now,
+                Some(p)
+                    if starts_session
+                        && now.duration_since(p.last_heard) > self.config.peer_timeout =>
+                {
+                    eprintln!("firmware-sim: peer {} silent, now serving {from}", p.addr);
+                    *p = Peer {
+                        addr: from,
+                        last_heard: now,
+                    };
+                }
+                None if starts_session => {
+                    eprintln!("firmware-sim: autopilot at {from}");
+                    self.peer = Some(Peer {
+                        addr: from,
+                        last_heard: now,
+                    });
+                }
+                _ => {
+                    self.counters.foreign_messages += 1;
+                    continue;
+                }
+            }
+            match message {
+                MavMessage::HIL_ACTUATOR_CONTROLS(m) => {
+                    self.counters.actuator_messages += 1;
+                    let verdict = motor_controls(&m);
+                    match verdict {
+                        ControlsVerdict::Refused => self.counters.refused_controls += 1,
+                        ControlsVerdict::Accepted { clamped: true, .. } => {
+                            self.counters.clamped_controls += 1
+                        }
+                        _ => {}
+                    }
+                    received.actuators.push((m.time_usec, verdict));
+                }
+                MavMessage::HEARTBEAT(_) => {}
+                MavMessage::COMMAND_LONG(c) => self.handle_command(from, header, &c),
+                _ => self.counters.unhandled_messages += 1,
+            }
+        }
+        received
+    }
+
+    /// PX4 asks its simulator for HIL_STATE_QUATERNION with SET_MESSAGE_INTERVAL.
+    fn handle_command(&mut self, from: SocketAddr, h: MavHeader, c: &COMMAND_LONG_DATA) {
+        let result = match c.command {
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL if c.param1 == 115.0 => {
+                let interval = c.param2;
+                if interval.is_finite() && interval >= -1.0 {
+                    self.peer_truth_interval_us = if interval <= 0.0 {
+                        if interval == 0.0 {
+                            self.truth_interval_us
+                        } else {
+                            0
+                        }
+                    } else {
+                        interval as u64
+                    };
+                    MavResult::MAV_RESULT_ACCEPTED
+                } else {
+                    MavResult::MAV_RESULT_DENIED
+                }
+            }
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        };
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: c.command,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: h.system_id as u8,
+            target_component: h.component_id,
+        });
+        let bytes = self.encode(&ack);
+        self.transport.send_to(from, &bytes);
+    }
+
+    fn finished(&self, stop: &AtomicBool) -> bool {
+        stop.load(Ordering::Relaxed)
+            || self
+                .config
+                .duration
+                .is_some_and(|d| self.sim.time() >= d - 1e-9)
+    }
+
+    /// Steps one period with the peer's latest command, logs, and prepares the next sample.
+    fn step(&mut self, verdict: ControlsVerdict) {
+        if let ControlsVerdict::Accepted {
+            controls, armed, ..
+        } = verdict
+        {
+            self.sim.set_motors(&controls, armed);
+        }
+        self.sim.advance();
+        if let Some(log) = &mut self.truth_log {
+            if log.record(&self.sim.truth()).is_err() {
+                eprintln!("firmware-sim: truth log write failed; logging stopped");
+                self.truth_log = None;
+            }
+        }
+        self.prepare_sample();
+    }
+
+    /// Wall-clock instant at which simulated time `t_us` is due, or None when unpaced.
+    fn due_at(&self, t_us: u64, sim_origin_us: u64) -> Option<Instant> {
+        match (self.config.speed, self.wall_started) {
+            (Speed::Factor(f), Some(start)) => {
+                Some(start + Duration::from_secs_f64((t_us - sim_origin_us) as f64 * 1e-6 / f))
+            }
+            _ => None,
+        }
+    }
+
+    /// Runs until `stop` is set or the duration has passed.
+    pub fn run(&mut self, stop: &AtomicBool) {
+        let period = Duration::from_micros(self.sim.period_us());
+        self.prepare_sample();
+        // wait for a peer, then freewheel at real-time pace until its first actuator message
+        let first = loop {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            let tick = Instant::now() + period;
+            self.send_pending();
+            let mut first = None;
+            while first.is_none() {
+                let now = Instant::now();
+                if now >= tick {
+                    break;
+                }
+                if let Some((from, batch)) = self.transport.recv(tick - now) {
+                    let r = self.handle(from, batch);
+                    first = r.actuators.into_iter().map(|(_, v)| v).next();
+                }
+            }
+            if let Some(v) = first {
+                break v;
+            }
+        };
+        self.lockstep_started = true;
+        self.wall_started = Some(Instant::now());
+        let origin = self.sim.time_us();
+        if self.config.lockstep {
+            self.run_lockstep(first, origin, stop);
+        } else {
+            self.run_free(first, origin, stop);
+        }
+        if let Some(log) = &mut self.truth_log {
+            let _ = log.flush();
+        }
+    }
+
+    fn run_lockstep(&mut self, first: ControlsVerdict, origin: u64, stop: &AtomicBool) {
+        let mut answer = Some(first);
+        while !self.finished(stop) {
+            if let Some(verdict) = answer.take() {
+                self.counters.lockstep_answers += 1;
+                self.step(verdict);
+                if let Some(due) = self.due_at(self.sim.time_us(), origin) {
+                    let now = Instant::now();
+                    if due > now {
+                        std::thread::sleep(due - now);
+                    }
+                }
+                self.send_pending();
+            }
+            let pending_t = self.sim.time_us();
+            let deadline = Instant::now() + self.config.resend_after;
+            while answer.is_none() && !stop.load(Ordering::Relaxed) {
+                let now = Instant::now();
+                if now >= deadline {
+                    self.counters.resent_samples += 1;
+                    self.send_pending();
+                    break;
+                }
+                let wait = (deadline - now).min(Duration::from_millis(100));
+                if let Some((from, batch)) = self.transport.recv(wait) {
+                    for (t, verdict) in self.handle(from, batch).actuators {
+                        // PX4 stamps its answer with the sample's time; 0 means unstamped
+                        if (t == pending_t || t == 0) && answer.is_none() {
+                            answer = Some(verdict);
+                        } else {
+                            self.counters.stale_actuators += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn run_free(&mut self, first: ControlsVerdict, origin: u64, stop: &AtomicBool) {
+        let mut latest = first;
+        let mut fresh = true;
+        while !self.finished(stop) {
+            if !fresh {
+                self.counters.missed_periods += 1;
+            }
+            fresh = false;
+            self.step(latest);
+            self.send_pending();
+            let sent_t = self.sim.time_us();
+            let due = self
+                .due_at(sent_t + self.sim.period_us(), origin)
+                .unwrap_or_else(Instant::now);
+            loop {
+                let now = Instant::now();
+                if now >= due {
+                    break;
+                }
+                if let Some((from, batch)) = self.transport.recv(due - now) {
+                    for (t, verdict) in self.handle(from, batch).actuators {
+                        if t != 0 && t < sent_t {
+                            self.counters.late_actuators += 1;
+                        }
+                        latest = verdict;
+                        fresh = true;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The one-screen summary printed at exit.
+    pub fn summary(&self) -> String {
+        let sim_time = self.sim.time();
+        let wall = self
+            .wall_started
+            .map(|s| s.elapsed().as_secs_f64())
+            .unwrap_or(0.0);
+        let c = &self.counters;
+        let mut s = String::new();
+        use std::fmt::Write as _;
+        let _ = writeln!(s, "firmware-sim summary");
+        let _ = writeln!(
+            s,
+            "  simulated time     {sim_time:.3} s in {wall:.3} s wall ({:.1}x real time)",
+            if wall > 0.0 { sim_time / wall } else { 0.0 }
+        );
+        let _ = writeln!(
+            s,
+            "  physics steps      {} (RK4), sensor periods {}",
+            self.sim.physics_steps, c.lockstep_answers
+        );
+        let _ = writeln!(
+            s,
+            "  sent               HIL_SENSOR {}, HIL_GPS {}, HIL_STATE_QUATERNION {}",
+            c.sensor_messages, c.gps_messages, c.truth_messages
+        );
+        let _ = writeln!(
+            s,
+            "  actuator messages  {} (stale {}, late {}, missed periods {}, resent samples {})",
+            c.actuator_messages,
+            c.stale_actuators,
+            c.late_actuators,
+            c.missed_periods,
+            c.resent_samples
+        );
+        let _ = writeln!(s, "  refused            garbage {}, bad frames {}, MAVLink 1 {}, foreign {}, unhandled {}, NaN controls {}, clamped controls {}, connections {}", c.garbage_datagrams, c.bad_frames, c.mavlink1_refused, c.foreign_messages, c.unhandled_messages, c.refused_controls, c.clamped_controls, self.transport.refused_connections());
+        let p = &self.sim.plant;
+        let _ = writeln!(
+            s,
+            "  vehicle            landed {}, hard landings {}, last touchdown {}",
+            p.landed,
+            p.hard_landings,
+            p.last_touchdown_speed
+                .map(|v| format!("{v:.2} m/s"))
+                .unwrap_or_else(|| "-".into())
+        );
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn actuators(controls: [f32; 4], armed: bool) -> HIL_ACTUATOR_CONTROLS_DATA {
+        let mut c = [0.0; 16];
+        c[..4].copy_from_slice(&controls);
+        HIL_ACTUATOR_CONTROLS_DATA {
+            time_usec: 0,
+            flags: HilActuatorControlsFlags::empty(),
+            controls: c,
+            mode: if armed {
+                MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+            } else {
+                MavModeFlag::empty()
+            },
+        }
+    }
+
+    #[test]
+    fn controls_are_checked() {
+        assert_eq!(
+            motor_controls(&actuators([0.5, 0.5, 0.5, 0.5], true)),
+            ControlsVerdict::Accepted {
+                controls: [0.5; 4],
+                armed: true,
+                clamped: false
+            }
+        );
+        assert_eq!(
+            motor_controls(&actuators([1.5, -0.2, 0.5, 0.5], false)),
+            ControlsVerdict::Accepted {
+                controls: [1.0, 0.0, 0.5, 0.5],
+                armed: false,
+                clamped: true
+            }
+        );
+        assert_eq!(
+            motor_controls(&actuators([f32::NAN, 0.5, 0.5, 0.5], true)),
+            ControlsVerdict::Refused
+        );
+        assert_eq!(
+            motor_controls(&actuators([0.5, f32::INFINITY, 0.5, 0.5], true)),
+            ControlsVerdict::Refused
+        );
+    }
+
+    #[test]
+    fn fields_updated_follow_px4_groups() {
+        let imu = ImuSample {
+            time: 0.0,
+            accel: nalgebra::Vector3::zeros(),
+            gyro: nalgebra::Vector3::zeros(),
+            mag: Some(nalgebra::Vector3::new(0.2, 0.0, 0.4)),
+            baro: Some(crate::sensors::BaroSample {
+                pressure: 950.0,
+                pressure_altitude: 500.0,
+                temperature: 15.0,
+            }),
+        };
+        let bits = |m: MavMessage| match m {
+            MavMessage::HIL_SENSOR(s) => s.fields_updated.bits(),
+            _ => unreachable!(),
+        };
+        assert_eq!(
+            bits(hil_sensor(&imu, 1, true, true)),
+            0x7 | 0x38 | 0x1C0 | 0x1A00
+        );
+        assert_eq!(bits(hil_sensor(&imu, 1, false, true)), 0x7 | 0x38 | 0x1A00);
+        let imu_only = ImuSample {
+            mag: None,
+            baro: None,
+            ..imu
+        };
+        assert_eq!(bits(hil_sensor(&imu_only, 1, true, true)), 0x3F);
+    }
+
+    #[test]
+    fn speeds_parse() {
+        assert_eq!("max".parse::<Speed>().unwrap(), Speed::Max);
+        assert_eq!("10".parse::<Speed>().unwrap(), Speed::Factor(10.0));
+        assert!("-1".parse::<Speed>().is_err());
+        assert!("fast".parse::<Speed>().is_err());
+    }
+}

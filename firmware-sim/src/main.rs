@@ -1,1 +1,228 @@
-fn main() {}
+//! `firmware-sim`: the plant process. Thin shell: flags, files, sockets, Ctrl-C.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use clap::Parser;
+use firmware_sim::hil::{
+    HilConfig, HilSession, Speed, TcpTransport, Transport, TransportKind, UdpTransport,
+};
+use firmware_sim::scenario::Scenario;
+use firmware_sim::sensors::SensorConfig;
+use firmware_sim::sim::{SimConfig, Simulator};
+use kestrel::model::Vehicle;
+
+/// The Kestrel plant: the seeds' 6-DoF quadrotor with noisy sensors, served over PX4's
+/// simulator MAVLink API (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION out; HIL_ACTUATOR_CONTROLS in).
+#[derive(Parser, Debug)]
+#[command(name = "firmware-sim", version)]
+struct Cli {
+    /// Vehicle TOML file (default: the thesis's DraganFlyer).
+    #[arg(long, value_name = "FILE")]
+    vehicle: Option<PathBuf>,
+    /// Sensor TOML file: noise, biases, rates, home, earth field (default: README's table).
+    #[arg(long, value_name = "FILE")]
+    sensors: Option<PathBuf>,
+    /// Scenario TOML file: initial state, wind, events.
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// Seed of every random process (sensor noise, biases, turbulence).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Sensor (and lockstep) rate, Hz.
+    #[arg(long, default_value_t = 250.0, value_name = "HZ")]
+    sensor_rate: f64,
+    /// Physics (RK4) rate, Hz; a whole multiple of the sensor rate.
+    #[arg(long, default_value_t = 1000.0, value_name = "HZ")]
+    physics_rate: f64,
+    /// Simulated seconds per wall second, or "max" for unpaced.
+    #[arg(long, default_value = "1", value_name = "FACTOR|max")]
+    speed: Speed,
+    /// Free-running: step on the wall clock without waiting for the autopilot.
+    #[arg(long)]
+    no_lockstep: bool,
+    /// Serve TCP (as PX4's simulators do) instead of UDP.
+    #[arg(long)]
+    tcp: bool,
+    /// Address the HIL link listens on.
+    #[arg(long, default_value = "127.0.0.1:4560", value_name = "ADDR")]
+    bind: SocketAddr,
+    /// Where ground truth (HIL_STATE_QUATERNION) is streamed for tools; "none" to stop it.
+    #[arg(long, default_value = "127.0.0.1:19410", value_name = "ADDR|none")]
+    truth_addr: String,
+    /// Ground-truth rate, Hz (0: off until the autopilot asks).
+    #[arg(long, default_value_t = 50.0, value_name = "HZ")]
+    truth_rate: f64,
+    /// Truth log (CSV) path.
+    #[arg(long, value_name = "FILE")]
+    truth_log: Option<PathBuf>,
+    /// Stop after this many simulated seconds.
+    #[arg(long, value_name = "SECONDS")]
+    duration: Option<f64>,
+    /// Turn every sensor noise and bias off.
+    #[arg(long)]
+    no_noise: bool,
+    /// Do not send the magnetometer.
+    #[arg(long)]
+    no_mag: bool,
+    /// Do not send the barometer.
+    #[arg(long)]
+    no_baro: bool,
+    /// Do not send GPS.
+    #[arg(long)]
+    no_gps: bool,
+}
+
+fn load_toml<T: serde::de::DeserializeOwned>(path: &PathBuf) -> Result<T, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    toml::from_str(&text).map_err(|e| {
+        let line = e
+            .span()
+            .map(|s| text[..s.start].matches('\n').count() + 1)
+            .unwrap_or(0);
+        format!("{}:{line}: {}", path.display(), e.message())
+    })
+}
+
+fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
+    let vehicle = match &cli.vehicle {
+        Some(p) => Vehicle::load(p).map_err(|e| e.to_string())?,
+        None => Vehicle::draganflyer(),
+    };
+    let mut sensors: SensorConfig = match &cli.sensors {
+        Some(p) => load_toml(p)?,
+        None => SensorConfig::default(),
+    };
+    if cli.no_noise {
+        sensors = sensors.noiseless();
+    }
+    let scenario = match &cli.scenario {
+        Some(p) => Scenario::load(p).map_err(|e| e.to_string())?,
+        None => Scenario::default(),
+    };
+    let ratio = cli.physics_rate / cli.sensor_rate;
+    if !(ratio.is_finite() && ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9) {
+        return Err(format!(
+            "--physics-rate {} must be a whole multiple of --sensor-rate {}",
+            cli.physics_rate, cli.sensor_rate
+        ));
+    }
+    if let Some(d) = cli.duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(format!(
+                "--duration {d}: must be a positive number of seconds"
+            ));
+        }
+    }
+    if !(cli.truth_rate.is_finite() && (0.0..=1000.0).contains(&cli.truth_rate)) {
+        return Err(format!(
+            "--truth-rate {}: must be in [0, 1000] Hz",
+            cli.truth_rate
+        ));
+    }
+    let truth_addr =
+        match cli.truth_addr.as_str() {
+            "none" => None,
+            a => Some(a.parse::<SocketAddr>().map_err(|_| {
+                format!("--truth-addr '{a}' is not an address (host:port) or 'none'")
+            })?),
+        };
+    let home = sensors.home;
+    let sim = SimConfig {
+        vehicle,
+        sensors,
+        seed: cli.seed,
+        sensor_rate: cli.sensor_rate,
+        physics_substeps: ratio.round() as u32,
+        scenario,
+    };
+    let hil = HilConfig {
+        bind: cli.bind,
+        transport: if cli.tcp {
+            TransportKind::Tcp
+        } else {
+            TransportKind::Udp
+        },
+        lockstep: !cli.no_lockstep,
+        speed: cli.speed,
+        truth_addr,
+        truth_rate: cli.truth_rate,
+        duration: cli.duration,
+        home,
+        send_mag: !cli.no_mag,
+        send_baro: !cli.no_baro,
+        send_gps: !cli.no_gps,
+        ..HilConfig::default()
+    };
+    Ok((sim, hil))
+}
+
+fn serve<T: Transport>(
+    cli: &Cli,
+    sim: Simulator,
+    transport: T,
+    hil: HilConfig,
+) -> Result<(), String> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .map_err(|e| format!("cannot install the Ctrl-C handler: {e}"))?;
+    eprintln!(
+        "firmware-sim: {} on {} {} ({}, speed {:?}); waiting for an autopilot",
+        sim.plant.vehicle.name,
+        if cli.tcp { "TCP" } else { "UDP" },
+        transport.local_addr(),
+        if hil.lockstep {
+            "lockstep"
+        } else {
+            "free-running"
+        },
+        hil.speed
+    );
+    let mut session = HilSession::new(sim, transport, hil);
+    if let Some(path) = &cli.truth_log {
+        let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        session
+            .log_truth_to(Box::new(std::io::BufWriter::new(file)))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    session.run(&stop);
+    eprint!("{}", session.summary());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let (sim_config, hil) = match build(&cli) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("firmware-sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let sim = match Simulator::new(sim_config) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("firmware-sim: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let result = match hil.transport {
+        TransportKind::Udp => UdpTransport::bind(hil.bind)
+            .map_err(|e| format!("cannot listen on UDP {}: {e}", hil.bind))
+            .and_then(|t| serve(&cli, sim, t, hil)),
+        TransportKind::Tcp => TcpTransport::bind(hil.bind)
+            .map_err(|e| format!("cannot listen on TCP {}: {e}", hil.bind))
+            .and_then(|t| serve(&cli, sim, t, hil)),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("firmware-sim: {e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -126,7 +126,9 @@ fn line_of_key(text: &str, span: std::ops::Range<usize>, key: &str) -> usize {
     let mut offset = start;
     for line in text[start..end].split_inclusive('\n') {
         let t = line.trim_start();
-        if t.strip_prefix(key).is_some_and(|rest| rest.trim_start().starts_with('=')) {
+        if t.strip_prefix(key)
+            .is_some_and(|rest| rest.trim_start().starts_with('='))
+        {
             return line_of(text, offset);
         }
         offset += line.len();
@@ -156,11 +158,7 @@ impl Scenario {
             let line = e.span().map(|s| line_of(text, s.start)).unwrap_or(0);
             // toml names the key in its message ("unknown field `x`", "missing field `y`")
             let message = e.message().to_string();
-            let field = message
-                .split('`')
-                .nth(1)
-                .unwrap_or("-")
-                .to_string();
+            let field = message.split('`').nth(1).unwrap_or("-").to_string();
             err(line, &field, message)
         })?;
         let initial = raw.initial;
@@ -175,7 +173,11 @@ impl Scenario {
             }
         }
         if initial.attitude[1].abs() >= std::f64::consts::FRAC_PI_2 {
-            return Err(err(0, "initial.attitude", "pitch must be within ±π/2".into()));
+            return Err(err(
+                0,
+                "initial.attitude",
+                "pitch must be within ±π/2".into(),
+            ));
         }
         let mut events = Vec::new();
         for (i, spanned) in raw.event.iter().enumerate() {
@@ -190,14 +192,27 @@ impl Scenario {
             let time = match table.remove("time") {
                 Some(toml::Value::Float(t)) => t,
                 Some(toml::Value::Integer(t)) => t as f64,
-                Some(_) => return Err(err(line, &format!("{field_prefix}.time"), "must be a number of seconds".into())),
+                Some(_) => {
+                    return Err(err(
+                        line,
+                        &format!("{field_prefix}.time"),
+                        "must be a number of seconds".into(),
+                    ))
+                }
                 None => return Err(err(line, &format!("{field_prefix}.time"), "missing".into())),
             };
-            let kind: EventKind = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| {
-                let message = e.message().to_string();
-                let field = message.split('`').nth(1).unwrap_or("kind").to_string();
-                err(key_line(&field), &format!("{field_prefix}.{field}"), message)
-            })?;
+            let kind: EventKind =
+                toml::Value::Table(table)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| {
+                        let message = e.message().to_string();
+                        let field = message.split('`').nth(1).unwrap_or("kind").to_string();
+                        err(
+                            key_line(&field),
+                            &format!("{field_prefix}.{field}"),
+                            message,
+                        )
+                    })?;
             let e = Event { time, kind };
             let err = |_line: usize, field: &str, message: String| {
                 let key = field.rsplit('.').next().unwrap_or(field);
@@ -205,7 +220,11 @@ impl Scenario {
             };
             let field = |name: &str| format!("{field_prefix}.{name}");
             if !(e.time.is_finite() && e.time >= 0.0) {
-                return Err(err(line, &field("time"), "must be finite and not negative".into()));
+                return Err(err(
+                    line,
+                    &field("time"),
+                    "must be finite and not negative".into(),
+                ));
             }
             let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
             match &e.kind {
@@ -237,12 +256,20 @@ impl Scenario {
                 EventKind::MotorFailure { motor } | EventKind::MotorEfficiency { motor, .. }
                     if !(1..=4).contains(motor) =>
                 {
-                    return Err(err(line, &field("motor"), format!("{motor} is not a motor (1..4)")))
+                    return Err(err(
+                        line,
+                        &field("motor"),
+                        format!("{motor} is not a motor (1..4)"),
+                    ))
                 }
                 EventKind::MotorEfficiency { efficiency, .. }
                     if !(0.0..=1.0).contains(efficiency) =>
                 {
-                    return Err(err(line, &field("efficiency"), format!("{efficiency} is not in [0, 1]")))
+                    return Err(err(
+                        line,
+                        &field("efficiency"),
+                        format!("{efficiency} is not in [0, 1]"),
+                    ))
                 }
                 _ => {}
             }
@@ -255,11 +282,19 @@ impl Scenario {
         }
         let turbulence = raw.turbulence.unwrap_or(0.0);
         if !(turbulence.is_finite() && turbulence >= 0.0) {
-            return Err(err(0, "turbulence", "must be finite and not negative".into()));
+            return Err(err(
+                0,
+                "turbulence",
+                "must be finite and not negative".into(),
+            ));
         }
         let turbulence_time_constant = raw.turbulence_time_constant.unwrap_or(2.0);
         if !(turbulence_time_constant.is_finite() && turbulence_time_constant > 0.0) {
-            return Err(err(0, "turbulence_time_constant", "must be positive".into()));
+            return Err(err(
+                0,
+                "turbulence_time_constant",
+                "must be positive".into(),
+            ));
         }
         // stable: events at the same time keep the file's order
         events.sort_by(|a, b| a.time.total_cmp(&b.time));
@@ -376,7 +411,10 @@ efficiency = 0.8
     fn errors_name_file_line_and_field() {
         let bad = GOOD.replace("efficiency = 0.8", "efficiency = 1.8");
         let e = Scenario::parse(&bad, "s.toml").unwrap_err();
-        assert_eq!((e.path.as_str(), e.line, e.field.as_str()), ("s.toml", 18, "event[1].efficiency"));
+        assert_eq!(
+            (e.path.as_str(), e.line, e.field.as_str()),
+            ("s.toml", 18, "event[1].efficiency")
+        );
 
         let bad = GOOD.replace("body_rates = [0.4", "body_ratez = [0.4");
         let e = Scenario::parse(&bad, "s.toml").unwrap_err();

@@ -106,7 +106,9 @@ impl SensorConfig {
             ("gps_latency", self.gps_latency),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("sensors.{name} = {v}: must be finite and not negative"));
+                return Err(format!(
+                    "sensors.{name} = {v}: must be finite and not negative"
+                ));
             }
         }
         for (name, v) in [
@@ -119,7 +121,10 @@ impl SensorConfig {
             }
         }
         if self.gps_latency > 1.0 {
-            return Err(format!("sensors.gps_latency = {}: at most 1 s", self.gps_latency));
+            return Err(format!(
+                "sensors.gps_latency = {}: at most 1 s",
+                self.gps_latency
+            ));
         }
         Ok(())
     }
@@ -377,7 +382,11 @@ mod tests {
         }
         let sigma = (sum2 / n as f64).sqrt();
         assert!((sigma - 0.05).abs() < 0.002, "{sigma}");
-        let first = |seed| SensorSuite::new(cfg.clone(), seed).sample_imu(&at_rest(0.0)).accel;
+        let first = |seed| {
+            SensorSuite::new(cfg.clone(), seed)
+                .sample_imu(&at_rest(0.0))
+                .accel
+        };
         assert_eq!(first(3), first(3));
         assert_ne!(first(3), first(4));
     }

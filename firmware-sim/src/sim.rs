@@ -91,7 +91,11 @@ impl Turbulence {
         use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(6);
-        Self { sigma, time_constant, rng }
+        Self {
+            sigma,
+            time_constant,
+            rng,
+        }
     }
 
     fn step(&mut self, current: Vector3<f64>, dt: f64) -> Vector3<f64> {
@@ -111,20 +115,32 @@ impl Simulator {
         config.vehicle.validate().map_err(|e| e.to_string())?;
         config.sensors.validate()?;
         if !(config.sensor_rate.is_finite() && (100.0..=1000.0).contains(&config.sensor_rate)) {
-            return Err(format!("sensor rate {} Hz: must be in [100, 1000]", config.sensor_rate));
+            return Err(format!(
+                "sensor rate {} Hz: must be in [100, 1000]",
+                config.sensor_rate
+            ));
         }
         let period_us = (1e6 / config.sensor_rate).round() as u64;
         if (period_us as f64 - 1e6 / config.sensor_rate).abs() > 1e-6 {
-            return Err(format!("sensor rate {} Hz: its period must be a whole number of µs", config.sensor_rate));
+            return Err(format!(
+                "sensor rate {} Hz: its period must be a whole number of µs",
+                config.sensor_rate
+            ));
         }
         if !(1..=100).contains(&config.physics_substeps) {
-            return Err(format!("physics substeps {}: must be in 1..=100", config.physics_substeps));
+            return Err(format!(
+                "physics substeps {}: must be in 1..=100",
+                config.physics_substeps
+            ));
         }
         let init = &config.scenario.initial;
-        let attitude = UnitQuaternion::from_euler_angles(init.attitude[0], init.attitude[1], init.attitude[2]);
+        let attitude =
+            UnitQuaternion::from_euler_angles(init.attitude[0], init.attitude[1], init.attitude[2]);
         let airborne = init.position[2] < 0.0;
         let rotor = match (init.rotors, airborne) {
-            (InitialRotors::Hover, _) | (InitialRotors::Auto, true) => config.vehicle.hover_rotor_speed(),
+            (InitialRotors::Hover, _) | (InitialRotors::Auto, true) => {
+                config.vehicle.hover_rotor_speed()
+            }
             _ => 0.0,
         };
         let state = PlantState {
@@ -203,7 +219,8 @@ impl Simulator {
             match event.kind {
                 EventKind::WindStep { wind } => self.environment.set_wind(Vector3::from(wind)),
                 EventKind::Gust { wind, duration } => {
-                    self.environment.add_gust(event.time, duration, Vector3::from(wind))
+                    self.environment
+                        .add_gust(event.time, duration, Vector3::from(wind))
                 }
                 EventKind::VelocityKick { velocity } => {
                     body.velocity += body.attitude.inverse() * Vector3::from(velocity);
@@ -214,10 +231,12 @@ impl Simulator {
                     self.plant.landed = false;
                 }
                 EventKind::ForceImpulse { force, duration } => {
-                    self.environment.add_force(event.time, duration, Vector3::from(force))
+                    self.environment
+                        .add_force(event.time, duration, Vector3::from(force))
                 }
                 EventKind::TorqueImpulse { torque, duration } => {
-                    self.environment.add_torque(event.time, duration, Vector3::from(torque))
+                    self.environment
+                        .add_torque(event.time, duration, Vector3::from(torque))
                 }
                 EventKind::MotorFailure { motor } => self.plant.rotor_efficiency[motor - 1] = 0.0,
                 EventKind::MotorEfficiency { motor, efficiency } => {
@@ -268,7 +287,9 @@ impl Simulator {
     pub fn sample(&mut self) -> SensorOutputs {
         let truth = self.sensor_truth();
         let imu = self.sensors.sample_imu(&truth);
-        let gps = self.sensors.sample_gps(&truth, self.period_us as f64 * 1e-6);
+        let gps = self
+            .sensors
+            .sample_gps(&truth, self.period_us as f64 * 1e-6);
         SensorOutputs { imu, gps }
     }
 

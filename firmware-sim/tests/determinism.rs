@@ -36,7 +36,12 @@ fn run(seed: u64, scenario: &str, feedback: bool) -> Vec<u8> {
     for k in 0..1000 {
         let t = k as f64 * 0.004;
         let wobble = 0.01 * (3.0 * t).sin();
-        let mut c = [hover + wobble, hover - wobble, hover + wobble, hover - wobble];
+        let mut c = [
+            hover + wobble,
+            hover - wobble,
+            hover + wobble,
+            hover - wobble,
+        ];
         if feedback {
             // damp roll and pitch rates from the measured gyro
             let (p, q) = (gyro.x * 0.02, gyro.y * 0.02);

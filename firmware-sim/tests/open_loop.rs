@@ -25,7 +25,10 @@ fn speed_factor_above_one_climbs_and_below_one_descends_at_the_analytic_rate() {
         let a = 9.81 * (1.0 - s_f * s_f);
         let expected = -8.0 + 0.5 * a * t * t;
         let z = sim.truth().position.z;
-        assert!((z - expected).abs() < 1e-6, "s_f {s_f}: z {z}, expected {expected}");
+        assert!(
+            (z - expected).abs() < 1e-6,
+            "s_f {s_f}: z {z}, expected {expected}"
+        );
         assert!(if s_f > 1.0 { z < -8.0 } else { z > -8.0 });
     }
 }
@@ -42,14 +45,24 @@ fn roll_scenario_rolls_right_and_drifts_toward_positive_y() {
     let roll_accel = u2 / v.inertia[0];
     let (roll, pitch, _) = sim.truth().attitude.euler_angles();
     let expected_roll = 0.5 * roll_accel * t * t;
-    assert!((roll - expected_roll).abs() < 1e-3 * expected_roll, "roll {roll} vs {expected_roll}");
+    assert!(
+        (roll - expected_roll).abs() < 1e-3 * expected_roll,
+        "roll {roll} vs {expected_roll}"
+    );
     // the small yaw torque 2dΔ² couples through ω×Jω: pitch stays tiny
     assert!(pitch.abs() < 1e-3 * roll.abs(), "pitch {pitch}");
     // ÿ = gφ with φ = ½φ̈t², so y = gφ̈t⁴/24 for small angles
     let y = sim.truth().position.y;
     let expected_y = 9.81 * roll_accel * t.powi(4) / 24.0;
-    assert!(y > 0.0 && (y - expected_y).abs() < 0.02 * expected_y, "y {y} vs {expected_y}");
-    assert!(sim.truth().position.x.abs() < 1e-3 * y, "x {}", sim.truth().position.x);
+    assert!(
+        y > 0.0 && (y - expected_y).abs() < 0.02 * expected_y,
+        "y {y} vs {expected_y}"
+    );
+    assert!(
+        sim.truth().position.x.abs() < 1e-3 * y,
+        "x {}",
+        sim.truth().position.x
+    );
 }
 
 #[test]
@@ -64,12 +77,18 @@ fn pitch_scenario_pitches_nose_down_and_drifts_toward_positive_x() {
     let pitch_accel = u3 / v.inertia[1];
     let (roll, pitch, _) = sim.truth().attitude.euler_angles();
     let expected_pitch = 0.5 * pitch_accel * t * t;
-    assert!(pitch < 0.0 && (pitch - expected_pitch).abs() < 1e-3 * expected_pitch.abs(), "{pitch} vs {expected_pitch}");
+    assert!(
+        pitch < 0.0 && (pitch - expected_pitch).abs() < 1e-3 * expected_pitch.abs(),
+        "{pitch} vs {expected_pitch}"
+    );
     assert!(roll.abs() < 1e-3 * pitch.abs(), "roll {roll}");
     // ẍ = −gθ
     let x = sim.truth().position.x;
     let expected_x = -9.81 * pitch_accel * t.powi(4) / 24.0;
-    assert!(x > 0.0 && (x - expected_x).abs() < 0.02 * expected_x, "x {x} vs {expected_x}");
+    assert!(
+        x > 0.0 && (x - expected_x).abs() < 0.02 * expected_x,
+        "x {x} vs {expected_x}"
+    );
 }
 
 #[test]
@@ -86,7 +105,10 @@ fn yaw_scenario_yaws_without_changing_altitude() {
     let yaw_accel = 4.0 * v.drag_coefficient * delta / v.inertia[2];
     let (roll, pitch, yaw) = sim.truth().attitude.euler_angles();
     let expected = 0.5 * yaw_accel * t * t;
-    assert!(yaw > 0.0 && (yaw - expected).abs() < 1e-6 * expected, "yaw {yaw} vs {expected}");
+    assert!(
+        yaw > 0.0 && (yaw - expected).abs() < 1e-6 * expected,
+        "yaw {yaw} vs {expected}"
+    );
     assert!(roll.abs() < 1e-9 && pitch.abs() < 1e-9);
     let z = sim.truth().position.z;
     assert!((z + 8.0).abs() < 1e-6, "altitude changed: z = {z}");

@@ -21,7 +21,11 @@ fn noisy(scenario: &str, seed: u64) -> Simulator {
 fn mean_and_sigma(samples: &[Vector3<f64>]) -> (Vector3<f64>, Vector3<f64>) {
     let n = samples.len() as f64;
     let mean: Vector3<f64> = samples.iter().sum::<Vector3<f64>>() / n;
-    let var = samples.iter().map(|s| (s - mean).component_mul(&(s - mean))).sum::<Vector3<f64>>() / n;
+    let var = samples
+        .iter()
+        .map(|s| (s - mean).component_mul(&(s - mean)))
+        .sum::<Vector3<f64>>()
+        / n;
     (mean, var.map(f64::sqrt))
 }
 
@@ -41,8 +45,14 @@ fn at_rest_on_the_ground_the_accelerometer_reads_minus_g() {
     let (mean, sigma) = mean_and_sigma(&accel);
     let expected = Vector3::new(0.0, 0.0, -9.81) + bias_a;
     // mean within 4σ/√N of truth + the run's bias; σ as configured
-    assert!((mean - expected).amax() < 4.0 * 0.05 / 50.0, "mean {mean}, expected {expected}");
-    assert!((sigma - Vector3::repeat(0.05)).amax() < 0.004, "sigma {sigma}");
+    assert!(
+        (mean - expected).amax() < 4.0 * 0.05 / 50.0,
+        "mean {mean}, expected {expected}"
+    );
+    assert!(
+        (sigma - Vector3::repeat(0.05)).amax() < 0.004,
+        "sigma {sigma}"
+    );
     assert!((mean - Vector3::new(0.0, 0.0, -9.81)).amax() < 0.1);
     let (gmean, gsigma) = mean_and_sigma(&gyro);
     assert!((gmean - bias_g).amax() < 4.0 * 0.005 / 50.0);
@@ -51,7 +61,10 @@ fn at_rest_on_the_ground_the_accelerometer_reads_minus_g() {
 
 #[test]
 fn in_free_fall_the_accelerometer_reads_about_zero() {
-    let mut sim = noisy("[initial]\nposition = [0.0, 0.0, -500.0]\nrotors = \"off\"\n", 12);
+    let mut sim = noisy(
+        "[initial]\nposition = [0.0, 0.0, -500.0]\nrotors = \"off\"\n",
+        12,
+    );
     let mut accel = Vec::new();
     for _ in 0..500 {
         sim.set_motors(&[0.0; 4], false);
@@ -129,5 +142,8 @@ fn gps_reports_the_position_around_home_with_its_noise() {
     assert_eq!(errors.len(), 101);
     let (mean, sigma) = mean_and_sigma(&errors);
     assert!(mean.amax() < 0.2, "{mean}");
-    assert!((sigma.x - 0.3).abs() < 0.1 && (sigma.z - 0.5).abs() < 0.15, "{sigma}");
+    assert!(
+        (sigma.x - 0.3).abs() < 0.1 && (sigma.z - 0.5).abs() < 0.15,
+        "{sigma}"
+    );
 }

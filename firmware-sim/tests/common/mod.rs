@@ -30,3 +30,128 @@ pub fn run_open_loop(sim: &mut Simulator, rotor_speed: [f64; 4], seconds: f64) {
 }
 
 pub const EIGHT_METRES_UP: &str = "[initial]\nposition = [0.0, 0.0, -8.0]\n";
+
+use firmware_sim::hil::{HilConfig, HilSession, Speed, UdpTransport};
+use kestrel::link::codec::{decode_datagram, encode_v1, encode_v2, header};
+use kestrel::mavlink::dialects::common::*;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// A plant on an ephemeral loopback port, run in a thread until `stop` is set.
+pub struct RunningPlant {
+    pub addr: SocketAddr,
+    pub stop: Arc<AtomicBool>,
+    pub handle: std::thread::JoinHandle<HilSession<UdpTransport>>,
+}
+
+pub fn start_plant(sim: Simulator, tweak: impl FnOnce(&mut HilConfig)) -> RunningPlant {
+    let mut config = HilConfig {
+        bind: "127.0.0.1:0".parse().unwrap(),
+        speed: Speed::Max,
+        truth_addr: None,
+        resend_after: Duration::from_millis(50),
+        ..HilConfig::default()
+    };
+    tweak(&mut config);
+    let transport = UdpTransport::bind(config.bind).unwrap();
+    let addr = kestrel_local_addr(&transport);
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    let handle = std::thread::spawn(move || {
+        let mut session = HilSession::new(sim, transport, config);
+        session.run(&s);
+        session
+    });
+    RunningPlant { addr, stop, handle }
+}
+
+fn kestrel_local_addr(t: &UdpTransport) -> SocketAddr {
+    use firmware_sim::hil::Transport;
+    t.local_addr()
+}
+
+impl RunningPlant {
+    pub fn finish(self) -> HilSession<UdpTransport> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.handle.join().unwrap()
+    }
+}
+
+/// A stand-in autopilot on its own socket.
+pub struct FakeAutopilot {
+    pub sock: UdpSocket,
+    pub plant: SocketAddr,
+    seq: u8,
+}
+
+impl FakeAutopilot {
+    pub fn new(plant: SocketAddr) -> Self {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        Self {
+            sock,
+            plant,
+            seq: 0,
+        }
+    }
+
+    pub fn send(&mut self, msg: &MavMessage) {
+        let bytes = encode_v2(header(1, 1, self.seq), msg);
+        self.seq = self.seq.wrapping_add(1);
+        self.sock.send_to(&bytes, self.plant).unwrap();
+    }
+
+    pub fn send_v1(&mut self, msg: &MavMessage) {
+        let bytes = encode_v1(header(1, 1, self.seq), msg);
+        self.sock.send_to(&bytes, self.plant).unwrap();
+    }
+
+    pub fn send_raw(&self, bytes: &[u8]) {
+        self.sock.send_to(bytes, self.plant).unwrap();
+    }
+
+    pub fn heartbeat(&mut self) {
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        }));
+    }
+
+    /// The next HIL_SENSOR (and what else came before it), or None on a 5 s silence.
+    pub fn next_sensor(&self) -> Option<(HIL_SENSOR_DATA, Vec<MavMessage>)> {
+        let mut buf = [0u8; 2048];
+        let mut others = Vec::new();
+        loop {
+            let n = self.sock.recv(&mut buf).ok()?;
+            for d in decode_datagram(&buf[..n]).messages {
+                match d.message {
+                    MavMessage::HIL_SENSOR(s) => return Some((s, others)),
+                    m => others.push(m),
+                }
+            }
+        }
+    }
+
+    pub fn actuators(&mut self, time_usec: u64, controls: [f32; 4], armed: bool) {
+        let mut c = [0.0f32; 16];
+        c[..4].copy_from_slice(&controls);
+        self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(
+            HIL_ACTUATOR_CONTROLS_DATA {
+                time_usec,
+                flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+                controls: c,
+                mode: if armed {
+                    MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                } else {
+                    MavModeFlag::empty()
+                },
+            },
+        ));
+    }
+}
