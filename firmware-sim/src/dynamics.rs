@@ -74,9 +74,8 @@ impl Plant {
 
     /// Sets the commanded rotor speeds from normalised `controls` in [0, 1].
     pub fn command(&mut self, controls: &[f64; 4]) {
-        for i in 0..4 {
-            self.rotor_command[i] = controls[i].clamp(0.0, 1.0) * self.vehicle.max_rotor_speed;
-        }
+        let max = self.vehicle.max_rotor_speed;
+        self.rotor_command = Vector4::from(*controls).map(|c| c.clamp(0.0, 1.0) * max);
     }
 
     /// Every force and torque but gravity at `state`, with the rotor accelerations.

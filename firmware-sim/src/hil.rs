@@ -14,7 +14,9 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use kestrel::link::codec::{decode_datagram, encode_v2, header, Decoded, DecodedDatagram};
+use kestrel::link::codec::{
+    decode_datagram, decode_raw, encode_v2, header, Decoded, DecodedDatagram,
+};
 use kestrel::mavlink::dialects::common::*;
 use kestrel::mavlink::{MavHeader, MavlinkVersion};
 use kestrel::model::geodesy::GeoPoint;
@@ -381,32 +383,14 @@ fn read_stream(
     tx: &mpsc::SyncSender<(SocketAddr, DecodedDatagram)>,
 ) {
     let mut reader = kestrel::mavlink::MavlinkReader::new(stream);
-    loop {
-        match reader.read_any_raw_message::<MavMessage>() {
-            Ok(raw) => {
-                let version = raw.version();
-                let mut batch = DecodedDatagram::default();
-                match <MavMessage as kestrel::mavlink::Message>::parse(
-                    version,
-                    raw.message_id(),
-                    raw.payload(),
-                ) {
-                    Ok(message) => batch.messages.push(Decoded {
-                        header: MavHeader {
-                            system_id: raw.system_id(),
-                            component_id: raw.component_id(),
-                            sequence: raw.sequence(),
-                        },
-                        version,
-                        message,
-                    }),
-                    Err(_) => batch.bad_frames = 1,
-                }
-                if tx.send((peer, batch)).is_err() {
-                    return;
-                }
-            }
-            Err(_) => return,
+    while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+        let mut batch = DecodedDatagram::default();
+        match decode_raw(&raw) {
+            Some(d) => batch.messages.push(d),
+            None => batch.bad_frames = 1,
+        }
+        if tx.send((peer, batch)).is_err() {
+            return;
         }
     }
 }

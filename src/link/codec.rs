@@ -2,7 +2,7 @@
 //! leaves. Nothing here panics on input.
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MavHeader, MavlinkVersion, Message};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkVersion, Message};
 
 /// One message taken off the wire.
 #[derive(Clone, Debug)]
@@ -23,28 +23,29 @@ pub struct DecodedDatagram {
     pub garbage: bool,
 }
 
+/// Decodes one CRC-checked raw frame; None when its payload does not parse.
+pub fn decode_raw(raw: &MAVLinkMessageRaw) -> Option<Decoded> {
+    let version = raw.version();
+    let message = MavMessage::parse(version, raw.message_id(), raw.payload()).ok()?;
+    Some(Decoded {
+        header: MavHeader {
+            system_id: raw.system_id(),
+            component_id: raw.component_id(),
+            sequence: raw.sequence(),
+        },
+        version,
+        message,
+    })
+}
+
 /// Decodes every MAVLink 1 or 2 frame in `bytes`.
 pub fn decode_datagram(bytes: &[u8]) -> DecodedDatagram {
     let mut out = DecodedDatagram::default();
     let mut reader = mavlink::MavlinkReader::new(bytes);
-    loop {
-        match reader.read_any_raw_message::<MavMessage>() {
-            Ok(raw) => {
-                let version = raw.version();
-                match MavMessage::parse(version, raw.message_id(), raw.payload()) {
-                    Ok(message) => out.messages.push(Decoded {
-                        header: MavHeader {
-                            system_id: raw.system_id(),
-                            component_id: raw.component_id(),
-                            sequence: raw.sequence(),
-                        },
-                        version,
-                        message,
-                    }),
-                    Err(_) => out.bad_frames += 1,
-                }
-            }
-            Err(_) => break,
+    while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+        match decode_raw(&raw) {
+            Some(d) => out.messages.push(d),
+            None => out.bad_frames += 1,
         }
     }
     out.garbage = !bytes.is_empty() && out.messages.is_empty() && out.bad_frames == 0;

@@ -1,0 +1,76 @@
+"""pymavlink stands in for an autopilot and drives firmware-sim over UDP (MAVLink 2)."""
+
+from pymavlink import mavutil
+
+from conftest import binary, free_udp_port
+
+ARMED = 128
+ACCEL_GYRO = 0x3F
+MAG = 0x1C0
+BARO = 0x1A00
+
+
+def connect(port):
+    m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
+    return m
+
+
+def answer(m, time_usec, throttle, armed):
+    m.mav.hil_actuator_controls_send(time_usec, [throttle] * 4 + [0.0] * 12, ARMED if armed else 0, 1)
+
+
+def test_pymavlink_autopilot_drives_the_plant(spawn):
+    port = free_udp_port()
+    plant = spawn([binary("firmware-sim"), "--speed", "max", "--bind", f"127.0.0.1:{port}", "--truth-addr", "none"], "plant")
+    m = connect(port)
+    sensor_times, gps_times, groups, altitudes = [], [], {}, []
+    phase_end = {"climb": 1.0, "fall": 8.0}
+    answered = 0
+    while True:
+        msg = m.recv_match(type=["HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION"], blocking=True, timeout=10)
+        assert msg is not None, "the plant went silent"
+        kind = msg.get_type()
+        if kind == "HIL_GPS":
+            assert msg.fix_type == 3
+            gps_times.append(msg.time_usec)
+            continue
+        if kind == "HIL_STATE_QUATERNION":
+            altitudes.append((msg.time_usec / 1e6, msg.alt / 1000.0, msg.vz / 100.0))
+            continue
+        t = msg.time_usec / 1e6
+        if sensor_times and msg.time_usec == sensor_times[-1]:
+            continue  # a freewheel repeat of the first sample
+        sensor_times.append(msg.time_usec)
+        assert msg.fields_updated & ACCEL_GYRO == ACCEL_GYRO
+        groups[msg.fields_updated] = groups.get(msg.fields_updated, 0) + 1
+        if t < phase_end["climb"]:
+            answer(m, msg.time_usec, 1.0, True)  # full throttle
+        elif t < phase_end["fall"]:
+            answer(m, msg.time_usec, 0.0, False)  # motors stopped
+        else:
+            break
+        answered += 1
+    log = plant.stop()
+
+    # 250 Hz in simulated time: every sample 4000 µs after the last, one per answer
+    steps = {b - a for a, b in zip(sensor_times, sensor_times[1:])}
+    assert steps == {4000}, steps
+    assert answered == 2000
+    # mag and baro at 50 Hz: the samples at t = 0, 0.02, ... 8.0 carry all groups
+    assert len(sensor_times) == 2001
+    assert groups.get(ACCEL_GYRO | MAG | BARO, 0) == 401, groups
+    assert set(groups) == {ACCEL_GYRO, ACCEL_GYRO | MAG | BARO}
+    # GPS at 10 Hz of simulated time
+    gps_steps = {b - a for a, b in zip(gps_times, gps_times[1:])}
+    assert gps_steps == {100_000}, gps_steps
+    # it climbed at full throttle, then fell back to the ground when the motors stopped
+    home = altitudes[0][1]
+    peak = max(a for _, a, _ in altitudes)
+    assert peak - home > 10.0, f"climbed only {peak - home:.1f} m"
+    t_peak = next(t for t, a, _ in altitudes if a == peak)
+    assert 1.5 < t_peak < 4.0, t_peak
+    falling = [vz for t, _, vz in altitudes if t > t_peak + 0.5 and vz != 0]
+    assert falling and min(falling) > 0.0 and max(falling) > 8.0  # NED: positive vz is down; drag caps it near 10 m/s
+    assert abs(altitudes[-1][1] - home) < 0.01, "back on the ground"
+    assert "hard landings 1" in log, log

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Runs every test: the Rust unit and integration tests, then the pymavlink suite against the
+# release binaries. Needs only Rust and Python 3.11; the Python packages come from
+# tests/python/requirements.txt into .venv.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+echo "== cargo test (release: the same binaries the Python suite drives)"
+cargo test --release --workspace
+
+echo "== Python suite"
+if [[ ! -x .venv/bin/python ]] || ! cmp -s tests/python/requirements.txt .venv/requirements.txt; then
+    python3 -m venv .venv
+    .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+    cp tests/python/requirements.txt .venv/requirements.txt
+fi
+KESTREL_BIN_DIR="$PWD/target/release" .venv/bin/python -m pytest tests/python -q
