@@ -69,6 +69,13 @@ fn lockstep_over_tcp_and_a_second_connection_is_refused() {
         0,
         "second client must be closed"
     );
+    // the sample after the last answer proves the plant stepped before we stop it
+    loop {
+        if let (_, MavMessage::HIL_SENSOR(s)) = reader.read_any_message::<MavMessage>().unwrap() {
+            assert_eq!(s.time_usec, 250 * 4000);
+            break;
+        }
+    }
     stop.store(true, Ordering::Relaxed);
     let session = handle.join().unwrap();
     assert_eq!(session.sim.time_us(), 250 * 4000);
