@@ -3,6 +3,7 @@
 //! `model` (the seeds' vehicle, frames and equations) and `link::codec` (MAVLink framing) are
 //! shared with the plant, `firmware-sim`.
 
+pub mod control;
 pub mod link;
 pub mod model;
 

@@ -1,0 +1,257 @@
+//! The thesis's LQ-servo (§4.2.2, eq. 4-4): the 12 hover states plus the integrals of the x, y,
+//! z and ψ errors, designed on `model::linear`'s hover linearisation.
+//!
+//! Discrete design at the loop rate: the controller runs as a sampled system, so the gain is
+//! computed for the zero-order-hold discretisation of (A, B) at the loop period and the
+//! discrete Riccati equation, which accounts for the sample-and-hold the continuous design
+//! ignores. Position and velocity errors are rotated into the heading frame, where the
+//! linearisation at ψ = 0 holds at any yaw.
+
+use nalgebra::{DMatrix, DVector, SMatrix, SVector, Vector3};
+
+use super::riccati::{discretise, dlqr_gain, RiccatiError};
+use super::{wrap_pi, Controller, Saturation, Setpoint, ThrustTorque, VehicleState};
+use crate::model::linear::{hover_linearisation, idx, INPUTS, STATES};
+use crate::model::rotation::{euler_rates, Euler};
+use crate::model::Vehicle;
+
+/// States of the LQ-servo: the thesis's 12 plus ∫e_x, ∫e_y, ∫e_z, ∫e_ψ.
+pub const SERVO_STATES: usize = STATES + 4;
+
+/// Diagonal weights of the design (per the thesis's state order).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LqrWeights {
+    /// Q on x, y, z errors (1/m²).
+    pub position: Vector3<f64>,
+    /// Q on the velocity errors.
+    pub velocity: Vector3<f64>,
+    /// Q on roll, pitch, yaw.
+    pub angle: Vector3<f64>,
+    /// Q on the Euler rates.
+    pub angle_rate: Vector3<f64>,
+    /// Q on the integrals of the x, y, z and ψ errors.
+    pub integral: [f64; 4],
+    /// R on δu1 (N) and the three torques (N·m).
+    pub input: [f64; 4],
+}
+
+impl Default for LqrWeights {
+    fn default() -> Self {
+        Self {
+            position: Vector3::new(40.0, 40.0, 40.0),
+            velocity: Vector3::new(4.0, 4.0, 4.0),
+            angle: Vector3::new(40.0, 40.0, 40.0),
+            angle_rate: Vector3::new(1.0, 1.0, 1.0),
+            integral: [200.0, 200.0, 200.0, 200.0],
+            input: [0.2, 40.0, 40.0, 400.0],
+        }
+    }
+}
+
+/// The augmented (Ā, B̄) of the LQ-servo: ξ̇ = −C e for the four tracked outputs.
+pub fn servo_model(vehicle: &Vehicle) -> (DMatrix<f64>, DMatrix<f64>) {
+    let (a, b) = hover_linearisation(vehicle, 0.0);
+    let n = SERVO_STATES;
+    let mut aa = DMatrix::zeros(n, n);
+    let mut bb = DMatrix::zeros(n, INPUTS);
+    aa.view_mut((0, 0), (STATES, STATES)).copy_from(&a);
+    bb.view_mut((0, 0), (STATES, INPUTS)).copy_from(&b);
+    for (k, s) in [idx::X, idx::Y, idx::Z, idx::YAW].iter().enumerate() {
+        aa[(STATES + k, *s)] = -1.0;
+    }
+    (aa, bb)
+}
+
+/// The weight matrices of `w` in the servo's state order.
+pub fn weight_matrices(w: &LqrWeights) -> (DMatrix<f64>, DMatrix<f64>) {
+    let mut q = DVector::zeros(SERVO_STATES);
+    for (axis, (p, v)) in [(idx::X, idx::VX), (idx::Y, idx::VY), (idx::Z, idx::VZ)]
+        .iter()
+        .enumerate()
+    {
+        q[*p] = w.position[axis];
+        q[*v] = w.velocity[axis];
+    }
+    for (axis, (a, r)) in [
+        (idx::ROLL, idx::ROLL_RATE),
+        (idx::PITCH, idx::PITCH_RATE),
+        (idx::YAW, idx::YAW_RATE),
+    ]
+    .iter()
+    .enumerate()
+    {
+        q[*a] = w.angle[axis];
+        q[*r] = w.angle_rate[axis];
+    }
+    for k in 0..4 {
+        q[STATES + k] = w.integral[k];
+    }
+    (
+        DMatrix::from_diagonal(&q),
+        DMatrix::from_diagonal(&DVector::from_row_slice(&w.input)),
+    )
+}
+
+/// A designed LQ-servo: gain and the matrices it came from.
+#[derive(Clone, Debug)]
+pub struct LqrDesign {
+    pub a: DMatrix<f64>,
+    pub b: DMatrix<f64>,
+    pub q: DMatrix<f64>,
+    pub r: DMatrix<f64>,
+    /// Discrete (A_d, B_d) at `dt`.
+    pub ad: DMatrix<f64>,
+    pub bd: DMatrix<f64>,
+    pub p: DMatrix<f64>,
+    pub k: SMatrix<f64, INPUTS, SERVO_STATES>,
+    pub dt: f64,
+}
+
+impl LqrDesign {
+    pub fn new(vehicle: &Vehicle, weights: &LqrWeights, dt: f64) -> Result<Self, RiccatiError> {
+        let (a, b) = servo_model(vehicle);
+        let (q, r) = weight_matrices(weights);
+        let (ad, bd) = discretise(&a, &b, dt);
+        let (k, p) = dlqr_gain(&ad, &bd, &q, &r)?;
+        let k = SMatrix::<f64, INPUTS, SERVO_STATES>::from_iterator(k.iter().cloned());
+        Ok(Self {
+            a,
+            b,
+            q,
+            r,
+            ad,
+            bd,
+            p,
+            k,
+            dt,
+        })
+    }
+
+    /// Eigenvalues of A_d − B_d K (all inside the unit circle when the design is stable).
+    pub fn closed_loop_eigenvalues(&self) -> Vec<nalgebra::Complex<f64>> {
+        let kd = DMatrix::from_iterator(INPUTS, SERVO_STATES, self.k.iter().cloned());
+        (&self.ad - &self.bd * kd)
+            .complex_eigenvalues()
+            .iter()
+            .cloned()
+            .collect()
+    }
+}
+
+/// The LQ-servo as a [`Controller`].
+#[derive(Clone, Debug)]
+pub struct LqrController {
+    pub design: LqrDesign,
+    mass: f64,
+    gravity: f64,
+    integral: SVector<f64, 4>,
+    saturation: Saturation,
+}
+
+impl LqrController {
+    pub fn new(vehicle: &Vehicle, weights: &LqrWeights, dt: f64) -> Result<Self, RiccatiError> {
+        Ok(Self {
+            design: LqrDesign::new(vehicle, weights, dt)?,
+            mass: vehicle.mass,
+            gravity: vehicle.gravity,
+            integral: SVector::zeros(),
+            saturation: Saturation::default(),
+        })
+    }
+
+    /// The 12-state error in the heading frame, with the position errors bounded so that a far
+    /// setpoint asks for a bounded tilt.
+    fn error_state(&self, state: &VehicleState, sp: &Setpoint) -> SVector<f64, STATES> {
+        let e = Euler::from_quaternion(&state.attitude);
+        let eta_dot = euler_rates(&e, &state.body_rates);
+        let (s, c) = e.yaw.sin_cos();
+        let to_heading = |v: Vector3<f64>| Vector3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z);
+        let mut pos_err = to_heading(state.position - sp.position);
+        let mut vel_err = to_heading(state.velocity - sp.velocity);
+        if let Some(vz) = sp.vertical_velocity {
+            pos_err.z = 0.0;
+            vel_err.z = state.velocity.z - vz;
+        }
+        pos_err = pos_err.map(|x| x.clamp(-2.0, 2.0));
+        vel_err = vel_err.map(|x| x.clamp(-4.0, 4.0));
+        let mut x = SVector::<f64, STATES>::zeros();
+        x[idx::X] = pos_err.x;
+        x[idx::VX] = vel_err.x;
+        x[idx::Y] = pos_err.y;
+        x[idx::VY] = vel_err.y;
+        x[idx::Z] = pos_err.z;
+        x[idx::VZ] = vel_err.z;
+        x[idx::ROLL] = e.roll;
+        x[idx::ROLL_RATE] = eta_dot.x;
+        x[idx::PITCH] = e.pitch;
+        x[idx::PITCH_RATE] = eta_dot.y;
+        x[idx::YAW] = wrap_pi(e.yaw - sp.yaw);
+        x[idx::YAW_RATE] = eta_dot.z;
+        x
+    }
+}
+
+impl Controller for LqrController {
+    fn update(&mut self, state: &VehicleState, setpoint: &Setpoint, dt: f64) -> ThrustTorque {
+        let x = self.error_state(state, setpoint);
+        // ξ̇ = r − y = −e for x, y, z, ψ; held while the mixer saturates (anti-windup)
+        let blocked = self.saturation.thrust_upper || self.saturation.thrust_lower;
+        let errors = [x[idx::X], x[idx::Y], x[idx::Z], x[idx::YAW]];
+        let limits = [2.0, 2.0, 2.0, 1.0];
+        for k in 0..4 {
+            let freeze = (k == 2 && (blocked || setpoint.vertical_velocity.is_some()))
+                || (k < 2
+                    && (self.saturation.positive[0]
+                        || self.saturation.negative[0]
+                        || self.saturation.positive[1]
+                        || self.saturation.negative[1]));
+            if !freeze {
+                self.integral[k] = (self.integral[k] - errors[k] * dt).clamp(-limits[k], limits[k]);
+            }
+        }
+        let mut full = SVector::<f64, SERVO_STATES>::zeros();
+        full.fixed_rows_mut::<STATES>(0).copy_from(&x);
+        full.fixed_rows_mut::<4>(STATES).copy_from(&self.integral);
+        let u = -self.design.k * full;
+        // gravity feed-forward with tilt compensation: the linear model's δu1 is about mg
+        let e = Euler::from_quaternion(&state.attitude);
+        let tilt = (e.roll.cos() * e.pitch.cos()).max(0.5);
+        let thrust = ((self.mass * self.gravity + u[0]) / tilt).max(0.0);
+        ThrustTorque {
+            thrust,
+            torque: Vector3::new(u[1], u[2], u[3]),
+        }
+    }
+
+    fn saturation(&mut self, saturation: &Saturation) {
+        self.saturation = *saturation;
+    }
+
+    fn reset(&mut self) {
+        self.integral = SVector::zeros();
+        self.saturation = Saturation::default();
+    }
+
+    fn name(&self) -> &'static str {
+        "lqr"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn design_is_stable_with_margin() {
+        let v = Vehicle::draganflyer();
+        let d = LqrDesign::new(&v, &LqrWeights::default(), 0.004).unwrap();
+        let ev = d.closed_loop_eigenvalues();
+        let mut rates: Vec<f64> = ev.iter().map(|e| -(e.norm().ln()) / 0.004).collect();
+        rates.sort_by(f64::total_cmp);
+        eprintln!("closed-loop pole decay rates (1/s): {rates:.2?}");
+        let worst = ev.iter().map(|e| e.norm()).fold(0.0, f64::max);
+        assert!(worst < 1.0, "closed-loop spectral radius {worst}");
+        // the continuous equivalent of the slowest pole decays faster than 2/s
+        assert!(rates[0] > 2.0, "slowest pole {}", rates[0]);
+    }
+}

@@ -1,0 +1,98 @@
+//! Controllers: one trait, one `update` signature, so a new one drops in. The PID cascade and
+//! the LQ-servo are math only; the loop that schedules them lives in `crate::autopilot`.
+
+pub mod lqr;
+pub mod mixer;
+pub mod pid;
+pub mod riccati;
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// What the controllers know of the vehicle (from the estimator or ground truth).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VehicleState {
+    /// World NED, m.
+    pub position: Vector3<f64>,
+    /// World NED, m/s.
+    pub velocity: Vector3<f64>,
+    /// Body to world.
+    pub attitude: UnitQuaternion<f64>,
+    /// Body FRD, rad/s (bias-corrected).
+    pub body_rates: Vector3<f64>,
+}
+
+impl Default for VehicleState {
+    fn default() -> Self {
+        Self {
+            position: Vector3::zeros(),
+            velocity: Vector3::zeros(),
+            attitude: UnitQuaternion::identity(),
+            body_rates: Vector3::zeros(),
+        }
+    }
+}
+
+/// What the commander asks for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Setpoint {
+    /// World NED, m.
+    pub position: Vector3<f64>,
+    /// Velocity feed-forward, world NED, m/s.
+    pub velocity: Vector3<f64>,
+    /// Heading, rad.
+    pub yaw: f64,
+    /// When set, the vertical axis follows this velocity (m/s, down positive) instead of the
+    /// position's z (landing).
+    pub vertical_velocity: Option<f64>,
+}
+
+impl Setpoint {
+    pub fn hold(position: Vector3<f64>, yaw: f64) -> Self {
+        Self {
+            position,
+            velocity: Vector3::zeros(),
+            yaw,
+            vertical_velocity: None,
+        }
+    }
+}
+
+/// The seeds' inputs: collective thrust u1 (N) and body torques (u2, u3, u4) (N·m).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct ThrustTorque {
+    pub thrust: f64,
+    pub torque: Vector3<f64>,
+}
+
+/// Which way the mixer could not follow, per axis (roll, pitch, yaw) and for the thrust.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Saturation {
+    /// The axis wanted more positive torque than it got.
+    pub positive: [bool; 3],
+    pub negative: [bool; 3],
+    pub thrust_upper: bool,
+    pub thrust_lower: bool,
+}
+
+/// Every controller: from state and setpoint to thrust and torques.
+pub trait Controller: Send {
+    /// One control step of `dt` seconds. `state` in SI units (NED, FRD); returns u1 in N and
+    /// torques in N·m about the body axes.
+    fn update(&mut self, state: &VehicleState, setpoint: &Setpoint, dt: f64) -> ThrustTorque;
+    /// What the mixer could not do last step, for anti-windup.
+    fn saturation(&mut self, _saturation: &Saturation) {}
+    /// Forget integrators and filters (on arming).
+    fn reset(&mut self);
+    /// A name for logs.
+    fn name(&self) -> &'static str;
+}
+
+/// Wraps an angle into (−π, π].
+pub fn wrap_pi(a: f64) -> f64 {
+    let mut x =
+        (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    if x <= -std::f64::consts::PI {
+        x += 2.0 * std::f64::consts::PI;
+    }
+    x
+}

@@ -1,0 +1,374 @@
+//! The PID cascade in PX4's structure: position P → velocity PID (feed-forward, anti-windup) →
+//! acceleration → thrust vector and attitude setpoint (tilt limit) → attitude P on the
+//! quaternion error (shortest way round) → body-rate PID (derivative on measurement,
+//! integrator limits, saturation feedback) → collective thrust and torques.
+//!
+//! Gains carry PX4's names but SI units: the rate loop's output is an angular acceleration
+//! (rad/s² per rad/s of error) turned into torque by the inertia, not a normalised torque.
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+use super::{Controller, Saturation, Setpoint, ThrustTorque, VehicleState};
+use crate::model::Vehicle;
+
+/// The cascade's gains and limits.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PidGains {
+    /// MPC_XY_P, 1/s.
+    pub xy_p: f64,
+    /// MPC_Z_P, 1/s.
+    pub z_p: f64,
+    /// MPC_XY_VEL_P_ACC, MPC_XY_VEL_I_ACC, MPC_XY_VEL_D_ACC (1/s, 1/s², 1).
+    pub xy_vel_p: f64,
+    pub xy_vel_i: f64,
+    pub xy_vel_d: f64,
+    /// MPC_Z_VEL_P_ACC, MPC_Z_VEL_I_ACC, MPC_Z_VEL_D_ACC.
+    pub z_vel_p: f64,
+    pub z_vel_i: f64,
+    pub z_vel_d: f64,
+    /// MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN, m/s.
+    pub xy_vel_max: f64,
+    pub z_vel_max_up: f64,
+    pub z_vel_max_dn: f64,
+    /// MPC_TILTMAX_AIR, rad.
+    pub tilt_max: f64,
+    /// MC_ROLL_P, MC_PITCH_P, MC_YAW_P, 1/s.
+    pub attitude_p: Vector3<f64>,
+    /// MC_ROLLRATE_P/I/D, MC_PITCHRATE_P/I/D, MC_YAWRATE_P/I/D.
+    pub rate_p: Vector3<f64>,
+    pub rate_i: Vector3<f64>,
+    pub rate_d: Vector3<f64>,
+    /// MC_ROLLRATE_MAX (roll and pitch), MC_YAWRATE_MAX, rad/s.
+    pub roll_rate_max: f64,
+    pub yaw_rate_max: f64,
+    /// Limit of each rate integrator, rad/s² (MC_RR_INT_LIM in SI).
+    pub rate_integrator_limit: f64,
+    /// Outer (position and velocity) loop period, s.
+    pub outer_period: f64,
+}
+
+impl Default for PidGains {
+    fn default() -> Self {
+        Self {
+            xy_p: 1.2,
+            z_p: 1.5,
+            xy_vel_p: 3.0,
+            xy_vel_i: 0.8,
+            xy_vel_d: 0.0,
+            z_vel_p: 5.0,
+            z_vel_i: 2.0,
+            z_vel_d: 0.0,
+            xy_vel_max: 12.0,
+            z_vel_max_up: 3.0,
+            z_vel_max_dn: 1.5,
+            tilt_max: 45f64.to_radians(),
+            attitude_p: Vector3::new(7.0, 7.0, 3.0),
+            rate_p: Vector3::new(18.0, 18.0, 8.0),
+            rate_i: Vector3::new(10.0, 10.0, 4.0),
+            rate_d: Vector3::new(0.3, 0.3, 0.0),
+            roll_rate_max: 220f64.to_radians(),
+            yaw_rate_max: 200f64.to_radians(),
+            rate_integrator_limit: 20.0,
+            outer_period: 0.02,
+        }
+    }
+}
+
+/// The attitude whose body z axis is `body_z` (world NED) and whose heading is `yaw`.
+pub fn attitude_from_thrust_direction(body_z: &Vector3<f64>, yaw: f64) -> UnitQuaternion<f64> {
+    let z = body_z.normalize();
+    let y_c = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+    let mut x = y_c.cross(&z);
+    if x.norm() < 1e-6 {
+        // thrust horizontal along the heading's y: any x in the plane will do
+        x = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+    }
+    let x = x.normalize();
+    let y = z.cross(&x);
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+    UnitQuaternion::from_rotation_matrix(&r)
+}
+
+/// Body rates that turn `attitude` toward `setpoint` the short way: gain × rotation vector of
+/// q⁻¹·q_sp, in body axes.
+pub fn attitude_error(
+    attitude: &UnitQuaternion<f64>,
+    setpoint: &UnitQuaternion<f64>,
+) -> Vector3<f64> {
+    let e = attitude.inverse() * setpoint;
+    let mut q = *e.quaternion();
+    if q.w < 0.0 {
+        q = -q;
+    }
+    let v = q.imag();
+    let s = v.norm();
+    if s < 1e-12 {
+        return Vector3::zeros();
+    }
+    let angle = 2.0 * s.atan2(q.w);
+    v / s * angle
+}
+
+/// The body-rate PID with derivative on measurement and clamped, saturation-aware integrators.
+#[derive(Clone, Debug, Default)]
+pub struct RateController {
+    integral: Vector3<f64>,
+    last_rates: Option<Vector3<f64>>,
+    filtered_accel: Vector3<f64>,
+    saturation: Saturation,
+}
+
+impl RateController {
+    /// Torque (N·m) for `rates_sp` given measured `rates`, with the inertia `j` and the
+    /// gyroscopic feed-forward ω×Jω.
+    pub fn update(
+        &mut self,
+        gains: &PidGains,
+        j: &Vector3<f64>,
+        rates: &Vector3<f64>,
+        rates_sp: &Vector3<f64>,
+        dt: f64,
+    ) -> Vector3<f64> {
+        let error = rates_sp - rates;
+        // derivative of the measurement, low-passed at ~30 Hz
+        let accel = match self.last_rates {
+            Some(last) if dt > 0.0 => (rates - last) / dt,
+            _ => Vector3::zeros(),
+        };
+        self.last_rates = Some(*rates);
+        let alpha = (dt / (dt + 1.0 / (2.0 * std::f64::consts::PI * 30.0))).clamp(0.0, 1.0);
+        self.filtered_accel += (accel - self.filtered_accel) * alpha;
+        for axis in 0..3 {
+            let step = gains.rate_i[axis] * error[axis] * dt;
+            // stop integrating toward the side the mixer could not deliver
+            let blocked = (step > 0.0 && self.saturation.positive[axis])
+                || (step < 0.0 && self.saturation.negative[axis]);
+            if !blocked {
+                self.integral[axis] = (self.integral[axis] + step)
+                    .clamp(-gains.rate_integrator_limit, gains.rate_integrator_limit);
+            }
+        }
+        let angular_accel = gains.rate_p.component_mul(&error) + self.integral
+            - gains.rate_d.component_mul(&self.filtered_accel);
+        j.component_mul(&angular_accel) + rates.cross(&j.component_mul(rates))
+    }
+
+    pub fn set_saturation(&mut self, s: &Saturation) {
+        self.saturation = *s;
+    }
+
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    pub fn integral(&self) -> Vector3<f64> {
+        self.integral
+    }
+}
+
+/// The whole cascade.
+#[derive(Clone, Debug)]
+pub struct PidCascade {
+    pub gains: PidGains,
+    mass: f64,
+    gravity: f64,
+    inertia: Vector3<f64>,
+    velocity_integral: Vector3<f64>,
+    last_velocity: Option<Vector3<f64>>,
+    outer_elapsed: f64,
+    /// The outer loop's last outputs, held between its runs.
+    thrust_vector: Vector3<f64>,
+    attitude_setpoint: UnitQuaternion<f64>,
+    rate: RateController,
+    saturation: Saturation,
+    horizontal_limited: bool,
+}
+
+impl PidCascade {
+    pub fn new(vehicle: &Vehicle, gains: PidGains) -> Self {
+        Self {
+            gains,
+            mass: vehicle.mass,
+            gravity: vehicle.gravity,
+            inertia: Vector3::from(vehicle.inertia),
+            velocity_integral: Vector3::zeros(),
+            last_velocity: None,
+            outer_elapsed: f64::INFINITY,
+            thrust_vector: Vector3::new(0.0, 0.0, -vehicle.mass * vehicle.gravity),
+            attitude_setpoint: UnitQuaternion::identity(),
+            rate: RateController::default(),
+            saturation: Saturation::default(),
+            horizontal_limited: false,
+        }
+    }
+
+    /// Position and velocity loops: the thrust vector (world NED, N) and attitude setpoint.
+    fn outer(&mut self, state: &VehicleState, sp: &Setpoint, dt: f64) {
+        let g = &self.gains;
+        // position P → velocity setpoint, limited
+        let pos_err = sp.position - state.position;
+        let mut vel_sp =
+            Vector3::new(g.xy_p * pos_err.x, g.xy_p * pos_err.y, g.z_p * pos_err.z) + sp.velocity;
+        if let Some(vz) = sp.vertical_velocity {
+            vel_sp.z = vz;
+        }
+        let xy = vel_sp.xy();
+        if xy.norm() > g.xy_vel_max {
+            let s = g.xy_vel_max / xy.norm();
+            vel_sp.x *= s;
+            vel_sp.y *= s;
+        }
+        vel_sp.z = vel_sp.z.clamp(-g.z_vel_max_up, g.z_vel_max_dn);
+        // velocity PID → acceleration setpoint; D on the measured velocity
+        let vel_err = vel_sp - state.velocity;
+        let accel_meas = match self.last_velocity {
+            Some(v) if dt > 0.0 => (state.velocity - v) / dt,
+            _ => Vector3::zeros(),
+        };
+        self.last_velocity = Some(state.velocity);
+        let p = Vector3::new(g.xy_vel_p, g.xy_vel_p, g.z_vel_p);
+        let i = Vector3::new(g.xy_vel_i, g.xy_vel_i, g.z_vel_i);
+        let d = Vector3::new(g.xy_vel_d, g.xy_vel_d, g.z_vel_d);
+        let accel_sp =
+            p.component_mul(&vel_err) + self.velocity_integral - d.component_mul(&accel_meas);
+        // thrust vector F = m(a − g), at least 10 % of the weight upward, tilt-limited
+        let mut force = (accel_sp - Vector3::new(0.0, 0.0, self.gravity)) * self.mass;
+        let min_up = 0.1 * self.mass * self.gravity;
+        force.z = force.z.min(-min_up);
+        let max_xy = -force.z * g.tilt_max.tan();
+        let f_xy = force.xy().norm();
+        self.horizontal_limited = f_xy > max_xy;
+        if self.horizontal_limited {
+            force.x *= max_xy / f_xy;
+            force.y *= max_xy / f_xy;
+        }
+        // anti-windup: integrate only where the output was not limited
+        let step = i.component_mul(&vel_err) * dt;
+        if !self.horizontal_limited {
+            self.velocity_integral.x = (self.velocity_integral.x + step.x).clamp(-3.0, 3.0);
+            self.velocity_integral.y = (self.velocity_integral.y + step.y).clamp(-3.0, 3.0);
+        }
+        // NED: negative step.z asks for more upward thrust
+        let z_blocked = (step.z < 0.0 && self.saturation.thrust_upper)
+            || (step.z > 0.0 && self.saturation.thrust_lower);
+        if !z_blocked {
+            self.velocity_integral.z = (self.velocity_integral.z + step.z).clamp(-5.0, 5.0);
+        }
+        self.thrust_vector = force;
+        self.attitude_setpoint = attitude_from_thrust_direction(&(-force), sp.yaw);
+    }
+
+    /// The attitude setpoint of the last outer-loop run.
+    pub fn attitude_setpoint(&self) -> UnitQuaternion<f64> {
+        self.attitude_setpoint
+    }
+
+    /// Attitude P and rate PID toward `attitude_sp`, with collective `thrust` (N).
+    pub fn attitude_and_rate(
+        &mut self,
+        state: &VehicleState,
+        attitude_sp: &UnitQuaternion<f64>,
+        thrust: f64,
+        dt: f64,
+    ) -> ThrustTorque {
+        let g = &self.gains;
+        let mut rates_sp = g
+            .attitude_p
+            .component_mul(&attitude_error(&state.attitude, attitude_sp));
+        rates_sp.x = rates_sp.x.clamp(-g.roll_rate_max, g.roll_rate_max);
+        rates_sp.y = rates_sp.y.clamp(-g.roll_rate_max, g.roll_rate_max);
+        rates_sp.z = rates_sp.z.clamp(-g.yaw_rate_max, g.yaw_rate_max);
+        let torque = self
+            .rate
+            .update(g, &self.inertia, &state.body_rates, &rates_sp, dt);
+        ThrustTorque { thrust, torque }
+    }
+
+    /// The rate loop alone (for tests and acro-like use).
+    pub fn rate_loop(
+        &mut self,
+        rates: &Vector3<f64>,
+        rates_sp: &Vector3<f64>,
+        dt: f64,
+    ) -> Vector3<f64> {
+        self.rate
+            .update(&self.gains, &self.inertia, rates, rates_sp, dt)
+    }
+}
+
+impl Controller for PidCascade {
+    fn update(&mut self, state: &VehicleState, setpoint: &Setpoint, dt: f64) -> ThrustTorque {
+        self.outer_elapsed += dt;
+        if self.outer_elapsed >= self.gains.outer_period - 1e-9 {
+            let outer_dt = if self.outer_elapsed.is_finite() {
+                self.outer_elapsed
+            } else {
+                self.gains.outer_period
+            };
+            self.outer(state, setpoint, outer_dt);
+            self.outer_elapsed = 0.0;
+        }
+        // collective: the thrust vector projected on the current body z (thrust acts along −z)
+        let body_z = state.attitude * Vector3::z();
+        let thrust = (-self.thrust_vector.dot(&body_z)).max(0.0);
+        let attitude_sp = self.attitude_setpoint;
+        self.attitude_and_rate(state, &attitude_sp, thrust, dt)
+    }
+
+    fn saturation(&mut self, saturation: &Saturation) {
+        self.saturation = *saturation;
+        self.rate.set_saturation(saturation);
+    }
+
+    fn reset(&mut self) {
+        let gains = self.gains.clone();
+        let (mass, gravity, inertia) = (self.mass, self.gravity, self.inertia);
+        *self = Self {
+            gains,
+            mass,
+            gravity,
+            inertia,
+            velocity_integral: Vector3::zeros(),
+            last_velocity: None,
+            outer_elapsed: f64::INFINITY,
+            thrust_vector: Vector3::new(0.0, 0.0, -mass * gravity),
+            attitude_setpoint: UnitQuaternion::identity(),
+            rate: RateController::default(),
+            saturation: Saturation::default(),
+            horizontal_limited: false,
+        };
+    }
+
+    fn name(&self) -> &'static str {
+        "pid"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thrust_direction_gives_level_attitude_with_heading() {
+        let q = attitude_from_thrust_direction(&Vector3::new(0.0, 0.0, 1.0), 0.7);
+        let (r, p, y) = q.euler_angles();
+        assert!(r.abs() < 1e-12 && p.abs() < 1e-12 && (y - 0.7).abs() < 1e-12);
+        // thrust (along −z) tilted forward (north) at zero yaw: nose down, negative pitch
+        let q = attitude_from_thrust_direction(&Vector3::new(-0.3, 0.0, 1.0), 0.0);
+        let (r, p, _) = q.euler_angles();
+        assert!(p < -0.2 && r.abs() < 1e-9);
+    }
+
+    #[test]
+    fn attitude_error_goes_the_short_way_round() {
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.0);
+        let sp = UnitQuaternion::from_euler_angles(0.0, 0.0, 170f64.to_radians());
+        let e = attitude_error(&q, &sp);
+        assert!((e.z - 170f64.to_radians()).abs() < 1e-9);
+        let sp = UnitQuaternion::from_euler_angles(0.0, 0.0, -170f64.to_radians());
+        assert!((attitude_error(&q, &sp).z + 170f64.to_radians()).abs() < 1e-9);
+        // across ±180°: from 170° to −170° is +20°, not −340°
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 170f64.to_radians());
+        assert!((attitude_error(&q, &sp).z - 20f64.to_radians()).abs() < 1e-9);
+    }
+}
