@@ -1,1 +1,429 @@
-fn main() {}
+//! `kestrel`: the autopilot process, and `kestrel sitl`, which starts the plant beside it.
+//! Thin shell: flags, files, threads, sockets, Ctrl-C.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::sync_channel;
+use std::sync::Arc;
+
+use clap::{Args, Parser, Subcommand};
+use kestrel::autopilot::Autopilot;
+use kestrel::link::gcs::{GcsLink, LinkConfig};
+use kestrel::link::transport::{TcpClientTransport, Transport, UdpTransport};
+use kestrel::model::Vehicle;
+use kestrel::params::Params;
+use kestrel::scheduler::ControlLoop;
+
+/// Kestrel: a SITL quadrotor autopilot that ground stations fly as they fly PX4.
+#[derive(Parser, Debug)]
+#[command(name = "kestrel", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Cmd>,
+    #[command(flatten)]
+    autopilot: AutopilotArgs,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run the autopilot against a simulator that is already running (the default).
+    Run,
+    /// Start firmware-sim and the autopilot as two processes; Ctrl-C stops both.
+    Sitl(SitlArgs),
+    /// Print the parameter table as Markdown (docs/PARAMS.md).
+    Params,
+    /// Print the LQ-servo design (A, B, Q, R, P, K) as JSON.
+    Lqr,
+}
+
+#[derive(Args, Debug, Clone)]
+struct AutopilotArgs {
+    /// Instance i: adds i to the HIL, API and local GCS ports and to the system id.
+    #[arg(long, default_value_t = 0, global = true)]
+    instance: u16,
+    /// The simulator's HIL address (default 127.0.0.1:4560+i).
+    #[arg(long, value_name = "ADDR", global = true)]
+    hil: Option<SocketAddr>,
+    /// Connect to the simulator over TCP, as PX4 does, instead of UDP.
+    #[arg(long, global = true)]
+    tcp: bool,
+    /// Where the GCS stream goes (QGroundControl's port).
+    #[arg(
+        long,
+        default_value = "127.0.0.1:14550",
+        value_name = "ADDR",
+        global = true
+    )]
+    gcs: SocketAddr,
+    /// Where the API/offboard stream goes (default 127.0.0.1:14540+i, MAVSDK's port).
+    #[arg(long, value_name = "ADDR", global = true)]
+    api: Option<SocketAddr>,
+    /// Local address of the GCS link (default 127.0.0.1:18570+i).
+    #[arg(long, value_name = "ADDR", global = true)]
+    gcs_bind: Option<SocketAddr>,
+    /// Local address of the API link (default 127.0.0.1:14580+i).
+    #[arg(long, value_name = "ADDR", global = true)]
+    api_bind: Option<SocketAddr>,
+    /// Vehicle TOML file (default: the thesis's DraganFlyer); the plant gets the same one.
+    #[arg(long, value_name = "FILE", global = true)]
+    vehicle: Option<PathBuf>,
+    /// Parameter file: loaded at start, saved on every accepted change.
+    #[arg(long, value_name = "FILE", global = true)]
+    params: Option<PathBuf>,
+    /// Controller (sets KES_CTRL): pid or lqr.
+    #[arg(long, value_name = "pid|lqr", global = true)]
+    controller: Option<String>,
+    /// Fly on ground truth instead of the estimator (sets KES_EST_SRC = 1).
+    #[arg(long, global = true)]
+    truth: bool,
+    /// Loop rate the LQR is first designed for, Hz (redesigned for the plant's actual rate).
+    #[arg(long, default_value_t = 250.0, value_name = "HZ", global = true)]
+    rate: f64,
+}
+
+#[derive(Args, Debug, Clone)]
+struct SitlArgs {
+    /// Simulated seconds per wall second, or "max".
+    #[arg(long, default_value = "1")]
+    speed: String,
+    /// Seed of the plant's noise and turbulence.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Scenario TOML for the plant.
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// Truth log (CSV) the plant writes.
+    #[arg(long, value_name = "FILE")]
+    truth_log: Option<PathBuf>,
+    /// Where the plant streams ground truth ("none" to stop it).
+    #[arg(long, value_name = "ADDR|none")]
+    truth_addr: Option<String>,
+    /// Stop after this many simulated seconds.
+    #[arg(long, value_name = "SECONDS")]
+    duration: Option<f64>,
+    /// Extra flags for firmware-sim, after `--`.
+    #[arg(last = true)]
+    plant_args: Vec<String>,
+}
+
+fn offset(addr: &str, i: u16) -> SocketAddr {
+    let mut a: SocketAddr = addr.parse().expect("a literal address");
+    a.set_port(a.port() + i);
+    a
+}
+
+fn build_autopilot(args: &AutopilotArgs) -> Result<Autopilot, String> {
+    let vehicle = match &args.vehicle {
+        Some(p) => Vehicle::load(p).map_err(|e| e.to_string())?,
+        None => Vehicle::draganflyer(),
+    };
+    let mut params = match &args.params {
+        Some(p) if p.exists() => Params::load(p)?,
+        _ => Params::default(),
+    };
+    match args.controller.as_deref() {
+        Some("pid") => params
+            .set("KES_CTRL", 0.0)
+            .map(|_| ())
+            .map_err(|e| e.to_string())?,
+        Some("lqr") => params
+            .set("KES_CTRL", 1.0)
+            .map(|_| ())
+            .map_err(|e| e.to_string())?,
+        Some(other) => return Err(format!("--controller {other}: give pid or lqr")),
+        None => {}
+    }
+    if args.truth {
+        params.set("KES_EST_SRC", 1.0).map_err(|e| e.to_string())?;
+    }
+    if !(args.rate.is_finite() && (100.0..=1000.0).contains(&args.rate)) {
+        return Err(format!("--rate {}: must be in [100, 1000] Hz", args.rate));
+    }
+    Autopilot::new(vehicle, params, 1.0 / args.rate)
+}
+
+/// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else).
+fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
+    let autopilot = build_autopilot(args)?;
+    let i = args.instance;
+    let system_id = u8::try_from(i + 1).map_err(|_| "--instance must be below 255".to_string())?;
+    let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
+    let api = args.api.unwrap_or_else(|| offset("127.0.0.1:14540", i));
+    let links = [
+        LinkConfig {
+            name: "gcs",
+            bind: args
+                .gcs_bind
+                .unwrap_or_else(|| offset("127.0.0.1:18570", i)),
+            default_peer: args.gcs,
+            system_id,
+        },
+        LinkConfig {
+            name: "api",
+            bind: args
+                .api_bind
+                .unwrap_or_else(|| offset("127.0.0.1:14580", i)),
+            default_peer: api,
+            system_id,
+        },
+    ];
+    let (to_control, from_links) = sync_channel(64);
+    let mut to_links = Vec::new();
+    let mut handles = Vec::new();
+    for (index, config) in links.into_iter().enumerate() {
+        let (tx, rx) = sync_channel(512);
+        to_links.push(tx);
+        let name = config.name;
+        let mut link = GcsLink::new(
+            config,
+            index,
+            autopilot.params.clone(),
+            to_control.clone(),
+            rx,
+        )
+        .map_err(|e| format!("cannot open the {name} link: {e}"))?;
+        if index == 0 {
+            link.persist = args.params.clone();
+        }
+        eprintln!(
+            "kestrel: {name} link on {} streaming to {}",
+            link.local_addr(),
+            link.config.default_peer
+        );
+        let s = stop.clone();
+        handles.push(
+            std::thread::Builder::new()
+                .name(format!("link-{name}"))
+                .spawn(move || {
+                    link.run(&s);
+                    link
+                })
+                .map_err(|e| e.to_string())?,
+        );
+    }
+    eprintln!(
+        "kestrel: system {system_id}, controller {}, {} ; simulator at {} {hil}",
+        autopilot.controller_name(),
+        if autopilot.uses_truth() {
+            "flying on ground truth"
+        } else {
+            "flying on the estimator"
+        },
+        if args.tcp { "TCP" } else { "UDP" }
+    );
+    let summary = if args.tcp {
+        let mut l = ControlLoop::new(
+            autopilot,
+            TcpClientTransport::connect(hil),
+            hil,
+            system_id,
+            from_links,
+            to_links,
+        );
+        l.run(&stop);
+        format!("{:?}", l.counters)
+    } else {
+        let transport = UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
+            .map_err(|e| e.to_string())?;
+        let _ = transport.local_addr();
+        let mut l = ControlLoop::new(autopilot, transport, hil, system_id, from_links, to_links);
+        l.run(&stop);
+        format!("{:?}", l.counters)
+    };
+    stop.store(true, Ordering::Relaxed);
+    eprintln!("kestrel summary\n  control loop  {summary}");
+    for h in handles {
+        if let Ok(link) = h.join() {
+            eprintln!("  {} link  {:?}", link.config.name, link.counters);
+        }
+    }
+    Ok(())
+}
+
+/// firmware-sim beside this executable; built on the spot when `cargo run` built only kestrel.
+fn find_plant() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let dir = exe.parent().ok_or("no directory for this executable")?;
+    let plant = dir.join("firmware-sim");
+    if plant.exists() {
+        return Ok(plant);
+    }
+    if let Ok(cargo) = std::env::var("CARGO") {
+        let release = dir.file_name().is_some_and(|n| n == "release");
+        eprintln!("kestrel: building firmware-sim (cargo run builds only kestrel)");
+        let mut cmd = Command::new(cargo);
+        cmd.args(["build", "-p", "firmware-sim"]);
+        if release {
+            cmd.arg("--release");
+        }
+        if let Ok(manifest) = std::env::var("CARGO_MANIFEST_DIR") {
+            cmd.current_dir(manifest);
+        }
+        let status = cmd.status().map_err(|e| format!("cannot run cargo: {e}"))?;
+        if status.success() && plant.exists() {
+            return Ok(plant);
+        }
+    }
+    Err(format!(
+        "{} not found: build it with `cargo build --release --workspace`",
+        plant.display()
+    ))
+}
+
+fn spawn_plant(plant: &Path, args: &AutopilotArgs, sitl: &SitlArgs) -> Result<Child, String> {
+    let i = args.instance;
+    let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
+    let truth = sitl
+        .truth_addr
+        .clone()
+        .unwrap_or_else(|| offset("127.0.0.1:19410", i).to_string());
+    let mut cmd = Command::new(plant);
+    cmd.args([
+        "--bind",
+        &hil.to_string(),
+        "--speed",
+        &sitl.speed,
+        "--seed",
+        &sitl.seed.to_string(),
+        "--truth-addr",
+        &truth,
+    ]);
+    if args.tcp {
+        cmd.arg("--tcp");
+    }
+    if let Some(v) = &args.vehicle {
+        cmd.arg("--vehicle").arg(v);
+    }
+    if let Some(s) = &sitl.scenario {
+        cmd.arg("--scenario").arg(s);
+    }
+    if let Some(l) = &sitl.truth_log {
+        cmd.arg("--truth-log").arg(l);
+    }
+    if let Some(d) = sitl.duration {
+        cmd.arg("--duration").arg(d.to_string());
+    }
+    cmd.args(&sitl.plant_args);
+    // the plant dies with us, even if we are killed
+    #[cfg(target_os = "linux")]
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    cmd.spawn()
+        .map_err(|e| format!("cannot start {}: {e}", plant.display()))
+}
+
+fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
+    // check our own configuration before starting anything
+    build_autopilot(args)?;
+    let plant = find_plant()?;
+    let mut child = spawn_plant(&plant, args, sitl)?;
+    eprintln!(
+        "kestrel sitl: plant pid {} ({}); connect a ground station to UDP {} (QGroundControl listens there), MAVSDK to {}",
+        child.id(),
+        plant.display(),
+        args.gcs,
+        args.api.unwrap_or_else(|| offset("127.0.0.1:14540", args.instance))
+    );
+    // stop when the plant ends (a --duration ran out, or it failed)
+    let watcher_stop = stop.clone();
+    let result = std::thread::scope(|scope| {
+        let autopilot = scope.spawn(|| run_autopilot(args, stop.clone()));
+        loop {
+            if let Ok(Some(status)) = child.try_wait() {
+                if !status.success() && !watcher_stop.load(Ordering::Relaxed) {
+                    eprintln!("kestrel sitl: firmware-sim exited with {status}");
+                }
+                watcher_stop.store(true, Ordering::Relaxed);
+                break;
+            }
+            if watcher_stop.load(Ordering::Relaxed) {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        autopilot
+            .join()
+            .unwrap_or_else(|_| Err("the autopilot thread panicked".into()))
+    });
+    // Ctrl-C reached the plant too (same process group); give it a moment to print its summary
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    for _ in 0..40 {
+        if let Ok(Some(_)) = child.try_wait() {
+            return result;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    result
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)) {
+        eprintln!("kestrel: cannot install the Ctrl-C handler: {e}");
+        return ExitCode::from(1);
+    }
+    let result = match &cli.command {
+        None | Some(Cmd::Run) => run_autopilot(&cli.autopilot, stop),
+        Some(Cmd::Sitl(s)) => sitl(&cli.autopilot, s, stop),
+        Some(Cmd::Params) => {
+            print!("{}", kestrel::params::markdown());
+            Ok(())
+        }
+        Some(Cmd::Lqr) => build_autopilot(&cli.autopilot).and_then(|ap| lqr_json(&ap)),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("kestrel: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn lqr_json(ap: &Autopilot) -> Result<(), String> {
+    use kestrel::control::lqr::LqrDesign;
+    let params = &ap.params;
+    let weights = kestrel::autopilot::lqr_weights(params);
+    let dt = 1.0 / 250.0;
+    let d = LqrDesign::new(&ap.vehicle, &weights, dt).map_err(|e| e.to_string())?;
+    let m = |x: &nalgebra::DMatrix<f64>| {
+        let rows: Vec<String> = (0..x.nrows())
+            .map(|r| {
+                format!(
+                    "[{}]",
+                    (0..x.ncols())
+                        .map(|c| format!("{:e}", x[(r, c)]))
+                        .collect::<Vec<_>>()
+                        .join(",")
+                )
+            })
+            .collect();
+        format!("[{}]", rows.join(","))
+    };
+    let k = nalgebra::DMatrix::from_iterator(4, d.k.ncols(), d.k.iter().cloned());
+    println!(
+        "{{\"dt\":{dt},\"a\":{},\"b\":{},\"q\":{},\"r\":{},\"ad\":{},\"bd\":{},\"p\":{},\"k\":{}}}",
+        m(&d.a),
+        m(&d.b),
+        m(&d.q),
+        m(&d.r),
+        m(&d.ad),
+        m(&d.bd),
+        m(&d.p),
+        m(&k)
+    );
+    Ok(())
+}

@@ -8,15 +8,12 @@
 //! t + dt. Everything received is untrusted: refused input is counted, never fatal.
 
 use std::io::Write;
-use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
-use std::sync::{Arc, Mutex};
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use kestrel::link::codec::{
-    decode_datagram, decode_raw, encode_v2, header, Decoded, DecodedDatagram,
-};
+use kestrel::link::codec::{encode_v2, header, Decoded, DecodedDatagram};
+pub use kestrel::link::transport::{TcpTransport, Transport, UdpTransport};
 use kestrel::mavlink::dialects::common::*;
 use kestrel::mavlink::{MavHeader, MavlinkVersion};
 use kestrel::model::geodesy::GeoPoint;
@@ -271,154 +268,6 @@ pub fn hil_state_quaternion(truth: &TruthRecord, home: &GeoPoint, gravity: f64) 
         yacc: mg(specific_force.y),
         zacc: mg(specific_force.z),
     })
-}
-
-/// A byte transport to the autopilot: datagrams (UDP) or a framed stream (TCP).
-pub trait Transport {
-    /// The next batch of messages, or None when `timeout` passed first.
-    fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)>;
-    fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]);
-    /// Connections refused (TCP: a second autopilot while one is connected).
-    fn refused_connections(&self) -> u64 {
-        0
-    }
-    fn local_addr(&self) -> SocketAddr;
-}
-
-pub struct UdpTransport {
-    socket: UdpSocket,
-    buf: Vec<u8>,
-}
-
-impl UdpTransport {
-    pub fn bind(addr: SocketAddr) -> std::io::Result<Self> {
-        let socket = UdpSocket::bind(addr)?;
-        Ok(Self {
-            socket,
-            buf: vec![0; 65536],
-        })
-    }
-}
-
-impl Transport for UdpTransport {
-    fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)> {
-        let timeout = timeout.max(Duration::from_micros(1));
-        self.socket.set_read_timeout(Some(timeout)).ok()?;
-        match self.socket.recv_from(&mut self.buf) {
-            Ok((n, from)) => Some((from, decode_datagram(&self.buf[..n]))),
-            Err(_) => None,
-        }
-    }
-
-    fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
-        // a peer that went away shows up as an error on loopback: nothing to do about it here
-        let _ = self.socket.send_to(bytes, peer);
-    }
-
-    fn local_addr(&self) -> SocketAddr {
-        self.socket
-            .local_addr()
-            .expect("a bound socket has an address")
-    }
-}
-
-/// A TCP server taking one autopilot at a time, as PX4's simulators serve it.
-pub struct TcpTransport {
-    local: SocketAddr,
-    incoming: Receiver<(SocketAddr, DecodedDatagram)>,
-    active: Arc<Mutex<Option<(SocketAddr, TcpStream)>>>,
-    refused: Arc<AtomicU64>,
-}
-
-impl TcpTransport {
-    pub fn bind(addr: SocketAddr) -> std::io::Result<Self> {
-        let listener = TcpListener::bind(addr)?;
-        let local = listener.local_addr()?;
-        let (tx, incoming) = mpsc::sync_channel(1024);
-        let active: Arc<Mutex<Option<(SocketAddr, TcpStream)>>> = Arc::new(Mutex::new(None));
-        let refused = Arc::new(AtomicU64::new(0));
-        let (active2, refused2) = (active.clone(), refused.clone());
-        std::thread::Builder::new()
-            .name("hil-tcp-accept".into())
-            .spawn(move || {
-                for stream in listener.incoming() {
-                    let Ok(stream) = stream else { continue };
-                    let Ok(peer) = stream.peer_addr() else {
-                        continue;
-                    };
-                    let mut slot = active2.lock().unwrap_or_else(|e| e.into_inner());
-                    if slot.is_some() {
-                        refused2.fetch_add(1, Ordering::Relaxed);
-                        continue; // dropped: closed
-                    }
-                    let _ = stream.set_nodelay(true);
-                    let Ok(reader) = stream.try_clone() else {
-                        continue;
-                    };
-                    *slot = Some((peer, stream));
-                    drop(slot);
-                    let (tx, active3) = (tx.clone(), active2.clone());
-                    std::thread::spawn(move || {
-                        read_stream(reader, peer, &tx);
-                        let mut slot = active3.lock().unwrap_or_else(|e| e.into_inner());
-                        if slot.as_ref().is_some_and(|(p, _)| *p == peer) {
-                            *slot = None;
-                        }
-                    });
-                }
-            })?;
-        Ok(Self {
-            local,
-            incoming,
-            active,
-            refused,
-        })
-    }
-}
-
-/// Reads frames off `stream` until it closes, one message per batch.
-fn read_stream(
-    stream: TcpStream,
-    peer: SocketAddr,
-    tx: &mpsc::SyncSender<(SocketAddr, DecodedDatagram)>,
-) {
-    let mut reader = kestrel::mavlink::MavlinkReader::new(stream);
-    while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
-        let mut batch = DecodedDatagram::default();
-        match decode_raw(&raw) {
-            Some(d) => batch.messages.push(d),
-            None => batch.bad_frames = 1,
-        }
-        if tx.send((peer, batch)).is_err() {
-            return;
-        }
-    }
-}
-
-impl Transport for TcpTransport {
-    fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)> {
-        match self.incoming.recv_timeout(timeout) {
-            Ok(batch) => Some(batch),
-            Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => None,
-        }
-    }
-
-    fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
-        let mut slot = self.active.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((p, stream)) = slot.as_mut() {
-            if *p == peer && stream.write_all(bytes).is_err() {
-                *slot = None;
-            }
-        }
-    }
-
-    fn refused_connections(&self) -> u64 {
-        self.refused.load(Ordering::Relaxed)
-    }
-
-    fn local_addr(&self) -> SocketAddr {
-        self.local
-    }
 }
 
 struct Peer {

@@ -15,6 +15,12 @@ use crate::model::linear::{hover_linearisation, idx, INPUTS, STATES};
 use crate::model::rotation::{euler_rates, Euler};
 use crate::model::Vehicle;
 
+/// Position errors beyond this are clipped (m): the linear design knows no tilt limit, so a far
+/// setpoint must not ask for a tilt the hover model no longer describes.
+pub const POSITION_ERROR_LIMIT: f64 = 1.0;
+/// The collective never drops below this fraction of the weight: torque authority needs thrust.
+pub const MIN_THRUST_RATIO: f64 = 0.3;
+
 /// States of the LQ-servo: the thesis's 12 plus ∫e_x, ∫e_y, ∫e_z, ∫e_ψ.
 pub const SERVO_STATES: usize = STATES + 4;
 
@@ -172,7 +178,7 @@ impl LqrController {
             pos_err.z = 0.0;
             vel_err.z = state.velocity.z - vz;
         }
-        pos_err = pos_err.map(|x| x.clamp(-2.0, 2.0));
+        pos_err = pos_err.map(|x| x.clamp(-POSITION_ERROR_LIMIT, POSITION_ERROR_LIMIT));
         vel_err = vel_err.map(|x| x.clamp(-4.0, 4.0));
         let mut x = SVector::<f64, STATES>::zeros();
         x[idx::X] = pos_err.x;
@@ -198,8 +204,12 @@ impl Controller for LqrController {
         let blocked = self.saturation.thrust_upper || self.saturation.thrust_lower;
         let errors = [x[idx::X], x[idx::Y], x[idx::Z], x[idx::YAW]];
         let limits = [2.0, 2.0, 2.0, 1.0];
+        // integrate only near the setpoint (conditional integration): far away the servo
+        // would wind up on errors the proportional part is already removing
+        let near = [0.5, 0.5, 0.5, 0.3];
         for k in 0..4 {
-            let freeze = (k == 2 && (blocked || setpoint.vertical_velocity.is_some()))
+            let freeze = errors[k].abs() > near[k]
+                || (k == 2 && (blocked || setpoint.vertical_velocity.is_some()))
                 || (k < 2
                     && (self.saturation.positive[0]
                         || self.saturation.negative[0]
@@ -216,7 +226,8 @@ impl Controller for LqrController {
         // gravity feed-forward with tilt compensation: the linear model's δu1 is about mg
         let e = Euler::from_quaternion(&state.attitude);
         let tilt = (e.roll.cos() * e.pitch.cos()).max(0.5);
-        let thrust = ((self.mass * self.gravity + u[0]) / tilt).max(0.0);
+        let weight = self.mass * self.gravity;
+        let thrust = (weight + u[0]).max(MIN_THRUST_RATIO * weight) / tilt;
         ThrustTorque {
             thrust,
             torque: Vector3::new(u[1], u[2], u[3]),

@@ -242,9 +242,10 @@ impl PidCascade {
             force.x *= max_xy / f_xy;
             force.y *= max_xy / f_xy;
         }
-        // anti-windup: integrate only where the output was not limited
+        // anti-windup: integrate only where the output was not limited, and only near the
+        // setpoint (a manoeuvre's large errors are the proportional term's to remove)
         let step = i.component_mul(&vel_err) * dt;
-        if !self.horizontal_limited {
+        if !self.horizontal_limited && vel_err.xy().norm() < 0.5 {
             self.velocity_integral.x = (self.velocity_integral.x + step.x).clamp(-3.0, 3.0);
             self.velocity_integral.y = (self.velocity_integral.y + step.y).clamp(-3.0, 3.0);
         }

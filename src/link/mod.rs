@@ -1,3 +1,8 @@
-//! MAVLink transports and framing. The codec is shared with the plant.
+//! MAVLink transports and framing (shared with the plant), the HIL client conversions, and the
+//! ground-station links with their telemetry.
 
 pub mod codec;
+pub mod gcs;
+pub mod hil;
+pub mod telemetry;
+pub mod transport;

@@ -1,0 +1,328 @@
+//! The autopilot without I/O: estimator → commander → controller → mixer, one iteration per
+//! IMU sample, on the samples' clock. The link shells feed it and send what it returns.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::commander::{Commander, CommanderConfig, Outcome, Request};
+use crate::control::lqr::{LqrController, LqrWeights};
+use crate::control::mixer::Mixer;
+use crate::control::pid::{PidCascade, PidGains};
+use crate::control::{Controller, ThrustTorque, VehicleState};
+use crate::estimation::{
+    AttitudeGains, Estimator, EstimatorStatus, GpsInput, ImuInput, PositionNoise,
+};
+use crate::model::geodesy::GeoPoint;
+use crate::model::Vehicle;
+use crate::params::{ParamError, Params};
+
+/// Rotor command fraction while armed on the ground (spinning, not lifting).
+pub const IDLE_CONTROL: f64 = 0.15;
+
+/// What one iteration sends to the plant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActuatorOutput {
+    pub controls: [f64; 4],
+    pub armed: bool,
+}
+
+fn pid_gains(p: &Params) -> PidGains {
+    let g = |n: &str| p.get(n) as f64;
+    PidGains {
+        xy_p: g("MPC_XY_P"),
+        z_p: g("MPC_Z_P"),
+        xy_vel_p: g("MPC_XY_VEL_P_ACC"),
+        xy_vel_i: g("MPC_XY_VEL_I_ACC"),
+        xy_vel_d: g("MPC_XY_VEL_D_ACC"),
+        z_vel_p: g("MPC_Z_VEL_P_ACC"),
+        z_vel_i: g("MPC_Z_VEL_I_ACC"),
+        z_vel_d: g("MPC_Z_VEL_D_ACC"),
+        xy_vel_max: g("MPC_XY_VEL_MAX"),
+        z_vel_max_up: g("MPC_Z_VEL_MAX_UP"),
+        z_vel_max_dn: g("MPC_Z_VEL_MAX_DN"),
+        tilt_max: g("MPC_TILTMAX_AIR").to_radians(),
+        attitude_p: Vector3::new(g("MC_ROLL_P"), g("MC_PITCH_P"), g("MC_YAW_P")),
+        rate_p: Vector3::new(g("MC_ROLLRATE_P"), g("MC_PITCHRATE_P"), g("MC_YAWRATE_P")),
+        rate_i: Vector3::new(g("MC_ROLLRATE_I"), g("MC_PITCHRATE_I"), g("MC_YAWRATE_I")),
+        rate_d: Vector3::new(g("MC_ROLLRATE_D"), g("MC_PITCHRATE_D"), g("MC_YAWRATE_D")),
+        roll_rate_max: g("MC_ROLLRATE_MAX").to_radians(),
+        yaw_rate_max: g("MC_YAWRATE_MAX").to_radians(),
+        rate_integrator_limit: PidGains::default().rate_integrator_limit,
+        outer_period: 1.0 / g("KES_POS_RATE"),
+    }
+}
+
+/// The LQ-servo weights the parameters give.
+pub fn lqr_weights(p: &Params) -> LqrWeights {
+    let g = |n: &str| p.get(n) as f64;
+    LqrWeights {
+        position: Vector3::repeat(g("KES_LQR_Q_POS")),
+        velocity: Vector3::repeat(g("KES_LQR_Q_VEL")),
+        angle: Vector3::repeat(g("KES_LQR_Q_ANG")),
+        angle_rate: Vector3::repeat(g("KES_LQR_Q_RATE")),
+        integral: [g("KES_LQR_Q_INT"); 4],
+        input: [
+            g("KES_LQR_R_THR"),
+            g("KES_LQR_R_TRQ"),
+            g("KES_LQR_R_TRQ"),
+            g("KES_LQR_R_YAW"),
+        ],
+    }
+}
+
+fn commander_config(p: &Params) -> CommanderConfig {
+    let g = |n: &str| p.get(n) as f64;
+    CommanderConfig {
+        takeoff_altitude: g("MIS_TAKEOFF_ALT"),
+        takeoff_speed: g("MPC_TKO_SPEED").min(g("MPC_Z_VEL_MAX_UP")),
+        land_speed: g("MPC_LAND_SPEED"),
+        descent_speed: g("MPC_Z_VEL_MAX_DN"),
+        disarm_after_land: g("COM_DISARM_LAND"),
+        disarm_preflight: g("COM_DISARM_PRFLT"),
+        ..CommanderConfig::default()
+    }
+}
+
+/// Builds the controller the parameters select.
+pub fn build_controller(
+    vehicle: &Vehicle,
+    params: &Params,
+    dt: f64,
+) -> Result<Box<dyn Controller>, String> {
+    if params.get("KES_CTRL") as i32 == 1 {
+        let c = LqrController::new(vehicle, &lqr_weights(params), dt).map_err(|e| e.to_string())?;
+        Ok(Box::new(c))
+    } else {
+        Ok(Box::new(PidCascade::new(vehicle, pid_gains(params))))
+    }
+}
+
+/// Ground truth as the last HIL_STATE_QUATERNION gave it.
+#[derive(Clone, Copy, Debug)]
+struct Truth {
+    position: GeoPoint,
+    velocity: Vector3<f64>,
+    attitude: UnitQuaternion<f64>,
+    body_rates: Vector3<f64>,
+}
+
+pub struct Autopilot {
+    pub vehicle: Vehicle,
+    pub params: Params,
+    pub estimator: Estimator,
+    controller: Box<dyn Controller>,
+    design_dt: f64,
+    mixer: Mixer,
+    pub commander: Commander,
+    truth: Option<Truth>,
+    truth_origin: Option<GeoPoint>,
+    last_imu_us: Option<u64>,
+    last_gyro: Vector3<f64>,
+    thrust_ratio: f64,
+    /// The last demand and what the mixer made of it.
+    pub last_demand: ThrustTorque,
+    pub last_output: ActuatorOutput,
+    /// Iterations run.
+    pub iterations: u64,
+}
+
+impl Autopilot {
+    pub fn new(vehicle: Vehicle, params: Params, loop_dt: f64) -> Result<Self, String> {
+        vehicle.validate().map_err(|e| e.to_string())?;
+        let controller = build_controller(&vehicle, &params, loop_dt)?;
+        let gains = AttitudeGains {
+            declination: (params.get("KES_MAG_DECL") as f64).to_radians(),
+            ..AttitudeGains::default()
+        };
+        Ok(Self {
+            estimator: Estimator::new(gains, PositionNoise::default(), vehicle.gravity),
+            mixer: Mixer::new(&vehicle),
+            commander: Commander::new(commander_config(&params)),
+            controller,
+            design_dt: loop_dt,
+            vehicle,
+            params,
+            truth: None,
+            truth_origin: None,
+            last_imu_us: None,
+            last_gyro: Vector3::zeros(),
+            thrust_ratio: 0.0,
+            last_demand: ThrustTorque::default(),
+            last_output: ActuatorOutput {
+                controls: [0.0; 4],
+                armed: false,
+            },
+            iterations: 0,
+        })
+    }
+
+    pub fn controller_name(&self) -> &'static str {
+        self.controller.name()
+    }
+
+    pub fn uses_truth(&self) -> bool {
+        self.params.get("KES_EST_SRC") as i32 == 1
+    }
+
+    /// Sets a parameter and applies it; the stored value on success.
+    pub fn set_param(&mut self, name: &str, value: f32) -> Result<f32, ParamError> {
+        let old = self.params.clone();
+        let v = self.params.set(name, value)?;
+        if let Err(e) = self.rebuild() {
+            self.params = old;
+            return Err(ParamError::Rejected(format!(
+                "{name} = {value} refused: {e}"
+            )));
+        }
+        Ok(v)
+    }
+
+    fn rebuild(&mut self) -> Result<(), String> {
+        let armed = self.commander.armed;
+        let controller = build_controller(&self.vehicle, &self.params, self.design_dt)?;
+        // a controller is swapped only on the ground; gains of the same one change in flight
+        if !armed || controller.name() == self.controller.name() {
+            self.controller = controller;
+        }
+        self.commander.config = commander_config(&self.params);
+        self.estimator.attitude.gains.declination =
+            (self.params.get("KES_MAG_DECL") as f64).to_radians();
+        Ok(())
+    }
+
+    /// The state the controller flies on: estimated, or ground truth when KES_EST_SRC = 1.
+    pub fn state(&self) -> VehicleState {
+        match (self.uses_truth(), self.truth, self.truth_origin) {
+            (true, Some(t), Some(o)) => VehicleState {
+                position: o.ned_to(&t.position),
+                velocity: t.velocity,
+                attitude: t.attitude,
+                body_rates: t.body_rates,
+            },
+            _ => self.estimator.state(&self.last_gyro),
+        }
+    }
+
+    /// Where local NED is anchored.
+    pub fn origin(&self) -> Option<GeoPoint> {
+        if self.uses_truth() {
+            self.truth_origin
+        } else {
+            self.estimator.origin()
+        }
+    }
+
+    pub fn status(&self) -> EstimatorStatus {
+        let s = self.estimator.status();
+        if self.uses_truth() {
+            let t = self.truth.is_some();
+            EstimatorStatus {
+                attitude_ok: t,
+                position_ok: t,
+                gps_ok: s.gps_ok || t,
+                ..s
+            }
+        } else {
+            s
+        }
+    }
+
+    /// Anchors ground truth at `origin` instead of the first truth sample.
+    pub fn set_truth_origin(&mut self, origin: GeoPoint) {
+        self.truth_origin = Some(origin);
+    }
+
+    pub fn on_gps(&mut self, gps: &GpsInput) {
+        self.estimator.update_gps(gps);
+    }
+
+    pub fn on_truth(
+        &mut self,
+        position: GeoPoint,
+        velocity: Vector3<f64>,
+        attitude: UnitQuaternion<f64>,
+        body_rates: Vector3<f64>,
+    ) {
+        if self.truth_origin.is_none() {
+            self.truth_origin = Some(position);
+        }
+        self.truth = Some(Truth {
+            position,
+            velocity,
+            attitude,
+            body_rates,
+        });
+    }
+
+    pub fn request(&mut self, request: Request) -> Outcome {
+        let state = self.state();
+        let status = self.status();
+        let origin = self.origin();
+        let was_armed = self.commander.armed;
+        let out = self.commander.handle(request, &state, &status, origin);
+        if self.commander.armed && !was_armed {
+            self.controller.reset();
+        }
+        out
+    }
+
+    /// One control iteration for one IMU sample; a sample out of time order is refused and
+    /// answered with the last output.
+    pub fn on_imu(&mut self, imu: &ImuInput) -> ActuatorOutput {
+        let dt = match self.last_imu_us {
+            Some(last) if imu.time_us > last => (imu.time_us - last) as f64 * 1e-6,
+            Some(_) => {
+                self.estimator.refused_samples += 1;
+                return self.last_output;
+            }
+            None => self.design_dt,
+        };
+        if !self.estimator.update_imu(imu) {
+            return self.last_output;
+        }
+        self.last_imu_us = Some(imu.time_us);
+        self.last_gyro = imu.gyro;
+        self.iterations += 1;
+        let dt = dt.min(0.1);
+        if (dt - self.design_dt).abs() > 0.1 * self.design_dt
+            && self.iterations > 2
+            && !self.commander.armed
+        {
+            // the plant runs at another rate: redesign for it (LQR is discrete at the loop rate)
+            self.design_dt = dt;
+            if let Ok(c) = build_controller(&self.vehicle, &self.params, dt) {
+                self.controller = c;
+            }
+        }
+        let state = self.state();
+        let setpoint = self.commander.step(&state, self.thrust_ratio, dt);
+        let output = match setpoint {
+            Some(sp) => {
+                let demand = self.controller.update(&state, &sp, dt);
+                let mixed = self.mixer.mix(&demand);
+                self.controller.saturation(&mixed.saturation);
+                self.last_demand = demand;
+                self.thrust_ratio = demand.thrust / (self.vehicle.mass * self.vehicle.gravity);
+                ActuatorOutput {
+                    controls: mixed.controls,
+                    armed: true,
+                }
+            }
+            None => {
+                self.controller.reset();
+                self.thrust_ratio = 0.0;
+                self.last_demand = ThrustTorque::default();
+                let idle = if self.commander.armed {
+                    IDLE_CONTROL
+                } else {
+                    0.0
+                };
+                ActuatorOutput {
+                    controls: [idle; 4],
+                    armed: self.commander.armed,
+                }
+            }
+        };
+        self.last_output = output;
+        output
+    }
+}

@@ -1,0 +1,289 @@
+//! The estimator: attitude (complementary filter) and position/velocity (Kalman filter) from
+//! the sensors, with health and convergence flags for the arming checks. Pure: samples in,
+//! state out; the clock is the samples' timestamps.
+
+pub mod attitude;
+pub mod position;
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::control::VehicleState;
+use crate::model::geodesy::GeoPoint;
+pub use attitude::{AttitudeFilter, AttitudeGains};
+pub use position::{PositionFilter, PositionNoise};
+
+/// One IMU sample (HIL_SENSOR), SI units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImuInput {
+    pub time_us: u64,
+    /// Specific force, body FRD, m/s².
+    pub accel: Vector3<f64>,
+    /// rad/s.
+    pub gyro: Vector3<f64>,
+    /// Gauss, when a new sample came.
+    pub mag: Option<Vector3<f64>>,
+    /// Pressure altitude, m, when a new sample came.
+    pub baro_altitude: Option<f64>,
+}
+
+/// One GPS fix (HIL_GPS).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GpsInput {
+    /// When it was measured, µs.
+    pub time_us: u64,
+    pub position: GeoPoint,
+    /// NED, m/s.
+    pub velocity: Vector3<f64>,
+    /// Accuracy (1σ), m.
+    pub eph: f64,
+    pub epv: f64,
+    pub fix_type: u8,
+    pub satellites: u8,
+}
+
+/// What the arming checks and SYS_STATUS need to know.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct EstimatorStatus {
+    pub imu_ok: bool,
+    pub mag_ok: bool,
+    pub baro_ok: bool,
+    pub gps_ok: bool,
+    pub attitude_ok: bool,
+    pub position_ok: bool,
+}
+
+impl EstimatorStatus {
+    /// What keeps the vehicle from arming, for STATUSTEXT.
+    pub fn missing(&self) -> Vec<&'static str> {
+        let mut m = Vec::new();
+        for (ok, what) in [
+            (self.imu_ok, "no IMU"),
+            (self.mag_ok, "no magnetometer"),
+            (self.baro_ok, "no barometer"),
+            (self.gps_ok, "no 3D GPS fix"),
+            (self.attitude_ok, "attitude not converged"),
+            (self.position_ok, "position not converged"),
+        ] {
+            if !ok {
+                m.push(what);
+            }
+        }
+        m
+    }
+
+    pub fn ready(&self) -> bool {
+        self.missing().is_empty()
+    }
+}
+
+/// Sensor gaps (in sample time) after which a sensor counts as lost, µs.
+const MAG_TIMEOUT_US: u64 = 500_000;
+const BARO_TIMEOUT_US: u64 = 500_000;
+const GPS_TIMEOUT_US: u64 = 1_000_000;
+/// GPS fixes averaged for the local origin.
+const ORIGIN_FIXES: usize = 10;
+
+#[derive(Clone, Debug)]
+pub struct Estimator {
+    pub attitude: AttitudeFilter,
+    pub position: PositionFilter,
+    gravity: f64,
+    /// The local NED origin: mean of the first fixes, on the ground.
+    origin: Option<GeoPoint>,
+    origin_fixes: Vec<GeoPoint>,
+    baro_reference: Option<f64>,
+    baro_samples: Vec<f64>,
+    last_imu_us: Option<u64>,
+    last_mag_us: Option<u64>,
+    last_baro_us: Option<u64>,
+    last_gps_us: Option<u64>,
+    last_gps_velocity: Option<(u64, Vector3<f64>)>,
+    /// Low-passed GPS-derived acceleration for the attitude filter's gravity reference.
+    accel_world: Vector3<f64>,
+    /// IMU samples refused (out of time order, non-finite).
+    pub refused_samples: u64,
+}
+
+impl Estimator {
+    pub fn new(gains: AttitudeGains, noise: PositionNoise, gravity: f64) -> Self {
+        Self {
+            attitude: AttitudeFilter::new(gains),
+            position: PositionFilter::new(noise),
+            gravity,
+            origin: None,
+            origin_fixes: Vec::new(),
+            baro_reference: None,
+            baro_samples: Vec::new(),
+            last_imu_us: None,
+            last_mag_us: None,
+            last_baro_us: None,
+            last_gps_us: None,
+            last_gps_velocity: None,
+            accel_world: Vector3::zeros(),
+            refused_samples: 0,
+        }
+    }
+
+    pub fn origin(&self) -> Option<GeoPoint> {
+        self.origin
+    }
+
+    /// One IMU sample; returns false when it was refused (time not increasing, not finite).
+    pub fn update_imu(&mut self, s: &ImuInput) -> bool {
+        let finite = s.accel.iter().chain(s.gyro.iter()).all(|x| x.is_finite())
+            && s.mag.is_none_or(|m| m.iter().all(|x| x.is_finite()))
+            && s.baro_altitude.is_none_or(f64::is_finite);
+        let dt = match self.last_imu_us {
+            Some(last) if s.time_us <= last => {
+                self.refused_samples += 1;
+                return false;
+            }
+            Some(last) => (s.time_us - last) as f64 * 1e-6,
+            None => 0.0,
+        };
+        if !finite || dt > 1.0 {
+            self.refused_samples += 1;
+            // a gap this long: start integrating afresh from this sample
+            if finite {
+                self.last_imu_us = Some(s.time_us);
+            }
+            return false;
+        }
+        self.last_imu_us = Some(s.time_us);
+        if s.mag.is_some() {
+            self.last_mag_us = Some(s.time_us);
+        }
+        self.attitude.update(
+            &s.gyro,
+            &s.accel,
+            s.mag.as_ref(),
+            &self.accel_world,
+            self.gravity,
+            dt,
+        );
+        if let Some(alt) = s.baro_altitude {
+            self.last_baro_us = Some(s.time_us);
+            match self.baro_reference {
+                None => {
+                    self.baro_samples.push(alt);
+                    if self.baro_samples.len() >= 25 {
+                        let mean =
+                            self.baro_samples.iter().sum::<f64>() / self.baro_samples.len() as f64;
+                        self.baro_reference = Some(mean);
+                    }
+                }
+                Some(reference) if self.origin.is_some() => {
+                    self.position.fuse_baro(-(alt - reference))
+                }
+                Some(_) => {}
+            }
+        }
+        if self.attitude.initialised() && self.origin.is_some() && dt > 0.0 {
+            let a = self.attitude.attitude() * s.accel + Vector3::new(0.0, 0.0, self.gravity);
+            self.position.predict(s.time_us, &a, dt);
+        }
+        true
+    }
+
+    /// One GPS fix.
+    pub fn update_gps(&mut self, g: &GpsInput) {
+        let finite = g.position.latitude.is_finite()
+            && g.position.longitude.is_finite()
+            && g.position.altitude.is_finite()
+            && g.velocity.iter().all(|x| x.is_finite())
+            && g.position.latitude.abs() <= 90.0
+            && g.position.longitude.abs() <= 180.0;
+        if g.fix_type < 3 || !finite {
+            return;
+        }
+        self.last_gps_us = Some(g.time_us);
+        if let Some((t, v)) = self.last_gps_velocity {
+            if g.time_us > t {
+                let a = (g.velocity - v) / ((g.time_us - t) as f64 * 1e-6);
+                self.accel_world += (a - self.accel_world) * 0.3;
+            }
+        }
+        self.last_gps_velocity = Some((g.time_us, g.velocity));
+        let Some(origin) = self.origin else {
+            self.origin_fixes.push(g.position);
+            if self.origin_fixes.len() >= ORIGIN_FIXES {
+                let n = self.origin_fixes.len() as f64;
+                let mean = GeoPoint {
+                    latitude: self.origin_fixes.iter().map(|p| p.latitude).sum::<f64>() / n,
+                    longitude: self.origin_fixes.iter().map(|p| p.longitude).sum::<f64>() / n,
+                    altitude: self.origin_fixes.iter().map(|p| p.altitude).sum::<f64>() / n,
+                };
+                self.origin = Some(mean);
+                let here = mean.ned_to(&g.position);
+                self.position.reset(here, g.eph * g.eph, g.epv * g.epv);
+            }
+            return;
+        };
+        let ned = origin.ned_to(&g.position);
+        // with a barometer the height comes from it; GPS altitude only without one
+        let use_altitude = !self.baro_healthy();
+        self.position.fuse_gps(
+            g.time_us,
+            &ned,
+            &g.velocity,
+            g.eph.max(0.1),
+            g.epv.max(0.1),
+            use_altitude,
+        );
+    }
+
+    fn recent(&self, last: Option<u64>, timeout: u64) -> bool {
+        match (last, self.last_imu_us) {
+            (Some(t), Some(now)) => now.saturating_sub(t) <= timeout,
+            _ => false,
+        }
+    }
+
+    fn baro_healthy(&self) -> bool {
+        self.baro_reference.is_some() && self.recent(self.last_baro_us, BARO_TIMEOUT_US)
+    }
+
+    pub fn status(&self) -> EstimatorStatus {
+        let var = self.position.position_variance();
+        let gps_ok = self.recent(self.last_gps_us, GPS_TIMEOUT_US);
+        EstimatorStatus {
+            imu_ok: self.last_imu_us.is_some(),
+            mag_ok: self.recent(self.last_mag_us, MAG_TIMEOUT_US),
+            baro_ok: self.baro_healthy(),
+            gps_ok,
+            attitude_ok: self.attitude.initialised() && self.attitude.samples > 250,
+            position_ok: self.origin.is_some()
+                && gps_ok
+                && self.position.gps_fused >= 10
+                && var.x < 1.0
+                && var.y < 1.0
+                && var.z < 1.0,
+        }
+    }
+
+    /// The estimated state (gyro corrected for its estimated bias).
+    pub fn state(&self, gyro: &Vector3<f64>) -> VehicleState {
+        VehicleState {
+            position: self.position.position(),
+            velocity: self.position.velocity(),
+            attitude: self.attitude.attitude(),
+            body_rates: gyro - self.attitude.gyro_bias(),
+        }
+    }
+}
+
+/// Ground truth (HIL_STATE_QUATERNION) turned into a [`VehicleState`] around `origin`.
+pub fn state_from_truth(
+    origin: &GeoPoint,
+    position: &GeoPoint,
+    velocity: &Vector3<f64>,
+    attitude: &UnitQuaternion<f64>,
+    body_rates: &Vector3<f64>,
+) -> VehicleState {
+    VehicleState {
+        position: origin.ned_to(position),
+        velocity: *velocity,
+        attitude: *attitude,
+        body_rates: *body_rates,
+    }
+}

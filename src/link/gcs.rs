@@ -1,0 +1,734 @@
+//! A ground-station link (QGroundControl's 14550, MAVSDK's 14540): heartbeat, telemetry streams,
+//! commands with a COMMAND_ACK each, the parameter protocol. Runs on its own thread; talks to the
+//! control loop only through bounded queues, so nothing here can delay it.
+//!
+//! Everything received is untrusted: a refused input gets its answer (ACK, PARAM_VALUE with the
+//! old value, STATUSTEXT) and a counter, never a panic.
+
+use std::collections::HashMap;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::*;
+use mavlink::MavHeader;
+
+use super::codec::{decode_datagram, encode_v2};
+use super::telemetry::{self, Snapshot};
+use crate::commander::{px4_mode, Request};
+use crate::params::{ParamType, Params};
+
+/// From a link to the control loop.
+#[derive(Debug)]
+pub enum ToControl {
+    Command { request: Request, reply: Reply },
+    SetParam { name: String, value: f32 },
+}
+
+/// Who to answer, and for which command.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reply {
+    pub link: usize,
+    pub addr: SocketAddr,
+    pub command: MavCmd,
+    pub system_id: u8,
+    pub component_id: u8,
+}
+
+/// From the control loop to the links.
+#[derive(Clone, Debug)]
+pub enum ToLink {
+    Snapshot(Box<Snapshot>),
+    Ack {
+        reply: Reply,
+        result: MavResult,
+    },
+    StatusText {
+        severity: MavSeverity,
+        text: String,
+    },
+    /// A parameter changed (or a set was refused: the value now stored).
+    ParamValue {
+        index: usize,
+        value: f32,
+    },
+}
+
+/// What the link refused or could not do; printed at exit.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LinkCounters {
+    pub received: u64,
+    pub garbage: u64,
+    pub bad_frames: u64,
+    pub not_for_us: u64,
+    pub unsupported_commands: u64,
+    pub refused_params: u64,
+    pub busy: u64,
+    pub unhandled: u64,
+}
+
+/// Telemetry streams in simulated time: message id → interval (µs, 0 = off).
+fn default_intervals() -> HashMap<u32, u64> {
+    HashMap::from([
+        (30, 50_000),     // ATTITUDE 20 Hz
+        (31, 100_000),    // ATTITUDE_QUATERNION 10 Hz
+        (32, 50_000),     // LOCAL_POSITION_NED 20 Hz
+        (33, 100_000),    // GLOBAL_POSITION_INT 10 Hz
+        (24, 200_000),    // GPS_RAW_INT 5 Hz
+        (1, 500_000),     // SYS_STATUS 2 Hz
+        (245, 500_000),   // EXTENDED_SYS_STATE 2 Hz
+        (242, 2_000_000), // HOME_POSITION 0.5 Hz
+        (74, 250_000),    // VFR_HUD 4 Hz
+        (2, 1_000_000),   // SYSTEM_TIME 1 Hz
+    ])
+}
+
+fn stream_message(id: u32, s: &Snapshot) -> Option<MavMessage> {
+    match id {
+        30 => Some(telemetry::attitude(s)),
+        31 => Some(telemetry::attitude_quaternion(s)),
+        32 => s.origin.map(|_| telemetry::local_position(s)),
+        33 => telemetry::global_position(s),
+        24 => telemetry::gps_raw(s),
+        1 => Some(telemetry::sys_status(s)),
+        245 => Some(telemetry::extended_sys_state(s)),
+        242 => telemetry::home_position(s),
+        74 => Some(telemetry::vfr_hud(s)),
+        2 => Some(telemetry::system_time(s)),
+        0 => Some(telemetry::heartbeat(s)),
+        148 => Some(telemetry::autopilot_version(0)),
+        _ => None,
+    }
+}
+
+/// The link's configuration.
+#[derive(Clone, Debug)]
+pub struct LinkConfig {
+    pub name: &'static str,
+    pub bind: SocketAddr,
+    /// Where the stream goes before anyone talks (QGC 14550, MAVSDK 14540).
+    pub default_peer: SocketAddr,
+    pub system_id: u8,
+}
+
+/// PX4 sends INT32 parameters bytewise in the float field.
+pub fn encode_param(kind: ParamType, value: f32) -> f32 {
+    match kind {
+        ParamType::Float => value,
+        ParamType::Int => f32::from_bits(value as i32 as u32),
+    }
+}
+
+/// Reads a PARAM_SET value: floats as they are; integers bytewise (PX4, QGC, MAVSDK) or, when the
+/// float is itself a whole number, as a cast (pymavlink scripts).
+pub fn decode_param(kind: ParamType, raw: f32) -> f32 {
+    match kind {
+        ParamType::Float => raw,
+        ParamType::Int => {
+            if raw.is_finite() && raw.fract() == 0.0 && raw.abs() < 16_777_216.0 && raw != 0.0 {
+                raw
+            } else {
+                raw.to_bits() as i32 as f32
+            }
+        }
+    }
+}
+
+fn param_id(name: &str) -> [u8; 16] {
+    let mut id = [0u8; 16];
+    for (d, s) in id.iter_mut().zip(name.bytes()) {
+        *d = s;
+    }
+    id
+}
+
+fn param_name(id: &[u8; 16]) -> String {
+    let end = id.iter().position(|&b| b == 0).unwrap_or(16);
+    String::from_utf8_lossy(&id[..end]).into_owned()
+}
+
+/// A NaN-free, finite parameter of a command, or None.
+fn finite(x: f32) -> Option<f64> {
+    x.is_finite().then_some(x as f64)
+}
+
+/// What a command asks, or the MAV_RESULT refusing it at once.
+pub fn parse_command(command: MavCmd, params: [f32; 7]) -> Result<Request, MavResult> {
+    use MavCmd::*;
+    match command {
+        MAV_CMD_COMPONENT_ARM_DISARM => {
+            let force = params[1] == 21196.0;
+            match finite(params[0]) {
+                Some(x) if x == 1.0 => Ok(Request::Arm { force }),
+                Some(x) if x == 0.0 => Ok(Request::Disarm { force }),
+                _ => Err(MavResult::MAV_RESULT_DENIED),
+            }
+        }
+        MAV_CMD_NAV_TAKEOFF => match params[6] {
+            a if a.is_nan() => Ok(Request::Takeoff { altitude: None }),
+            a if a.is_finite() && (-500.0..=10_000.0).contains(&a) => Ok(Request::Takeoff {
+                altitude: Some(a as f64),
+            }),
+            _ => Err(MavResult::MAV_RESULT_DENIED),
+        },
+        MAV_CMD_NAV_LAND => Ok(Request::Land),
+        MAV_CMD_DO_SET_MODE => {
+            let (main, sub) = (finite(params[1]), finite(params[2]).unwrap_or(0.0));
+            match main {
+                Some(m) => {
+                    mode_request(m as u32, sub as u32).ok_or(MavResult::MAV_RESULT_UNSUPPORTED)
+                }
+                None => Err(MavResult::MAV_RESULT_DENIED),
+            }
+        }
+        _ => Err(MavResult::MAV_RESULT_UNSUPPORTED),
+    }
+}
+
+/// The request for a PX4 (main, sub) mode this commander has.
+pub fn mode_request(main: u32, sub: u32) -> Option<Request> {
+    use px4_mode::*;
+    match (main, sub) {
+        (MAIN_AUTO, SUB_LOITER) => Some(Request::Hold),
+        (MAIN_AUTO, SUB_LAND) => Some(Request::Land),
+        (MAIN_AUTO, SUB_TAKEOFF) => Some(Request::Takeoff { altitude: None }),
+        _ => None,
+    }
+}
+
+pub struct GcsLink {
+    pub config: LinkConfig,
+    index: usize,
+    socket: UdpSocket,
+    peers: Vec<(SocketAddr, Instant)>,
+    params: Params,
+    to_control: SyncSender<ToControl>,
+    from_control: Receiver<ToLink>,
+    snapshot: Snapshot,
+    intervals: HashMap<u32, u64>,
+    next_due: HashMap<u32, u64>,
+    last_heartbeat: Option<Instant>,
+    sequence: u8,
+    pub counters: LinkCounters,
+    buf: Vec<u8>,
+    /// Where accepted parameter changes are saved (the first link only).
+    pub persist: Option<std::path::PathBuf>,
+}
+
+impl GcsLink {
+    pub fn new(
+        config: LinkConfig,
+        index: usize,
+        params: Params,
+        to_control: SyncSender<ToControl>,
+        from_control: Receiver<ToLink>,
+    ) -> std::io::Result<Self> {
+        let socket = UdpSocket::bind(config.bind)?;
+        socket.set_read_timeout(Some(Duration::from_millis(20)))?;
+        Ok(Self {
+            config,
+            index,
+            socket,
+            peers: Vec::new(),
+            params,
+            to_control,
+            from_control,
+            snapshot: Snapshot::default(),
+            intervals: default_intervals(),
+            next_due: HashMap::new(),
+            last_heartbeat: None,
+            sequence: 0,
+            counters: LinkCounters::default(),
+            buf: vec![0; 65536],
+            persist: None,
+        })
+    }
+
+    pub fn local_addr(&self) -> SocketAddr {
+        self.socket.local_addr().expect("bound")
+    }
+
+    fn send_to(&mut self, addr: SocketAddr, msg: &MavMessage) {
+        let header = MavHeader {
+            system_id: self.config.system_id as u32,
+            component_id: 1,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let _ = self.socket.send_to(&encode_v2(header, msg), addr);
+    }
+
+    /// To the default peer and everyone who talked in the last 10 s.
+    fn broadcast(&mut self, msg: &MavMessage) {
+        let now = Instant::now();
+        self.peers
+            .retain(|(_, t)| now.duration_since(*t) < Duration::from_secs(10));
+        let mut targets: Vec<SocketAddr> = self.peers.iter().map(|(a, _)| *a).collect();
+        if !targets.contains(&self.config.default_peer) {
+            targets.push(self.config.default_peer);
+        }
+        for t in targets {
+            self.send_to(t, msg);
+        }
+    }
+
+    fn status_text(&mut self, severity: MavSeverity, text: &str) {
+        let mut bytes = [0u8; 50];
+        for (d, s) in bytes.iter_mut().zip(text.bytes()) {
+            *d = s;
+        }
+        let msg = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: bytes.into(),
+            id: 0,
+            chunk_seq: 0,
+        });
+        self.broadcast(&msg);
+    }
+
+    fn param_value(&self, index: usize) -> Option<MavMessage> {
+        let def = Params::def(index)?;
+        let value = self.params.get_index(index)?;
+        Some(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: encode_param(def.kind, value),
+            param_count: Params::count() as u16,
+            param_index: index as u16,
+            param_id: param_id(def.name).into(),
+            param_type: match def.kind {
+                ParamType::Float => MavParamType::MAV_PARAM_TYPE_REAL32,
+                ParamType::Int => MavParamType::MAV_PARAM_TYPE_INT32,
+            },
+        }))
+    }
+
+    fn ack(&mut self, addr: SocketAddr, command: MavCmd, result: MavResult, sys: u8, comp: u8) {
+        let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: sys,
+            target_component: comp,
+        });
+        self.send_to(addr, &msg);
+    }
+
+    fn for_us(&self, system: u8, component: u8) -> bool {
+        (system == 0 || system == self.config.system_id) && (component == 0 || component == 1)
+    }
+
+    // REQUEST_AUTOPILOT_CAPABILITIES is superseded, but older clients still send it
+    #[allow(deprecated)]
+    fn handle_command(
+        &mut self,
+        from: SocketAddr,
+        h: &MavHeader,
+        command: MavCmd,
+        params: [f32; 7],
+    ) {
+        let (sys, comp) = (h.system_id as u8, h.component_id);
+        match command {
+            MavCmd::MAV_CMD_REQUEST_MESSAGE | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                let id = if command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
+                    params[0]
+                } else {
+                    148.0
+                };
+                let msg = finite(id).and_then(|id| {
+                    if id == 22.0 {
+                        return None;
+                    }
+                    stream_message(id as u32, &self.snapshot)
+                });
+                match msg {
+                    Some(m) => {
+                        let m = match m {
+                            MavMessage::AUTOPILOT_VERSION(_) => {
+                                telemetry::autopilot_version(self.config.system_id)
+                            }
+                            m => m,
+                        };
+                        self.ack(from, command, MavResult::MAV_RESULT_ACCEPTED, sys, comp);
+                        self.send_to(from, &m);
+                    }
+                    None => {
+                        self.counters.unsupported_commands += 1;
+                        self.ack(from, command, MavResult::MAV_RESULT_UNSUPPORTED, sys, comp);
+                    }
+                }
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let (id, interval) = (finite(params[0]), finite(params[1]));
+                let result = match (id, interval) {
+                    (Some(id), Some(iv))
+                        if stream_message(id as u32, &self.snapshot).is_some()
+                            || self.intervals.contains_key(&(id as u32)) =>
+                    {
+                        let id = id as u32;
+                        if iv < 0.0 {
+                            self.intervals.insert(id, 0);
+                        } else if iv == 0.0 {
+                            let d = default_intervals().get(&id).copied().unwrap_or(0);
+                            self.intervals.insert(id, d);
+                        } else {
+                            self.intervals.insert(id, (iv as u64).max(1000));
+                        }
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    (Some(_), Some(_)) => MavResult::MAV_RESULT_UNSUPPORTED,
+                    _ => MavResult::MAV_RESULT_DENIED,
+                };
+                self.ack(from, command, result, sys, comp);
+            }
+            _ => match parse_command(command, params) {
+                Ok(request) => {
+                    let reply = Reply {
+                        link: self.index,
+                        addr: from,
+                        command,
+                        system_id: sys,
+                        component_id: comp,
+                    };
+                    match self
+                        .to_control
+                        .try_send(ToControl::Command { request, reply })
+                    {
+                        Ok(()) => {}
+                        Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                            self.counters.busy += 1;
+                            self.ack(
+                                from,
+                                command,
+                                MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                                sys,
+                                comp,
+                            );
+                        }
+                    }
+                }
+                Err(result) => {
+                    if result == MavResult::MAV_RESULT_UNSUPPORTED {
+                        self.counters.unsupported_commands += 1;
+                    }
+                    self.ack(from, command, result, sys, comp);
+                }
+            },
+        }
+    }
+
+    fn handle_param_set(&mut self, from: SocketAddr, p: &PARAM_SET_DATA) {
+        let name = param_name(&p.param_id);
+        let Some(index) = Params::index_of(&name) else {
+            self.counters.refused_params += 1;
+            self.status_text(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("PARAM_SET: unknown parameter {name}"),
+            );
+            return;
+        };
+        let def = Params::def(index).expect("index from the table");
+        let type_ok = matches!(
+            (def.kind, p.param_type),
+            (ParamType::Float, MavParamType::MAV_PARAM_TYPE_REAL32)
+                | (ParamType::Int, MavParamType::MAV_PARAM_TYPE_INT32)
+        );
+        let value = decode_param(def.kind, p.param_value);
+        let result = if type_ok {
+            let mut trial = self.params.clone();
+            trial.set(&name, value).map(|_| ())
+        } else {
+            Err(crate::params::ParamError::Rejected(format!(
+                "{name}: wrong type {:?}",
+                p.param_type
+            )))
+        };
+        match result {
+            Ok(()) => {
+                // the control loop applies it and broadcasts the PARAM_VALUE it then holds
+                if self
+                    .to_control
+                    .try_send(ToControl::SetParam { name, value })
+                    .is_err()
+                {
+                    self.counters.busy += 1;
+                    if let Some(m) = self.param_value(index) {
+                        self.send_to(from, &m);
+                    }
+                }
+            }
+            Err(e) => {
+                self.counters.refused_params += 1;
+                self.status_text(MavSeverity::MAV_SEVERITY_WARNING, &format!("{e}"));
+                if let Some(m) = self.param_value(index) {
+                    self.broadcast(&m);
+                }
+            }
+        }
+    }
+
+    // the legacy SET_MODE is deprecated, yet QGroundControl changes PX4 modes with it
+    #[allow(deprecated)]
+    fn handle(&mut self, from: SocketAddr, header: MavHeader, msg: MavMessage) {
+        match msg {
+            MavMessage::HEARTBEAT(_) => {}
+            MavMessage::COMMAND_LONG(c) => {
+                if !self.for_us(c.target_system, c.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let params = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ];
+                self.handle_command(from, &header, c.command, params);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                if !self.for_us(c.target_system, c.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let params = [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ];
+                self.handle_command(from, &header, c.command, params);
+            }
+            MavMessage::SET_MODE(m) => {
+                if m.target_system != self.config.system_id {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let main = (m.custom_mode >> 16) & 0xff;
+                let sub = (m.custom_mode >> 24) & 0xff;
+                match mode_request(main, sub) {
+                    Some(request) => {
+                        // legacy SET_MODE has no ACK: the heartbeat shows the result
+                        let reply = Reply {
+                            link: usize::MAX,
+                            addr: from,
+                            command: MavCmd::MAV_CMD_DO_SET_MODE,
+                            system_id: 0,
+                            component_id: 0,
+                        };
+                        if self
+                            .to_control
+                            .try_send(ToControl::Command { request, reply })
+                            .is_err()
+                        {
+                            self.counters.busy += 1;
+                        }
+                    }
+                    None => {
+                        self.counters.unsupported_commands += 1;
+                        self.status_text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("Mode {main}.{sub} is not supported"),
+                        );
+                    }
+                }
+            }
+            MavMessage::PARAM_REQUEST_LIST(p) => {
+                if !self.for_us(p.target_system, p.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                for i in 0..Params::count() {
+                    if let Some(m) = self.param_value(i) {
+                        self.send_to(from, &m);
+                    }
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(p) => {
+                if !self.for_us(p.target_system, p.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let index = if p.param_index >= 0 {
+                    Some(p.param_index as usize)
+                } else {
+                    Params::index_of(&param_name(&p.param_id))
+                };
+                match index.and_then(|i| self.param_value(i)) {
+                    Some(m) => self.send_to(from, &m),
+                    None => self.counters.refused_params += 1,
+                }
+            }
+            MavMessage::PARAM_SET(p) => {
+                if !self.for_us(p.target_system, p.target_component) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                self.handle_param_set(from, &p);
+            }
+            _ => self.counters.unhandled += 1,
+        }
+    }
+
+    fn on_control(&mut self, m: ToLink) {
+        match m {
+            ToLink::Snapshot(s) => {
+                let first = self.snapshot.time_us == 0 && s.time_us > 0;
+                let home_changed = s.home != self.snapshot.home;
+                self.snapshot = *s;
+                if home_changed && !first {
+                    if let Some(h) = telemetry::home_position(&self.snapshot) {
+                        self.broadcast(&h);
+                    }
+                }
+                self.stream();
+            }
+            ToLink::Ack { reply, result } => {
+                if reply.link == self.index {
+                    self.ack(
+                        reply.addr,
+                        reply.command,
+                        result,
+                        reply.system_id,
+                        reply.component_id,
+                    );
+                }
+            }
+            ToLink::StatusText { severity, text } => self.status_text(severity, &text),
+            ToLink::ParamValue { index, value } => {
+                if let Some(def) = Params::def(index) {
+                    let changed = self.params.get_index(index) != Some(value);
+                    let _ = self.params.set(def.name, value);
+                    if let (true, Some(path)) = (changed, &self.persist) {
+                        if let Err(e) = self.params.save(path) {
+                            eprintln!("kestrel: cannot save parameters to {}: {e}", path.display());
+                        }
+                    }
+                }
+                if let Some(m) = self.param_value(index) {
+                    self.broadcast(&m);
+                }
+            }
+        }
+    }
+
+    /// Sends the streams due at the snapshot's simulated time.
+    fn stream(&mut self) {
+        let t = self.snapshot.time_us;
+        let mut ids: Vec<u32> = self
+            .intervals
+            .iter()
+            .filter(|(_, iv)| **iv > 0)
+            .map(|(id, _)| *id)
+            .collect();
+        ids.sort_unstable();
+        for id in ids {
+            let due = self.next_due.get(&id).copied().unwrap_or(0);
+            // a clock that went back (plant restarted) restarts the schedule
+            if t >= due || due > t + 10_000_000 {
+                let iv = self.intervals[&id];
+                self.next_due.insert(id, t + iv);
+                if let Some(m) = stream_message(id, &self.snapshot) {
+                    self.broadcast(&m);
+                }
+            }
+        }
+    }
+
+    /// Serves until `stop` is set.
+    pub fn run(&mut self, stop: &std::sync::atomic::AtomicBool) {
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            // heartbeat on the wall clock: a GCS measures link loss in its own time
+            if self
+                .last_heartbeat
+                .is_none_or(|t| t.elapsed() >= Duration::from_secs(1))
+            {
+                self.last_heartbeat = Some(Instant::now());
+                let hb = telemetry::heartbeat(&self.snapshot);
+                self.broadcast(&hb);
+            }
+            while let Ok(m) = self.from_control.try_recv() {
+                self.on_control(m);
+            }
+            match self.socket.recv_from(&mut self.buf) {
+                Ok((n, from)) => {
+                    let d = decode_datagram(&self.buf[..n]);
+                    self.counters.received += 1;
+                    if d.garbage {
+                        self.counters.garbage += 1;
+                    }
+                    self.counters.bad_frames += d.bad_frames as u64;
+                    if !d.messages.is_empty() {
+                        match self.peers.iter_mut().find(|(a, _)| *a == from) {
+                            Some(p) => p.1 = Instant::now(),
+                            None => self.peers.push((from, Instant::now())),
+                        }
+                    }
+                    // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1)
+                    for m in d.messages {
+                        self.handle(from, m.header, m.message);
+                    }
+                }
+                Err(_) => {}
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_are_checked_before_they_reach_the_commander() {
+        let nan = f32::NAN;
+        assert_eq!(
+            parse_command(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            Ok(Request::Arm { force: false })
+        );
+        assert_eq!(
+            parse_command(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 21196.0, nan, nan, nan, nan, nan]
+            ),
+            Ok(Request::Arm { force: true })
+        );
+        assert_eq!(
+            parse_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [nan; 7]),
+            Err(MavResult::MAV_RESULT_DENIED)
+        );
+        assert_eq!(
+            parse_command(MavCmd::MAV_CMD_NAV_TAKEOFF, [nan; 7]),
+            Ok(Request::Takeoff { altitude: None })
+        );
+        assert_eq!(
+            parse_command(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, f32::INFINITY]
+            ),
+            Err(MavResult::MAV_RESULT_DENIED)
+        );
+        assert_eq!(
+            parse_command(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            Ok(Request::Hold)
+        );
+        assert_eq!(
+            parse_command(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [1.0, 7.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            ),
+            Err(MavResult::MAV_RESULT_UNSUPPORTED)
+        );
+        assert_eq!(
+            parse_command(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, [0.0; 7]),
+            Err(MavResult::MAV_RESULT_UNSUPPORTED)
+        );
+    }
+
+    #[test]
+    fn int_params_travel_bytewise_and_casts_are_understood() {
+        assert_eq!(encode_param(ParamType::Int, 1.0).to_bits(), 1);
+        assert_eq!(decode_param(ParamType::Int, f32::from_bits(1)), 1.0);
+        assert_eq!(decode_param(ParamType::Int, 1.0), 1.0);
+        assert_eq!(decode_param(ParamType::Int, 0.0), 0.0);
+        assert_eq!(decode_param(ParamType::Float, 2.5), 2.5);
+    }
+}
