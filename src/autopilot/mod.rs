@@ -276,6 +276,7 @@ impl Autopilot {
             }
             None => self.design_dt,
         };
+        self.estimator.at_rest = !self.commander.armed && self.commander.landed();
         if !self.estimator.update_imu(imu) {
             return self.last_output;
         }

@@ -333,9 +333,11 @@ impl Commander {
             // a trapezoid toward the target: accelerate, cruise, brake to stop on it
             let to_go = (c.z - c.target_z).max(0.0);
             let brake = (2.0 * self.config.takeoff_acceleration * to_go).sqrt();
+            let previous = c.speed;
             c.speed = (c.speed + self.config.takeoff_acceleration * dt)
                 .min(self.config.takeoff_speed)
                 .min(brake);
+            let accel_up = (c.speed - previous) / dt.max(1e-6);
             c.z = (c.z - c.speed * dt).max(c.target_z);
             let done = c.z <= c.target_z + 1e-6;
             let (z, speed) = (c.z, c.speed);
@@ -349,6 +351,7 @@ impl Commander {
                 self.hold_yaw,
             );
             sp.velocity.z = if done { 0.0 } else { -speed };
+            sp.acceleration.z = if done { 0.0 } else { -accel_up };
             return Some(sp);
         }
         match self.mode {

@@ -39,6 +39,8 @@ pub struct Setpoint {
     pub position: Vector3<f64>,
     /// Velocity feed-forward, world NED, m/s.
     pub velocity: Vector3<f64>,
+    /// Acceleration feed-forward, world NED, m/s².
+    pub acceleration: Vector3<f64>,
     /// Heading, rad.
     pub yaw: f64,
     /// When set, the vertical axis follows this velocity (m/s, down positive) instead of the
@@ -51,6 +53,7 @@ impl Setpoint {
         Self {
             position,
             velocity: Vector3::zeros(),
+            acceleration: Vector3::zeros(),
             yaw,
             vertical_velocity: None,
         }

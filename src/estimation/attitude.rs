@@ -63,6 +63,13 @@ impl AttitudeFilter {
         self.initialised
     }
 
+    /// At rest the gyro reads its bias: learn it with a 1 s time constant (the in-flight
+    /// integral alone takes tens of seconds, and a bias left over tilts the estimate).
+    pub fn learn_bias_at_rest(&mut self, gyro: &Vector3<f64>, dt: f64) {
+        let alpha = (dt / 1.0).clamp(0.0, 1.0);
+        self.gyro_bias += (gyro - self.gyro_bias) * alpha;
+    }
+
     /// Tilt from the specific force at rest, heading from the magnetometer.
     fn initialise(&mut self, accel: &Vector3<f64>, mag: &Vector3<f64>) {
         let roll = (-accel.y).atan2(-accel.z);

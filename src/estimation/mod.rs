@@ -80,6 +80,8 @@ impl EstimatorStatus {
 const MAG_TIMEOUT_US: u64 = 500_000;
 const BARO_TIMEOUT_US: u64 = 500_000;
 const GPS_TIMEOUT_US: u64 = 1_000_000;
+/// Horizontal position variance under which the estimate counts as converged, m².
+const POSITION_CONVERGED_VAR: f64 = 0.05 * 0.05;
 /// GPS fixes averaged for the local origin.
 const ORIGIN_FIXES: usize = 10;
 
@@ -102,6 +104,9 @@ pub struct Estimator {
     accel_world: Vector3<f64>,
     /// IMU samples refused (out of time order, non-finite).
     pub refused_samples: u64,
+    /// Set by the autopilot while disarmed on the ground: fuse zero velocity.
+    pub at_rest: bool,
+    last_rest_fusion_us: u64,
 }
 
 impl Estimator {
@@ -121,6 +126,8 @@ impl Estimator {
             last_gps_velocity: None,
             accel_world: Vector3::zeros(),
             refused_samples: 0,
+            at_rest: false,
+            last_rest_fusion_us: 0,
         }
     }
 
@@ -153,6 +160,10 @@ impl Estimator {
         if s.mag.is_some() {
             self.last_mag_us = Some(s.time_us);
         }
+        let still = s.gyro.norm() < 0.1 && (s.accel.norm() - self.gravity).abs() < 0.5;
+        if self.at_rest && still && self.attitude.initialised() {
+            self.attitude.learn_bias_at_rest(&s.gyro, dt);
+        }
         self.attitude.update(
             &s.gyro,
             &s.accel,
@@ -181,6 +192,11 @@ impl Estimator {
         if self.attitude.initialised() && self.origin.is_some() && dt > 0.0 {
             let a = self.attitude.attitude() * s.accel + Vector3::new(0.0, 0.0, self.gravity);
             self.position.predict(s.time_us, &a, dt);
+            // at rest, and the IMU agrees (no rotation, one g): zero velocity at 25 Hz
+            if self.at_rest && still && s.time_us >= self.last_rest_fusion_us + 40_000 {
+                self.last_rest_fusion_us = s.time_us;
+                self.position.fuse_zero_velocity(0.05);
+            }
         }
         true
     }
@@ -252,12 +268,13 @@ impl Estimator {
             baro_ok: self.baro_healthy(),
             gps_ok,
             attitude_ok: self.attitude.initialised() && self.attitude.samples > 250,
+            // converged: horizontal σ under 5 cm, vertical under 10 cm
             position_ok: self.origin.is_some()
                 && gps_ok
                 && self.position.gps_fused >= 10
-                && var.x < 1.0
-                && var.y < 1.0
-                && var.z < 1.0,
+                && var.x < POSITION_CONVERGED_VAR
+                && var.y < POSITION_CONVERGED_VAR
+                && var.z < 0.01,
         }
     }
 

@@ -25,7 +25,7 @@ pub struct PositionNoise {
 impl Default for PositionNoise {
     fn default() -> Self {
         Self {
-            accel: 0.05,
+            accel: 0.01,
             accel_bias: 1e-5,
             gps_velocity: 0.15,
             baro: 0.12,
@@ -205,6 +205,15 @@ impl PositionFilter {
         }
         self.gps_fused += 1;
         true
+    }
+
+    /// Fuses "not moving" (the vehicle rests on the ground): velocity zero with σ `sigma`. Lets
+    /// the filter average every GPS fix on the ground instead of following each one.
+    pub fn fuse_zero_velocity(&mut self, sigma: f64) {
+        for axis in &mut self.axes {
+            let innovation = -axis.x[1];
+            axis.correct(1, innovation, sigma * sigma);
+        }
     }
 
     /// Fuses a barometric height as NED down `down` (m).

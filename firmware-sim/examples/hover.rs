@@ -1,0 +1,111 @@
+//! Take off to 10 m and hover 30 s on the estimator with default sensor noise, no network:
+//! prints the climb, overshoot and hover errors from truth, and the estimator's own error.
+//!
+//! cargo run --release -p firmware-sim --example hover -- KES_CTRL=1 [SEED=n] [NAME=VALUE ...]
+
+use firmware_sim::sensors::SensorConfig;
+use firmware_sim::sim::{SimConfig, Simulator};
+use kestrel::autopilot::Autopilot;
+use kestrel::commander::Request;
+use kestrel::estimation::{GpsInput, ImuInput};
+use kestrel::model::Vehicle;
+use kestrel::params::Params;
+
+fn main() {
+    let mut params = Params::default();
+    let mut seed = 1;
+    for arg in std::env::args().skip(1) {
+        let (name, value) = arg.split_once('=').expect("NAME=VALUE");
+        if name == "SEED" {
+            seed = value.parse().expect("a seed");
+            continue;
+        }
+        params
+            .set(name, value.parse().expect("a number"))
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+    params.set("MIS_TAKEOFF_ALT", 10.0).unwrap();
+    let mut sim = Simulator::new(SimConfig {
+        seed,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let mut ap = Autopilot::new(Vehicle::draganflyer(), params, 0.004).unwrap();
+    let home = SensorConfig::default().home;
+    ap.set_truth_origin(home);
+    let (mut t_ack, mut armed_at) = (None, None);
+    let mut rows = Vec::new();
+    let mut est_err = Vec::new();
+    for _ in 0..(60.0 / 0.004) as usize {
+        let out = sim.sample();
+        if let Some(g) = out.gps {
+            ap.on_gps(&GpsInput {
+                time_us: (g.time * 1e6).round() as u64,
+                position: g.position,
+                velocity: g.velocity,
+                eph: g.eph,
+                epv: g.epv,
+                fix_type: 3,
+                satellites: 10,
+            });
+        }
+        let tr = sim.truth();
+        ap.on_truth(
+            home.offset(&tr.position),
+            tr.velocity,
+            tr.attitude,
+            tr.body_rates,
+        );
+        let o = ap.on_imu(&ImuInput {
+            time_us: sim.time_us(),
+            accel: out.imu.accel,
+            gyro: out.imu.gyro,
+            mag: out.imu.mag,
+            baro_altitude: out.imu.baro.map(|b| b.pressure_altitude),
+        });
+        if t_ack.is_none() && ap.status().ready() && sim.time() > 2.0 {
+            ap.request(Request::Arm { force: false });
+            ap.request(Request::Takeoff { altitude: None });
+            t_ack = Some(sim.time());
+            armed_at = Some(sim.truth().position);
+        }
+        sim.set_motors(&o.controls, o.armed);
+        sim.advance();
+        let t = sim.truth();
+        if let Some(ta) = t_ack {
+            rows.push((sim.time() - ta, t.position));
+            if sim.time() - ta > 12.0 && sim.time() - ta < 32.0 {
+                let origin = ap.origin().unwrap();
+                let truth_local = origin.ned_to(&home.offset(&t.position));
+                est_err.push(ap.state().position - truth_local);
+            }
+        }
+    }
+    let p0 = armed_at.unwrap();
+    let height = |p: &nalgebra::Vector3<f64>| p0.z - p.z;
+    let reached = rows
+        .iter()
+        .find(|(_, p)| height(p) >= 9.5)
+        .map(|r| r.0)
+        .unwrap_or(f64::NAN);
+    let overshoot = rows.iter().map(|(_, p)| height(p)).fold(f64::MIN, f64::max) - 10.0;
+    let hover: Vec<_> = rows
+        .iter()
+        .filter(|(t, _)| *t >= 12.0 && *t <= 32.0)
+        .collect();
+    let rms = |v: Vec<f64>| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
+    let h = rms(hover
+        .iter()
+        .map(|(_, p)| ((p.x - p0.x).powi(2) + (p.y - p0.y).powi(2)).sqrt())
+        .collect());
+    let v = rms(hover.iter().map(|(_, p)| height(p) - 10.0).collect());
+    let mean = est_err.iter().sum::<nalgebra::Vector3<f64>>() / est_err.len() as f64;
+    let wander = rms(est_err.iter().map(|e| (e - mean).xy().norm()).collect());
+    println!(
+        "  estimator error: mean {:.3?}, wander about it {wander:.3} m",
+        mean
+    );
+    let eh = rms(est_err.iter().map(|e| e.xy().norm()).collect());
+    let ev = rms(est_err.iter().map(|e| e.z).collect());
+    println!("{}: 9.5 m at +{reached:.2} s, overshoot {overshoot:.3} m, hover RMS {h:.3} m horizontal / {v:.3} m vertical; estimator RMS {eh:.3} / {ev:.3} m", ap.controller_name());
+}

@@ -1,0 +1,56 @@
+"""Arm, take off to 10 m, hover 30 s, land, disarm — with pymavlink, for both controllers, the
+estimator in the loop and default sensor noise. Judged from the plant's truth log."""
+
+import math
+
+import pytest
+
+from sitl import Sitl, rms
+
+NAN = float("nan")
+ARM, TAKEOFF, LAND = 400, 22, 21
+
+
+@pytest.mark.parametrize("controller", ["pid", "lqr"])
+def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
+    sitl = Sitl(spawn, tmp_path, "--controller", controller)
+    sitl.wait_ready()
+    assert sitl.set_param("MIS_TAKEOFF_ALT", 10.0).param_value == 10.0
+    assert sitl.command(ARM, 1) == 0
+    assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
+    t_ack = sitl.sim_ms / 1000.0
+    sitl.wait_until(t_ack + 36.0)
+    assert sitl.command(LAND) == 0
+    t_land = sitl.sim_ms / 1000.0
+    sitl.wait_disarmed(t_land + 40.0)
+    log = sitl.proc.stop()
+    assert "Landed: disarmed" in " ".join(sitl.texts)
+
+    rows = sitl.truth()
+    at = lambda t: min(rows, key=lambda r: abs(r["time_s"] - t))
+    start = at(t_ack)
+    x0, y0, z0 = start["x_m"], start["y_m"], start["z_m"]
+    height = lambda r: z0 - r["z_m"]
+    flight = [r for r in rows if t_ack <= r["time_s"] <= t_land]
+    # 9.5 m within 6 s of the takeoff ACK, overshoot at most 0.2 m
+    reached = next(r["time_s"] for r in flight if height(r) >= 9.5)
+    overshoot = max(height(r) for r in flight) - 10.0
+    # hover: RMS error from the setpoint over 20 s, well after the climb
+    hover = [r for r in flight if t_ack + 12.0 <= r["time_s"] <= t_ack + 32.0]
+    horizontal = rms([math.hypot(r["x_m"] - x0, r["y_m"] - y0) for r in hover])
+    vertical = rms([height(r) - 10.0 for r in hover])
+    # touchdown: the vertical speed of the last airborne sample, and where it landed
+    touchdown = next(i for i in range(len(rows)) if rows[i]["time_s"] > t_land and rows[i]["landed"] == 1.0)
+    speed = rows[touchdown - 1]["vd_mps"]
+    final = rows[touchdown]
+    distance = math.hypot(final["x_m"] - x0, final["y_m"] - y0)
+    print(f"{controller}: 9.5 m at +{reached - t_ack:.2f} s, overshoot {overshoot:.3f} m, hover RMS "
+          f"{horizontal:.3f} m horizontal / {vertical:.3f} m vertical, touchdown {speed:.2f} m/s "
+          f"{distance:.2f} m from the takeoff point")
+    assert reached - t_ack <= 6.0
+    assert overshoot <= 0.2
+    assert horizontal <= 0.15
+    assert vertical <= 0.08
+    assert speed <= 0.7
+    assert distance <= 0.3
+    assert "hard landings 0" in log
