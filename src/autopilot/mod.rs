@@ -25,48 +25,9 @@ pub struct ActuatorOutput {
     pub armed: bool,
 }
 
-fn pid_gains(p: &Params) -> PidGains {
-    let g = |n: &str| p.get(n) as f64;
-    PidGains {
-        xy_p: g("MPC_XY_P"),
-        z_p: g("MPC_Z_P"),
-        xy_vel_p: g("MPC_XY_VEL_P_ACC"),
-        xy_vel_i: g("MPC_XY_VEL_I_ACC"),
-        xy_vel_d: g("MPC_XY_VEL_D_ACC"),
-        z_vel_p: g("MPC_Z_VEL_P_ACC"),
-        z_vel_i: g("MPC_Z_VEL_I_ACC"),
-        z_vel_d: g("MPC_Z_VEL_D_ACC"),
-        xy_vel_max: g("MPC_XY_VEL_MAX"),
-        z_vel_max_up: g("MPC_Z_VEL_MAX_UP"),
-        z_vel_max_dn: g("MPC_Z_VEL_MAX_DN"),
-        tilt_max: g("MPC_TILTMAX_AIR").to_radians(),
-        attitude_p: Vector3::new(g("MC_ROLL_P"), g("MC_PITCH_P"), g("MC_YAW_P")),
-        rate_p: Vector3::new(g("MC_ROLLRATE_P"), g("MC_PITCHRATE_P"), g("MC_YAWRATE_P")),
-        rate_i: Vector3::new(g("MC_ROLLRATE_I"), g("MC_PITCHRATE_I"), g("MC_YAWRATE_I")),
-        rate_d: Vector3::new(g("MC_ROLLRATE_D"), g("MC_PITCHRATE_D"), g("MC_YAWRATE_D")),
-        roll_rate_max: g("MC_ROLLRATE_MAX").to_radians(),
-        yaw_rate_max: g("MC_YAWRATE_MAX").to_radians(),
-        rate_integrator_limit: PidGains::default().rate_integrator_limit,
-        outer_period: 1.0 / g("KES_POS_RATE"),
-    }
-}
-
 /// The LQ-servo weights the parameters give.
 pub fn lqr_weights(p: &Params) -> LqrWeights {
-    let g = |n: &str| p.get(n) as f64;
-    LqrWeights {
-        position: Vector3::repeat(g("KES_LQR_Q_POS")),
-        velocity: Vector3::repeat(g("KES_LQR_Q_VEL")),
-        angle: Vector3::repeat(g("KES_LQR_Q_ANG")),
-        angle_rate: Vector3::repeat(g("KES_LQR_Q_RATE")),
-        integral: [g("KES_LQR_Q_INT"); 4],
-        input: [
-            g("KES_LQR_R_THR"),
-            g("KES_LQR_R_TRQ"),
-            g("KES_LQR_R_TRQ"),
-            g("KES_LQR_R_YAW"),
-        ],
-    }
+    LqrWeights::from_params(p)
 }
 
 fn commander_config(p: &Params) -> CommanderConfig {
@@ -92,7 +53,10 @@ pub fn build_controller(
         let c = LqrController::new(vehicle, &lqr_weights(params), dt).map_err(|e| e.to_string())?;
         Ok(Box::new(c))
     } else {
-        Ok(Box::new(PidCascade::new(vehicle, pid_gains(params))))
+        Ok(Box::new(PidCascade::new(
+            vehicle,
+            PidGains::from_params(params),
+        )))
     }
 }
 

@@ -10,6 +10,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 use super::{Controller, Saturation, Setpoint, ThrustTorque, VehicleState};
 use crate::model::Vehicle;
+use crate::params::Params;
 
 /// The cascade's gains and limits.
 #[derive(Clone, Debug, PartialEq)]
@@ -47,30 +48,39 @@ pub struct PidGains {
     pub outer_period: f64,
 }
 
-impl Default for PidGains {
-    fn default() -> Self {
+impl PidGains {
+    /// The gains the parameters hold (PX4's names, SI units).
+    pub fn from_params(p: &Params) -> Self {
+        let g = |n: &str| p.get(n) as f64;
         Self {
-            xy_p: 1.2,
-            z_p: 1.5,
-            xy_vel_p: 3.0,
-            xy_vel_i: 0.8,
-            xy_vel_d: 0.0,
-            z_vel_p: 5.0,
-            z_vel_i: 2.0,
-            z_vel_d: 0.0,
-            xy_vel_max: 12.0,
-            z_vel_max_up: 3.0,
-            z_vel_max_dn: 1.5,
-            tilt_max: 45f64.to_radians(),
-            attitude_p: Vector3::new(7.0, 7.0, 3.0),
-            rate_p: Vector3::new(18.0, 18.0, 8.0),
-            rate_i: Vector3::new(10.0, 10.0, 4.0),
-            rate_d: Vector3::new(0.3, 0.3, 0.0),
-            roll_rate_max: 220f64.to_radians(),
-            yaw_rate_max: 200f64.to_radians(),
+            xy_p: g("MPC_XY_P"),
+            z_p: g("MPC_Z_P"),
+            xy_vel_p: g("MPC_XY_VEL_P_ACC"),
+            xy_vel_i: g("MPC_XY_VEL_I_ACC"),
+            xy_vel_d: g("MPC_XY_VEL_D_ACC"),
+            z_vel_p: g("MPC_Z_VEL_P_ACC"),
+            z_vel_i: g("MPC_Z_VEL_I_ACC"),
+            z_vel_d: g("MPC_Z_VEL_D_ACC"),
+            xy_vel_max: g("MPC_XY_VEL_MAX"),
+            z_vel_max_up: g("MPC_Z_VEL_MAX_UP"),
+            z_vel_max_dn: g("MPC_Z_VEL_MAX_DN"),
+            tilt_max: g("MPC_TILTMAX_AIR").to_radians(),
+            attitude_p: Vector3::new(g("MC_ROLL_P"), g("MC_PITCH_P"), g("MC_YAW_P")),
+            rate_p: Vector3::new(g("MC_ROLLRATE_P"), g("MC_PITCHRATE_P"), g("MC_YAWRATE_P")),
+            rate_i: Vector3::new(g("MC_ROLLRATE_I"), g("MC_PITCHRATE_I"), g("MC_YAWRATE_I")),
+            rate_d: Vector3::new(g("MC_ROLLRATE_D"), g("MC_PITCHRATE_D"), g("MC_YAWRATE_D")),
+            roll_rate_max: g("MC_ROLLRATE_MAX").to_radians(),
+            yaw_rate_max: g("MC_YAWRATE_MAX").to_radians(),
             rate_integrator_limit: 20.0,
-            outer_period: 0.02,
+            outer_period: 1.0 / g("KES_POS_RATE"),
         }
+    }
+}
+
+impl Default for PidGains {
+    /// The parameter table's defaults.
+    fn default() -> Self {
+        Self::from_params(&Params::default())
     }
 }
 
@@ -371,5 +381,144 @@ mod tests {
         // across ±180°: from 170° to −170° is +20°, not −340°
         let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 170f64.to_radians());
         assert!((attitude_error(&q, &sp).z - 20f64.to_radians()).abs() < 1e-9);
+    }
+}
+
+#[cfg(test)]
+mod loop_tests {
+    //! The rate and attitude loops closed around the hover model's rotational dynamics
+    //! J·ω̇ = τ − ω×Jω, with the rotors' first-order lag on the torque.
+    use super::*;
+    use crate::control::mixer::Mixer;
+
+    struct Body {
+        q: UnitQuaternion<f64>,
+        w: Vector3<f64>,
+        torque: Vector3<f64>,
+        j: Vector3<f64>,
+        tau_m: f64,
+    }
+
+    impl Body {
+        fn new(v: &Vehicle, q: UnitQuaternion<f64>) -> Self {
+            Self {
+                q,
+                w: Vector3::zeros(),
+                torque: Vector3::zeros(),
+                j: Vector3::from(v.inertia),
+                tau_m: v.motor_time_constant,
+            }
+        }
+        fn step(&mut self, command: &Vector3<f64>, dt: f64) {
+            self.torque += (command - self.torque) * (dt / self.tau_m);
+            let jw = self.j.component_mul(&self.w);
+            self.w += (self.torque - self.w.cross(&jw)).component_div(&self.j) * dt;
+            self.q = self.q * UnitQuaternion::from_scaled_axis(self.w * dt);
+        }
+    }
+
+    #[test]
+    fn rate_loop_rises_within_150_ms_with_little_overshoot() {
+        let v = Vehicle::draganflyer();
+        for axis in 0..3 {
+            let mut c = PidCascade::new(&v, PidGains::default());
+            let mut b = Body::new(&v, UnitQuaternion::identity());
+            let mut sp = Vector3::zeros();
+            sp[axis] = 1.0;
+            let dt = 0.004;
+            let (mut t10, mut t90, mut peak) = (None, None, 0.0f64);
+            for k in 0..500 {
+                let t = k as f64 * dt;
+                let tau = c.rate_loop(&b.w, &sp, dt);
+                b.step(&tau, dt);
+                let y = b.w[axis];
+                peak = peak.max(y);
+                if t10.is_none() && y >= 0.1 {
+                    t10 = Some(t);
+                }
+                if t90.is_none() && y >= 0.9 {
+                    t90 = Some(t);
+                }
+            }
+            let rise = t90.unwrap() - t10.unwrap();
+            assert!(
+                rise <= 0.15,
+                "axis {axis}: rise time {rise:.3} s (gains {:?})",
+                c.gains.rate_p
+            );
+            assert!(
+                peak <= 1.10,
+                "axis {axis}: overshoot {:.1} %",
+                (peak - 1.0) * 100.0
+            );
+            // the integrator's slow tail: within 2 % after 2 s
+            assert!(
+                (b.w[axis] - 1.0).abs() < 0.02,
+                "axis {axis}: {} after 2 s",
+                b.w[axis]
+            );
+        }
+    }
+
+    fn recover(
+        initial: UnitQuaternion<f64>,
+        target: UnitQuaternion<f64>,
+        seconds: f64,
+    ) -> (Body, f64) {
+        let v = Vehicle::draganflyer();
+        let mixer = Mixer::new(&v);
+        let mut c = PidCascade::new(&v, PidGains::default());
+        let mut b = Body::new(&v, initial);
+        let mut max_error: f64 = 0.0;
+        for _ in 0..(seconds / 0.004) as usize {
+            let state = VehicleState {
+                attitude: b.q,
+                body_rates: b.w,
+                ..Default::default()
+            };
+            let demand = c.attitude_and_rate(&state, &target, v.mass * v.gravity, 0.004);
+            // through the real mixer: the torques the rotors can give
+            let mixed = mixer.mix(&demand);
+            c.saturation(&mixed.saturation);
+            b.step(&mixed.achieved.torque, 0.004);
+            max_error = max_error.max(b.q.angle_to(&target));
+        }
+        (b, max_error)
+    }
+
+    #[test]
+    fn attitude_recovers_from_0_8_rad_on_every_axis() {
+        for axis in 0..3 {
+            let mut e = Vector3::zeros();
+            e[axis] = 0.8;
+            let initial = UnitQuaternion::from_scaled_axis(e);
+            let (b, _) = recover(initial, UnitQuaternion::identity(), 3.0);
+            let err = b.q.angle_to(&UnitQuaternion::identity());
+            assert!(err < 0.01, "axis {axis}: {err} rad left after 3 s");
+            assert!(b.w.norm() < 0.05);
+        }
+    }
+
+    #[test]
+    fn a_170_degree_yaw_error_is_turned_the_short_way() {
+        let start = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.0);
+        let target = UnitQuaternion::from_euler_angles(0.0, 0.0, 170f64.to_radians());
+        // yaw authority is the rotors' drag torque alone: give it 5 s
+        let (b, max_error) = recover(start, target, 5.0);
+        assert!(
+            b.q.angle_to(&target) < 0.01,
+            "did not arrive: {}",
+            b.q.angle_to(&target)
+        );
+        // the long way would pass 190° from the target
+        assert!(
+            max_error <= 170f64.to_radians() + 1e-6,
+            "went the long way: {max_error}"
+        );
+        // and from −170° to +170° it crosses ±180°: 20°, never 340°
+        let start = UnitQuaternion::from_euler_angles(0.0, 0.0, -170f64.to_radians());
+        let (b, max_error) = recover(start, target, 5.0);
+        assert!(b.q.angle_to(&target) < 0.01);
+        assert!(max_error <= 20f64.to_radians() + 1e-6, "{max_error}");
     }
 }
