@@ -567,7 +567,15 @@ impl GcsLink {
             ToLink::Snapshot(s) => {
                 let first = self.snapshot.time_us == 0 && s.time_us > 0;
                 let home_changed = s.home != self.snapshot.home;
+                let health_changed = s.sensor_timeout != self.snapshot.sensor_timeout;
                 self.snapshot = *s;
+                if health_changed {
+                    // the simulated clock may have stopped: say it now, not when a stream is due
+                    let status = telemetry::sys_status(&self.snapshot);
+                    self.broadcast(&status);
+                    let hb = telemetry::heartbeat(&self.snapshot);
+                    self.broadcast(&hb);
+                }
                 if home_changed && !first {
                     if let Some(h) = telemetry::home_position(&self.snapshot) {
                         self.broadcast(&h);
