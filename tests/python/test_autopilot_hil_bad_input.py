@@ -69,9 +69,7 @@ def test_bad_hil_input_is_refused_and_a_timeout_reported(spawn):
 
     plant.sock.sendto(b"\xfd\x10garbage that is not mavlink at all", plant.autopilot)
     plant.sock.sendto(bytes(range(256)), plant.autopilot)
-    v1 = mavlink2.MAVLink(None, srcSystem=1, srcComponent=51)
-    v1.mavlink20 = False
-    plant.sock.sendto(plant.sensor(204_000).pack(v1), plant.autopilot)  # MAVLink 1: refused
+    plant.sock.sendto(plant.sensor(204_000).pack(plant.mav, force_mavlink1=True), plant.autopilot)  # MAVLink 1: refused
     plant.send(plant.sensor(204_000))  # valid: answered
     plant.send(plant.sensor(100_000))  # out of time order: refused
     plant.send(plant.sensor(208_000, xgyro=float("nan")))  # NaN: refused
