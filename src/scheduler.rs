@@ -119,7 +119,7 @@ impl<T: Transport> ControlLoop<T> {
         self.transport.send_to(to, &bytes);
     }
 
-    fn to_links(&mut self, m: ToLink) {
+    fn send_to_links(&mut self, m: ToLink) {
         for tx in &self.to_links {
             if let Err(TrySendError::Full(_)) = tx.try_send(m.clone()) {
                 self.counters.dropped_to_links += 1;
@@ -129,7 +129,7 @@ impl<T: Transport> ControlLoop<T> {
 
     fn say(&mut self, text: String) {
         let severity = severity_of(&text);
-        self.to_links(ToLink::StatusText { severity, text });
+        self.send_to_links(ToLink::StatusText { severity, text });
     }
 
     /// Asks the plant for ground truth at the loop rate (as PX4 asks its simulator).
@@ -165,7 +165,7 @@ impl<T: Transport> ControlLoop<T> {
                             MavResult::MAV_RESULT_TEMPORARILY_REJECTED
                         }
                     };
-                    self.to_links(ToLink::Ack { reply, result });
+                    self.send_to_links(ToLink::Ack { reply, result });
                 }
                 ToControl::SetParam { name, value } => {
                     let was_truth = self.autopilot.uses_truth();
@@ -174,7 +174,7 @@ impl<T: Transport> ControlLoop<T> {
                         self.say(e.to_string());
                     }
                     let stored = self.autopilot.params.get_index(index).unwrap_or(0.0);
-                    self.to_links(ToLink::ParamValue {
+                    self.send_to_links(ToLink::ParamValue {
                         index,
                         value: stored,
                     });
@@ -252,7 +252,7 @@ impl<T: Transport> ControlLoop<T> {
         {
             self.next_snapshot_us = s.time_usec + SNAPSHOT_INTERVAL_US;
             let snap = self.snapshot(s.time_usec);
-            self.to_links(ToLink::Snapshot(Box::new(snap)));
+            self.send_to_links(ToLink::Snapshot(Box::new(snap)));
         }
     }
 
@@ -286,7 +286,7 @@ impl<T: Transport> ControlLoop<T> {
                         self.counters.sensor_timeouts += 1;
                         self.say("Sensor timeout: no HIL_SENSOR from the simulator".into());
                         let snap = self.snapshot(self.last_sensor_us.unwrap_or(0));
-                        self.to_links(ToLink::Snapshot(Box::new(snap)));
+                        self.send_to_links(ToLink::Snapshot(Box::new(snap)));
                     }
                 }
             }
@@ -328,8 +328,13 @@ impl<T: Transport> ControlLoop<T> {
                     }
                     MavMessage::HIL_STATE_QUATERNION(s) => {
                         self.counters.truth_messages += 1;
-                        if let Some((p, v, q, w)) = truth_from_hil_state(&s) {
-                            self.autopilot.on_truth(p, v, q, w);
+                        if let Some(t) = truth_from_hil_state(&s) {
+                            self.autopilot.on_truth(
+                                t.position,
+                                t.velocity,
+                                t.attitude,
+                                t.body_rates,
+                            );
                         }
                     }
                     _ => {}

@@ -25,8 +25,23 @@ fn main() {
             .unwrap_or_else(|e| panic!("{e}"));
     }
     params.set("MIS_TAKEOFF_ALT", 10.0).unwrap();
+    let mut sensors = SensorConfig::default();
+    if let Ok(v) = std::env::var("GPS_NOISE") {
+        sensors.gps_horizontal_noise = v.parse().unwrap();
+    }
+    if std::env::var("PERFECT_IMU").is_ok() {
+        sensors.accel_noise = 0.0;
+        sensors.accel_bias = 0.0;
+        sensors.gyro_noise = 0.0;
+        sensors.gyro_bias = 0.0;
+        sensors.mag_noise = 0.0;
+    }
+    if let Ok(v) = std::env::var("GPS_VEL_NOISE") {
+        sensors.gps_velocity_noise = v.parse().unwrap();
+    }
     let mut sim = Simulator::new(SimConfig {
         seed,
+        sensors,
         ..SimConfig::default()
     })
     .unwrap();
@@ -36,6 +51,7 @@ fn main() {
     let (mut t_ack, mut armed_at) = (None, None);
     let mut rows = Vec::new();
     let mut est_err = Vec::new();
+    let mut tilt_err: Vec<f64> = Vec::new();
     for _ in 0..(60.0 / 0.004) as usize {
         let out = sim.sample();
         if let Some(g) = out.gps {
@@ -75,9 +91,15 @@ fn main() {
         if let Some(ta) = t_ack {
             rows.push((sim.time() - ta, t.position));
             if sim.time() - ta > 12.0 && sim.time() - ta < 32.0 {
-                let origin = ap.origin().unwrap();
-                let truth_local = origin.ned_to(&home.offset(&t.position));
-                est_err.push(ap.state().position - truth_local);
+                // the estimator's own error, also while the controllers fly on truth
+                if let Some(origin) = ap.estimator.origin() {
+                    let truth_local = origin.ned_to(&home.offset(&t.position));
+                    est_err.push(ap.estimator.position.position() - truth_local);
+                }
+                // tilt error: the angle between estimated and true body z axes
+                let ze = ap.estimator.attitude.attitude() * nalgebra::Vector3::z();
+                let zt = t.attitude * nalgebra::Vector3::z();
+                tilt_err.push(ze.angle(&zt));
             }
         }
     }
@@ -101,10 +123,8 @@ fn main() {
     let v = rms(hover.iter().map(|(_, p)| height(p) - 10.0).collect());
     let mean = est_err.iter().sum::<nalgebra::Vector3<f64>>() / est_err.len() as f64;
     let wander = rms(est_err.iter().map(|e| (e - mean).xy().norm()).collect());
-    println!(
-        "  estimator error: mean {:.3?}, wander about it {wander:.3} m",
-        mean
-    );
+    let att = rms(tilt_err.clone());
+    println!("  estimator error: mean {mean:.3?}, wander about it {wander:.3} m; attitude error RMS {att:.4} rad");
     let eh = rms(est_err.iter().map(|e| e.xy().norm()).collect());
     let ev = rms(est_err.iter().map(|e| e.z).collect());
     println!("{}: 9.5 m at +{reached:.2} s, overshoot {overshoot:.3} m, hover RMS {h:.3} m horizontal / {v:.3} m vertical; estimator RMS {eh:.3} / {ev:.3} m", ap.controller_name());

@@ -261,7 +261,11 @@ impl PidCascade {
         }
         // NED: negative step.z asks for more upward thrust
         let z_blocked = (step.z < 0.0 && self.saturation.thrust_upper)
-            || (step.z > 0.0 && self.saturation.thrust_lower);
+            || (step.z > 0.0 && self.saturation.thrust_lower)
+            || vel_err.z.abs() > 0.5
+            // a commanded climb or descent is the feed-forward's and P's: the drag it meets
+            // must not wind into the hover integrator (it would overshoot at the top)
+            || sp.velocity.z.abs() > 0.1;
         if !z_blocked {
             self.velocity_integral.z = (self.velocity_integral.z + step.z).clamp(-5.0, 5.0);
         }
@@ -413,7 +417,7 @@ mod loop_tests {
             self.torque += (command - self.torque) * (dt / self.tau_m);
             let jw = self.j.component_mul(&self.w);
             self.w += (self.torque - self.w.cross(&jw)).component_div(&self.j) * dt;
-            self.q = self.q * UnitQuaternion::from_scaled_axis(self.w * dt);
+            self.q *= UnitQuaternion::from_scaled_axis(self.w * dt);
         }
     }
 

@@ -81,7 +81,10 @@ const MAG_TIMEOUT_US: u64 = 500_000;
 const BARO_TIMEOUT_US: u64 = 500_000;
 const GPS_TIMEOUT_US: u64 = 1_000_000;
 /// Horizontal position variance under which the estimate counts as converged, m².
-const POSITION_CONVERGED_VAR: f64 = 0.05 * 0.05;
+const POSITION_CONVERGED_VAR: f64 = 0.045 * 0.045;
+/// Weight of each GPS-velocity difference in the vehicle-acceleration estimate the attitude
+/// filter subtracts from the accelerometer (0: assume no acceleration).
+const GPS_ACCEL_FILTER: f64 = 0.0;
 /// GPS fixes averaged for the local origin.
 const ORIGIN_FIXES: usize = 10;
 
@@ -191,6 +194,7 @@ impl Estimator {
         }
         if self.attitude.initialised() && self.origin.is_some() && dt > 0.0 {
             let a = self.attitude.attitude() * s.accel + Vector3::new(0.0, 0.0, self.gravity);
+            self.position.at_rest = self.at_rest && still;
             self.position.predict(s.time_us, &a, dt);
             // at rest, and the IMU agrees (no rotation, one g): zero velocity at 25 Hz
             if self.at_rest && still && s.time_us >= self.last_rest_fusion_us + 40_000 {
@@ -216,7 +220,7 @@ impl Estimator {
         if let Some((t, v)) = self.last_gps_velocity {
             if g.time_us > t {
                 let a = (g.velocity - v) / ((g.time_us - t) as f64 * 1e-6);
-                self.accel_world += (a - self.accel_world) * 0.3;
+                self.accel_world += (a - self.accel_world) * GPS_ACCEL_FILTER;
             }
         }
         self.last_gps_velocity = Some((g.time_us, g.velocity));
@@ -268,7 +272,7 @@ impl Estimator {
             baro_ok: self.baro_healthy(),
             gps_ok,
             attitude_ok: self.attitude.initialised() && self.attitude.samples > 250,
-            // converged: horizontal σ under 5 cm, vertical under 10 cm
+            // converged: horizontal σ under 4.5 cm, vertical under 10 cm
             position_ok: self.origin.is_some()
                 && gps_ok
                 && self.position.gps_fused >= 10

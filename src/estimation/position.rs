@@ -18,6 +18,9 @@ pub struct PositionNoise {
     pub accel_bias: f64,
     /// GPS velocity σ, m/s.
     pub gps_velocity: f64,
+    /// Least GPS position σ the filter assumes, whatever eph says (PX4's EKF2_GPS_P_NOISE): the
+    /// filter then leans on the inertial prediction and averages GPS noise longer, m.
+    pub gps_position_min: f64,
     /// Barometric height σ, m.
     pub baro: f64,
 }
@@ -28,6 +31,7 @@ impl Default for PositionNoise {
             accel: 0.01,
             accel_bias: 1e-5,
             gps_velocity: 0.15,
+            gps_position_min: 0.5,
             baro: 0.12,
         }
     }
@@ -48,13 +52,15 @@ impl Axis {
         }
     }
 
-    fn predict(&mut self, accel: f64, dt: f64, noise: &PositionNoise) {
+    fn predict(&mut self, accel: f64, dt: f64, noise: &PositionNoise, at_rest: bool) {
         let f = Matrix3::new(1.0, dt, -0.5 * dt * dt, 0.0, 1.0, -dt, 0.0, 0.0, 1.0);
         let a = accel - self.x[2];
         self.x[0] += self.x[1] * dt + 0.5 * a * dt * dt;
         self.x[1] += a * dt;
         // white acceleration noise through (dt²/2, dt), bias random walk
-        let q = noise.accel;
+        // at rest nothing moves the vehicle: hardly any process noise, so every fix averages in
+        let rest = if at_rest { 1e-4 } else { 1.0 };
+        let (q, bias_walk) = (noise.accel * rest, noise.accel_bias * rest);
         let qm = Matrix3::new(
             q * dt.powi(3) / 3.0,
             q * dt * dt / 2.0,
@@ -64,7 +70,7 @@ impl Axis {
             0.0,
             0.0,
             0.0,
-            noise.accel_bias * dt,
+            bias_walk * dt,
         );
         self.p = f * self.p * f.transpose() + qm;
     }
@@ -100,6 +106,8 @@ pub struct PositionFilter {
     /// GPS fixes refused by the innovation gate.
     pub gps_rejected: u64,
     pub baro_fused: u64,
+    /// The vehicle rests on the ground (set by the estimator each sample).
+    pub at_rest: bool,
 }
 
 impl PositionFilter {
@@ -111,6 +119,7 @@ impl PositionFilter {
             gps_fused: 0,
             gps_rejected: 0,
             baro_fused: 0,
+            at_rest: false,
         }
     }
 
@@ -149,7 +158,7 @@ impl PositionFilter {
     /// Predicts with the world acceleration `accel` (R·f + g, NED, m/s²) over `dt`.
     pub fn predict(&mut self, time_us: u64, accel: &Vector3<f64>, dt: f64) {
         for i in 0..3 {
-            self.axes[i].predict(accel[i], dt, &self.noise);
+            self.axes[i].predict(accel[i], dt, &self.noise, self.at_rest);
         }
         self.history.push_back(Snapshot {
             time_us,
@@ -186,6 +195,10 @@ impl PositionFilter {
         use_altitude: bool,
     ) -> bool {
         let (p_then, v_then) = self.at(time_us);
+        let (eph, epv) = (
+            eph.max(self.noise.gps_position_min),
+            epv.max(self.noise.gps_position_min),
+        );
         let r_pos = [eph * eph, eph * eph, epv * epv];
         let gate = self.gps_fused > 10;
         for i in 0..3 {
@@ -197,11 +210,14 @@ impl PositionFilter {
             }
         }
         for i in 0..3 {
+            // sequential updates: the second innovation must see what the first one changed
+            let before = self.axes[i].x;
             if i < 2 || use_altitude {
                 self.axes[i].correct(0, position[i] - p_then[i], r_pos[i]);
             }
+            let moved = self.axes[i].x - before;
             let r_vel = self.noise.gps_velocity.powi(2);
-            self.axes[i].correct(1, velocity[i] - v_then[i], r_vel);
+            self.axes[i].correct(1, velocity[i] - (v_then[i] + moved[1]), r_vel);
         }
         self.gps_fused += 1;
         true

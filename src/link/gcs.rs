@@ -158,10 +158,12 @@ pub fn parse_command(command: MavCmd, params: [f32; 7]) -> Result<Request, MavRe
     match command {
         MAV_CMD_COMPONENT_ARM_DISARM => {
             let force = params[1] == 21196.0;
-            match finite(params[0]) {
-                Some(x) if x == 1.0 => Ok(Request::Arm { force }),
-                Some(x) if x == 0.0 => Ok(Request::Disarm { force }),
-                _ => Err(MavResult::MAV_RESULT_DENIED),
+            if params[0] == 1.0 {
+                Ok(Request::Arm { force })
+            } else if params[0] == 0.0 {
+                Ok(Request::Disarm { force })
+            } else {
+                Err(MavResult::MAV_RESULT_DENIED)
             }
         }
         MAV_CMD_NAV_TAKEOFF => match params[6] {
@@ -650,26 +652,23 @@ impl GcsLink {
             while let Ok(m) = self.from_control.try_recv() {
                 self.on_control(m);
             }
-            match self.socket.recv_from(&mut self.buf) {
-                Ok((n, from)) => {
-                    let d = decode_datagram(&self.buf[..n]);
-                    self.counters.received += 1;
-                    if d.garbage {
-                        self.counters.garbage += 1;
-                    }
-                    self.counters.bad_frames += d.bad_frames as u64;
-                    if !d.messages.is_empty() {
-                        match self.peers.iter_mut().find(|(a, _)| *a == from) {
-                            Some(p) => p.1 = Instant::now(),
-                            None => self.peers.push((from, Instant::now())),
-                        }
-                    }
-                    // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1)
-                    for m in d.messages {
-                        self.handle(from, m.header, m.message);
+            if let Ok((n, from)) = self.socket.recv_from(&mut self.buf) {
+                let d = decode_datagram(&self.buf[..n]);
+                self.counters.received += 1;
+                if d.garbage {
+                    self.counters.garbage += 1;
+                }
+                self.counters.bad_frames += d.bad_frames as u64;
+                if !d.messages.is_empty() {
+                    match self.peers.iter_mut().find(|(a, _)| *a == from) {
+                        Some(p) => p.1 = Instant::now(),
+                        None => self.peers.push((from, Instant::now())),
                     }
                 }
-                Err(_) => {}
+                // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1)
+                for m in d.messages {
+                    self.handle(from, m.header, m.message);
+                }
             }
         }
     }

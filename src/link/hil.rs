@@ -75,10 +75,19 @@ pub fn gps_from_hil_gps(g: &HIL_GPS_DATA) -> GpsInput {
     }
 }
 
-/// Ground truth from HIL_STATE_QUATERNION: position, NED velocity, attitude, body rates.
-pub fn truth_from_hil_state(
-    s: &HIL_STATE_QUATERNION_DATA,
-) -> Option<(GeoPoint, Vector3<f64>, UnitQuaternion<f64>, Vector3<f64>)> {
+/// One HIL_STATE_QUATERNION in SI units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TruthSample {
+    pub position: GeoPoint,
+    /// NED, m/s.
+    pub velocity: Vector3<f64>,
+    pub attitude: UnitQuaternion<f64>,
+    /// Body FRD, rad/s.
+    pub body_rates: Vector3<f64>,
+}
+
+/// Ground truth from HIL_STATE_QUATERNION; None when it does not make sense.
+pub fn truth_from_hil_state(s: &HIL_STATE_QUATERNION_DATA) -> Option<TruthSample> {
     let [w, x, y, z] = s.attitude_quaternion.map(|c| c as f64);
     let q = Quaternion::new(w, x, y, z);
     if !(q.norm() > 0.5 && q.coords.iter().all(|c| c.is_finite())) {
@@ -88,16 +97,16 @@ pub fn truth_from_hil_state(
     if !rates.iter().all(|r| r.is_finite()) {
         return None;
     }
-    Some((
-        GeoPoint {
+    Some(TruthSample {
+        position: GeoPoint {
             latitude: s.lat as f64 * 1e-7,
             longitude: s.lon as f64 * 1e-7,
             altitude: s.alt as f64 * 1e-3,
         },
-        Vector3::new(s.vx as f64, s.vy as f64, s.vz as f64) / 100.0,
-        UnitQuaternion::from_quaternion(q),
-        rates,
-    ))
+        velocity: Vector3::new(s.vx as f64, s.vy as f64, s.vz as f64) / 100.0,
+        attitude: UnitQuaternion::from_quaternion(q),
+        body_rates: rates,
+    })
 }
 
 /// HIL_ACTUATOR_CONTROLS answering the sample of `time_usec`: motors in controls[0..4], the

@@ -1,6 +1,7 @@
 """Shared fixtures: the built binaries, free loopback ports, processes that always get stopped."""
 
 import os
+import random
 import socket
 import subprocess
 import time
@@ -21,10 +22,30 @@ def binary(name: str) -> Path:
     return path
 
 
+_handed_out = set()
+
+
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A free loopback UDP port below the kernel's ephemeral range, so that no socket bound to
+    port 0 (pymavlink's, the autopilot's) can take it between now and the process binding it."""
+    low = 20000
+    try:
+        low = min(low, int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0]) - 5000)
+    except (OSError, ValueError, IndexError):
+        pass
+    rng = random.Random()
+    for _ in range(1000):
+        port = rng.randrange(max(1024, low - 10000), low)
+        if port in _handed_out:
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        _handed_out.add(port)
+        return port
+    raise RuntimeError("no free UDP port")
 
 
 class Process:

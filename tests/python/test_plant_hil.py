@@ -11,9 +11,13 @@ BARO = 0x1A00
 
 
 def connect(port):
+    """Heartbeats until the plant answers: the first may be sent before it listens."""
     m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
-    m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
-    return m
+    for _ in range(50):
+        m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
+        if m.recv_match(type="HIL_SENSOR", blocking=True, timeout=0.2) is not None:
+            return m
+    raise AssertionError("the plant never answered")
 
 
 def answer(m, time_usec, throttle, armed):
@@ -29,11 +33,12 @@ def test_pymavlink_autopilot_drives_the_plant(spawn):
     answered = 0
     while True:
         msg = m.recv_match(type=["HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION"], blocking=True, timeout=10)
-        assert msg is not None, "the plant went silent"
+        assert msg is not None, "the plant went silent: " + plant.log_path.read_text()
         kind = msg.get_type()
         if kind == "HIL_GPS":
             assert msg.fix_type == 3
-            gps_times.append(msg.time_usec)
+            if not gps_times or msg.time_usec != gps_times[-1]:  # freewheel repeats of t = 0
+                gps_times.append(msg.time_usec)
             continue
         if kind == "HIL_STATE_QUATERNION":
             altitudes.append((msg.time_usec / 1e6, msg.alt / 1000.0, msg.vz / 100.0))

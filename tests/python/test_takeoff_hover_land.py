@@ -39,10 +39,11 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
     hover = [r for r in flight if t_ack + 12.0 <= r["time_s"] <= t_ack + 32.0]
     horizontal = rms([math.hypot(r["x_m"] - x0, r["y_m"] - y0) for r in hover])
     vertical = rms([height(r) - 10.0 for r in hover])
-    # touchdown: the vertical speed of the last airborne sample, and where it landed
-    touchdown = next(i for i in range(len(rows)) if rows[i]["time_s"] > t_land and rows[i]["landed"] == 1.0)
-    speed = rows[touchdown - 1]["vd_mps"]
-    final = rows[touchdown]
+    # touchdown: the fastest descent in the second before the first ground contact after the
+    # land command, and where it came to rest
+    contact = next(r["time_s"] for r in rows if r["time_s"] > t_land and r["landed"] == 1.0)
+    speed = max(r["vd_mps"] for r in rows if contact - 1.0 <= r["time_s"] < contact)
+    final = rows[-1]
     distance = math.hypot(final["x_m"] - x0, final["y_m"] - y0)
     print(f"{controller}: 9.5 m at +{reached - t_ack:.2f} s, overshoot {overshoot:.3f} m, hover RMS "
           f"{horizontal:.3f} m horizontal / {vertical:.3f} m vertical, touchdown {speed:.2f} m/s "

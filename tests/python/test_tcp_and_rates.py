@@ -1,0 +1,24 @@
+"""PX4's way to reach a simulator — the autopilot as a TCP client of the plant's server — and a
+loop rate other than 250 Hz: both take off."""
+
+import pytest
+
+from sitl import Sitl
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("extra", [["--tcp"], ["--", "--sensor-rate", "500", "--physics-rate", "2000"]], ids=["tcp", "500Hz"])
+def test_takes_off(spawn, tmp_path, extra):
+    sitl = Sitl(spawn, tmp_path, *extra)
+    sitl.wait_ready()
+    assert sitl.command(400, 1) == 0
+    assert sitl.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
+    t_ack = sitl.sim_ms / 1000.0
+    sitl.wait_until(t_ack + 6.0)
+    sitl.proc.stop()
+    rows = sitl.truth()
+    assert rows[1]["time_s"] - rows[0]["time_s"] == pytest.approx(0.002 if "500" in extra else 0.004, abs=1e-6)
+    top = max(-r["z_m"] for r in rows)
+    # MIS_TAKEOFF_ALT defaults to 2.5 m, as PX4's
+    assert 2.3 < top < 2.8, top
