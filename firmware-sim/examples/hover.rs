@@ -7,7 +7,6 @@ use firmware_sim::sensors::SensorConfig;
 use firmware_sim::sim::{SimConfig, Simulator};
 use kestrel::autopilot::Autopilot;
 use kestrel::commander::Request;
-use kestrel::estimation::{GpsInput, ImuInput};
 use kestrel::model::Vehicle;
 use kestrel::params::Params;
 
@@ -53,40 +52,13 @@ fn main() {
     let mut est_err = Vec::new();
     let mut tilt_err: Vec<f64> = Vec::new();
     for _ in 0..(60.0 / 0.004) as usize {
-        let out = sim.sample();
-        if let Some(g) = out.gps {
-            ap.on_gps(&GpsInput {
-                time_us: (g.time * 1e6).round() as u64,
-                position: g.position,
-                velocity: g.velocity,
-                eph: g.eph,
-                epv: g.epv,
-                fix_type: 3,
-                satellites: 10,
-            });
-        }
-        let tr = sim.truth();
-        ap.on_truth(
-            home.offset(&tr.position),
-            tr.velocity,
-            tr.attitude,
-            tr.body_rates,
-        );
-        let o = ap.on_imu(&ImuInput {
-            time_us: sim.time_us(),
-            accel: out.imu.accel,
-            gyro: out.imu.gyro,
-            mag: out.imu.mag,
-            baro_altitude: out.imu.baro.map(|b| b.pressure_altitude),
-        });
+        firmware_sim::direct::fly_one_period(&mut sim, &mut ap, &home);
         if t_ack.is_none() && ap.status().ready() && sim.time() > 2.0 {
             ap.request(Request::Arm { force: false });
             ap.request(Request::Takeoff { altitude: None });
             t_ack = Some(sim.time());
             armed_at = Some(sim.truth().position);
         }
-        sim.set_motors(&o.controls, o.armed);
-        sim.advance();
         let t = sim.truth();
         if let Some(ta) = t_ack {
             rows.push((sim.time() - ta, t.position));

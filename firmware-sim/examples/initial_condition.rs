@@ -7,7 +7,6 @@ use firmware_sim::scenario::Scenario;
 use firmware_sim::sensors::SensorConfig;
 use firmware_sim::sim::{SimConfig, Simulator};
 use kestrel::autopilot::Autopilot;
-use kestrel::estimation::ImuInput;
 use kestrel::model::Vehicle;
 use kestrel::params::Params;
 use nalgebra::Vector3;
@@ -44,23 +43,7 @@ fn main() {
     let mut settled = [0.0f64; 6];
     let mut peak_tilt: f64 = 0.0;
     for _ in 0..5000 {
-        let out = sim.sample();
-        let t = sim.truth();
-        ap.on_truth(
-            home.offset(&t.position),
-            t.velocity,
-            t.attitude,
-            t.body_rates,
-        );
-        let o = ap.on_imu(&ImuInput {
-            time_us: sim.time_us(),
-            accel: out.imu.accel,
-            gyro: out.imu.gyro,
-            mag: out.imu.mag,
-            baro_altitude: None,
-        });
-        sim.set_motors(&o.controls, o.armed);
-        sim.advance();
+        firmware_sim::direct::fly_one_period(&mut sim, &mut ap, &home);
         let t = sim.truth();
         let (r, p, y) = t.attitude.euler_angles();
         if std::env::var("TRACE").is_ok() && sim.time_us().is_multiple_of(40_000) {

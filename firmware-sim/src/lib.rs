@@ -2,6 +2,7 @@
 //! ground contact and wind (`dynamics`, `scenario`), seeded sensors (`sensors`), all on one
 //! simulated clock (`sim`), served to an autopilot over PX4's simulator MAVLink API (`hil`).
 
+pub mod direct;
 pub mod dynamics;
 pub mod hil;
 pub mod scenario;

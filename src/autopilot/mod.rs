@@ -240,7 +240,7 @@ impl Autopilot {
             }
             None => self.design_dt,
         };
-        self.estimator.at_rest = !self.commander.armed && self.commander.landed();
+        self.estimator.at_rest = self.commander.resting();
         if !self.estimator.update_imu(imu) {
             return self.last_output;
         }

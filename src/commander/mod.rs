@@ -165,6 +165,12 @@ impl Commander {
         self.land_detector.landed
     }
 
+    /// On the ground and not about to leave it (armed or not): the estimator may assume the
+    /// vehicle does not move.
+    pub fn resting(&self) -> bool {
+        self.landed() && self.climb.is_none()
+    }
+
     pub fn landed_state(&self) -> LandedState {
         match (self.landed(), self.mode) {
             (true, _) if !(self.armed && self.climb.is_some()) => LandedState::OnGround,

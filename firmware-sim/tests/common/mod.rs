@@ -157,40 +157,9 @@ impl FakeAutopilot {
 }
 
 use kestrel::autopilot::{ActuatorOutput, Autopilot};
-use kestrel::estimation::{GpsInput, ImuInput};
 
 /// Feeds one sensor period of `sim` to `ap` as the HIL link would, returns its output.
 pub fn autopilot_step(sim: &mut Simulator, ap: &mut Autopilot) -> ActuatorOutput {
-    let out = sim.sample();
-    let t_us = sim.time_us();
-    if let Some(g) = out.gps {
-        ap.on_gps(&GpsInput {
-            time_us: (g.time * 1e6).round() as u64,
-            position: g.position,
-            velocity: g.velocity,
-            eph: g.eph,
-            epv: g.epv,
-            fix_type: 3,
-            satellites: g.satellites,
-        });
-    }
-    let truth = sim.truth();
     let home = firmware_sim::sensors::SensorConfig::default().home;
-    ap.on_truth(
-        home.offset(&truth.position),
-        truth.velocity,
-        truth.attitude,
-        truth.body_rates,
-    );
-    let imu = ImuInput {
-        time_us: t_us,
-        accel: out.imu.accel,
-        gyro: out.imu.gyro,
-        mag: out.imu.mag,
-        baro_altitude: out.imu.baro.map(|b| b.pressure_altitude),
-    };
-    let o = ap.on_imu(&imu);
-    sim.set_motors(&o.controls, o.armed);
-    sim.advance();
-    o
+    firmware_sim::direct::fly_one_period(sim, ap, &home)
 }
