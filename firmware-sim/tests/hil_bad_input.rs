@@ -9,14 +9,7 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     let plant = start_plant(ideal(EIGHT_METRES_UP), |_| {});
     let mut ap = FakeAutopilot::new(plant.addr);
     // MAVLink 1 heartbeat first: refused, does not make the sender the peer
-    ap.send_v1(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_QUADROTOR,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_STANDBY,
-        mavlink_version: 3,
-    }));
+    ap.send_v1(&FakeAutopilot::heartbeat_message());
     ap.heartbeat();
     let hover = (197.94 / 350.0) as f32;
     let (mut s, _) = ap.next_sensor().unwrap();

@@ -112,15 +112,20 @@ impl FakeAutopilot {
         self.sock.send_to(bytes, self.plant).unwrap();
     }
 
-    pub fn heartbeat(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+    /// A PX4 autopilot's HEARTBEAT, flags built explicitly.
+    pub fn heartbeat_message() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: 0,
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
             base_mode: MavModeFlag::empty(),
             system_status: MavState::MAV_STATE_STANDBY,
             mavlink_version: 3,
-        }));
+        })
+    }
+
+    pub fn heartbeat(&mut self) {
+        self.send(&Self::heartbeat_message());
     }
 
     /// The next HIL_SENSOR (and what else came before it), or None on a 5 s silence.
