@@ -37,7 +37,11 @@ pub struct AttitudeFilter {
     last_mag: Option<Vector3<f64>>,
     /// IMU samples since initialisation.
     pub samples: u64,
+    waited: u64,
 }
+
+/// IMU samples to wait for a first magnetometer sample before starting without one.
+const WAIT_FOR_MAG_SAMPLES: u64 = 500;
 
 impl AttitudeFilter {
     pub fn new(gains: AttitudeGains) -> Self {
@@ -48,6 +52,7 @@ impl AttitudeFilter {
             initialised: false,
             last_mag: None,
             samples: 0,
+            waited: 0,
         }
     }
 
@@ -98,8 +103,18 @@ impl AttitudeFilter {
             self.last_mag = Some(*m);
         }
         if !self.initialised {
-            if let Some(m) = self.last_mag {
-                self.initialise(accel, &m);
+            self.waited += 1;
+            match self.last_mag {
+                Some(m) => self.initialise(accel, &m),
+                // no magnetometer at all: level from the accelerometer, heading north (unknown)
+                None if self.waited > WAIT_FOR_MAG_SAMPLES => {
+                    self.initialise(accel, &Vector3::new(1.0, 0.0, 0.0));
+                    self.attitude = {
+                        let (r, p, _) = self.attitude.euler_angles();
+                        UnitQuaternion::from_euler_angles(r, p, 0.0)
+                    };
+                }
+                None => {}
             }
             return;
         }

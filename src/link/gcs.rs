@@ -215,6 +215,7 @@ pub struct GcsLink {
     buf: Vec<u8>,
     /// Where accepted parameter changes are saved (the first link only).
     pub persist: Option<std::path::PathBuf>,
+    text_id: u16,
 }
 
 impl GcsLink {
@@ -243,6 +244,7 @@ impl GcsLink {
             counters: LinkCounters::default(),
             buf: vec![0; 65536],
             persist: None,
+            text_id: 0,
         })
     }
 
@@ -274,18 +276,32 @@ impl GcsLink {
         }
     }
 
+    /// STATUSTEXT; a text longer than one message's 50 bytes goes out in chunks sharing an id,
+    /// as MAVLink 2 defines (clients that ignore chunks still see its first 50 bytes).
     fn status_text(&mut self, severity: MavSeverity, text: &str) {
-        let mut bytes = [0u8; 50];
-        for (d, s) in bytes.iter_mut().zip(text.bytes()) {
-            *d = s;
+        let bytes = text.as_bytes();
+        let chunks: Vec<&[u8]> = if bytes.len() <= 50 {
+            vec![bytes]
+        } else {
+            bytes.chunks(50).collect()
+        };
+        let id = if chunks.len() > 1 {
+            self.text_id = self.text_id.wrapping_add(1).max(1);
+            self.text_id
+        } else {
+            0
+        };
+        for (seq, chunk) in chunks.iter().enumerate() {
+            let mut field = [0u8; 50];
+            field[..chunk.len()].copy_from_slice(chunk);
+            let msg = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: field.into(),
+                id,
+                chunk_seq: seq as u8,
+            });
+            self.broadcast(&msg);
         }
-        let msg = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity,
-            text: bytes.into(),
-            id: 0,
-            chunk_seq: 0,
-        });
-        self.broadcast(&msg);
     }
 
     fn param_value(&self, index: usize) -> Option<MavMessage> {

@@ -39,7 +39,11 @@ class Sitl:
             if hasattr(msg, "time_boot_ms"):
                 self.sim_ms = max(self.sim_ms, msg.time_boot_ms)
             if t == "STATUSTEXT":
-                self.texts.append(msg.text)
+                # MAVLink 2 chunks share an id: join them
+                if getattr(msg, "id", 0) and getattr(msg, "chunk_seq", 0) > 0 and self.texts:
+                    self.texts[-1] += msg.text
+                else:
+                    self.texts.append(msg.text)
             if t in types:
                 return msg
 
