@@ -248,9 +248,10 @@ impl<T: Transport> ControlLoop<T> {
                 self.say("Ready to arm".into());
             }
         }
-        if s.time_usec >= self.next_snapshot_us || s.time_usec + 10_000_000 < self.next_snapshot_us
+        if s.time_usec >= self.next_snapshot_us
+            || s.time_usec.saturating_add(10_000_000) < self.next_snapshot_us
         {
-            self.next_snapshot_us = s.time_usec + SNAPSHOT_INTERVAL_US;
+            self.next_snapshot_us = s.time_usec.saturating_add(SNAPSHOT_INTERVAL_US);
             let snap = self.snapshot(s.time_usec);
             self.send_to_links(ToLink::Snapshot(Box::new(snap)));
         }
@@ -304,8 +305,7 @@ impl<T: Transport> ControlLoop<T> {
                 }
                 // the first plant to send sensors is ours; a second one is refused
                 match self.plant_identity {
-                    Some((addr, sys)) if addr != from => {
-                        let _ = sys;
+                    Some((addr, _)) if addr != from => {
                         self.counters.foreign_plant += 1;
                         continue;
                     }

@@ -473,7 +473,7 @@ impl<T: Transport> HilSession<T> {
                             0
                         }
                     } else {
-                        interval as u64
+                        (interval as u64).clamp(1000, 100_000_000)
                     };
                     MavResult::MAV_RESULT_ACCEPTED
                 } else {

@@ -197,7 +197,8 @@ impl Estimator {
             self.position.at_rest = self.at_rest && still;
             self.position.predict(s.time_us, &a, dt);
             // at rest, and the IMU agrees (no rotation, one g): zero velocity at 25 Hz
-            if self.at_rest && still && s.time_us >= self.last_rest_fusion_us + 40_000 {
+            if self.at_rest && still && s.time_us >= self.last_rest_fusion_us.saturating_add(40_000)
+            {
                 self.last_rest_fusion_us = s.time_us;
                 self.position.fuse_zero_velocity(0.05);
             }

@@ -169,7 +169,7 @@ impl PositionFilter {
         while self
             .history
             .front()
-            .is_some_and(|s| s.time_us + 1_000_000 < time_us)
+            .is_some_and(|s| s.time_us.saturating_add(1_000_000) < time_us)
         {
             self.history.pop_front();
         }

@@ -352,12 +352,7 @@ impl GcsLink {
                 } else {
                     148.0
                 };
-                let msg = finite(id).and_then(|id| {
-                    if id == 22.0 {
-                        return None;
-                    }
-                    stream_message(id as u32, &self.snapshot)
-                });
+                let msg = finite(id).and_then(|id| stream_message(id as u32, &self.snapshot));
                 match msg {
                     Some(m) => {
                         let m = match m {
@@ -389,7 +384,9 @@ impl GcsLink {
                             let d = default_intervals().get(&id).copied().unwrap_or(0);
                             self.intervals.insert(id, d);
                         } else {
-                            self.intervals.insert(id, (iv as u64).max(1000));
+                            // between 1 ms and 100 s: an absurd interval must not overflow the schedule
+                            self.intervals
+                                .insert(id, (iv as u64).clamp(1000, 100_000_000));
                         }
                         MavResult::MAV_RESULT_ACCEPTED
                     }
@@ -643,9 +640,9 @@ impl GcsLink {
         for id in ids {
             let due = self.next_due.get(&id).copied().unwrap_or(0);
             // a clock that went back (plant restarted) restarts the schedule
-            if t >= due || due > t + 10_000_000 {
+            if t >= due || due > t.saturating_add(10_000_000) {
                 let iv = self.intervals[&id];
-                self.next_due.insert(id, t + iv);
+                self.next_due.insert(id, t.saturating_add(iv));
                 if let Some(m) = stream_message(id, &self.snapshot) {
                     self.broadcast(&m);
                 }
