@@ -33,20 +33,46 @@ pub struct UdpTransport {
 impl UdpTransport {
     pub fn bind(addr: SocketAddr) -> std::io::Result<Self> {
         let socket = UdpSocket::bind(addr)?;
+        // waits use ppoll: SO_RCVTIMEO rounds up to the kernel tick (4 ms at 250 Hz), far too
+        // coarse for a free-running plant's sub-millisecond periods
+        socket.set_nonblocking(true)?;
         Ok(Self {
             socket,
             buf: vec![0; 65536],
         })
     }
+
+    /// Waits up to `timeout` for the socket to become readable.
+    fn readable(&self, timeout: Duration) -> bool {
+        use std::os::fd::AsRawFd;
+        let mut pfd = libc::pollfd {
+            fd: self.socket.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs() as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask
+        let n = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+        n > 0
+    }
 }
 
 impl Transport for UdpTransport {
     fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)> {
-        let timeout = timeout.max(Duration::from_micros(1));
-        self.socket.set_read_timeout(Some(timeout)).ok()?;
-        match self.socket.recv_from(&mut self.buf) {
-            Ok((n, from)) => Some((from, decode_datagram(&self.buf[..n]))),
-            Err(_) => None,
+        loop {
+            match self.socket.recv_from(&mut self.buf) {
+                Ok((n, from)) => return Some((from, decode_datagram(&self.buf[..n]))),
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    if timeout.is_zero() || !self.readable(timeout) {
+                        return None;
+                    }
+                }
+                // ICMP errors from a peer that went away surface here: nothing was received
+                Err(_) => return None,
+            }
         }
     }
 
