@@ -1,5 +1,5 @@
-"""PX4's way to reach a simulator — the autopilot as a TCP client of the plant's server — and a
-loop rate other than 250 Hz: both take off."""
+"""PX4's way to reach a simulator — the autopilot as a TCP client of the plant's server —, a loop
+rate other than 250 Hz, and a free-running plant on the wall clock: all take off."""
 
 import pytest
 
@@ -8,9 +8,13 @@ from sitl import Sitl
 NAN = float("nan")
 
 
-@pytest.mark.parametrize("extra", [["--tcp"], ["--", "--sensor-rate", "500", "--physics-rate", "2000"]], ids=["tcp", "500Hz"])
-def test_takes_off(spawn, tmp_path, extra):
-    sitl = Sitl(spawn, tmp_path, *extra)
+@pytest.mark.parametrize(
+    "extra,speed",
+    [(["--tcp"], "max"), (["--", "--sensor-rate", "500", "--physics-rate", "2000"], "max"), (["--", "--no-lockstep"], "10")],
+    ids=["tcp", "500Hz", "free-running"],
+)
+def test_takes_off(spawn, tmp_path, extra, speed):
+    sitl = Sitl(spawn, tmp_path, *extra, speed=speed)
     sitl.wait_ready()
     assert sitl.command(400, 1) == 0
     assert sitl.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
