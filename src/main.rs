@@ -223,20 +223,20 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             to_links,
         );
         l.run(&stop);
-        format!("{:?}", l.counters)
+        l.counters.to_string()
     } else {
         let transport = UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
             .map_err(|e| e.to_string())?;
         let _ = transport.local_addr();
         let mut l = ControlLoop::new(autopilot, transport, hil, system_id, from_links, to_links);
         l.run(&stop);
-        format!("{:?}", l.counters)
+        l.counters.to_string()
     };
     stop.store(true, Ordering::Relaxed);
-    eprintln!("kestrel summary\n  control loop  {summary}");
+    eprintln!("kestrel summary\n{summary}");
     for h in handles {
         if let Ok(link) = h.join() {
-            eprintln!("  {} link  {:?}", link.config.name, link.counters);
+            eprintln!("  {} link           {}", link.config.name, link.counters);
         }
     }
     Ok(())

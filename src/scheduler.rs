@@ -44,6 +44,20 @@ pub struct LoopCounters {
     pub sensor_timeouts: u64,
 }
 
+impl std::fmt::Display for LoopCounters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "  iterations         {} of {} HIL_SENSOR (duplicates {}, out of order {}, refused {}), overruns {}",
+            self.iterations, self.sensor_messages, self.duplicate_samples, self.out_of_order_samples, self.refused_samples, self.overruns)?;
+        writeln!(
+            f,
+            "  also received      HIL_GPS {}, HIL_STATE_QUATERNION {}",
+            self.gps_messages, self.truth_messages
+        )?;
+        write!(f, "  refused            garbage {}, MAVLink 1 {}, second plant {}, wrong system id {}; sensor timeouts {}; dropped to links {}",
+            self.garbage, self.mavlink1_refused, self.foreign_plant, self.wrong_system, self.sensor_timeouts, self.dropped_to_links)
+    }
+}
+
 pub struct ControlLoop<T: Transport> {
     pub autopilot: Autopilot,
     pub transport: T,

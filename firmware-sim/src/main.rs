@@ -171,8 +171,9 @@ fn serve<T: Transport>(
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .map_err(|e| format!("cannot install the Ctrl-C handler: {e}"))?;
     eprintln!(
-        "firmware-sim: {} on {} {} ({}, speed {:?}); waiting for an autopilot",
+        "firmware-sim: {} (thrust/weight {:.1}) on {} {} ({}, speed {:?}); waiting for an autopilot",
         sim.plant.vehicle.name,
+        sim.plant.vehicle.thrust_to_weight(),
         if cli.tcp { "TCP" } else { "UDP" },
         transport.local_addr(),
         if hil.lockstep {

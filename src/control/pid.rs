@@ -170,10 +170,6 @@ impl RateController {
     pub fn reset(&mut self) {
         *self = Self::default();
     }
-
-    pub fn integral(&self) -> Vector3<f64> {
-        self.integral
-    }
 }
 
 /// The whole cascade.

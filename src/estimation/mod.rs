@@ -5,7 +5,7 @@
 pub mod attitude;
 pub mod position;
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
 use crate::control::VehicleState;
 use crate::model::geodesy::GeoPoint;
@@ -291,21 +291,5 @@ impl Estimator {
             attitude: self.attitude.attitude(),
             body_rates: gyro - self.attitude.gyro_bias(),
         }
-    }
-}
-
-/// Ground truth (HIL_STATE_QUATERNION) turned into a [`VehicleState`] around `origin`.
-pub fn state_from_truth(
-    origin: &GeoPoint,
-    position: &GeoPoint,
-    velocity: &Vector3<f64>,
-    attitude: &UnitQuaternion<f64>,
-    body_rates: &Vector3<f64>,
-) -> VehicleState {
-    VehicleState {
-        position: origin.ned_to(position),
-        velocity: *velocity,
-        attitude: *attitude,
-        body_rates: *body_rates,
     }
 }

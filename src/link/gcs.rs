@@ -67,6 +67,13 @@ pub struct LinkCounters {
     pub unhandled: u64,
 }
 
+impl std::fmt::Display for LinkCounters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} datagrams; refused: garbage {}, bad frames {}, not for us {}, unsupported commands {}, parameters {}, busy {}, unhandled {}",
+            self.received, self.garbage, self.bad_frames, self.not_for_us, self.unsupported_commands, self.refused_params, self.busy, self.unhandled)
+    }
+}
+
 /// Telemetry streams in simulated time: message id → interval (µs, 0 = off).
 fn default_intervals() -> HashMap<u32, u64> {
     HashMap::from([

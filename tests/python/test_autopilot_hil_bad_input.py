@@ -101,5 +101,5 @@ def test_bad_hil_input_is_refused_and_a_timeout_reported(spawn):
     assert any("Sensor timeout" in t for t in texts), texts
     assert after_timeout and not after_timeout[0] & GYRO_ACCEL, after_timeout
     log = ap.stop()
-    for counter in ["mavlink1_refused: 1", "out_of_order_samples: 1", "refused_samples: 1", "foreign_plant: 1", "wrong_system: 1", "sensor_timeouts: 1"]:
+    for counter in ["MAVLink 1 1,", "out of order 1,", "refused 1)", "second plant 1,", "wrong system id 1;", "sensor timeouts 1;"]:
         assert counter in log, (counter, log)
