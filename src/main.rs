@@ -396,7 +396,7 @@ fn main() -> ExitCode {
 fn lqr_json(ap: &Autopilot) -> Result<(), String> {
     use kestrel::control::lqr::LqrDesign;
     let params = &ap.params;
-    let weights = kestrel::autopilot::lqr_weights(params);
+    let weights = kestrel::control::lqr::LqrWeights::from_params(params);
     let dt = 1.0 / 250.0;
     let d = LqrDesign::new(&ap.vehicle, &weights, dt).map_err(|e| e.to_string())?;
     let m = |x: &nalgebra::DMatrix<f64>| {

@@ -214,7 +214,7 @@ impl<T: Transport> ControlLoop<T> {
             status: ap.status(),
             sensor_timeout: self.sensor_timeout,
             last_gps: self.last_gps,
-            thrust_ratio: ap.last_demand.thrust / (ap.vehicle.mass * ap.vehicle.gravity),
+            thrust_ratio: ap.thrust_ratio(),
         }
     }
 
@@ -343,12 +343,7 @@ impl<T: Transport> ControlLoop<T> {
                     MavMessage::HIL_STATE_QUATERNION(s) => {
                         self.counters.truth_messages += 1;
                         if let Some(t) = truth_from_hil_state(&s) {
-                            self.autopilot.on_truth(
-                                t.position,
-                                t.velocity,
-                                t.attitude,
-                                t.body_rates,
-                            );
+                            self.autopilot.on_truth(&t);
                         }
                     }
                     _ => {}

@@ -1,7 +1,7 @@
 //! Flying a Kestrel autopilot on the simulator directly, without the network in between: the
 //! same samples the HIL link carries, for tests, tuning and controller studies.
 
-use kestrel::autopilot::{ActuatorOutput, Autopilot};
+use kestrel::autopilot::{ActuatorOutput, Autopilot, TruthSample};
 use kestrel::estimation::{GpsInput, ImuInput};
 use kestrel::model::geodesy::GeoPoint;
 
@@ -23,12 +23,12 @@ pub fn fly_one_period(sim: &mut Simulator, ap: &mut Autopilot, home: &GeoPoint) 
         });
     }
     let truth = sim.truth();
-    ap.on_truth(
-        home.offset(&truth.position),
-        truth.velocity,
-        truth.attitude,
-        truth.body_rates,
-    );
+    ap.on_truth(&TruthSample {
+        position: home.offset(&truth.position),
+        velocity: truth.velocity,
+        attitude: truth.attitude,
+        body_rates: truth.body_rates,
+    });
     let o = ap.on_imu(&ImuInput {
         time_us: sim.time_us(),
         accel: out.imu.accel,

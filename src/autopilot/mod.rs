@@ -25,11 +25,6 @@ pub struct ActuatorOutput {
     pub armed: bool,
 }
 
-/// The LQ-servo weights the parameters give.
-pub fn lqr_weights(p: &Params) -> LqrWeights {
-    LqrWeights::from_params(p)
-}
-
 fn commander_config(p: &Params) -> CommanderConfig {
     let g = |n: &str| p.get(n) as f64;
     CommanderConfig {
@@ -50,7 +45,8 @@ pub fn build_controller(
     dt: f64,
 ) -> Result<Box<dyn Controller>, String> {
     if params.get("KES_CTRL") as i32 == 1 {
-        let c = LqrController::new(vehicle, &lqr_weights(params), dt).map_err(|e| e.to_string())?;
+        let c = LqrController::new(vehicle, &LqrWeights::from_params(params), dt)
+            .map_err(|e| e.to_string())?;
         Ok(Box::new(c))
     } else {
         Ok(Box::new(PidCascade::new(
@@ -60,13 +56,15 @@ pub fn build_controller(
     }
 }
 
-/// Ground truth as the last HIL_STATE_QUATERNION gave it.
-#[derive(Clone, Copy, Debug)]
-struct Truth {
-    position: GeoPoint,
-    velocity: Vector3<f64>,
-    attitude: UnitQuaternion<f64>,
-    body_rates: Vector3<f64>,
+/// Ground truth (one HIL_STATE_QUATERNION) in SI units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TruthSample {
+    pub position: GeoPoint,
+    /// NED, m/s.
+    pub velocity: Vector3<f64>,
+    pub attitude: UnitQuaternion<f64>,
+    /// Body FRD, rad/s.
+    pub body_rates: Vector3<f64>,
 }
 
 pub struct Autopilot {
@@ -77,11 +75,10 @@ pub struct Autopilot {
     design_dt: f64,
     mixer: Mixer,
     pub commander: Commander,
-    truth: Option<Truth>,
+    truth: Option<TruthSample>,
     truth_origin: Option<GeoPoint>,
     last_imu_us: Option<u64>,
     last_gyro: Vector3<f64>,
-    thrust_ratio: f64,
     /// The last demand and what the mixer made of it.
     pub last_demand: ThrustTorque,
     pub last_output: ActuatorOutput,
@@ -109,7 +106,6 @@ impl Autopilot {
             truth_origin: None,
             last_imu_us: None,
             last_gyro: Vector3::zeros(),
-            thrust_ratio: 0.0,
             last_demand: ThrustTorque::default(),
             last_output: ActuatorOutput {
                 controls: [0.0; 4],
@@ -199,22 +195,16 @@ impl Autopilot {
         self.estimator.update_gps(gps);
     }
 
-    pub fn on_truth(
-        &mut self,
-        position: GeoPoint,
-        velocity: Vector3<f64>,
-        attitude: UnitQuaternion<f64>,
-        body_rates: Vector3<f64>,
-    ) {
+    pub fn on_truth(&mut self, truth: &TruthSample) {
         if self.truth_origin.is_none() {
-            self.truth_origin = Some(position);
+            self.truth_origin = Some(truth.position);
         }
-        self.truth = Some(Truth {
-            position,
-            velocity,
-            attitude,
-            body_rates,
-        });
+        self.truth = Some(*truth);
+    }
+
+    /// The last collective thrust demand over the hover thrust (0 with the motors off or idle).
+    pub fn thrust_ratio(&self) -> f64 {
+        self.last_demand.thrust / (self.vehicle.mass * self.vehicle.gravity)
     }
 
     pub fn request(&mut self, request: Request) -> Outcome {
@@ -229,25 +219,21 @@ impl Autopilot {
         out
     }
 
-    /// One control iteration for one IMU sample; a sample out of time order is refused and
-    /// answered with the last output.
+    /// One control iteration for one IMU sample; a sample the estimator refuses (out of time
+    /// order, not finite) is answered with the last output.
     pub fn on_imu(&mut self, imu: &ImuInput) -> ActuatorOutput {
-        let dt = match self.last_imu_us {
-            Some(last) if imu.time_us > last => (imu.time_us - last) as f64 * 1e-6,
-            Some(_) => {
-                self.estimator.refused_samples += 1;
-                return self.last_output;
-            }
-            None => self.design_dt,
-        };
         self.estimator.at_rest = self.commander.resting();
         if !self.estimator.update_imu(imu) {
             return self.last_output;
         }
+        // accepted: later than every sample the estimator took, so later than ours too
+        let dt = self
+            .last_imu_us
+            .map_or(self.design_dt, |last| (imu.time_us - last) as f64 * 1e-6)
+            .min(0.1);
         self.last_imu_us = Some(imu.time_us);
         self.last_gyro = imu.gyro;
         self.iterations += 1;
-        let dt = dt.min(0.1);
         if (dt - self.design_dt).abs() > 0.1 * self.design_dt
             && self.iterations > 2
             && !self.commander.armed
@@ -259,14 +245,13 @@ impl Autopilot {
             }
         }
         let state = self.state();
-        let setpoint = self.commander.step(&state, self.thrust_ratio, dt);
+        let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
         let output = match setpoint {
             Some(sp) => {
                 let demand = self.controller.update(&state, &sp, dt);
                 let mixed = self.mixer.mix(&demand);
                 self.controller.saturation(&mixed.saturation);
                 self.last_demand = demand;
-                self.thrust_ratio = demand.thrust / (self.vehicle.mass * self.vehicle.gravity);
                 ActuatorOutput {
                     controls: mixed.controls,
                     armed: true,
@@ -274,7 +259,6 @@ impl Autopilot {
             }
             None => {
                 self.controller.reset();
-                self.thrust_ratio = 0.0;
                 self.last_demand = ThrustTorque::default();
                 let idle = if self.commander.armed {
                     IDLE_CONTROL

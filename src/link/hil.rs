@@ -5,7 +5,7 @@
 use mavlink::dialects::common::*;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use crate::autopilot::ActuatorOutput;
+use crate::autopilot::{ActuatorOutput, TruthSample};
 use crate::estimation::{GpsInput, ImuInput};
 use crate::model::geodesy::GeoPoint;
 
@@ -73,17 +73,6 @@ pub fn gps_from_hil_gps(g: &HIL_GPS_DATA) -> GpsInput {
         fix_type: g.fix_type,
         satellites: g.satellites_visible,
     }
-}
-
-/// One HIL_STATE_QUATERNION in SI units.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TruthSample {
-    pub position: GeoPoint,
-    /// NED, m/s.
-    pub velocity: Vector3<f64>,
-    pub attitude: UnitQuaternion<f64>,
-    /// Body FRD, rad/s.
-    pub body_rates: Vector3<f64>,
 }
 
 /// Ground truth from HIL_STATE_QUATERNION; None when it does not make sense.
