@@ -82,9 +82,6 @@ const BARO_TIMEOUT_US: u64 = 500_000;
 const GPS_TIMEOUT_US: u64 = 1_000_000;
 /// Horizontal position variance under which the estimate counts as converged, m².
 const POSITION_CONVERGED_VAR: f64 = 0.045 * 0.045;
-/// Weight of each GPS-velocity difference in the vehicle-acceleration estimate the attitude
-/// filter subtracts from the accelerometer (0: assume no acceleration).
-const GPS_ACCEL_FILTER: f64 = 0.0;
 /// GPS fixes averaged for the local origin.
 const ORIGIN_FIXES: usize = 10;
 
@@ -102,9 +99,6 @@ pub struct Estimator {
     last_mag_us: Option<u64>,
     last_baro_us: Option<u64>,
     last_gps_us: Option<u64>,
-    last_gps_velocity: Option<(u64, Vector3<f64>)>,
-    /// Low-passed GPS-derived acceleration for the attitude filter's gravity reference.
-    accel_world: Vector3<f64>,
     /// IMU samples refused (out of time order, non-finite).
     pub refused_samples: u64,
     /// Set by the autopilot while disarmed on the ground: fuse zero velocity.
@@ -126,8 +120,6 @@ impl Estimator {
             last_mag_us: None,
             last_baro_us: None,
             last_gps_us: None,
-            last_gps_velocity: None,
-            accel_world: Vector3::zeros(),
             refused_samples: 0,
             at_rest: false,
             last_rest_fusion_us: 0,
@@ -167,11 +159,13 @@ impl Estimator {
         if self.at_rest && still && self.attitude.initialised() {
             self.attitude.learn_bias_at_rest(&s.gyro, dt);
         }
+        // the vehicle's own acceleration is taken as zero: differenced GPS velocity proved too
+        // noisy a gravity reference, and the accelerometer gate covers manoeuvres
         self.attitude.update(
             &s.gyro,
             &s.accel,
             s.mag.as_ref(),
-            &self.accel_world,
+            &Vector3::zeros(),
             self.gravity,
             dt,
         );
@@ -218,13 +212,6 @@ impl Estimator {
             return;
         }
         self.last_gps_us = Some(g.time_us);
-        if let Some((t, v)) = self.last_gps_velocity {
-            if g.time_us > t {
-                let a = (g.velocity - v) / ((g.time_us - t) as f64 * 1e-6);
-                self.accel_world += (a - self.accel_world) * GPS_ACCEL_FILTER;
-            }
-        }
-        self.last_gps_velocity = Some((g.time_us, g.velocity));
         let Some(origin) = self.origin else {
             self.origin_fixes.push(g.position);
             if self.origin_fixes.len() >= ORIGIN_FIXES {
