@@ -11,6 +11,7 @@ use std::sync::Arc;
 use clap::{Args, Parser, Subcommand};
 use kestrel::autopilot::Autopilot;
 use kestrel::link::gcs::{GcsLink, LinkConfig};
+use kestrel::link::telemetry::Snapshot;
 use kestrel::link::transport::{TcpClientTransport, Transport, UdpTransport};
 use kestrel::model::Vehicle;
 use kestrel::params::Params;
@@ -81,6 +82,9 @@ struct AutopilotArgs {
     /// Loop rate the LQR is first designed for, Hz (redesigned for the plant's actual rate).
     #[arg(long, default_value_t = 250.0, value_name = "HZ", global = true)]
     rate: f64,
+    /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -169,11 +173,14 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             system_id,
         },
     ];
+    // requests: bounded (a full queue answers TEMPORARILY_REJECTED); replies: lossless;
+    // telemetry: the latest snapshot, which each link takes when it can
     let (to_control, from_links) = sync_channel(64);
+    let (telemetry, telemetry_rx) = tokio::sync::watch::channel(Snapshot::default());
     let mut to_links = Vec::new();
     let mut handles = Vec::new();
     for (index, config) in links.into_iter().enumerate() {
-        let (tx, rx) = sync_channel(512);
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         to_links.push(tx);
         let name = config.name;
         let mut link = GcsLink::new(
@@ -182,13 +189,14 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             autopilot.params.clone(),
             to_control.clone(),
             rx,
+            telemetry_rx.clone(),
         )
         .map_err(|e| format!("cannot open the {name} link: {e}"))?;
         if index == 0 {
             link.persist = args.params.clone();
         }
-        eprintln!(
-            "kestrel: {name} link on {} streaming to {}",
+        log::info!(
+            "{name} link on {} streaming to {}",
             link.local_addr(),
             link.config.default_peer
         );
@@ -203,8 +211,8 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
                 .map_err(|e| e.to_string())?,
         );
     }
-    eprintln!(
-        "kestrel: system {system_id}, controller {}, {} ; simulator at {} {hil}",
+    log::info!(
+        "system {system_id}, controller {}, {}; simulator at {} {hil}",
         autopilot.controller_name(),
         if autopilot.uses_truth() {
             "flying on ground truth"
@@ -213,6 +221,7 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         },
         if args.tcp { "TCP" } else { "UDP" }
     );
+    let loop_dt = 1.0 / args.rate;
     let summary = if args.tcp {
         let mut l = ControlLoop::new(
             autopilot,
@@ -221,6 +230,8 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             system_id,
             from_links,
             to_links,
+            telemetry,
+            loop_dt,
         );
         l.run(&stop);
         l.counters.to_string()
@@ -228,7 +239,9 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         let transport = UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
             .map_err(|e| e.to_string())?;
         let _ = transport.local_addr();
-        let mut l = ControlLoop::new(autopilot, transport, hil, system_id, from_links, to_links);
+        let mut l = ControlLoop::new(
+            autopilot, transport, hil, system_id, from_links, to_links, telemetry, loop_dt,
+        );
         l.run(&stop);
         l.counters.to_string()
     };
@@ -324,8 +337,8 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     build_autopilot(args)?;
     let plant = find_plant()?;
     let mut child = spawn_plant(&plant, args, sitl)?;
-    eprintln!(
-        "kestrel sitl: plant pid {} ({}); connect a ground station to UDP {} (QGroundControl listens there), MAVSDK to {}",
+    log::info!(
+        "sitl: plant pid {} ({}); connect a ground station to UDP {} (QGroundControl listens there), MAVSDK to {}",
         child.id(),
         plant.display(),
         args.gcs,
@@ -338,7 +351,7 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
         loop {
             if let Ok(Some(status)) = child.try_wait() {
                 if !status.success() && !watcher_stop.load(Ordering::Relaxed) {
-                    eprintln!("kestrel sitl: firmware-sim exited with {status}");
+                    log::error!("sitl: firmware-sim exited with {status}");
                 }
                 watcher_stop.store(true, Ordering::Relaxed);
                 break;
@@ -367,8 +380,22 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     result
 }
 
+/// The console: one line per event, `kestrel LEVEL message`; level from RUST_LOG, else -v.
+fn init_logging(verbose: u8) {
+    use std::io::Write;
+    let level = match verbose {
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level))
+        .format(|buf, record| writeln!(buf, "kestrel {:5} {}", record.level(), record.args()))
+        .init();
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    init_logging(cli.autopilot.verbose);
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)) {

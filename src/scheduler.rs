@@ -1,11 +1,15 @@
 //! The control loop's thread: takes HIL messages from the plant, runs one autopilot iteration per
-//! HIL_SENSOR, answers it with HIL_ACTUATOR_CONTROLS, and trades bounded queues with the
-//! ground-station links. Plumbing only: the math is in `autopilot`.
+//! HIL_SENSOR, answers it with HIL_ACTUATOR_CONTROLS, and trades channels with the ground-station
+//! links: their requests in a bounded queue, replies out on a lossless one, telemetry out as the
+//! latest snapshot. Events (arming, modes, landings, failsafes, plant restarts) go to the log with
+//! simulated time and once each as a STATUSTEXT. Plumbing only: the math is in `autopilot`.
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
+
+use tokio::sync::{mpsc::UnboundedSender, watch};
 
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};
@@ -24,6 +28,12 @@ use crate::link::transport::Transport;
 const SENSOR_TIMEOUT: Duration = Duration::from_secs(1);
 /// Snapshots for the links, in simulated time, µs.
 const SNAPSHOT_INTERVAL_US: u64 = 20_000;
+/// A sample this far before the last one is a new simulation, not a reordered datagram, µs.
+const RESTART_JUMP_US: u64 = 500_000;
+/// So many samples in a row before the last one are a new simulation too.
+const RESTART_RUN: u32 = 3;
+/// Not ready to arm this long (simulated) before "Ready to arm" may be said again, µs.
+const READY_HYSTERESIS_US: u64 = 3_000_000;
 
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LoopCounters {
@@ -38,7 +48,10 @@ pub struct LoopCounters {
     pub mavlink1_refused: u64,
     pub foreign_plant: u64,
     pub wrong_system: u64,
-    pub dropped_to_links: u64,
+    /// Replies for a link that had already stopped.
+    pub links_gone: u64,
+    /// New simulations seen: the plant's clock went back, or a new plant took over.
+    pub plant_restarts: u64,
     /// Iterations that took longer than one sensor period of wall time.
     pub overruns: u64,
     pub sensor_timeouts: u64,
@@ -53,8 +66,10 @@ impl std::fmt::Display for LoopCounters {
             "  also received      HIL_GPS {}, HIL_STATE_QUATERNION {}",
             self.gps_messages, self.truth_messages
         )?;
-        write!(f, "  refused            garbage {}, MAVLink 1 {}, second plant {}, wrong system id {}; sensor timeouts {}; dropped to links {}",
-            self.garbage, self.mavlink1_refused, self.foreign_plant, self.wrong_system, self.sensor_timeouts, self.dropped_to_links)
+        writeln!(f, "  refused            garbage {}, MAVLink 1 {}, second plant {}, wrong system id {}",
+            self.garbage, self.mavlink1_refused, self.foreign_plant, self.wrong_system)?;
+        write!(f, "  events             sensor timeouts {}, plant restarts {}; replies to stopped links {}",
+            self.sensor_timeouts, self.plant_restarts, self.links_gone)
     }
 }
 
@@ -65,7 +80,10 @@ pub struct ControlLoop<T: Transport> {
     pub plant: SocketAddr,
     plant_identity: Option<(SocketAddr, u32)>,
     from_links: Receiver<ToControl>,
-    to_links: Vec<SyncSender<ToLink>>,
+    to_links: Vec<UnboundedSender<ToLink>>,
+    telemetry: watch::Sender<Snapshot>,
+    /// The loop period the autopilot is designed for, s (kept for a new simulation).
+    loop_dt: f64,
     pub counters: LoopCounters,
     system_id: u8,
     sequence: u8,
@@ -76,7 +94,27 @@ pub struct ControlLoop<T: Transport> {
     sensor_timeout: bool,
     truth_requested: bool,
     last_gps: Option<crate::estimation::GpsInput>,
-    reported_ready: bool,
+    ready_announced: bool,
+    last_ready_us: u64,
+    backwards_run: u32,
+    /// What the log last said of the vehicle: (armed, custom mode, landed state).
+    logged_state: Option<(bool, u32, crate::commander::LandedState)>,
+}
+
+/// PX4's name of a custom mode, for the log.
+pub fn mode_name(mode: u32) -> String {
+    use crate::commander::px4_mode::*;
+    let (main, sub) = ((mode >> 16) & 0xff, (mode >> 24) & 0xff);
+    match (main, sub) {
+        (MAIN_AUTO, SUB_TAKEOFF) => "AUTO.TAKEOFF".into(),
+        (MAIN_AUTO, SUB_LOITER) => "AUTO.LOITER".into(),
+        (MAIN_AUTO, SUB_MISSION) => "AUTO.MISSION".into(),
+        (MAIN_AUTO, SUB_RTL) => "AUTO.RTL".into(),
+        (MAIN_AUTO, SUB_LAND) => "AUTO.LAND".into(),
+        (MAIN_POSCTL, _) => "POSCTL".into(),
+        (MAIN_OFFBOARD, _) => "OFFBOARD".into(),
+        _ => format!("{main}.{sub}"),
+    }
 }
 
 fn severity_of(text: &str) -> MavSeverity {
@@ -98,7 +136,9 @@ impl<T: Transport> ControlLoop<T> {
         plant: SocketAddr,
         system_id: u8,
         from_links: Receiver<ToControl>,
-        to_links: Vec<SyncSender<ToLink>>,
+        to_links: Vec<UnboundedSender<ToLink>>,
+        telemetry: watch::Sender<Snapshot>,
+        loop_dt: f64,
     ) -> Self {
         Self {
             autopilot,
@@ -107,6 +147,8 @@ impl<T: Transport> ControlLoop<T> {
             plant_identity: None,
             from_links,
             to_links,
+            telemetry,
+            loop_dt,
             counters: LoopCounters::default(),
             system_id,
             sequence: 0,
@@ -117,7 +159,10 @@ impl<T: Transport> ControlLoop<T> {
             sensor_timeout: false,
             truth_requested: false,
             last_gps: None,
-            reported_ready: false,
+            ready_announced: false,
+            last_ready_us: 0,
+            backwards_run: 0,
+            logged_state: None,
         }
     }
 
@@ -135,15 +180,88 @@ impl<T: Transport> ControlLoop<T> {
 
     fn send_to_links(&mut self, m: ToLink) {
         for tx in &self.to_links {
-            if let Err(TrySendError::Full(_)) = tx.try_send(m.clone()) {
-                self.counters.dropped_to_links += 1;
+            if tx.send(m.clone()).is_err() {
+                self.counters.links_gone += 1;
             }
         }
     }
 
+    /// Simulated time of the last sample, s.
+    fn sim_s(&self) -> f64 {
+        self.last_sensor_us.unwrap_or(0) as f64 * 1e-6
+    }
+
+    /// An event: one line in the log with simulated time, one STATUSTEXT.
     fn say(&mut self, text: String) {
         let severity = severity_of(&text);
+        let t = self.sim_s();
+        if severity == MavSeverity::MAV_SEVERITY_INFO {
+            log::info!("[{t:9.3} s] {text}");
+        } else {
+            log::warn!("[{t:9.3} s] {text}");
+        }
         self.send_to_links(ToLink::StatusText { severity, text });
+    }
+
+    /// Logs changes of arming, mode and landed state (the heartbeat and EXTENDED_SYS_STATE
+    /// tell the ground station; no STATUSTEXT).
+    fn log_state_changes(&mut self) {
+        let c = &self.autopilot.commander;
+        let now = (c.armed, c.mode.custom_mode(), c.landed_state());
+        let Some(before) = self.logged_state.replace(now) else {
+            return;
+        };
+        let t = self.sim_s();
+        if before.1 != now.1 {
+            log::info!("[{t:9.3} s] mode {}", mode_name(now.1));
+        }
+        if before.2 != now.2 {
+            log::info!("[{t:9.3} s] landed state {:?}", now.2);
+        }
+    }
+
+    /// "Ready to arm" once when the checks pass while disarmed; again only after they failed
+    /// for a while (the estimator's flags may flicker at their thresholds).
+    fn announce_readiness(&mut self, time_us: u64) {
+        let ready = self.autopilot.status().ready();
+        if ready {
+            self.last_ready_us = time_us;
+            if !self.ready_announced && !self.autopilot.commander.armed {
+                self.ready_announced = true;
+                self.say("Ready to arm".into());
+            }
+        } else if time_us.saturating_sub(self.last_ready_us) > READY_HYSTERESIS_US {
+            self.ready_announced = false;
+        }
+    }
+
+    /// The plant restarted (its clock went back, or a new plant took over after a timeout): a
+    /// new simulation. Disarmed, the autopilot starts afresh with its parameters; armed, the
+    /// vehicle it was flying is gone and its sensor data is void — a sensor failure, for which
+    /// the failsafe stops the motors — and then it starts afresh the same way.
+    fn new_simulation(&mut self, why: String) {
+        self.counters.plant_restarts += 1;
+        if self.autopilot.commander.armed {
+            self.say(format!(
+                "Failsafe: simulator restarted in flight ({why}); sensor data invalid, motors stopped"
+            ));
+        } else {
+            self.say(format!(
+                "Simulator restarted ({why}): new simulation, estimator reset"
+            ));
+        }
+        let a = &self.autopilot;
+        match Autopilot::new(a.vehicle.clone(), a.params.clone(), self.loop_dt) {
+            Ok(fresh) => self.autopilot = fresh,
+            Err(e) => log::error!("cannot restart the autopilot: {e}"),
+        }
+        self.last_sensor_us = None;
+        self.next_snapshot_us = 0;
+        self.truth_requested = false;
+        self.last_gps = None;
+        self.ready_announced = false;
+        self.last_ready_us = 0;
+        self.backwards_run = 0;
     }
 
     /// Asks the plant for ground truth at the loop rate (as PX4 asks its simulator).
@@ -154,10 +272,11 @@ impl<T: Transport> ControlLoop<T> {
             command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
             confirmation: 0,
             param1: 115.0,
+            // -1 stops the stream (0 would mean "the default rate")
             param2: if self.autopilot.uses_truth() {
                 4000.0
             } else {
-                0.0
+                -1.0
             },
             param3: 0.0,
             param4: 0.0,
@@ -220,6 +339,20 @@ impl<T: Transport> ControlLoop<T> {
 
     fn on_sensor(&mut self, s: &HIL_SENSOR_DATA) {
         self.counters.sensor_messages += 1;
+        if let Some(last) = self.last_sensor_us {
+            if s.time_usec < last {
+                self.backwards_run += 1;
+                if last - s.time_usec > RESTART_JUMP_US || self.backwards_run >= RESTART_RUN {
+                    self.new_simulation(format!(
+                        "clock went back from {:.3} s to {:.3} s",
+                        last as f64 * 1e-6,
+                        s.time_usec as f64 * 1e-6
+                    ));
+                }
+            } else {
+                self.backwards_run = 0;
+            }
+        }
         self.last_sensor_wall = Some(Instant::now());
         if self.sensor_timeout {
             self.sensor_timeout = false;
@@ -255,19 +388,12 @@ impl<T: Transport> ControlLoop<T> {
         for text in std::mem::take(&mut self.autopilot.commander.messages) {
             self.say(text);
         }
-        let ready = self.autopilot.status().ready();
-        if ready != self.reported_ready {
-            self.reported_ready = ready;
-            if ready {
-                self.say("Ready to arm".into());
-            }
-        }
-        if s.time_usec >= self.next_snapshot_us
-            || s.time_usec.saturating_add(10_000_000) < self.next_snapshot_us
-        {
+        self.log_state_changes();
+        self.announce_readiness(s.time_usec);
+        if s.time_usec >= self.next_snapshot_us {
             self.next_snapshot_us = s.time_usec.saturating_add(SNAPSHOT_INTERVAL_US);
             let snap = self.snapshot(s.time_usec);
-            self.send_to_links(ToLink::Snapshot(Box::new(snap)));
+            self.telemetry.send_replace(snap);
         }
     }
 
@@ -301,7 +427,7 @@ impl<T: Transport> ControlLoop<T> {
                         self.counters.sensor_timeouts += 1;
                         self.say("Sensor timeout: no HIL_SENSOR from the simulator".into());
                         let snap = self.snapshot(self.last_sensor_us.unwrap_or(0));
-                        self.send_to_links(ToLink::Snapshot(Box::new(snap)));
+                        self.telemetry.send_replace(snap);
                     }
                 }
             }
@@ -317,8 +443,18 @@ impl<T: Transport> ControlLoop<T> {
                     self.counters.mavlink1_refused += 1;
                     continue;
                 }
-                // the first plant to send sensors is ours; a second one is refused
+                // the first plant to send sensors is ours; a second one is refused while ours
+                // talks, and taken as a new simulation once ours has fallen silent
+                let is_sensor = matches!(d.message, MavMessage::HIL_SENSOR(_));
                 match self.plant_identity {
+                    Some((addr, sys))
+                        if (addr != from || sys != d.header.system_id)
+                            && self.sensor_timeout
+                            && is_sensor =>
+                    {
+                        self.plant_identity = Some((from, d.header.system_id));
+                        self.new_simulation(format!("a new simulator at {from}"));
+                    }
                     Some((addr, _)) if addr != from => {
                         self.counters.foreign_plant += 1;
                         continue;
@@ -327,7 +463,7 @@ impl<T: Transport> ControlLoop<T> {
                         self.counters.wrong_system += 1;
                         continue;
                     }
-                    None if matches!(d.message, MavMessage::HIL_SENSOR(_)) => {
+                    None if is_sensor => {
                         self.plant_identity = Some((from, d.header.system_id));
                     }
                     _ => {}

@@ -1,19 +1,23 @@
 //! A ground-station link (QGroundControl's 14550, MAVSDK's 14540): heartbeat, telemetry streams,
-//! commands with a COMMAND_ACK each, the parameter protocol. Runs on its own thread; talks to the
-//! control loop only through bounded queues, so nothing here can delay it.
+//! commands with a COMMAND_ACK each, the parameter protocol. Runs on its own thread and meets the
+//! control loop only through channels that cannot delay it: requests go in a bounded queue
+//! (full: TEMPORARILY_REJECTED), replies come back on a lossless one, telemetry as the latest
+//! snapshot, which a slow link skips instead of queueing.
 //!
 //! Everything received is untrusted: a refused input gets its answer (ACK, PARAM_VALUE with the
 //! old value, STATUSTEXT) and a counter, never a panic.
 
-use std::collections::HashMap;
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{SyncSender, TrySendError};
 use std::time::{Duration, Instant};
+
+use tokio::sync::{mpsc::UnboundedReceiver, watch};
 
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 
 use super::codec::{decode_datagram, encode_v2};
+use super::streams::Streams;
 use super::telemetry::{self, Snapshot};
 use crate::commander::{px4_mode, Request};
 use crate::params::{ParamType, Params};
@@ -35,10 +39,10 @@ pub struct Reply {
     pub component_id: u8,
 }
 
-/// From the control loop to the links.
+/// Replies from the control loop to the links: every one is delivered (telemetry travels apart,
+/// as the latest snapshot).
 #[derive(Clone, Debug)]
 pub enum ToLink {
-    Snapshot(Box<Snapshot>),
     Ack {
         reply: Reply,
         result: MavResult,
@@ -74,21 +78,10 @@ impl std::fmt::Display for LinkCounters {
     }
 }
 
-/// Telemetry streams in simulated time: message id → interval (µs, 0 = off).
-fn default_intervals() -> HashMap<u32, u64> {
-    HashMap::from([
-        (30, 50_000),     // ATTITUDE 20 Hz
-        (31, 100_000),    // ATTITUDE_QUATERNION 10 Hz
-        (32, 50_000),     // LOCAL_POSITION_NED 20 Hz
-        (33, 100_000),    // GLOBAL_POSITION_INT 10 Hz
-        (24, 200_000),    // GPS_RAW_INT 5 Hz
-        (1, 500_000),     // SYS_STATUS 2 Hz
-        (245, 500_000),   // EXTENDED_SYS_STATE 2 Hz
-        (242, 2_000_000), // HOME_POSITION 0.5 Hz
-        (74, 250_000),    // VFR_HUD 4 Hz
-        (2, 1_000_000),   // SYSTEM_TIME 1 Hz
-    ])
-}
+/// Peers a link answers at once; a newcomer beyond this replaces the longest silent one.
+const MAX_PEERS: usize = 16;
+/// How long a link sleeps in its socket at most between looks at the control loop's output.
+const POLL: Duration = Duration::from_millis(5);
 
 fn stream_message(id: u32, s: &Snapshot) -> Option<MavMessage> {
     match id {
@@ -212,10 +205,11 @@ pub struct GcsLink {
     peers: Vec<(SocketAddr, Instant)>,
     params: Params,
     to_control: SyncSender<ToControl>,
-    from_control: Receiver<ToLink>,
+    replies: UnboundedReceiver<ToLink>,
+    telemetry: watch::Receiver<Snapshot>,
     snapshot: Snapshot,
-    intervals: HashMap<u32, u64>,
-    next_due: HashMap<u32, u64>,
+    streams: Streams,
+    started: Instant,
     last_heartbeat: Option<Instant>,
     sequence: u8,
     pub counters: LinkCounters,
@@ -231,10 +225,11 @@ impl GcsLink {
         index: usize,
         params: Params,
         to_control: SyncSender<ToControl>,
-        from_control: Receiver<ToLink>,
+        replies: UnboundedReceiver<ToLink>,
+        telemetry: watch::Receiver<Snapshot>,
     ) -> std::io::Result<Self> {
         let socket = UdpSocket::bind(config.bind)?;
-        socket.set_read_timeout(Some(Duration::from_millis(20)))?;
+        socket.set_read_timeout(Some(POLL))?;
         Ok(Self {
             config,
             index,
@@ -242,10 +237,11 @@ impl GcsLink {
             peers: Vec::new(),
             params,
             to_control,
-            from_control,
+            replies,
+            telemetry,
             snapshot: Snapshot::default(),
-            intervals: default_intervals(),
-            next_due: HashMap::new(),
+            streams: Streams::default(),
+            started: Instant::now(),
             last_heartbeat: None,
             sequence: 0,
             counters: LinkCounters::default(),
@@ -269,6 +265,19 @@ impl GcsLink {
         let _ = self.socket.send_to(&encode_v2(header, msg), addr);
     }
 
+    /// Remembers who talked; the table is bounded (a flood of spoofed sources evicts only the
+    /// longest silent peers, never grows the table).
+    fn saw_peer(&mut self, from: SocketAddr) {
+        let now = Instant::now();
+        if let Some(p) = self.peers.iter_mut().find(|(a, _)| *a == from) {
+            p.1 = now;
+        } else if self.peers.len() < MAX_PEERS {
+            self.peers.push((from, now));
+        } else if let Some(oldest) = self.peers.iter_mut().min_by_key(|(_, t)| *t) {
+            *oldest = (from, now);
+        }
+    }
+
     /// To the default peer and everyone who talked in the last 10 s.
     fn broadcast(&mut self, msg: &MavMessage) {
         let now = Instant::now();
@@ -287,11 +296,15 @@ impl GcsLink {
     /// as MAVLink 2 defines (clients that ignore chunks still see its first 50 bytes).
     fn status_text(&mut self, severity: MavSeverity, text: &str) {
         let bytes = text.as_bytes();
-        let chunks: Vec<&[u8]> = if bytes.len() <= 50 {
+        let mut chunks: Vec<&[u8]> = if bytes.len() <= 50 {
             vec![bytes]
         } else {
             bytes.chunks(50).collect()
         };
+        if chunks.len() > 1 && bytes.len() % 50 == 0 {
+            // the last chunk is the one with a NUL: a text of exactly 100, 150... bytes needs one more
+            chunks.push(&[]);
+        }
         let id = if chunks.len() > 1 {
             self.text_id = self.text_id.wrapping_add(1).max(1);
             self.text_id
@@ -382,19 +395,9 @@ impl GcsLink {
                 let result = match (id, interval) {
                     (Some(id), Some(iv))
                         if stream_message(id as u32, &self.snapshot).is_some()
-                            || self.intervals.contains_key(&(id as u32)) =>
+                            || self.streams.interval(id as u32).is_some() =>
                     {
-                        let id = id as u32;
-                        if iv < 0.0 {
-                            self.intervals.insert(id, 0);
-                        } else if iv == 0.0 {
-                            let d = default_intervals().get(&id).copied().unwrap_or(0);
-                            self.intervals.insert(id, d);
-                        } else {
-                            // between 1 ms and 100 s: an absurd interval must not overflow the schedule
-                            self.intervals
-                                .insert(id, (iv as u64).clamp(1000, 100_000_000));
-                        }
+                        self.streams.set_interval(id as u32, iv);
                         MavResult::MAV_RESULT_ACCEPTED
                     }
                     (Some(_), Some(_)) => MavResult::MAV_RESULT_UNSUPPORTED,
@@ -584,27 +587,33 @@ impl GcsLink {
         }
     }
 
-    fn on_control(&mut self, m: ToLink) {
-        match m {
-            ToLink::Snapshot(s) => {
-                let first = self.snapshot.time_us == 0 && s.time_us > 0;
-                let home_changed = s.home != self.snapshot.home;
-                let health_changed = s.sensor_timeout != self.snapshot.sensor_timeout;
-                self.snapshot = *s;
-                if health_changed {
-                    // the simulated clock may have stopped: say it now, not when a stream is due
-                    let status = telemetry::sys_status(&self.snapshot);
-                    self.broadcast(&status);
-                    let hb = telemetry::heartbeat(&self.snapshot);
-                    self.broadcast(&hb);
-                }
-                if home_changed && !first {
-                    if let Some(h) = telemetry::home_position(&self.snapshot) {
-                        self.broadcast(&h);
-                    }
-                }
-                self.stream();
+    /// The control loop's latest state: what changed is said at once, then the streams due.
+    fn on_snapshot(&mut self, s: Snapshot) {
+        let first = self.snapshot.time_us == 0 && s.time_us > 0;
+        let home_changed = s.home != self.snapshot.home;
+        let health_changed = s.sensor_timeout != self.snapshot.sensor_timeout;
+        let mode_changed =
+            s.armed != self.snapshot.armed || s.custom_mode != self.snapshot.custom_mode;
+        self.snapshot = s;
+        if health_changed {
+            // the simulated clock may have stopped: say it now, not when a stream is due
+            let status = telemetry::sys_status(&self.snapshot);
+            self.broadcast(&status);
+        }
+        if health_changed || mode_changed {
+            let hb = telemetry::heartbeat(&self.snapshot);
+            self.broadcast(&hb);
+        }
+        if home_changed && !first {
+            if let Some(h) = telemetry::home_position(&self.snapshot) {
+                self.broadcast(&h);
             }
+        }
+        self.stream();
+    }
+
+    fn on_reply(&mut self, m: ToLink) {
+        match m {
             ToLink::Ack { reply, result } => {
                 if reply.link == self.index {
                     self.ack(
@@ -623,7 +632,7 @@ impl GcsLink {
                     let _ = self.params.set(def.name, value);
                     if let (true, Some(path)) = (changed, &self.persist) {
                         if let Err(e) = self.params.save(path) {
-                            eprintln!("kestrel: cannot save parameters to {}: {e}", path.display());
+                            log::error!("cannot save parameters to {}: {e}", path.display());
                         }
                     }
                 }
@@ -636,23 +645,15 @@ impl GcsLink {
 
     /// Sends the streams due at the snapshot's simulated time.
     fn stream(&mut self) {
-        let t = self.snapshot.time_us;
-        let mut ids: Vec<u32> = self
-            .intervals
-            .iter()
-            .filter(|(_, iv)| **iv > 0)
-            .map(|(id, _)| *id)
-            .collect();
-        ids.sort_unstable();
+        let wall = self.started.elapsed().as_secs_f64();
+        let (ids, notice) = self.streams.due(self.snapshot.time_us, wall);
+        if let Some(text) = notice {
+            log::info!("{} link: {text}", self.config.name);
+            self.status_text(MavSeverity::MAV_SEVERITY_INFO, &text);
+        }
         for id in ids {
-            let due = self.next_due.get(&id).copied().unwrap_or(0);
-            // a clock that went back (plant restarted) restarts the schedule
-            if t >= due || due > t.saturating_add(10_000_000) {
-                let iv = self.intervals[&id];
-                self.next_due.insert(id, t.saturating_add(iv));
-                if let Some(m) = stream_message(id, &self.snapshot) {
-                    self.broadcast(&m);
-                }
+            if let Some(m) = stream_message(id, &self.snapshot) {
+                self.broadcast(&m);
             }
         }
     }
@@ -669,8 +670,13 @@ impl GcsLink {
                 let hb = telemetry::heartbeat(&self.snapshot);
                 self.broadcast(&hb);
             }
-            while let Ok(m) = self.from_control.try_recv() {
-                self.on_control(m);
+            // replies first: an ACK never waits behind telemetry
+            while let Ok(m) = self.replies.try_recv() {
+                self.on_reply(m);
+            }
+            if self.telemetry.has_changed().unwrap_or(false) {
+                let s = self.telemetry.borrow_and_update().clone();
+                self.on_snapshot(s);
             }
             if let Ok((n, from)) = self.socket.recv_from(&mut self.buf) {
                 let d = decode_datagram(&self.buf[..n]);
@@ -680,10 +686,7 @@ impl GcsLink {
                 }
                 self.counters.bad_frames += d.bad_frames as u64;
                 if !d.messages.is_empty() {
-                    match self.peers.iter_mut().find(|(a, _)| *a == from) {
-                        Some(p) => p.1 = Instant::now(),
-                        None => self.peers.push((from, Instant::now())),
-                    }
+                    self.saw_peer(from);
                 }
                 // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1)
                 for m in d.messages {

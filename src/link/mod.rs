@@ -4,5 +4,6 @@
 pub mod codec;
 pub mod gcs;
 pub mod hil;
+pub mod streams;
 pub mod telemetry;
 pub mod transport;
