@@ -116,7 +116,7 @@ impl Streams {
         if self.decimation > 1.05 && !self.announced {
             self.announced = true;
             return Some(format!(
-                "Telemetry at 1/{:.0} of its rates: simulation at {:.0}x real time",
+                "Streams at 1/{:.0} rate: simulation {:.0}x real time",
                 self.decimation.ceil(),
                 self.speed
             ));
