@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use clap::{Args, Parser, Subcommand};
 use kestrel::autopilot::Autopilot;
-use kestrel::link::gcs::{GcsLink, LinkConfig};
+use kestrel::link::gcs::{GcsLink, LinkConfig, Persist};
 use kestrel::link::telemetry::Snapshot;
 use kestrel::link::transport::{TcpClientTransport, Transport, UdpTransport};
 use kestrel::model::Vehicle;
@@ -118,14 +118,24 @@ fn offset(addr: &str, i: u16) -> SocketAddr {
     a
 }
 
+/// The parameter file's values (a missing file: the defaults, and it is created on the first
+/// change).
+fn load_params(path: &Path) -> Result<Params, String> {
+    if path.exists() {
+        Params::load(path)
+    } else {
+        Ok(Params::default())
+    }
+}
+
 fn build_autopilot(args: &AutopilotArgs) -> Result<Autopilot, String> {
     let vehicle = match &args.vehicle {
         Some(p) => Vehicle::load(p).map_err(|e| e.to_string())?,
         None => Vehicle::draganflyer(),
     };
     let mut params = match &args.params {
-        Some(p) if p.exists() => Params::load(p)?,
-        _ => Params::default(),
+        Some(p) => load_params(p)?,
+        None => Params::default(),
     };
     match args.controller.as_deref() {
         Some("pid") => params
@@ -193,7 +203,12 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         )
         .map_err(|e| format!("cannot open the {name} link: {e}"))?;
         if index == 0 {
-            link.persist = args.params.clone();
+            if let Some(path) = &args.params {
+                link.persist = Some(Persist {
+                    path: path.clone(),
+                    saved: load_params(path)?,
+                });
+            }
         }
         log::info!(
             "{name} link on {} streaming to {}",

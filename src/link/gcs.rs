@@ -198,6 +198,14 @@ pub fn mode_request(main: u32, sub: u32) -> Option<Request> {
     }
 }
 
+/// The parameter file and what it holds: the file's values and every change accepted since, but
+/// not the command line's overrides (`--controller` applies to one run, not to the file).
+#[derive(Clone, Debug)]
+pub struct Persist {
+    pub path: std::path::PathBuf,
+    pub saved: Params,
+}
+
 pub struct GcsLink {
     pub config: LinkConfig,
     index: usize,
@@ -215,7 +223,7 @@ pub struct GcsLink {
     pub counters: LinkCounters,
     buf: Vec<u8>,
     /// Where accepted parameter changes are saved (the first link only).
-    pub persist: Option<std::path::PathBuf>,
+    pub persist: Option<Persist>,
     text_id: u16,
 }
 
@@ -628,11 +636,13 @@ impl GcsLink {
             ToLink::StatusText { severity, text } => self.status_text(severity, &text),
             ToLink::ParamValue { index, value } => {
                 if let Some(def) = Params::def(index) {
-                    let changed = self.params.get_index(index) != Some(value);
                     let _ = self.params.set(def.name, value);
-                    if let (true, Some(path)) = (changed, &self.persist) {
-                        if let Err(e) = self.params.save(path) {
-                            log::error!("cannot save parameters to {}: {e}", path.display());
+                    if let Some(p) = &mut self.persist {
+                        if p.saved.get_index(index) != Some(value) {
+                            let _ = p.saved.set(def.name, value);
+                            if let Err(e) = p.saved.save(&p.path) {
+                                log::error!("cannot save parameters to {}: {e}", p.path.display());
+                            }
                         }
                     }
                 }
