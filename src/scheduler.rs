@@ -66,8 +66,11 @@ impl std::fmt::Display for LoopCounters {
             "  also received      HIL_GPS {}, HIL_STATE_QUATERNION {}",
             self.gps_messages, self.truth_messages
         )?;
-        writeln!(f, "  refused            garbage {}, MAVLink 1 {}, second plant {}, wrong system id {}",
-            self.garbage, self.mavlink1_refused, self.foreign_plant, self.wrong_system)?;
+        writeln!(
+            f,
+            "  refused            garbage {}, MAVLink 1 {}, second plant {}, wrong system id {}",
+            self.garbage, self.mavlink1_refused, self.foreign_plant, self.wrong_system
+        )?;
         write!(f, "  events             sensor timeouts {}, plant restarts {}; replies to stopped links {}",
             self.sensor_timeouts, self.plant_restarts, self.links_gone)
     }

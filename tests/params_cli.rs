@@ -1,0 +1,52 @@
+//! Command-line overrides apply to the run and are not written into the parameter file; the
+//! changes a ground station makes are.
+
+mod common;
+
+use std::process::Command;
+
+use common::{bin, free_port, Gcs, Proc};
+
+#[test]
+fn the_parameter_file_gets_accepted_changes_but_not_command_line_overrides() {
+    let dir = std::env::temp_dir().join(format!("kestrel-params-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("params.toml");
+    std::fs::write(&file, "MPC_Z_P = 2.0\n").unwrap();
+    let gcs_port = free_port();
+    let mut gcs = Gcs::new(gcs_port);
+    let autopilot = Proc::start(
+        Command::new(bin("kestrel"))
+            .args(["--controller", "lqr", "--params"])
+            .arg(&file)
+            .args(["--hil", &format!("127.0.0.1:{}", free_port())])
+            .args([
+                "--gcs",
+                &format!("127.0.0.1:{gcs_port}"),
+                "--gcs-bind",
+                "127.0.0.1:0",
+            ])
+            .args([
+                "--api",
+                &format!("127.0.0.1:{}", free_port()),
+                "--api-bind",
+                "127.0.0.1:0",
+            ]),
+        dir.join("kestrel.log"),
+    );
+    // the heartbeat tells us where the link is
+    gcs.wait("a HEARTBEAT", 30, &[&autopilot], |g| g.autopilot.is_some());
+    assert_eq!(gcs.set_param("MPC_XY_P", 1.5, &[&autopilot]), 1.5);
+    let saved = std::fs::read_to_string(&file).unwrap();
+    assert!(saved.contains("MPC_XY_P = 1.5"), "{saved}");
+    assert!(
+        saved.contains("MPC_Z_P = 2.0"),
+        "the file's own values stay: {saved}"
+    );
+    assert!(
+        !saved.contains("KES_CTRL"),
+        "--controller was saved: {saved}"
+    );
+    drop(autopilot);
+    std::fs::remove_dir_all(&dir).ok();
+}
