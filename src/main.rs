@@ -15,7 +15,7 @@ use kestrel::link::telemetry::Snapshot;
 use kestrel::link::transport::{TcpClientTransport, Transport, UdpTransport};
 use kestrel::model::Vehicle;
 use kestrel::params::Params;
-use kestrel::scheduler::ControlLoop;
+use kestrel::scheduler::{ControlLoop, LoopLinks};
 
 /// Kestrel: a SITL quadrotor autopilot that ground stations fly as they fly PX4.
 #[derive(Parser, Debug)]
@@ -237,15 +237,18 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         if args.tcp { "TCP" } else { "UDP" }
     );
     let loop_dt = 1.0 / args.rate;
+    let links = LoopLinks {
+        from_links,
+        to_links,
+        telemetry,
+    };
     let summary = if args.tcp {
         let mut l = ControlLoop::new(
             autopilot,
             TcpClientTransport::connect(hil),
             hil,
             system_id,
-            from_links,
-            to_links,
-            telemetry,
+            links,
             loop_dt,
         );
         l.run(&stop);
@@ -254,9 +257,7 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         let transport = UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
             .map_err(|e| e.to_string())?;
         let _ = transport.local_addr();
-        let mut l = ControlLoop::new(
-            autopilot, transport, hil, system_id, from_links, to_links, telemetry, loop_dt,
-        );
+        let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
         l.run(&stop);
         l.counters.to_string()
     };

@@ -76,6 +76,16 @@ impl std::fmt::Display for LoopCounters {
     }
 }
 
+/// The control loop's ends of the channels to the ground-station links.
+pub struct LoopLinks {
+    /// Requests from every link (bounded).
+    pub from_links: Receiver<ToControl>,
+    /// Replies to each link (lossless).
+    pub to_links: Vec<UnboundedSender<ToLink>>,
+    /// The latest state, for all links.
+    pub telemetry: watch::Sender<Snapshot>,
+}
+
 pub struct ControlLoop<T: Transport> {
     pub autopilot: Autopilot,
     pub transport: T,
@@ -138,11 +148,14 @@ impl<T: Transport> ControlLoop<T> {
         transport: T,
         plant: SocketAddr,
         system_id: u8,
-        from_links: Receiver<ToControl>,
-        to_links: Vec<UnboundedSender<ToLink>>,
-        telemetry: watch::Sender<Snapshot>,
+        links: LoopLinks,
         loop_dt: f64,
     ) -> Self {
+        let LoopLinks {
+            from_links,
+            to_links,
+            telemetry,
+        } = links;
         Self {
             autopilot,
             transport,

@@ -309,7 +309,7 @@ impl GcsLink {
         } else {
             bytes.chunks(50).collect()
         };
-        if chunks.len() > 1 && bytes.len() % 50 == 0 {
+        if chunks.len() > 1 && bytes.len().is_multiple_of(50) {
             // the last chunk is the one with a NUL: a text of exactly 100, 150... bytes needs one more
             chunks.push(&[]);
         }
