@@ -93,6 +93,8 @@ pub struct CommanderConfig {
     pub descent_speed: f64,
     pub disarm_after_land: f64,
     pub disarm_preflight: f64,
+    /// GF_MAX_VER_DIST: the highest target above home a takeoff may have, m; 0 disables.
+    pub max_altitude_above_home: f64,
 }
 
 impl Default for CommanderConfig {
@@ -105,16 +107,32 @@ impl Default for CommanderConfig {
             descent_speed: 1.5,
             disarm_after_land: 1.0,
             disarm_preflight: 10.0,
+            max_altitude_above_home: 120.0,
         }
     }
 }
 
-/// Where the takeoff's climb reference is.
+/// Checks a target's height above home against GF_MAX_VER_DIST (`limit`, m; 0 disables), as
+/// PX4's geofence does. For takeoff, reposition and mission targets alike; the error names the
+/// limit and reads well after "Takeoff denied: " (or "Reposition denied: ").
+pub fn altitude_limit_check(target_above_home: f64, limit: f64) -> Result<(), String> {
+    if limit > 0.0 && !(target_above_home <= limit) {
+        return Err(format!(
+            "{target_above_home:.1} m above home exceeds GF_MAX_VER_DIST ({limit:.0} m)"
+        ));
+    }
+    Ok(())
+}
+
+/// Where the vertical reference of a takeoff (or of the stop that ends one) is: a trapezoid in
+/// speed toward `target_z`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Climb {
     target_z: f64,
     z: f64,
     speed: f64,
+    /// A HOLD came during the climb: braking to a stop, not completing a takeoff.
+    stopping: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -224,8 +242,11 @@ impl Commander {
                 Outcome::Accepted
             }
             Request::Takeoff { altitude } => {
-                if let (Some(alt), Some(o)) = (altitude, origin) {
-                    let target_z = o.altitude - alt;
+                if altitude.is_some() && origin.is_none() {
+                    return Outcome::TemporarilyRejected("no position yet".into());
+                }
+                let target_z = self.takeoff_target_z(altitude, state, origin);
+                if let Some(alt) = altitude {
                     if target_z > state.position.z - 0.5 {
                         let why =
                             format!("Takeoff denied: {alt:.1} m AMSL is not above the vehicle");
@@ -233,37 +254,103 @@ impl Commander {
                         return Outcome::Denied(why);
                     }
                 }
-                if altitude.is_some() && origin.is_none() {
-                    return Outcome::TemporarilyRejected("no position yet".into());
+                if let Err(e) = altitude_limit_check(
+                    self.home_z(state) - target_z,
+                    self.config.max_altitude_above_home,
+                ) {
+                    let why = format!("Takeoff denied: {e}");
+                    self.say(why.clone());
+                    return Outcome::Denied(why);
                 }
                 self.mode = FlightMode::Takeoff;
-                if self.armed {
-                    self.start_takeoff(altitude, state, origin);
-                } else {
+                if !self.armed {
+                    // replaces any takeoff already pending
                     self.pending_takeoff = Some(altitude);
+                } else if let Some(c) = &mut self.climb {
+                    // a new target for the climb under way (or the stop braking): the reference
+                    // goes on from where it is, at the speed it has
+                    c.target_z = target_z;
+                    c.stopping = false;
+                    self.hold_position.z = target_z;
+                    let above = self.home_z(state) - target_z;
+                    self.say(format!("Takeoff to {above:.1} m above home"));
+                } else {
+                    self.start_takeoff(altitude, state, origin);
                 }
                 Outcome::Accepted
             }
             Request::Land => {
-                if !self.armed || self.landed() {
-                    if self.armed {
-                        self.mode = FlightMode::Land;
-                    }
+                let cancelled = self.cancel_takeoff();
+                self.mode = FlightMode::Land;
+                if !self.armed {
                     return Outcome::Accepted;
                 }
-                self.mode = FlightMode::Land;
-                self.climb = None;
+                self.landed_for = 0.0;
                 self.hold_position = state.position;
-                self.say("Landing");
+                if self.landed() {
+                    // on the ground: stay down; the land detector disarms after COM_DISARM_LAND
+                    if !cancelled {
+                        self.say("Landing");
+                    }
+                } else {
+                    // in the air: descend from where it is
+                    self.say("Landing");
+                }
                 Outcome::Accepted
             }
             Request::Hold => {
+                let stop = match self.climb {
+                    Some(c) if self.armed && !self.landed() => Some(c),
+                    _ => None,
+                };
+                if let Some(mut c) = stop {
+                    // climbing: brake at the takeoff's acceleration and hold where the reference
+                    // stops (the setpoint stays continuous; it moves on by the stopping distance)
+                    let a = self.config.takeoff_acceleration.max(1e-3);
+                    let stop_z = c.z - c.speed * c.speed / (2.0 * a);
+                    c.target_z = stop_z.max(c.target_z);
+                    c.stopping = true;
+                    self.climb = Some(c);
+                    self.hold_position.z = c.target_z;
+                    self.say("Takeoff stopped: holding");
+                } else {
+                    self.cancel_takeoff();
+                    self.hold_position = state.position;
+                    self.hold_yaw = crate::model::Euler::from_quaternion(&state.attitude).yaw;
+                }
                 self.mode = FlightMode::Hold;
-                self.climb = None;
-                self.hold_position = state.position;
-                self.hold_yaw = crate::model::Euler::from_quaternion(&state.attitude).yaw;
                 Outcome::Accepted
             }
+        }
+    }
+
+    /// Forgets a pending takeoff (disarmed) or the climb of one (armed); true if there was one.
+    fn cancel_takeoff(&mut self) -> bool {
+        let had = self.pending_takeoff.take().is_some() || self.climb.take().is_some();
+        if had {
+            self.say("Takeoff cancelled");
+        }
+        had
+    }
+
+    /// Home's z in local NED: where the vehicle is while disarmed (arming sets home there).
+    fn home_z(&self, state: &VehicleState) -> f64 {
+        match (self.armed, self.home) {
+            (true, Some(h)) => h.z,
+            _ => state.position.z,
+        }
+    }
+
+    /// Where a takeoff to `altitude` AMSL (None: MIS_TAKEOFF_ALT above home) ends, local NED z.
+    fn takeoff_target_z(
+        &self,
+        altitude: Option<f64>,
+        state: &VehicleState,
+        origin: Option<GeoPoint>,
+    ) -> f64 {
+        match (altitude, origin) {
+            (Some(alt), Some(o)) => o.altitude - alt,
+            _ => self.home_z(state) - self.config.takeoff_altitude,
         }
     }
 
@@ -308,19 +395,23 @@ impl Commander {
         state: &VehicleState,
         origin: Option<GeoPoint>,
     ) {
-        let home_z = self.home.map(|h| h.z).unwrap_or(state.position.z);
-        let target_z = match (altitude, origin) {
-            (Some(alt), Some(o)) => o.altitude - alt,
-            _ => home_z - self.config.takeoff_altitude,
-        };
+        let target_z = self.takeoff_target_z(altitude, state, origin);
+        let above = self.home_z(state) - target_z;
+        if let Err(e) = altitude_limit_check(above, self.config.max_altitude_above_home) {
+            // checked when it was requested; the limit (or home) changed since
+            self.mode = FlightMode::Hold;
+            self.say(format!("Takeoff cancelled: {e}"));
+            return;
+        }
         self.hold_position = Vector3::new(state.position.x, state.position.y, target_z);
         self.climb = Some(Climb {
             target_z,
             z: state.position.z,
             speed: 0.0,
+            stopping: false,
         });
         self.mode = FlightMode::Takeoff;
-        self.say(format!("Takeoff to {:.1} m above home", home_z - target_z));
+        self.say(format!("Takeoff to {above:.1} m above home"));
     }
 
     /// One step: the setpoint for the controller, or None when the motors must stay off (or
@@ -346,11 +437,13 @@ impl Commander {
             let accel_up = (c.speed - previous) / dt.max(1e-6);
             c.z = (c.z - c.speed * dt).max(c.target_z);
             let done = c.z <= c.target_z + 1e-6;
-            let (z, speed) = (c.z, c.speed);
+            let (z, speed, stopping) = (c.z, c.speed, c.stopping);
             if done {
                 self.climb = None;
                 self.mode = FlightMode::Hold;
-                self.say("Takeoff complete");
+                if !stopping {
+                    self.say("Takeoff complete");
+                }
             }
             let mut sp = Setpoint::hold(
                 Vector3::new(self.hold_position.x, self.hold_position.y, z),
@@ -540,5 +633,328 @@ mod tests {
         }
         assert!((t - 1.5).abs() < 0.01, "{t}");
         assert!(c.messages.iter().any(|m| m.contains("Landed")));
+    }
+
+    /// A vehicle that follows the setpoint exactly, on the ground below z = 0; returns the
+    /// setpoints (None: motors off or idle).
+    struct Toy {
+        state: VehicleState,
+        dt: f64,
+    }
+
+    impl Toy {
+        fn on_ground() -> Self {
+            Self {
+                state: VehicleState::default(),
+                dt: 0.004,
+            }
+        }
+
+        fn thrust_ratio(&self) -> f64 {
+            if self.state.position.z < -0.01 || self.state.velocity.z < -0.01 {
+                1.0
+            } else {
+                0.3
+            }
+        }
+
+        fn step(&mut self, c: &mut Commander) -> Option<Setpoint> {
+            let sp = c.step(&self.state, self.thrust_ratio(), self.dt);
+            match sp {
+                Some(sp) => match sp.vertical_velocity {
+                    Some(vz) => {
+                        self.state.position.z += vz * self.dt;
+                        self.state.velocity.z = vz;
+                    }
+                    None => {
+                        self.state.position = sp.position;
+                        self.state.velocity = sp.velocity;
+                    }
+                },
+                None => self.state.velocity = Vector3::zeros(),
+            }
+            if self.state.position.z >= 0.0 {
+                self.state.position.z = 0.0;
+                self.state.velocity.z = self.state.velocity.z.min(0.0);
+            }
+            sp
+        }
+
+        /// Steps for `seconds`, or until `until` holds; returns the setpoints.
+        fn run(
+            &mut self,
+            c: &mut Commander,
+            seconds: f64,
+            until: impl Fn(&Commander) -> bool,
+        ) -> Vec<Option<Setpoint>> {
+            let mut out = Vec::new();
+            for _ in 0..(seconds / self.dt).round() as usize {
+                out.push(self.step(c));
+                if until(c) {
+                    break;
+                }
+            }
+            out
+        }
+    }
+
+    fn handle(c: &mut Commander, r: Request, toy: &Toy) -> Outcome {
+        c.handle(r, &toy.state, &ready(), Some(GeoPoint::default()))
+    }
+
+    fn takeoff_to(height: f64) -> Request {
+        Request::Takeoff {
+            altitude: Some(GeoPoint::default().altitude + height),
+        }
+    }
+
+    #[test]
+    fn land_right_after_arming_with_a_takeoff_stays_down_and_disarms() {
+        // the README's sequence: TAKEOFF (pending), ARM (the climb starts), LAND at once
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        assert_eq!(handle(&mut c, takeoff_to(10.0), &toy), Outcome::Accepted);
+        assert_eq!(
+            handle(&mut c, Request::Arm { force: false }, &toy),
+            Outcome::Accepted
+        );
+        assert_eq!(c.landed_state(), LandedState::Takeoff);
+        toy.run(&mut c, 0.02, |_| false); // the climb has begun, the detector still says landed
+        assert!(c.landed());
+        assert_eq!(handle(&mut c, Request::Land, &toy), Outcome::Accepted);
+        assert_eq!(c.mode, FlightMode::Land);
+        assert_eq!(c.landed_state(), LandedState::OnGround);
+        assert!(c.resting());
+        let sps = toy.run(&mut c, 5.0, |c| !c.armed);
+        assert!(!c.armed, "still armed after 5 s on the ground");
+        // COM_DISARM_LAND = 1 s after the LAND (the detector never saw a liftoff)
+        let t = sps.len() as f64 * toy.dt;
+        assert!((t - 1.0).abs() < 0.05, "disarmed after {t} s");
+        assert!(
+            toy.state.position.z > -0.01,
+            "left the ground: {}",
+            toy.state.position.z
+        );
+        for sp in sps.iter().flatten() {
+            assert!(sp.vertical_velocity.is_some_and(|v| v > 0.0), "{sp:?}");
+        }
+        assert!(
+            c.messages.iter().any(|m| m == "Takeoff cancelled"),
+            "{:?}",
+            c.messages
+        );
+        assert!(
+            c.messages.iter().any(|m| m == "Landed: disarmed"),
+            "{:?}",
+            c.messages
+        );
+    }
+
+    #[test]
+    fn land_or_hold_before_arming_cancels_the_pending_takeoff() {
+        for (request, mode) in [
+            (Request::Land, FlightMode::Land),
+            (Request::Hold, FlightMode::Hold),
+        ] {
+            let mut c = Commander::default();
+            let mut toy = Toy::on_ground();
+            handle(&mut c, Request::Takeoff { altitude: None }, &toy);
+            assert_eq!(handle(&mut c, request, &toy), Outcome::Accepted);
+            assert_eq!(c.mode, mode);
+            assert!(c.messages.iter().any(|m| m == "Takeoff cancelled"));
+            handle(&mut c, Request::Arm { force: false }, &toy);
+            assert!(c.armed);
+            assert_eq!(c.mode, mode, "arming must not start the cancelled takeoff");
+            assert_eq!(c.landed_state(), LandedState::OnGround);
+            let sps = toy.run(&mut c, 15.0, |c| !c.armed);
+            assert!(toy.state.position.z > -0.01, "{request:?}: climbed");
+            assert!(!c.armed, "{request:?}: still armed");
+            let t = sps.len() as f64 * toy.dt;
+            // LAND: disarmed as landed (COM_DISARM_LAND); HOLD: idle until COM_DISARM_PRFLT
+            let expected = if mode == FlightMode::Land { 1.0 } else { 10.0 };
+            assert!(
+                (t - expected).abs() < 0.05,
+                "{request:?}: disarmed after {t} s"
+            );
+        }
+    }
+
+    #[test]
+    fn hold_on_the_ground_with_the_climb_starting_cancels_it() {
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        handle(&mut c, Request::Arm { force: false }, &toy);
+        handle(&mut c, takeoff_to(10.0), &toy);
+        toy.run(&mut c, 0.02, |_| false);
+        assert!(c.landed());
+        handle(&mut c, Request::Hold, &toy);
+        assert_eq!(c.mode, FlightMode::Hold);
+        assert!(
+            toy.run(&mut c, 2.0, |_| false)
+                .iter()
+                .all(|sp| sp.is_none()),
+            "idle on the ground"
+        );
+        assert!(c.armed && c.resting());
+    }
+
+    #[test]
+    fn land_during_the_climb_descends_from_where_it_is() {
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        handle(&mut c, takeoff_to(10.0), &toy);
+        handle(&mut c, Request::Arm { force: false }, &toy);
+        toy.run(&mut c, 10.0, |_| false);
+        assert_eq!(
+            c.mode,
+            FlightMode::Hold,
+            "the takeoff completes when nothing interrupts it"
+        );
+        assert!((toy.state.position.z + 10.0).abs() < 1e-6);
+
+        // at 4 m on the way up
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        toy.state.position.x = 3.0;
+        handle(&mut c, takeoff_to(10.0), &toy);
+        handle(&mut c, Request::Arm { force: false }, &toy);
+        toy.run(&mut c, 10.0, |c: &Commander| {
+            c.climb.is_some_and(|k| k.z < -4.0)
+        });
+        assert_eq!(c.landed_state(), LandedState::Takeoff);
+        assert!(!c.landed());
+        let z0 = toy.state.position.z;
+        assert_eq!(handle(&mut c, Request::Land, &toy), Outcome::Accepted);
+        assert_eq!(c.mode, FlightMode::Land);
+        assert_eq!(c.landed_state(), LandedState::Landing);
+        let first = toy.step(&mut c).unwrap();
+        assert!(
+            first.vertical_velocity.is_some_and(|v| v > 0.0),
+            "{first:?}"
+        );
+        assert_eq!(first.position.x, 3.0);
+        assert!(toy.state.position.z > z0, "not descending");
+        let sps = toy.run(&mut c, 30.0, |c| !c.armed);
+        assert!(!c.armed, "did not land and disarm");
+        assert!(sps
+            .iter()
+            .flatten()
+            .all(|sp| sp.vertical_velocity.is_some()));
+        assert!(!c.messages.iter().any(|m| m == "Takeoff complete"));
+    }
+
+    #[test]
+    fn hold_during_the_climb_stops_smoothly_and_holds() {
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        handle(&mut c, takeoff_to(20.0), &toy);
+        handle(&mut c, Request::Arm { force: false }, &toy);
+        toy.run(&mut c, 10.0, |c: &Commander| {
+            c.climb.is_some_and(|k| k.z < -5.0)
+        });
+        let climb = c.climb.unwrap();
+        assert!((climb.speed - 3.0).abs() < 1e-9, "cruising: {climb:?}");
+        let before = toy.state.position;
+        assert_eq!(handle(&mut c, Request::Hold, &toy), Outcome::Accepted);
+        assert_eq!(c.mode, FlightMode::Hold);
+        assert_eq!(c.landed_state(), LandedState::InAir);
+        // the reference brakes at MPC's takeoff acceleration: v²/2a = 1.5 m further, no step
+        let stopping = 3.0 * 3.0 / (2.0 * c.config.takeoff_acceleration);
+        let mut last = before;
+        let mut max_step: f64 = 0.0;
+        for sp in toy.run(&mut c, 5.0, |_| false) {
+            let sp = sp.unwrap();
+            assert!(sp.vertical_velocity.is_none());
+            max_step = max_step.max((sp.position - last).norm());
+            last = sp.position;
+        }
+        assert!(
+            max_step <= 3.0 * toy.dt + 1e-9,
+            "position setpoint stepped {max_step} m"
+        );
+        let climbed = before.z - last.z;
+        assert!(
+            (climbed - stopping).abs() < 0.02,
+            "stopped {climbed} m above where HOLD came (stopping distance {stopping} m)"
+        );
+        assert_eq!((last.x, last.y), (before.x, before.y));
+        assert!(c.climb.is_none() && c.mode == FlightMode::Hold);
+        // and it holds there
+        let held = toy.run(&mut c, 2.0, |_| false);
+        assert!(held
+            .iter()
+            .flatten()
+            .all(|sp| sp.position == last && sp.velocity == Vector3::zeros()));
+        assert!(
+            !c.messages.iter().any(|m| m == "Takeoff complete"),
+            "{:?}",
+            c.messages
+        );
+    }
+
+    #[test]
+    fn a_new_takeoff_during_the_climb_retargets_it_without_a_jump() {
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        handle(&mut c, takeoff_to(5.0), &toy);
+        // a second one before arming replaces the first
+        handle(&mut c, takeoff_to(12.0), &toy);
+        handle(&mut c, Request::Arm { force: false }, &toy);
+        toy.run(&mut c, 10.0, |c: &Commander| {
+            c.climb.is_some_and(|k| k.z < -3.0)
+        });
+        assert_eq!(handle(&mut c, takeoff_to(8.0), &toy), Outcome::Accepted);
+        let mut last = toy.state.position;
+        for sp in toy.run(&mut c, 10.0, |_| false).into_iter().flatten() {
+            assert!((sp.position - last).norm() <= 3.0 * toy.dt + 1e-9);
+            last = sp.position;
+        }
+        assert!((last.z + 8.0).abs() < 1e-6, "ended at {}", -last.z);
+        assert_eq!(c.mode, FlightMode::Hold);
+        assert!(c.messages.iter().any(|m| m == "Takeoff complete"));
+    }
+
+    #[test]
+    fn the_altitude_limit_bounds_takeoff_targets() {
+        assert_eq!(altitude_limit_check(120.0, 120.0), Ok(()));
+        assert_eq!(altitude_limit_check(9_000.0, 0.0), Ok(()), "0 disables it");
+        let e = altitude_limit_check(120.5, 120.0).unwrap_err();
+        assert!(e.contains("GF_MAX_VER_DIST") && e.contains("120"), "{e}");
+        assert!(altitude_limit_check(f64::NAN, 120.0).is_err());
+
+        // in flight at 10 m, a takeoff to 10 000 m AMSL is denied and changes nothing
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        handle(&mut c, takeoff_to(10.0), &toy);
+        handle(&mut c, Request::Arm { force: false }, &toy);
+        toy.run(&mut c, 10.0, |_| false);
+        assert_eq!(c.mode, FlightMode::Hold);
+        let out = handle(
+            &mut c,
+            Request::Takeoff {
+                altitude: Some(10_000.0),
+            },
+            &toy,
+        );
+        assert!(
+            matches!(&out, Outcome::Denied(w) if w.contains("GF_MAX_VER_DIST (120 m)")),
+            "{out:?}"
+        );
+        assert!(c.messages.last().unwrap().starts_with("Takeoff denied: "));
+        assert_eq!(c.mode, FlightMode::Hold);
+        assert!(c.climb.is_none());
+        // 110 m more is within it
+        assert_eq!(handle(&mut c, takeoff_to(120.0), &toy), Outcome::Accepted);
+        // on the ground, the default takeoff altitude is checked too
+        let mut c = Commander::new(CommanderConfig {
+            max_altitude_above_home: 2.0,
+            ..CommanderConfig::default()
+        });
+        let toy = Toy::on_ground();
+        let out = handle(&mut c, Request::Takeoff { altitude: None }, &toy);
+        assert!(matches!(out, Outcome::Denied(_)), "{out:?}");
+        assert_eq!(c.mode, FlightMode::Hold);
+        c.config.max_altitude_above_home = 0.0;
+        assert_eq!(handle(&mut c, takeoff_to(500.0), &toy), Outcome::Accepted);
     }
 }
