@@ -4,7 +4,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::commander::{Commander, CommanderConfig, Outcome, Request};
-use crate::control::lqr::{LqrController, LqrWeights};
+use crate::control::lqr::{LqrController, LqrDesign, LqrWeights};
 use crate::control::mixer::Mixer;
 use crate::control::pid::{PidCascade, PidGains};
 use crate::control::{Controller, ThrustTorque, VehicleState};
@@ -34,6 +34,7 @@ fn commander_config(p: &Params) -> CommanderConfig {
         descent_speed: g("MPC_Z_VEL_MAX_DN"),
         disarm_after_land: g("COM_DISARM_LAND"),
         disarm_preflight: g("COM_DISARM_PRFLT"),
+        max_altitude_above_home: g("GF_MAX_VER_DIST"),
         ..CommanderConfig::default()
     }
 }
@@ -44,15 +45,59 @@ pub fn build_controller(
     params: &Params,
     dt: f64,
 ) -> Result<Box<dyn Controller>, String> {
-    if params.get("KES_CTRL") as i32 == 1 {
-        let c = LqrController::new(vehicle, &LqrWeights::from_params(params), dt)
-            .map_err(|e| e.to_string())?;
-        Ok(Box::new(c))
-    } else {
-        Ok(Box::new(PidCascade::new(
-            vehicle,
-            PidGains::from_params(params),
-        )))
+    Ok(match ActiveController::build(vehicle, params, dt)? {
+        ActiveController::Pid(c) => Box::new(c),
+        ActiveController::Lqr(c) => Box::new(c),
+    })
+}
+
+/// The controller flying, by type, so that a gain change can reach it in place.
+#[derive(Clone)]
+enum ActiveController {
+    Pid(PidCascade),
+    Lqr(LqrController),
+}
+
+impl ActiveController {
+    fn build(vehicle: &Vehicle, params: &Params, dt: f64) -> Result<Self, String> {
+        if params.get("KES_CTRL") as i32 == 1 {
+            let c = LqrController::new(vehicle, &LqrWeights::from_params(params), dt)
+                .map_err(|e| e.to_string())?;
+            Ok(Self::Lqr(c))
+        } else {
+            Ok(Self::Pid(PidCascade::new(
+                vehicle,
+                PidGains::from_params(params),
+            )))
+        }
+    }
+
+    fn get(&self) -> &dyn Controller {
+        match self {
+            Self::Pid(c) => c,
+            Self::Lqr(c) => c,
+        }
+    }
+
+    fn get_mut(&mut self) -> &mut dyn Controller {
+        match self {
+            Self::Pid(c) => c,
+            Self::Lqr(c) => c,
+        }
+    }
+
+    /// New gains for the same controller, keeping its integrators and filters (no bump). The
+    /// PID integrators hold their accumulated output, so they carry over exactly; the LQ-servo
+    /// keeps its error integrals, whose contribution changes with the new gain matrix.
+    fn retune(&mut self, vehicle: &Vehicle, params: &Params, dt: f64) -> Result<(), String> {
+        match self {
+            Self::Pid(c) => c.gains = PidGains::from_params(params),
+            Self::Lqr(c) => {
+                c.design = LqrDesign::new(vehicle, &LqrWeights::from_params(params), dt)
+                    .map_err(|e| e.to_string())?
+            }
+        }
+        Ok(())
     }
 }
 
@@ -71,7 +116,7 @@ pub struct Autopilot {
     pub vehicle: Vehicle,
     pub params: Params,
     pub estimator: Estimator,
-    controller: Box<dyn Controller>,
+    controller: ActiveController,
     design_dt: f64,
     mixer: Mixer,
     pub commander: Commander,
@@ -89,7 +134,7 @@ pub struct Autopilot {
 impl Autopilot {
     pub fn new(vehicle: Vehicle, params: Params, loop_dt: f64) -> Result<Self, String> {
         vehicle.validate().map_err(|e| e.to_string())?;
-        let controller = build_controller(&vehicle, &params, loop_dt)?;
+        let controller = ActiveController::build(&vehicle, &params, loop_dt)?;
         let gains = AttitudeGains {
             declination: (params.get("KES_MAG_DECL") as f64).to_radians(),
             ..AttitudeGains::default()
@@ -116,18 +161,26 @@ impl Autopilot {
     }
 
     pub fn controller_name(&self) -> &'static str {
-        self.controller.name()
+        self.controller.get().name()
     }
 
     pub fn uses_truth(&self) -> bool {
         self.params.get("KES_EST_SRC") as i32 == 1
     }
 
-    /// Sets a parameter and applies it; the stored value on success.
+    /// Sets a parameter and applies it; the stored value on success. While armed, a parameter
+    /// the table marks as not changeable in flight is refused ([`ParamError::NotWhileArmed`])
+    /// unless the value is the one it already has; the old value stays.
     pub fn set_param(&mut self, name: &str, value: f32) -> Result<f32, ParamError> {
+        let index = Params::index_of(name).ok_or_else(|| ParamError::Unknown(name.to_string()))?;
+        let def = &crate::params::PARAMS[index];
+        if self.commander.armed && !def.in_flight && self.params.get_index(index) != Some(value) {
+            return Err(ParamError::NotWhileArmed(def.name));
+        }
         let old = self.params.clone();
         let v = self.params.set(name, value)?;
         if let Err(e) = self.rebuild() {
+            // nothing was applied: a failed retune leaves the controller as it was
             self.params = old;
             return Err(ParamError::Rejected(format!(
                 "{name} = {value} refused: {e}"
@@ -136,12 +189,22 @@ impl Autopilot {
         Ok(v)
     }
 
+    /// Applies the parameters: the same controller is retuned in place (its integrators carry
+    /// over, in flight too); another controller (KES_CTRL) is built, which `set_param` allows
+    /// only while disarmed.
     fn rebuild(&mut self) -> Result<(), String> {
-        let armed = self.commander.armed;
-        let controller = build_controller(&self.vehicle, &self.params, self.design_dt)?;
-        // a controller is swapped only on the ground; gains of the same one change in flight
-        if !armed || controller.name() == self.controller.name() {
-            self.controller = controller;
+        let wanted_lqr = self.params.get("KES_CTRL") as i32 == 1;
+        let same = matches!(
+            (&self.controller, wanted_lqr),
+            (ActiveController::Lqr(_), true) | (ActiveController::Pid(_), false)
+        );
+        if same {
+            self.controller
+                .retune(&self.vehicle, &self.params, self.design_dt)?;
+        } else if !self.commander.armed {
+            self.controller = ActiveController::build(&self.vehicle, &self.params, self.design_dt)?;
+        } else {
+            return Err("the controller cannot change while armed".into());
         }
         self.commander.config = commander_config(&self.params);
         self.estimator.attitude.gains.declination =
@@ -214,7 +277,7 @@ impl Autopilot {
         let was_armed = self.commander.armed;
         let out = self.commander.handle(request, &state, &status, origin);
         if self.commander.armed && !was_armed {
-            self.controller.reset();
+            self.controller.get_mut().reset();
         }
         out
     }
@@ -240,7 +303,7 @@ impl Autopilot {
         {
             // the plant runs at another rate: redesign for it (LQR is discrete at the loop rate)
             self.design_dt = dt;
-            if let Ok(c) = build_controller(&self.vehicle, &self.params, dt) {
+            if let Ok(c) = ActiveController::build(&self.vehicle, &self.params, dt) {
                 self.controller = c;
             }
         }
@@ -248,9 +311,10 @@ impl Autopilot {
         let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
         let output = match setpoint {
             Some(sp) => {
-                let demand = self.controller.update(&state, &sp, dt);
+                let controller = self.controller.get_mut();
+                let demand = controller.update(&state, &sp, dt);
                 let mixed = self.mixer.mix(&demand);
-                self.controller.saturation(&mixed.saturation);
+                controller.saturation(&mixed.saturation);
                 self.last_demand = demand;
                 ActuatorOutput {
                     controls: mixed.controls,
@@ -258,7 +322,7 @@ impl Autopilot {
                 }
             }
             None => {
-                self.controller.reset();
+                self.controller.get_mut().reset();
                 self.last_demand = ThrustTorque::default();
                 let idle = if self.commander.armed {
                     IDLE_CONTROL
@@ -273,5 +337,153 @@ impl Autopilot {
         };
         self.last_output = output;
         output
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::Setpoint;
+
+    fn autopilot() -> Autopilot {
+        Autopilot::new(Vehicle::draganflyer(), Params::default(), 0.004).unwrap()
+    }
+
+    fn flying(ap: &mut Autopilot) {
+        ap.commander
+            .take_over_in_air(Vector3::new(0.0, 0.0, -10.0), 0.0);
+    }
+
+    /// Runs the controller alone on a state off its setpoint, so that its integrators wind.
+    fn wind(ap: &mut Autopilot) -> (VehicleState, Setpoint) {
+        let state = VehicleState {
+            position: Vector3::new(0.1, -0.1, -9.9),
+            velocity: Vector3::new(0.05, 0.02, 0.03),
+            attitude: UnitQuaternion::from_euler_angles(0.02, -0.01, 0.05),
+            body_rates: Vector3::new(0.01, 0.02, -0.01),
+        };
+        let sp = Setpoint::hold(Vector3::new(0.0, 0.0, -10.0), 0.0);
+        for _ in 0..500 {
+            ap.controller.get_mut().update(&state, &sp, 0.004);
+        }
+        (state, sp)
+    }
+
+    #[test]
+    fn flight_locked_parameters_are_refused_while_armed_and_keep_their_value() {
+        let mut ap = autopilot();
+        flying(&mut ap);
+        for (name, value) in [
+            ("KES_CTRL", 1.0),
+            ("KES_EST_SRC", 1.0),
+            ("KES_POS_RATE", 100.0),
+            ("KES_MAG_DECL", 10.0),
+        ] {
+            let before = ap.params.get(name);
+            let e = ap.set_param(name, value).unwrap_err();
+            assert_eq!(
+                e,
+                ParamError::NotWhileArmed(
+                    Params::def(Params::index_of(name).unwrap()).unwrap().name
+                )
+            );
+            assert_eq!(
+                e.to_string(),
+                format!("{name} refused while armed: disarm first")
+            );
+            assert_eq!(ap.params.get(name), before, "{name} changed");
+            // setting the value it has is no change, and accepted
+            assert_eq!(ap.set_param(name, before), Ok(before));
+        }
+        assert_eq!(ap.controller_name(), "pid");
+        assert!(!ap.uses_truth());
+        // disarmed, the same changes apply
+        ap.commander.armed = false;
+        assert_eq!(ap.set_param("KES_CTRL", 1.0), Ok(1.0));
+        assert_eq!(ap.controller_name(), "lqr");
+        assert_eq!(ap.set_param("KES_EST_SRC", 1.0), Ok(1.0));
+        assert!(ap.uses_truth());
+        // an unknown name is still "unknown", armed or not
+        flying(&mut ap);
+        assert!(matches!(
+            ap.set_param("NO_SUCH", 1.0),
+            Err(ParamError::Unknown(_))
+        ));
+    }
+
+    #[test]
+    fn a_pid_gain_change_in_flight_is_applied_in_place_without_a_bump() {
+        let mut ap = autopilot();
+        flying(&mut ap);
+        let (state, sp) = wind(&mut ap);
+        // what the same controller does with the new gains and its integrators kept
+        let mut expected = ap.controller.clone();
+        let mut new_params = ap.params.clone();
+        new_params.set("MPC_XY_VEL_I_ACC", 2.0).unwrap();
+        new_params.set("MC_ROLLRATE_I", 30.0).unwrap();
+        if let ActiveController::Pid(c) = &mut expected {
+            c.gains = PidGains::from_params(&new_params);
+        }
+        let fresh = ActiveController::build(&ap.vehicle, &new_params, 0.004).unwrap();
+
+        assert_eq!(ap.set_param("MPC_XY_VEL_I_ACC", 2.0), Ok(2.0));
+        assert_eq!(ap.set_param("MC_ROLLRATE_I", 30.0), Ok(30.0));
+        let ActiveController::Pid(c) = &ap.controller else {
+            panic!("not the PID cascade")
+        };
+        assert_eq!(
+            c.gains.xy_vel_i, 2.0,
+            "the flying controller has the new gain"
+        );
+        assert_eq!(c.gains.rate_i.x, 30.0);
+        let got = ap.controller.get_mut().update(&state, &sp, 0.004);
+        let want = expected.get_mut().update(&state, &sp, 0.004);
+        assert_eq!(got, want, "integrators were not carried over");
+        let mut fresh = fresh;
+        let reset = fresh.get_mut().update(&state, &sp, 0.004);
+        assert!(
+            (got.torque - reset.torque).norm() > 1e-6,
+            "the test does not tell a kept integrator from a reset one"
+        );
+    }
+
+    #[test]
+    fn an_lqr_weight_change_in_flight_redesigns_the_gain_in_place() {
+        let mut ap = autopilot();
+        assert_eq!(ap.set_param("KES_CTRL", 1.0), Ok(1.0));
+        flying(&mut ap);
+        let (state, sp) = wind(&mut ap);
+        let k_before = match &ap.controller {
+            ActiveController::Lqr(c) => c.design.k,
+            _ => panic!("not the LQ-servo"),
+        };
+        let mut expected = ap.controller.clone();
+        let mut new_params = ap.params.clone();
+        new_params.set("KES_LQR_Q_POS", 50.0).unwrap();
+        if let ActiveController::Lqr(c) = &mut expected {
+            c.design =
+                LqrDesign::new(&ap.vehicle, &LqrWeights::from_params(&new_params), 0.004).unwrap();
+        }
+        assert_eq!(ap.set_param("KES_LQR_Q_POS", 50.0), Ok(50.0));
+        let ActiveController::Lqr(c) = &ap.controller else {
+            panic!("the controller changed")
+        };
+        assert!(
+            (c.design.k - k_before).norm() > 1e-6,
+            "the gain did not change"
+        );
+        let got = ap.controller.get_mut().update(&state, &sp, 0.004);
+        let want = expected.get_mut().update(&state, &sp, 0.004);
+        assert_eq!(got, want, "the servo's integrals were not carried over");
+    }
+
+    #[test]
+    fn commander_parameters_apply_in_flight() {
+        let mut ap = autopilot();
+        flying(&mut ap);
+        assert_eq!(ap.set_param("GF_MAX_VER_DIST", 50.0), Ok(50.0));
+        assert_eq!(ap.commander.config.max_altitude_above_home, 50.0);
+        assert_eq!(ap.set_param("COM_DISARM_LAND", 3.0), Ok(3.0));
+        assert_eq!(ap.commander.config.disarm_after_land, 3.0);
     }
 }

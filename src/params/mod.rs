@@ -3,7 +3,9 @@
 //! persist in and `docs/PARAMS.md` are all generated from this table.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// How a parameter travels in PARAM_VALUE (MAV_PARAM_TYPE).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -23,6 +25,19 @@ pub struct ParamDef {
     pub max: f32,
     pub unit: &'static str,
     pub description: &'static str,
+    /// May change while armed. A parameter that may not (the controller choice, the state
+    /// source, the loop rate) is refused by `Autopilot::set_param` until the next disarm.
+    pub in_flight: bool,
+}
+
+impl ParamDef {
+    /// Marks a parameter that may change only while disarmed.
+    pub const fn disarmed_only(self) -> Self {
+        Self {
+            in_flight: false,
+            ..self
+        }
+    }
 }
 
 const fn float(
@@ -41,6 +56,7 @@ const fn float(
         max,
         unit,
         description,
+        in_flight: true,
     }
 }
 
@@ -59,16 +75,17 @@ const fn int(
         max,
         unit: "",
         description,
+        in_flight: true,
     }
 }
 
 /// The table.
 #[rustfmt::skip]
 pub const PARAMS: &[ParamDef] = &[
-    int("KES_CTRL", 0.0, 0.0, 1.0, "Controller: 0 PID cascade, 1 LQ-servo (LQR)"),
-    int("KES_EST_SRC", 0.0, 0.0, 1.0, "State source: 0 estimator, 1 ground truth (HIL_STATE_QUATERNION)"),
-    float("KES_POS_RATE", 50.0, 10.0, 250.0, "Hz", "Rate of the position and velocity loops (a divider of the sensor rate)"),
-    float("KES_MAG_DECL", 3.0, -180.0, 180.0, "deg", "Magnetic declination used by the attitude filter"),
+    int("KES_CTRL", 0.0, 0.0, 1.0, "Controller: 0 PID cascade, 1 LQ-servo (LQR)").disarmed_only(),
+    int("KES_EST_SRC", 0.0, 0.0, 1.0, "State source: 0 estimator, 1 ground truth (HIL_STATE_QUATERNION)").disarmed_only(),
+    float("KES_POS_RATE", 50.0, 10.0, 250.0, "Hz", "Rate of the position and velocity loops (a divider of the sensor rate)").disarmed_only(),
+    float("KES_MAG_DECL", 3.0, -180.0, 180.0, "deg", "Magnetic declination used by the attitude filter").disarmed_only(),
     float("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "Takeoff altitude above home when NAV_TAKEOFF gives none"),
     float("MPC_TKO_SPEED", 3.0, 0.5, 5.0, "m/s", "Climb speed of a takeoff"),
     float("MPC_LAND_SPEED", 0.5, 0.2, 1.0, "m/s", "Descent speed near the ground when landing"),
@@ -108,6 +125,7 @@ pub const PARAMS: &[ParamDef] = &[
     float("KES_LQR_R_YAW", 192.0, 1e-4, 1e7, "1/(N·m)²", "LQR weight on the yaw torque"),
     float("COM_DISARM_LAND", 1.0, 0.0, 20.0, "s", "Disarm this long after a landing is detected"),
     float("COM_DISARM_PRFLT", 10.0, 0.0, 60.0, "s", "Disarm when armed on the ground without taking off this long"),
+    float("GF_MAX_VER_DIST", 120.0, 0.0, 10000.0, "m", "Maximum vertical distance the vehicle can be from home: a takeoff target above it is denied (0 disables)"),
 ];
 
 /// Why a PARAM_SET was refused.
@@ -126,6 +144,10 @@ pub enum ParamError {
     NotAnInteger(&'static str),
     #[error("{0}: not a finite number")]
     NotFinite(&'static str),
+    /// The parameter may change only while disarmed (`ParamDef::in_flight` is false). The text
+    /// is the STATUSTEXT the client sees, and fits one (at most 50 characters).
+    #[error("{0} refused while armed: disarm first")]
+    NotWhileArmed(&'static str),
     #[error("{0}")]
     Rejected(String),
 }
@@ -201,7 +223,15 @@ impl Params {
         toml::to_string(&map).unwrap_or_default()
     }
 
-    /// Loads a parameter file; every entry is checked as a PARAM_SET would be.
+    /// What a save writes: a header (so a file kestrel wrote is never empty) and the values
+    /// that differ from the defaults.
+    pub fn file_text(&self) -> String {
+        format!("{FILE_HEADER}{}", self.to_toml())
+    }
+
+    /// Loads a parameter file; every entry is checked as a PARAM_SET would be. An empty file
+    /// (or one of comments only) means "no overrides": saves never leave one behind, so it was
+    /// written so on purpose. Temporaries of interrupted saves beside it are not read.
     pub fn load(path: &Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
         let map: BTreeMap<String, toml::Value> =
@@ -225,24 +255,142 @@ impl Params {
         Ok(params)
     }
 
+    /// Saves atomically: writes a temporary beside `path` (never `path` itself, whatever its
+    /// name), flushes it to disk, renames it over `path` and flushes the directory. A kill at
+    /// any moment leaves either the old file or the new one, complete; at worst a temporary
+    /// named `.<file name>.<pid>-<n>.tmp` stays behind, which loading ignores and later saves
+    /// remove once its process is gone.
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, self.to_toml())?;
-        std::fs::rename(tmp, path)
+        remove_stale_temps(path);
+        let tmp = temp_path(path);
+        let result = write_synced(&tmp, path, self.file_text().as_bytes())
+            .and_then(|()| std::fs::rename(&tmp, path))
+            .and_then(|()| sync_directory(path));
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result
+    }
+}
+
+const FILE_HEADER: &str =
+    "# Kestrel parameters that differ from their defaults (see docs/PARAMS.md)\n";
+
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "params".into())
+}
+
+fn directory_of(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// The temporary a save of `path` writes: `.<file name>.<pid>-<n>.tmp` in the same directory
+/// (the rename must not cross file systems). It is longer than the file name, so it is never
+/// the target, and it differs between processes and between saves of one process.
+pub fn temp_path(path: &Path) -> PathBuf {
+    static SAVES: AtomicU64 = AtomicU64::new(0);
+    let n = SAVES.fetch_add(1, Ordering::Relaxed);
+    directory_of(path).join(format!(
+        ".{}.{}-{n}.tmp",
+        file_name(path),
+        std::process::id()
+    ))
+}
+
+/// The process id in a temporary's name, when `candidate` is a temporary of a save of `path`.
+fn temp_owner(path: &Path, candidate: &str) -> Option<u32> {
+    let middle = candidate
+        .strip_prefix(&format!(".{}.", file_name(path)))?
+        .strip_suffix(".tmp")?;
+    let (pid, n) = middle.split_once('-')?;
+    if n.is_empty() || !n.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    pid.parse().ok()
+}
+
+fn process_alive(pid: u32) -> bool {
+    #[cfg(unix)]
+    {
+        let Ok(pid) = i32::try_from(pid) else {
+            return false;
+        };
+        // signal 0: existence check only
+        let r = unsafe { libc::kill(pid, 0) };
+        r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = pid;
+        true
+    }
+}
+
+/// Removes the temporaries that killed saves of `path` left behind (those of processes that no
+/// longer run); returns how many.
+pub fn remove_stale_temps(path: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(directory_of(path)) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        match temp_owner(path, &name) {
+            Some(pid) if pid != std::process::id() && !process_alive(pid) => {
+                if std::fs::remove_file(entry.path()).is_ok() {
+                    removed += 1;
+                }
+            }
+            _ => {}
+        }
+    }
+    removed
+}
+
+/// Writes `bytes` to `tmp` (with the permissions `like` has, if it exists) and flushes it.
+fn write_synced(tmp: &Path, like: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(tmp)?;
+    if let Ok(m) = std::fs::metadata(like) {
+        let _ = f.set_permissions(m.permissions());
+    }
+    f.write_all(bytes)?;
+    f.sync_all()
+}
+
+/// Flushes the directory entry of `path` (the rename) to disk.
+fn sync_directory(path: &Path) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        std::fs::File::open(directory_of(path))?.sync_all()
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        Ok(())
     }
 }
 
 /// docs/PARAMS.md, generated from the table.
 pub fn markdown() -> String {
-    let mut s = String::from("# Kestrel parameters\n\nGenerated from `src/params/mod.rs` by `kestrel params`; do not edit by hand.\n\n| name | type | default | min | max | unit | description |\n|---|---|---|---|---|---|---|\n");
+    let mut s = String::from("# Kestrel parameters\n\nGenerated from `src/params/mod.rs` by `kestrel params`; do not edit by hand.\n\n\"In flight\": whether a PARAM_SET is applied while armed. A parameter marked \"no\" is refused while armed (STATUSTEXT \"NAME refused while armed: disarm first\", and a PARAM_VALUE with the value it keeps); disarm to change it.\n\n| name | type | default | min | max | unit | in flight | description |\n|---|---|---|---|---|---|---|---|\n");
     for p in PARAMS {
         let kind = match p.kind {
             ParamType::Float => "float",
             ParamType::Int => "int",
         };
+        let in_flight = if p.in_flight { "yes" } else { "no" };
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} |\n",
-            p.name, kind, p.default, p.min, p.max, p.unit, p.description
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            p.name, kind, p.default, p.min, p.max, p.unit, in_flight, p.description
         ));
     }
     s
@@ -301,6 +449,132 @@ mod tests {
         std::fs::write(&path, "MPC_XY_P = 99.0\n").unwrap();
         assert!(Params::load(&path).unwrap_err().contains("MPC_XY_P"));
         std::fs::remove_file(&path).ok();
+    }
+
+    /// A fresh directory under the system's temporary one, removed by the caller.
+    fn scratch(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("kestrel-params-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn the_temporary_is_never_the_target() {
+        for name in [
+            "params.toml",
+            "params.tmp",
+            "params",
+            ".params.tmp",
+            "x.1-2.tmp",
+        ] {
+            for dir in ["", "/some/dir", "rel/dir"] {
+                let target = Path::new(dir).join(name);
+                let tmp = temp_path(&target);
+                assert_ne!(tmp, target);
+                assert_ne!(temp_path(&target), tmp, "two saves share a temporary");
+                assert_eq!(
+                    tmp.parent().unwrap(),
+                    directory_of(&target),
+                    "{}",
+                    tmp.display()
+                );
+                let tmp_name = tmp.file_name().unwrap().to_str().unwrap();
+                assert_eq!(temp_owner(&target, tmp_name), Some(std::process::id()));
+                assert_eq!(
+                    temp_owner(&target, name),
+                    None,
+                    "the target is not a temporary"
+                );
+            }
+        }
+        assert_eq!(directory_of(Path::new("params.tmp")), PathBuf::from("."));
+    }
+
+    #[test]
+    fn saves_to_a_tmp_name_round_trip_and_leave_no_temporary() {
+        let d = scratch("tmpname");
+        let mut p = Params::default();
+        for name in ["params.tmp", "params.toml"] {
+            let path = d.join(name);
+            for v in [1.0f32, 2.5, 0.75] {
+                p.set("MPC_XY_P", v).unwrap();
+                p.save(&path).unwrap();
+                assert_eq!(Params::load(&path).unwrap(), p);
+            }
+        }
+        let mut left: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["params.tmp", "params.toml"]);
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_saved_file_is_never_empty_and_an_empty_one_means_no_overrides() {
+        let d = scratch("empty");
+        let path = d.join("params.toml");
+        Params::default().save(&path).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.starts_with('#'), "{text:?}");
+        assert_eq!(Params::load(&path).unwrap(), Params::default());
+        // written so by a user: no overrides
+        std::fs::write(&path, "").unwrap();
+        assert_eq!(Params::load(&path).unwrap(), Params::default());
+        // cut short: an error naming the file
+        std::fs::write(&path, "MPC_XY_P = ").unwrap();
+        let e = Params::load(&path).unwrap_err();
+        assert!(e.contains("params.toml"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn temporaries_of_killed_saves_are_ignored_and_removed_once_their_process_is_gone() {
+        let d = scratch("stale");
+        let path = d.join("params.tmp");
+        let mut p = Params::default();
+        p.set("MPC_Z_P", 1.5).unwrap();
+        p.save(&path).unwrap();
+        // a dead process's half-written temporary (pid beyond pid_max), and a live one's
+        let dead = d.join(".params.tmp.4194999-7.tmp");
+        let alive = d.join(format!(".params.tmp.{}-999999.tmp", std::process::id()));
+        let other = d.join(".other.toml.4194999-1.tmp");
+        for f in [&dead, &alive, &other] {
+            std::fs::write(f, "MPC_Z_P = 4.").unwrap();
+        }
+        assert_eq!(Params::load(&path).unwrap(), p, "a temporary was read");
+        p.set("MPC_Z_P", 2.0).unwrap();
+        p.save(&path).unwrap();
+        assert!(!dead.exists(), "a dead save's temporary stayed");
+        assert!(alive.exists(), "a live process's temporary was removed");
+        assert!(other.exists(), "another file's temporary was removed");
+        assert_eq!(Params::load(&path).unwrap(), p);
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn flight_locked_parameters_are_marked_and_their_refusal_fits_a_statustext() {
+        let locked: Vec<_> = PARAMS
+            .iter()
+            .filter(|p| !p.in_flight)
+            .map(|p| p.name)
+            .collect();
+        assert_eq!(
+            locked,
+            ["KES_CTRL", "KES_EST_SRC", "KES_POS_RATE", "KES_MAG_DECL"]
+        );
+        for p in PARAMS {
+            let text = ParamError::NotWhileArmed(p.name).to_string();
+            assert!(text.len() <= 50, "{text:?} needs two STATUSTEXTs");
+            assert!(
+                text.contains("refused"),
+                "a warning for the control loop's severity"
+            );
+        }
+        assert!(markdown().contains("| KES_CTRL | int | 0 | 0 | 1 |  | no |"));
+        assert!(markdown().contains("| GF_MAX_VER_DIST | float | 120 | 0 | 10000 | m | yes |"));
     }
 
     #[test]
