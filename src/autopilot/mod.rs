@@ -46,16 +46,16 @@ pub fn build_controller(
     dt: f64,
 ) -> Result<Box<dyn Controller>, String> {
     Ok(match ActiveController::build(vehicle, params, dt)? {
-        ActiveController::Pid(c) => Box::new(c),
-        ActiveController::Lqr(c) => Box::new(c),
+        ActiveController::Pid(c) => c,
+        ActiveController::Lqr(c) => c,
     })
 }
 
 /// The controller flying, by type, so that a gain change can reach it in place.
 #[derive(Clone)]
 enum ActiveController {
-    Pid(PidCascade),
-    Lqr(LqrController),
+    Pid(Box<PidCascade>),
+    Lqr(Box<LqrController>),
 }
 
 impl ActiveController {
@@ -63,26 +63,26 @@ impl ActiveController {
         if params.get("KES_CTRL") as i32 == 1 {
             let c = LqrController::new(vehicle, &LqrWeights::from_params(params), dt)
                 .map_err(|e| e.to_string())?;
-            Ok(Self::Lqr(c))
+            Ok(Self::Lqr(Box::new(c)))
         } else {
-            Ok(Self::Pid(PidCascade::new(
+            Ok(Self::Pid(Box::new(PidCascade::new(
                 vehicle,
                 PidGains::from_params(params),
-            )))
+            ))))
         }
     }
 
     fn get(&self) -> &dyn Controller {
         match self {
-            Self::Pid(c) => c,
-            Self::Lqr(c) => c,
+            Self::Pid(c) => c.as_ref(),
+            Self::Lqr(c) => c.as_ref(),
         }
     }
 
     fn get_mut(&mut self) -> &mut dyn Controller {
         match self {
-            Self::Pid(c) => c,
-            Self::Lqr(c) => c,
+            Self::Pid(c) => c.as_mut(),
+            Self::Lqr(c) => c.as_mut(),
         }
     }
 

@@ -116,7 +116,7 @@ impl Default for CommanderConfig {
 /// PX4's geofence does. For takeoff, reposition and mission targets alike; the error names the
 /// limit and reads well after "Takeoff denied: " (or "Reposition denied: ").
 pub fn altitude_limit_check(target_above_home: f64, limit: f64) -> Result<(), String> {
-    if limit > 0.0 && !(target_above_home <= limit) {
+    if limit > 0.0 && (target_above_home > limit || target_above_home.is_nan()) {
         return Err(format!(
             "{target_above_home:.1} m above home exceeds GF_MAX_VER_DIST ({limit:.0} m)"
         ));

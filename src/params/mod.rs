@@ -340,13 +340,10 @@ pub fn remove_stale_temps(path: &Path) -> usize {
     let mut removed = 0;
     for entry in entries.flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
-        match temp_owner(path, &name) {
-            Some(pid) if pid != std::process::id() && !process_alive(pid) => {
-                if std::fs::remove_file(entry.path()).is_ok() {
-                    removed += 1;
-                }
-            }
-            _ => {}
+        let stale = temp_owner(path, &name)
+            .is_some_and(|pid| pid != std::process::id() && !process_alive(pid));
+        if stale && std::fs::remove_file(entry.path()).is_ok() {
+            removed += 1;
         }
     }
     removed
