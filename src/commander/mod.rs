@@ -114,11 +114,12 @@ impl Default for CommanderConfig {
 
 /// Checks a target's height above home against GF_MAX_VER_DIST (`limit`, m; 0 disables), as
 /// PX4's geofence does. For takeoff, reposition and mission targets alike; the error names the
-/// limit and reads well after "Takeoff denied: " (or "Reposition denied: ").
+/// limit first (so it stays in the first 50-byte STATUSTEXT chunk) and reads well after
+/// "Takeoff denied: " (or "Reposition denied: ").
 pub fn altitude_limit_check(target_above_home: f64, limit: f64) -> Result<(), String> {
     if limit > 0.0 && (target_above_home > limit || target_above_home.is_nan()) {
         return Err(format!(
-            "{target_above_home:.1} m above home exceeds GF_MAX_VER_DIST ({limit:.0} m)"
+            "GF_MAX_VER_DIST {limit:.0} m exceeded: {target_above_home:.1} m above home"
         ));
     }
     Ok(())
@@ -937,10 +938,18 @@ mod tests {
             &toy,
         );
         assert!(
-            matches!(&out, Outcome::Denied(w) if w.contains("GF_MAX_VER_DIST (120 m)")),
+            matches!(&out, Outcome::Denied(w) if w.contains("GF_MAX_VER_DIST 120 m exceeded")),
             "{out:?}"
         );
-        assert!(c.messages.last().unwrap().starts_with("Takeoff denied: "));
+        let text = c.messages.last().unwrap();
+        assert!(
+            text.starts_with("Takeoff denied: GF_MAX_VER_DIST 120 m"),
+            "{text}"
+        );
+        assert!(
+            text[..50].contains("GF_MAX_VER_DIST 120 m"),
+            "the limit is in the first chunk"
+        );
         assert_eq!(c.mode, FlightMode::Hold);
         assert!(c.climb.is_none());
         // 110 m more is within it
