@@ -641,7 +641,9 @@ impl GcsLink {
                         if p.saved.get_index(index) != Some(value) {
                             let _ = p.saved.set(def.name, value);
                             if let Err(e) = p.saved.save(&p.path) {
-                                log::error!("cannot save parameters to {}: {e}", p.path.display());
+                                let text = format!("Parameters not saved: {e}");
+                                log::error!("{text} ({})", p.path.display());
+                                self.status_text(MavSeverity::MAV_SEVERITY_WARNING, &text);
                             }
                         }
                     }
