@@ -44,6 +44,9 @@ struct AutopilotArgs {
     /// Instance i: adds i to the HIL, API and local GCS ports and to the system id.
     #[arg(long, default_value_t = 0, global = true)]
     instance: u16,
+    /// MAVLink system id (1-254); default: MAV_SYS_ID from --params, else instance + 1.
+    #[arg(long, value_name = "ID", global = true)]
+    sysid: Option<u8>,
     /// The simulator's HIL address (default 127.0.0.1:4560+i).
     #[arg(long, value_name = "ADDR", global = true)]
     hil: Option<SocketAddr>,
@@ -155,14 +158,33 @@ fn build_autopilot(args: &AutopilotArgs) -> Result<Autopilot, String> {
     if !(args.rate.is_finite() && (100.0..=1000.0).contains(&args.rate)) {
         return Err(format!("--rate {}: must be in [100, 1000] Hz", args.rate));
     }
+    let id = system_id(args, &params)?;
+    params
+        .set("MAV_SYS_ID", id as f32)
+        .map_err(|e| e.to_string())?;
     Autopilot::new(vehicle, params, 1.0 / args.rate)
+}
+
+/// The system id: --sysid, else a MAV_SYS_ID the parameter file sets, else instance + 1 (so
+/// instances stay apart, as PX4's SITL numbers them).
+fn system_id(args: &AutopilotArgs, file: &Params) -> Result<u8, String> {
+    let from_file = file.get("MAV_SYS_ID") as u8;
+    match args.sysid {
+        Some(0 | 255) => Err("--sysid must be in 1..=254".into()),
+        Some(id) => Ok(id),
+        None if from_file != 1 => Ok(from_file),
+        None => u8::try_from(args.instance + 1)
+            .ok()
+            .filter(|id| *id < 255)
+            .ok_or_else(|| "--instance must be below 254".to_string()),
+    }
 }
 
 /// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else).
 fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
     let autopilot = build_autopilot(args)?;
     let i = args.instance;
-    let system_id = u8::try_from(i + 1).map_err(|_| "--instance must be below 255".to_string())?;
+    let system_id = autopilot.params.get("MAV_SYS_ID") as u8;
     let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
     let api = args.api.unwrap_or_else(|| offset("127.0.0.1:14540", i));
     let links = [

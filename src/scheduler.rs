@@ -319,8 +319,13 @@ impl<T: Transport> ControlLoop<T> {
                 ToControl::SetParam { name, value } => {
                     let was_truth = self.autopilot.uses_truth();
                     let index = crate::params::Params::index_of(&name).unwrap_or(0);
-                    if let Err(e) = self.autopilot.set_param(&name, value) {
-                        self.say(e.to_string());
+                    match self.autopilot.set_param(&name, value) {
+                        Err(e) => self.say(e.to_string()),
+                        // read once, at start: say so rather than seem to take it now
+                        Ok(_) if name == "MAV_SYS_ID" => {
+                            self.say(format!("MAV_SYS_ID {value} applies at the next start"))
+                        }
+                        Ok(_) => {}
                     }
                     let stored = self.autopilot.params.get_index(index).unwrap_or(0.0);
                     self.send_to_links(ToLink::ParamValue {

@@ -50,3 +50,58 @@ fn the_parameter_file_gets_accepted_changes_but_not_command_line_overrides() {
     drop(autopilot);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The system id a `kestrel` started with `args` (and the parameter file `file`) heartbeats with.
+fn heard_system_id(args: &[&str], file: Option<&str>) -> u8 {
+    let dir = std::env::temp_dir().join(format!(
+        "kestrel-sysid-{}-{}",
+        std::process::id(),
+        free_port()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    let gcs_port = free_port();
+    let mut gcs = Gcs::new(gcs_port);
+    let mut cmd = Command::new(bin("kestrel"));
+    cmd.args(args)
+        .args(["--hil", &format!("127.0.0.1:{}", free_port())])
+        .args([
+            "--gcs",
+            &format!("127.0.0.1:{gcs_port}"),
+            "--gcs-bind",
+            "127.0.0.1:0",
+        ])
+        .args([
+            "--api",
+            &format!("127.0.0.1:{}", free_port()),
+            "--api-bind",
+            "127.0.0.1:0",
+        ]);
+    if let Some(text) = file {
+        let path = dir.join("params.toml");
+        std::fs::write(&path, text).unwrap();
+        cmd.arg("--params").arg(&path);
+    }
+    let autopilot = Proc::start(&mut cmd, dir.join("kestrel.log"));
+    gcs.wait("a HEARTBEAT", 30, &[&autopilot], |g| g.autopilot.is_some());
+    let id = gcs.system_id;
+    drop(autopilot);
+    std::fs::remove_dir_all(&dir).ok();
+    id
+}
+
+#[test]
+fn the_system_id_comes_from_sysid_then_mav_sys_id_then_the_instance() {
+    assert_eq!(heard_system_id(&[], None), 1);
+    assert_eq!(heard_system_id(&["--instance", "2"], None), 3);
+    assert_eq!(
+        heard_system_id(&["--instance", "2"], Some("MAV_SYS_ID = 9\n")),
+        9
+    );
+    assert_eq!(
+        heard_system_id(
+            &["--instance", "2", "--sysid", "42"],
+            Some("MAV_SYS_ID = 9\n")
+        ),
+        42
+    );
+}

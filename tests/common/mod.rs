@@ -68,6 +68,8 @@ pub struct Gcs {
     pub armed: bool,
     pub relative_alt_mm: i32,
     pub param_values: Vec<(String, f32)>,
+    /// The system id of the last message heard.
+    pub system_id: u8,
 }
 
 impl Gcs {
@@ -84,6 +86,7 @@ impl Gcs {
             armed: false,
             relative_alt_mm: 0,
             param_values: Vec::new(),
+            system_id: 0,
         }
     }
 
@@ -107,6 +110,7 @@ impl Gcs {
         };
         self.autopilot = Some(from);
         for d in decode_datagram(&buf[..n]).messages {
+            self.system_id = d.header.system_id as u8;
             match d.message {
                 MavMessage::STATUSTEXT(t) => {
                     let end = t.text.iter().position(|&b| b == 0).unwrap_or(50);
