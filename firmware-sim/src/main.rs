@@ -56,7 +56,11 @@ struct Cli {
     /// Ground-truth rate, Hz (0: off until the autopilot asks).
     #[arg(long, default_value_t = 50.0, value_name = "HZ")]
     truth_rate: f64,
-    /// Truth log (CSV) path.
+    /// Truth log (CSV) path: one row per sensor period, numbers with fixed decimals (time
+    /// 1 µs, position 0.1 mm, velocity 0.1 mm/s, quaternion 1e-7, angles 1 µrad, rates 1e-5
+    /// rad/s, rotors 0.01 rad/s, wind 1 mm/s; trailing zeros left out). A row is at most 346
+    /// bytes, so at the default 250 Hz the log grows by at most 86.5 kB per simulated second
+    /// (about 36 kB in flight, 18-28 kB at rest).
     #[arg(long, value_name = "FILE")]
     truth_log: Option<PathBuf>,
     /// Stop after this many simulated seconds.
