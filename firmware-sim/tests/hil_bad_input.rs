@@ -12,11 +12,13 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     ap.send_v1(&FakeAutopilot::heartbeat_message());
     ap.heartbeat();
     let hover = (197.94 / 350.0) as f32;
-    let (mut s, _) = ap.next_sensor().unwrap();
+    let (mut s, _) = ap.sensor();
     ap.actuators(s.time_usec, [hover; 4], true);
-    s = ap.next_sensor().unwrap().0;
+    s = ap.sensor().0;
+    let deadline = Deadline::new(WAIT, "the sample at t = 4 ms");
     while s.time_usec != 4000 {
-        s = ap.next_sensor().unwrap().0;
+        deadline.check();
+        s = ap.sensor().0;
     }
 
     // garbage, empty, a frame with a broken CRC, an unknown message id
@@ -47,7 +49,7 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
             mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
         },
     ));
-    s = ap.next_sensor().unwrap().0;
+    s = ap.sensor().0;
     assert_eq!(s.time_usec, 8000);
 
     // a second autopilot: ignored while the first one is alive
@@ -56,11 +58,11 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     intruder.actuators(s.time_usec, [1.0; 4], true);
     // out-of-range controls are clamped
     ap.actuators(s.time_usec, [hover, hover, hover, hover + 5.0], true);
-    s = ap.next_sensor().unwrap().0;
+    s = ap.sensor().0;
     assert_eq!(s.time_usec, 12_000);
     for _ in 0..100 {
         ap.actuators(s.time_usec, [hover; 4], true);
-        s = ap.next_sensor().unwrap().0;
+        s = ap.sensor().0;
     }
     let session = plant.finish();
     let c = &session.counters;

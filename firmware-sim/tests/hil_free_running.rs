@@ -13,11 +13,13 @@ fn steps_without_waiting_and_counts_missing_and_late_answers() {
     });
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
-    let (s, _) = ap.next_sensor().unwrap();
+    let (s, _) = ap.sensor();
     ap.actuators(s.time_usec, [0.0; 4], false);
     // answer only every fourth sample, and stamp them with an old time
     let mut seen = 0;
+    let deadline = Deadline::new(WAIT, "0.4 s of free-running samples");
     while let Some((s, _)) = ap.next_sensor() {
+        deadline.check();
         seen += 1;
         if seen % 4 == 0 {
             ap.actuators(s.time_usec.saturating_sub(8000), [0.0; 4], false);
@@ -26,7 +28,7 @@ fn steps_without_waiting_and_counts_missing_and_late_answers() {
             break;
         }
     }
-    let session = plant.handle.join().unwrap();
+    let session = plant.join();
     assert!((session.sim.time() - 0.4).abs() < 1e-9);
     let c = &session.counters;
     // 100 periods; about three in four had no answer, and every answer was late

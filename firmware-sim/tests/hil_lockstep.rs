@@ -11,7 +11,7 @@ fn freewheel_holds_the_clock_until_the_first_answer() {
     ap.heartbeat();
     // the plant repeats the t = 0 sample while nobody answers
     for _ in 0..3 {
-        let (s, _) = ap.next_sensor().unwrap();
+        let (s, _) = ap.sensor();
         assert_eq!(s.time_usec, 0);
     }
     let session = plant.finish();
@@ -26,24 +26,26 @@ fn time_advances_one_period_per_answer_and_stands_still_without() {
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
     let hover = 197.94 / 350.0;
-    let (mut s, _) = ap.next_sensor().unwrap();
+    let (mut s, _) = ap.sensor();
     for k in 0..500u64 {
         // skip freewheel repeats of the first sample
+        let deadline = Deadline::new(WAIT, "the sample after an answer");
         while s.time_usec != k * 4000 {
+            deadline.check();
             assert!(
                 s.time_usec < k * 4000,
                 "time ran ahead: {} at answer {k}",
                 s.time_usec
             );
-            s = ap.next_sensor().unwrap().0;
+            s = ap.sensor().0;
         }
         ap.actuators(s.time_usec, [hover; 4], true);
-        s = ap.next_sensor().unwrap().0;
+        s = ap.sensor().0;
         assert_eq!(s.time_usec, (k + 1) * 4000, "one period per answer");
     }
     // no answer: the plant resends the same sample (every 50 ms here) and its clock stands
     for _ in 0..3 {
-        let (again, _) = ap.next_sensor().unwrap();
+        let (again, _) = ap.sensor();
         assert_eq!(again.time_usec, 500 * 4000);
     }
     let session = plant.finish();
@@ -58,15 +60,15 @@ fn stale_and_duplicate_answers_do_not_step_the_plant() {
     let plant = start_plant(ideal(EIGHT_METRES_UP), |_| {});
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
-    let (s, _) = ap.next_sensor().unwrap();
+    let (s, _) = ap.sensor();
     ap.actuators(s.time_usec, [0.5; 4], true);
-    let (s1, _) = ap.next_sensor().unwrap();
+    let (s1, _) = ap.sensor();
     assert_eq!(s1.time_usec, 4000);
     // an old answer (for t = 0) and one from the future: both refused as stale
     ap.actuators(1, [0.5; 4], true);
     ap.actuators(999_999, [0.5; 4], true);
     ap.actuators(s1.time_usec, [0.5; 4], true);
-    let (s2, _) = ap.next_sensor().unwrap();
+    let (s2, _) = ap.sensor();
     assert_eq!(s2.time_usec, 8000);
     let session = plant.finish();
     assert_eq!(session.counters.stale_actuators, 2);
@@ -79,12 +81,14 @@ fn sensor_groups_and_gps_rate_in_simulated_time() {
     let plant = start_plant(sim, |_| {});
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
-    let (mut s, _) = ap.next_sensor().unwrap();
+    let (mut s, _) = ap.sensor();
     let mut gps_times = Vec::new();
     let mut groups = std::collections::BTreeMap::new();
+    let deadline = Deadline::new(4 * WAIT, "2 s of simulated time");
     while s.time_usec < 2_000_000 {
+        deadline.check();
         ap.actuators(s.time_usec, [0.0; 4], false);
-        let (next, others) = ap.next_sensor().unwrap();
+        let (next, others) = ap.sensor();
         for m in others {
             if let kestrel::mavlink::dialects::common::MavMessage::HIL_GPS(g) = m {
                 assert_eq!(g.fix_type, 3);

@@ -32,14 +32,20 @@ fn lockstep_over_tcp_and_a_second_connection_is_refused() {
     });
     let mut stream = TcpStream::connect(addr).unwrap();
     stream.set_nodelay(true).unwrap();
+    // a lost or late message fails the test instead of hanging it
+    stream.set_read_timeout(Some(common::WAIT)).unwrap();
     let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
     stream.write_all(&encode_v2(header(1, 1, 0), &hb)).unwrap();
     let mut reader = MavlinkReader::new(stream.try_clone().unwrap());
     let hover = (197.94 / 350.0) as f32;
     let mut last = 0;
     let mut answered = 0;
+    let deadline = common::Deadline::new(4 * common::WAIT, "250 lockstep answers over TCP");
     while answered < 250 {
-        let (_, msg) = reader.read_any_message::<MavMessage>().unwrap();
+        deadline.check();
+        let (_, msg) = reader
+            .read_any_message::<MavMessage>()
+            .expect("a message from the plant over TCP within 10 s");
         if let MavMessage::HIL_SENSOR(s) = msg {
             if answered > 0 {
                 assert_eq!(s.time_usec, last + 4000);
@@ -70,13 +76,23 @@ fn lockstep_over_tcp_and_a_second_connection_is_refused() {
         "second client must be closed"
     );
     // the sample after the last answer proves the plant stepped before we stop it
+    let deadline = common::Deadline::new(common::WAIT, "the sample after the last answer");
     loop {
-        if let (_, MavMessage::HIL_SENSOR(s)) = reader.read_any_message::<MavMessage>().unwrap() {
+        deadline.check();
+        if let (_, MavMessage::HIL_SENSOR(s)) = reader
+            .read_any_message::<MavMessage>()
+            .expect("a message from the plant over TCP within 10 s")
+        {
             assert_eq!(s.time_usec, 250 * 4000);
             break;
         }
     }
     stop.store(true, Ordering::Relaxed);
+    let deadline = common::Deadline::new(common::WAIT, "the plant's thread to stop");
+    while !handle.is_finished() {
+        deadline.check();
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
     let session = handle.join().unwrap();
     assert_eq!(session.sim.time_us(), 250 * 4000);
     assert_eq!(session.transport.refused_connections(), 1);

@@ -37,9 +37,69 @@ use kestrel::mavlink::dialects::common::*;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-/// A plant on an ephemeral loopback port, run in a thread until `stop` is set.
+/// The longest any test waits for one message, or for the plant's thread to stop.
+pub const WAIT: Duration = Duration::from_secs(10);
+
+/// Panics with `what` once `limit` of wall time has passed since `new`: the bound of a
+/// test's loop that waits for something.
+pub struct Deadline {
+    end: Instant,
+    limit: Duration,
+    what: &'static str,
+}
+
+impl Deadline {
+    pub fn new(limit: Duration, what: &'static str) -> Self {
+        Self {
+            end: Instant::now() + limit,
+            limit,
+            what,
+        }
+    }
+
+    pub fn check(&self) {
+        assert!(
+            Instant::now() < self.end,
+            "waited {:?} of wall time for {}",
+            self.limit,
+            self.what
+        );
+    }
+}
+
+/// A fresh folder under the system's temporary directory, removed (with what is in it) when
+/// dropped, even when the test panics.
+pub struct TempDir(std::path::PathBuf);
+
+impl TempDir {
+    pub fn new(name: &str) -> Self {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static N: AtomicU32 = AtomicU32::new(0);
+        let path = std::env::temp_dir().join(format!(
+            "firmware-sim-test-{name}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&path);
+        std::fs::create_dir_all(&path).unwrap();
+        Self(path)
+    }
+
+    pub fn path(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A plant on an ephemeral loopback port (bound here, on port 0, and handed to the session:
+/// no port is chosen before it is taken), run in a thread until `stop` is set.
 pub struct RunningPlant {
     pub addr: SocketAddr,
     pub stop: Arc<AtomicBool>,
@@ -73,9 +133,20 @@ fn kestrel_local_addr(t: &UdpTransport) -> SocketAddr {
 }
 
 impl RunningPlant {
+    /// Stops the plant and returns its session.
     pub fn finish(self) -> HilSession<UdpTransport> {
         self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        self.handle.join().unwrap()
+        self.join()
+    }
+
+    /// The session once the plant's thread ends by itself (its --duration), within [`WAIT`].
+    pub fn join(self) -> HilSession<UdpTransport> {
+        let deadline = Deadline::new(WAIT, "the plant's thread to stop");
+        while !self.handle.is_finished() {
+            deadline.check();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.handle.join().expect("the plant's thread panicked")
     }
 }
 
@@ -88,8 +159,9 @@ pub struct FakeAutopilot {
 
 impl FakeAutopilot {
     pub fn new(plant: SocketAddr) -> Self {
+        // port 0: the OS picks a free port, so tests (and two `cargo test` runs) never collide
         let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-        sock.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        sock.set_read_timeout(Some(WAIT)).unwrap();
         Self {
             sock,
             plant,
@@ -128,11 +200,17 @@ impl FakeAutopilot {
         self.send(&Self::heartbeat_message());
     }
 
-    /// The next HIL_SENSOR (and what else came before it), or None on a 5 s silence.
+    /// The next HIL_SENSOR (and what else came before it), or None when none came within
+    /// [`WAIT`] of wall time (a silence, or only other messages).
     pub fn next_sensor(&self) -> Option<(HIL_SENSOR_DATA, Vec<MavMessage>)> {
+        let deadline = Instant::now() + WAIT;
         let mut buf = [0u8; 2048];
         let mut others = Vec::new();
         loop {
+            let left = deadline.checked_duration_since(Instant::now())?;
+            self.sock
+                .set_read_timeout(Some(left.max(Duration::from_millis(1))))
+                .unwrap();
             let n = self.sock.recv(&mut buf).ok()?;
             for d in decode_datagram(&buf[..n]).messages {
                 match d.message {
@@ -141,6 +219,16 @@ impl FakeAutopilot {
                 }
             }
         }
+    }
+
+    /// The next HIL_SENSOR, or a panic that says what did not come.
+    pub fn sensor(&self) -> (HIL_SENSOR_DATA, Vec<MavMessage>) {
+        self.next_sensor().unwrap_or_else(|| {
+            panic!(
+                "no HIL_SENSOR from the plant at {} within {WAIT:?} of wall time",
+                self.plant
+            )
+        })
     }
 
     pub fn actuators(&mut self, time_usec: u64, controls: [f32; 4], armed: bool) {
