@@ -247,7 +247,10 @@ mod tests {
         assert_eq!(field(-8.25, POSITION), "-8.25");
         assert_eq!(field(1200.0, ROTOR), "1200");
         assert_eq!(field(0.99999999, QUATERNION), "1");
-        assert_eq!(field(0.70710678118, QUATERNION), "0.7071068");
+        assert_eq!(
+            field(std::f64::consts::FRAC_1_SQRT_2, QUATERNION),
+            "0.7071068"
+        );
         assert_eq!(field(197.944, ROTOR), "197.94");
         assert_eq!(field(-1.7976931348623157e308, POSITION), "-1.797693e308");
         assert_eq!(field(12.0, QUATERNION), "1.200000e1");
