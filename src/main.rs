@@ -250,9 +250,18 @@ fn find_plant() -> Result<PathBuf, String> {
     if plant.exists() {
         return Ok(plant);
     }
+    // started by `cargo run`, which builds only kestrel: build the plant beside it, once. It
+    // reuses kestrel's dependencies (same features: see Cargo.toml), so only the plant's own
+    // crates compile.
     if let Ok(cargo) = std::env::var("CARGO") {
         let release = dir.file_name().is_some_and(|n| n == "release");
-        eprintln!("kestrel: building firmware-sim (cargo run builds only kestrel)");
+        let profile = if release { " --release" } else { "" };
+        eprintln!(
+            "kestrel: building the plant (firmware-sim) once with `cargo build{profile} -p \
+             firmware-sim`: its own crates only, about {} s on 2 cores; later starts skip this",
+            if release { 60 } else { 20 }
+        );
+        let started = std::time::Instant::now();
         let mut cmd = Command::new(cargo);
         cmd.args(["build", "-p", "firmware-sim"]);
         if release {
@@ -263,6 +272,10 @@ fn find_plant() -> Result<PathBuf, String> {
         }
         let status = cmd.status().map_err(|e| format!("cannot run cargo: {e}"))?;
         if status.success() && plant.exists() {
+            eprintln!(
+                "kestrel: plant built in {:.0} s; starting it",
+                started.elapsed().as_secs_f64()
+            );
             return Ok(plant);
         }
     }
