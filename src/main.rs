@@ -259,7 +259,7 @@ fn find_plant() -> Result<PathBuf, String> {
         eprintln!(
             "kestrel: building the plant (firmware-sim) once with `cargo build{profile} -p \
              firmware-sim`: its own crates only, about {} s on 2 cores; later starts skip this",
-            if release { 60 } else { 20 }
+            if release { 30 } else { 15 }
         );
         let started = std::time::Instant::now();
         let mut cmd = Command::new(cargo);
