@@ -49,7 +49,7 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
             mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
         },
     ));
-    s = ap.sensor().0;
+    s = ap.sensor_after(s.time_usec).0;
     assert_eq!(s.time_usec, 8000);
 
     // a second autopilot: ignored while the first one is alive
@@ -58,11 +58,11 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     intruder.actuators(s.time_usec, [1.0; 4], true);
     // out-of-range controls are clamped
     ap.actuators(s.time_usec, [hover, hover, hover, hover + 5.0], true);
-    s = ap.sensor().0;
+    s = ap.sensor_after(s.time_usec).0;
     assert_eq!(s.time_usec, 12_000);
     for _ in 0..100 {
         ap.actuators(s.time_usec, [hover; 4], true);
-        s = ap.sensor().0;
+        s = ap.sensor_after(s.time_usec).0;
     }
     let session = plant.finish();
     let c = &session.counters;

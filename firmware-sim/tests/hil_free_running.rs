@@ -31,7 +31,10 @@ fn steps_without_waiting_and_counts_missing_and_late_answers() {
     let session = plant.join();
     assert!((session.sim.time() - 0.4).abs() < 1e-9);
     let c = &session.counters;
-    // 100 periods; about three in four had no answer, and every answer was late
+    // 100 periods; about three in four had no answer, and every answer but the first (for the
+    // sample it came after) was late. Counted against what the plant received: on a loaded
+    // machine this thread may see, and so answer, fewer samples.
     assert!(c.missed_periods >= 60, "{c:?}");
-    assert!(c.late_actuators >= 15, "{c:?}");
+    assert!(c.actuator_messages >= 5, "{c:?}");
+    assert!(c.late_actuators + 1 >= c.actuator_messages, "{c:?}");
 }

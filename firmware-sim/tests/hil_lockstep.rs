@@ -29,7 +29,7 @@ fn time_advances_one_period_per_answer_and_stands_still_without() {
     let (mut s, _) = ap.sensor();
     for k in 0..500u64 {
         // skip freewheel repeats of the first sample
-        let deadline = Deadline::new(WAIT, "the sample after an answer");
+        let deadline = Deadline::new(WAIT, "the sample at k periods");
         while s.time_usec != k * 4000 {
             deadline.check();
             assert!(
@@ -40,7 +40,7 @@ fn time_advances_one_period_per_answer_and_stands_still_without() {
             s = ap.sensor().0;
         }
         ap.actuators(s.time_usec, [hover; 4], true);
-        s = ap.sensor().0;
+        s = ap.sensor_after(s.time_usec).0;
         assert_eq!(s.time_usec, (k + 1) * 4000, "one period per answer");
     }
     // no answer: the plant resends the same sample (every 50 ms here) and its clock stands
@@ -62,13 +62,13 @@ fn stale_and_duplicate_answers_do_not_step_the_plant() {
     ap.heartbeat();
     let (s, _) = ap.sensor();
     ap.actuators(s.time_usec, [0.5; 4], true);
-    let (s1, _) = ap.sensor();
+    let (s1, _) = ap.sensor_after(s.time_usec);
     assert_eq!(s1.time_usec, 4000);
     // an old answer (for t = 0) and one from the future: both refused as stale
     ap.actuators(1, [0.5; 4], true);
     ap.actuators(999_999, [0.5; 4], true);
     ap.actuators(s1.time_usec, [0.5; 4], true);
-    let (s2, _) = ap.sensor();
+    let (s2, _) = ap.sensor_after(s1.time_usec);
     assert_eq!(s2.time_usec, 8000);
     let session = plant.finish();
     assert_eq!(session.counters.stale_actuators, 2);
@@ -88,11 +88,14 @@ fn sensor_groups_and_gps_rate_in_simulated_time() {
     while s.time_usec < 2_000_000 {
         deadline.check();
         ap.actuators(s.time_usec, [0.0; 4], false);
-        let (next, others) = ap.sensor();
+        let (next, others) = ap.sensor_after(s.time_usec);
         for m in others {
             if let kestrel::mavlink::dialects::common::MavMessage::HIL_GPS(g) = m {
                 assert_eq!(g.fix_type, 3);
-                gps_times.push(g.time_usec);
+                // a resent sample brings its fix again
+                if gps_times.last() != Some(&g.time_usec) {
+                    gps_times.push(g.time_usec);
+                }
             }
         }
         *groups.entry(next.fields_updated.bits()).or_insert(0) += 1;

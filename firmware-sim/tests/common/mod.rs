@@ -231,6 +231,22 @@ impl FakeAutopilot {
         })
     }
 
+    /// The next HIL_SENSOR stamped after `t`, skipping resends of the sample at `t` (the plant
+    /// resends a pending sample every `resend_after`, and a loaded machine may answer later
+    /// than that); what else came is returned, resends' included.
+    pub fn sensor_after(&self, t: u64) -> (HIL_SENSOR_DATA, Vec<MavMessage>) {
+        let deadline = Deadline::new(WAIT, "a HIL_SENSOR after the answered one");
+        let mut all = Vec::new();
+        loop {
+            let (s, others) = self.sensor();
+            all.extend(others);
+            if s.time_usec != t {
+                return (s, all);
+            }
+            deadline.check();
+        }
+    }
+
     pub fn actuators(&mut self, time_usec: u64, controls: [f32; 4], armed: bool) {
         let mut c = [0.0f32; 16];
         c[..4].copy_from_slice(&controls);
