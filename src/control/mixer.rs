@@ -4,19 +4,18 @@
 //! collective thrust: roll/pitch are scaled only if they alone do not fit, yaw is scaled to the
 //! room they leave, and the collective is shifted last. The controller is told what was cut.
 
-use nalgebra::Vector4;
+use nalgebra::{DVector, Vector3, Vector4};
 
 use super::{Saturation, ThrustTorque};
-use crate::model::{Allocation, Vehicle};
+use crate::model::{Allocation, Collective, Vehicle};
 
 #[derive(Clone, Debug)]
 pub struct Mixer {
     allocation: Allocation,
-    thrust_coefficient: f64,
     max_rotor_speed: f64,
 }
 
-/// What the mixer produced.
+/// What the mixer produced for a quadrotor.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MixerOutput {
     /// Rotor speed fractions of the maximum, [0, 1], for HIL_ACTUATOR_CONTROLS.
@@ -26,58 +25,127 @@ pub struct MixerOutput {
     pub saturation: Saturation,
 }
 
-fn spread(v: &Vector4<f64>) -> f64 {
+/// What the mixer produced, for any number of rotors.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RotorMix {
+    /// Rotor speed fractions of the maximum, [0, 1], in motor order.
+    pub controls: Vec<f64>,
+    pub achieved: ThrustTorque,
+    pub saturation: Saturation,
+}
+
+fn spread(v: &DVector<f64>) -> f64 {
     v.max() - v.min()
+}
+
+/// Largest k in [0, 1] with `fits(k)`, by bisection (`fits` holds on an interval from 0).
+fn largest_fraction(fits: impl Fn(f64) -> bool) -> f64 {
+    let (mut lo, mut hi) = (0.0, 1.0);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if fits(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
+}
+
+/// The collective thrusts k (N) for which `shape + k·per_newton` stays within [0, range].
+fn thrust_bounds(shape: &DVector<f64>, per_newton: &DVector<f64>, range: f64) -> (f64, f64) {
+    let mut bounds = (f64::NEG_INFINITY, f64::INFINITY);
+    for (s, c) in shape.iter().zip(per_newton.iter()) {
+        bounds.0 = bounds.0.max(-s / c);
+        bounds.1 = bounds.1.min((range - s) / c);
+    }
+    bounds
 }
 
 impl Mixer {
     pub fn new(vehicle: &Vehicle) -> Self {
         Self {
             allocation: Allocation::new(vehicle),
-            thrust_coefficient: vehicle.thrust_coefficient,
             max_rotor_speed: vehicle.max_rotor_speed,
         }
     }
 
+    pub fn rotor_count(&self) -> usize {
+        self.allocation.rotor_count()
+    }
+
+    /// [`Mixer::mix_rotors`] for a quadrotor, the only vehicle the autopilot's output carries.
     pub fn mix(&self, demand: &ThrustTorque) -> MixerOutput {
+        let m = self.mix_rotors(demand);
+        let controls: [f64; 4] = m
+            .controls
+            .as_slice()
+            .try_into()
+            .expect("the autopilot's output carries four motors");
+        MixerOutput {
+            controls,
+            achieved: m.achieved,
+            saturation: m.saturation,
+        }
+    }
+
+    pub fn mix_rotors(&self, demand: &ThrustTorque) -> RotorMix {
         let range = self.max_rotor_speed.powi(2);
         let inv = &self.allocation.inverse;
         let t = demand.torque;
         let mut rp = inv * Vector4::new(0.0, t.x, t.y, 0.0);
         let mut yaw = inv * Vector4::new(0.0, 0.0, 0.0, t.z);
-        // the collective adds the same Ω² to every rotor
-        let per_rotor_thrust = demand.thrust.max(0.0) / (4.0 * self.thrust_coefficient);
         let mut sat = Saturation::default();
         let mut rp_scale = 1.0;
-        if spread(&rp) > range {
-            rp_scale = range / spread(&rp);
-            rp *= rp_scale;
-        }
         let mut yaw_scale = 1.0;
-        if spread(&(rp + yaw)) > range {
-            // largest k in [0, 1] with spread(rp + k·yaw) ≤ range, by bisection (spread is convex in k)
-            let (mut lo, mut hi) = (0.0, 1.0);
-            for _ in 0..40 {
-                let mid = 0.5 * (lo + hi);
-                if spread(&(rp + yaw * mid)) <= range {
-                    lo = mid;
-                } else {
-                    hi = mid;
+        let w2 = match &self.allocation.collective {
+            Collective::Uniform(total_b) => {
+                // the collective adds the same Ω² to every rotor
+                let per_rotor_thrust = demand.thrust.max(0.0) / total_b;
+                if spread(&rp) > range {
+                    rp_scale = range / spread(&rp);
+                    rp *= rp_scale;
                 }
+                if spread(&(&rp + &yaw)) > range {
+                    // spread(rp + k·yaw) is convex in k
+                    yaw_scale = largest_fraction(|k| spread(&(&rp + &yaw * k)) <= range);
+                    yaw *= yaw_scale;
+                }
+                let shape = rp + yaw;
+                let (low, high) = (-shape.min(), range - shape.max());
+                let base = per_rotor_thrust.clamp(low, high.max(low));
+                sat.thrust_upper = per_rotor_thrust > high;
+                sat.thrust_lower = per_rotor_thrust < low || demand.thrust < 0.0;
+                (shape.add_scalar(base)).map(|x| x.clamp(0.0, range))
             }
-            yaw_scale = lo;
-            yaw *= lo;
-        }
-        let shape = rp + yaw;
-        let (low, high) = (-shape.min(), range - shape.max());
-        let base = per_rotor_thrust.clamp(low, high.max(low));
-        sat.thrust_upper = per_rotor_thrust > high;
-        sat.thrust_lower = per_rotor_thrust < low || demand.thrust < 0.0;
-        let w2 = (shape + Vector4::repeat(base)).map(|x| x.clamp(0.0, range));
-        let achieved_u = self.allocation.forward * w2;
+            Collective::Shaped(per_newton) => {
+                // the collective moves along the torque-free direction: a shape fits when some
+                // thrust puts every rotor within [0, Ω_max²]
+                let fits = |shape: &DVector<f64>| {
+                    let (low, high) = thrust_bounds(shape, per_newton, range);
+                    low <= high
+                };
+                if !fits(&rp) {
+                    rp_scale = largest_fraction(|k| fits(&(&rp * k)));
+                    rp *= rp_scale;
+                }
+                if !fits(&(&rp + &yaw)) {
+                    yaw_scale = largest_fraction(|k| fits(&(&rp + &yaw * k)));
+                    yaw *= yaw_scale;
+                }
+                let shape = rp + yaw;
+                let (low, high) = thrust_bounds(&shape, per_newton, range);
+                let thrust = demand.thrust.max(0.0);
+                let k = thrust.clamp(low, high.max(low));
+                sat.thrust_upper = thrust > high;
+                sat.thrust_lower = thrust < low || demand.thrust < 0.0;
+                (shape + per_newton * k).map(|x| x.clamp(0.0, range))
+            }
+        };
+        let achieved_u = self.allocation.inputs_from_squares(&w2);
         let achieved = ThrustTorque {
             thrust: achieved_u[0],
-            torque: nalgebra::Vector3::new(achieved_u[1], achieved_u[2], achieved_u[3]),
+            torque: Vector3::new(achieved_u[1], achieved_u[2], achieved_u[3]),
         };
         for axis in 0..3 {
             let scale = if axis < 2 { rp_scale } else { yaw_scale };
@@ -88,9 +156,9 @@ impl Mixer {
             }
         }
         // a thrust cut also limits the axes when the whole shape hits a bound
-        let controls = w2.map(|x| x.sqrt() / self.max_rotor_speed);
-        MixerOutput {
-            controls: [controls[0], controls[1], controls[2], controls[3]],
+        let controls = w2.iter().map(|x| x.sqrt() / self.max_rotor_speed).collect();
+        RotorMix {
+            controls,
             achieved,
             saturation: sat,
         }
@@ -166,5 +234,117 @@ mod tests {
         let out = m.mix(&tt(-3.0, 0.0, 0.0, 0.0));
         assert_eq!(out.controls, [0.0; 4]);
         assert!(out.saturation.thrust_lower);
+    }
+
+    /// The mixer as it was before the geometry became data, on the hard-coded 4×4 matrices.
+    fn old_mix(v: &Vehicle, demand: &ThrustTorque) -> ([f64; 4], Vector4<f64>) {
+        let a = Allocation::new(v);
+        let forward = nalgebra::Matrix4::from_iterator(a.forward.iter().cloned());
+        let inv = forward.try_inverse().unwrap();
+        let spread = |v: &Vector4<f64>| v.max() - v.min();
+        let range = v.max_rotor_speed.powi(2);
+        let t = demand.torque;
+        let mut rp = inv * Vector4::new(0.0, t.x, t.y, 0.0);
+        let mut yaw = inv * Vector4::new(0.0, 0.0, 0.0, t.z);
+        let per_rotor_thrust = demand.thrust.max(0.0) / (4.0 * v.thrust_coefficient);
+        if spread(&rp) > range {
+            rp *= range / spread(&rp);
+        }
+        if spread(&(rp + yaw)) > range {
+            let (mut lo, mut hi) = (0.0, 1.0);
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if spread(&(rp + yaw * mid)) <= range {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            yaw *= lo;
+        }
+        let shape = rp + yaw;
+        let (low, high) = (-shape.min(), range - shape.max());
+        let base = per_rotor_thrust.clamp(low, high.max(low));
+        let w2 = (shape + Vector4::repeat(base)).map(|x| x.clamp(0.0, range));
+        let c = w2.map(|x| x.sqrt() / v.max_rotor_speed);
+        ([c[0], c[1], c[2], c[3]], forward * w2)
+    }
+
+    #[test]
+    fn presets_mix_bit_for_bit_as_before() {
+        for frame in [FrameGeometry::Plus, FrameGeometry::X] {
+            let v = Vehicle {
+                frame,
+                ..Vehicle::draganflyer()
+            };
+            let m = Mixer::new(&v);
+            for demand in [
+                tt(4.9, 0.0, 0.0, 0.0),
+                tt(6.0, 0.05, -0.03, 0.004),
+                tt(4.9, 0.1, 0.0, 0.5),
+                tt(4.9, 10.0, 5.0, 0.05),
+                tt(15.3, -0.2, 0.01, -0.01),
+                tt(0.3, 0.02, 0.02, 0.02),
+                tt(-1.0, 0.0, 0.1, 0.0),
+            ] {
+                let out = m.mix(&demand);
+                let (controls, u) = old_mix(&v, &demand);
+                assert_eq!(out.controls, controls, "{demand:?}");
+                assert_eq!(out.achieved.thrust, u[0]);
+                assert_eq!(out.achieved.torque, Vector3::new(u[1], u[2], u[3]));
+            }
+        }
+    }
+
+    /// A quad with a stronger rotor 3: the collective is not the same Ω² on every rotor.
+    fn uneven() -> Vehicle {
+        let mut v = crate::model::allocation::tests::fl_cw();
+        v.rotor[2].thrust_coefficient = Some(4e-5);
+        v
+    }
+
+    #[test]
+    fn fl_cw_hexa_and_uneven_vehicles_mix_what_is_asked_when_feasible() {
+        use crate::model::allocation::tests::{fl_cw, hexa};
+        for v in [fl_cw(), hexa(), uneven()] {
+            let m = Mixer::new(&v);
+            let demand = tt(6.0, 0.05, -0.03, 0.004);
+            let out = m.mix_rotors(&demand);
+            assert_eq!(out.controls.len(), v.rotor_count());
+            assert!((out.achieved.thrust - 6.0).abs() < 1e-9, "{out:?}");
+            assert!((out.achieved.torque - demand.torque).norm() < 1e-9);
+            assert_eq!(out.saturation, Saturation::default());
+            // hover: the rotors' hover speeds
+            let hover = m.mix_rotors(&tt(v.mass * v.gravity, 0.0, 0.0, 0.0));
+            for (c, w) in hover.controls.iter().zip(v.hover_rotor_speeds()) {
+                assert!((c - w / v.max_rotor_speed).abs() < 1e-9, "{c} vs {w}");
+            }
+        }
+    }
+
+    #[test]
+    fn priority_holds_for_the_hexa_and_an_uneven_quad() {
+        use crate::model::allocation::tests::hexa;
+        for v in [hexa(), uneven()] {
+            let m = Mixer::new(&v);
+            let out = m.mix_rotors(&tt(4.9, 0.1, 0.0, 0.5));
+            assert!(
+                (out.achieved.torque.x - 0.1).abs() < 1e-6,
+                "roll kept: {out:?}"
+            );
+            assert!(out.achieved.torque.z < 0.5 && out.achieved.torque.z > 0.0);
+            assert!(out.saturation.positive[2] && !out.saturation.positive[0]);
+            let out = m.mix_rotors(&tt(4.9, 10.0, 5.0, 0.05));
+            assert!(out.saturation.positive[0] && out.saturation.positive[1]);
+            let a = out.achieved.torque;
+            assert!(a.x > 0.3 && (a.y / a.x - 0.5).abs() < 1e-6, "{a}");
+            let full = v.thrust_to_weight() * v.mass * v.gravity;
+            let out = m.mix_rotors(&tt(full, 0.0, 0.0, 0.01));
+            assert!((out.achieved.torque.z - 0.01).abs() < 1e-6, "{out:?}");
+            assert!(out.achieved.thrust < full && out.saturation.thrust_upper);
+            for c in &out.controls {
+                assert!((0.0..=1.0).contains(c));
+            }
+        }
     }
 }

@@ -5,9 +5,9 @@
 //! J_R·Ω·(q, −p, 0) (eq. 23), and aerodynamic drag on the airspeed. A second, independent
 //! derivation in Euler-Lagrange form (slides eq. 44-51) is kept to check the first.
 
-use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
-use super::allocation::Allocation;
+use super::allocation::{Allocation, PerRotor};
 use super::rotation::{body_rate_matrix, Euler};
 use super::vehicle::Vehicle;
 
@@ -83,7 +83,7 @@ pub fn inertia_matrix(vehicle: &Vehicle) -> Matrix3<f64> {
 
 /// Thrust and drag torques of the rotors at `rotor_speed` (rad/s): force (0, 0, −u1), torque
 /// (u2, u3, u4) (eq. 22, 24 / thesis 3-12).
-pub fn rotor_wrench(allocation: &Allocation, rotor_speed: &Vector4<f64>) -> Wrench {
+pub fn rotor_wrench(allocation: &Allocation, rotor_speed: &(impl PerRotor + ?Sized)) -> Wrench {
     let u = allocation.inputs_from_rotor_speeds(rotor_speed);
     Wrench {
         force: Vector3::new(0.0, 0.0, -u[0]),
@@ -91,20 +91,27 @@ pub fn rotor_wrench(allocation: &Allocation, rotor_speed: &Vector4<f64>) -> Wren
     }
 }
 
-/// Net angular momentum of the rotors about body z, J_R·Σ sᵢΩᵢ, kg·m²/s.
-pub fn rotor_angular_momentum(vehicle: &Vehicle, rotor_speed: &Vector4<f64>) -> f64 {
+/// Net angular momentum of the rotors about body z, J_R·Σ sᵢΩᵢ, kg·m²/s, with each rotor's spin
+/// sᵢ (+1 clockwise seen from above, [`crate::model::Rotor::spin`]).
+pub fn rotor_angular_momentum(vehicle: &Vehicle, rotor_speed: &(impl PerRotor + ?Sized)) -> f64 {
     let rotors = vehicle.rotors();
-    vehicle.rotor_inertia * (0..4).map(|i| rotors[i].spin * rotor_speed[i]).sum::<f64>()
+    let speed = rotor_speed.per_rotor();
+    assert_eq!(speed.len(), rotors.len(), "one speed per rotor");
+    vehicle.rotor_inertia
+        * (0..rotors.len())
+            .map(|i| rotors[i].spin * speed[i])
+            .sum::<f64>()
 }
 
 /// Gyroscopic torque of the spinning rotors, −ω × (0, 0, h), which is the slides' eq. 23
-/// J_R·Ω·(q, −p, 0) with Ω = −Σ sᵢΩᵢ; plus the reaction −J_R·Σ sᵢΩ̇ᵢ about z while the rotors
-/// accelerate (`rotor_acceleration`, rad/s²).
+/// J_R·Ω·(q, −p, 0) with Ω = −Σ sᵢΩᵢ (the counter-clockwise rotors' speeds minus the clockwise
+/// ones'); plus the reaction −J_R·Σ sᵢΩ̇ᵢ about z while the rotors accelerate
+/// (`rotor_acceleration`, rad/s²).
 pub fn gyroscopic_torque(
     vehicle: &Vehicle,
     body_rates: &Vector3<f64>,
-    rotor_speed: &Vector4<f64>,
-    rotor_acceleration: &Vector4<f64>,
+    rotor_speed: &(impl PerRotor + ?Sized),
+    rotor_acceleration: &(impl PerRotor + ?Sized),
 ) -> Vector3<f64> {
     let h = rotor_angular_momentum(vehicle, rotor_speed);
     let h_dot = rotor_angular_momentum(vehicle, rotor_acceleration);
@@ -224,7 +231,11 @@ pub mod euler_lagrange {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::allocation::tests::{fl_cw, hexa};
     use crate::model::rotation::{euler_rate_matrix, euler_rate_matrix_derivative, euler_rates};
+    use crate::model::vehicle::SpinDirection;
+    use crate::model::FrameGeometry;
+    use nalgebra::Vector4;
     use rand::{Rng, SeedableRng};
 
     /// η̈ from Newton-Euler: η̈ = Ė(η, η̇)ω + E(η)ω̇ with E = euler_rate_matrix.
@@ -337,5 +348,48 @@ mod tests {
         let omega = -speeds[0] + speeds[1] - speeds[2] + speeds[3];
         let expected = Vector3::new(q, -p, 0.0) * v.rotor_inertia * omega;
         assert!((tau - expected).norm() < 1e-15);
+    }
+
+    #[test]
+    fn gyroscopic_torque_follows_each_rotors_spin_direction() {
+        let x = Vehicle {
+            frame: FrameGeometry::X,
+            ..Vehicle::draganflyer()
+        };
+        for v in [Vehicle::draganflyer(), x, fl_cw(), hexa()] {
+            let specs = v.rotor_specs();
+            let (p, q) = (0.5, -0.3);
+            for (i, spec) in specs.iter().enumerate() {
+                // rotor i alone at 200 rad/s
+                let mut speeds = vec![0.0; specs.len()];
+                speeds[i] = 200.0;
+                let tau = gyroscopic_torque(
+                    &v,
+                    &Vector3::new(p, q, 0.0),
+                    &speeds,
+                    &vec![0.0; specs.len()],
+                );
+                // a clockwise rotor's angular momentum points down (+z): −ω×h gives (−q, p)·J_R·Ω
+                let sign = match spec.direction {
+                    SpinDirection::Cw => 1.0,
+                    SpinDirection::Ccw => -1.0,
+                };
+                let expected = Vector3::new(-q, p, 0.0) * sign * v.rotor_inertia * 200.0;
+                assert!(
+                    (tau - expected).norm() < 1e-15,
+                    "rotor {}: {tau} vs {expected}",
+                    i + 1
+                );
+                // and spinning it up yaws the body the other way
+                let mut accel = vec![0.0; specs.len()];
+                accel[i] = 1000.0;
+                let tau = gyroscopic_torque(&v, &Vector3::zeros(), &vec![0.0; specs.len()], &accel);
+                assert_eq!(tau.z, -sign * v.rotor_inertia * 1000.0);
+            }
+            // balanced vehicles at equal speeds: no gyroscopic torque
+            let equal = vec![200.0; specs.len()];
+            let tau = gyroscopic_torque(&v, &Vector3::new(p, q, 0.0), &equal, &equal);
+            assert!(tau.norm() < 1e-15);
+        }
     }
 }

@@ -3,11 +3,12 @@
 //! State X = [x ẋ y ẏ z ż φ φ̇ θ θ̇ ψ ψ̇] (world NED positions and velocities, ZYX Euler angles
 //! and their rates); input u = [u1 u2 u3 u4] (collective thrust N, roll/pitch/yaw torques N·m).
 
-use nalgebra::{SMatrix, SVector, Vector3, Vector4};
+use nalgebra::{DVector, SMatrix, SVector, Vector3, Vector4};
 
 use super::allocation::Allocation;
 use super::dynamics::{
-    aerodynamic_wrench, gyroscopic_torque, newton_euler, RigidBodyState, Wrench,
+    aerodynamic_wrench, gyroscopic_torque, newton_euler, rotor_angular_momentum, RigidBodyState,
+    Wrench,
 };
 use super::rotation::{body_rate_matrix, euler_rate_matrix, euler_rate_matrix_derivative, Euler};
 use super::vehicle::Vehicle;
@@ -57,10 +58,11 @@ pub fn state_derivative(vehicle: &Vehicle, x: &StateVector, u: &InputVector) -> 
     let rotor_speed = Allocation::new(vehicle)
         .rotor_speeds_squared(&Vector4::from(*u))
         .map(|s| s.max(0.0).sqrt());
+    let still = DVector::zeros(rotor_speed.len());
     let wrench = Wrench {
         force: Vector3::new(0.0, 0.0, -u[0]),
         torque: Vector3::new(u[1], u[2], u[3])
-            + gyroscopic_torque(vehicle, &w, &rotor_speed, &Vector4::zeros()),
+            + gyroscopic_torque(vehicle, &w, &rotor_speed, &still),
     } + aerodynamic_wrench(vehicle, &state.velocity, &w);
     let d = newton_euler(vehicle, &state, &wrench);
     let accel = super::dynamics::world_acceleration(&state, &d);
@@ -85,7 +87,9 @@ pub fn state_derivative(vehicle: &Vehicle, x: &StateVector, u: &InputVector) -> 
 
 /// A = ∂f/∂X and B = ∂f/∂u at hover with heading `yaw` (eq. 3-17), written out by hand:
 /// ẍ = −g(cψ·θ + sψ·φ), ÿ = −g(sψ·θ − cψ·φ), z̈ = −δu1/m, φ̈ = u2/Ixx, θ̈ = u3/Iyy, ψ̈ = u4/Izz,
-/// plus the linear drag −R K Rᵀ v / m and the rotational damping.
+/// plus the linear drag −R K Rᵀ v / m, the rotational damping, and the rotors' gyroscopic
+/// coupling φ̈ = −hθ̇/Ixx, θ̈ = hφ̇/Iyy when their net angular momentum h = J_R·Σ sᵢΩᵢ at hover
+/// is not zero (a vehicle whose rotors hover at unequal speeds; h = 0 for every preset).
 pub fn hover_linearisation(vehicle: &Vehicle, yaw: f64) -> (StateMatrix, InputMatrix) {
     use idx::*;
     let g = vehicle.gravity;
@@ -119,6 +123,11 @@ pub fn hover_linearisation(vehicle: &Vehicle, yaw: f64) -> (StateMatrix, InputMa
     a[(ROLL_RATE, ROLL_RATE)] = -cx / jx;
     a[(PITCH_RATE, PITCH_RATE)] = -cy / jy;
     a[(YAW_RATE, YAW_RATE)] = -cz / jz;
+    let h = rotor_angular_momentum(vehicle, &vehicle.hover_rotor_speeds());
+    if h != 0.0 {
+        a[(ROLL_RATE, PITCH_RATE)] = -h / jx;
+        a[(PITCH_RATE, ROLL_RATE)] = h / jy;
+    }
     b[(VZ, 0)] = -1.0 / m;
     b[(ROLL_RATE, 1)] = 1.0 / jx;
     b[(PITCH_RATE, 2)] = 1.0 / jy;
@@ -178,9 +187,15 @@ mod tests {
     #[test]
     fn analytic_linearisation_matches_finite_differences() {
         // the seeds' ideal vehicle and the default one with drag, at two headings
+        // and a vehicle whose rotors hover at unequal speeds, where the gyroscopic term counts
+        let mut uneven = crate::model::allocation::tests::fl_cw();
+        uneven.rotor[0].thrust_coefficient = Some(4e-5);
+        uneven.rotor_inertia = 1e-3;
+        assert!(rotor_angular_momentum(&uneven, &uneven.hover_rotor_speeds()).abs() > 1e-4);
         for vehicle in [
             Vehicle::draganflyer().without_aerodynamics(),
             Vehicle::draganflyer(),
+            uneven,
         ] {
             for yaw in [0.0, 0.9] {
                 let (a, b) = hover_linearisation(&vehicle, yaw);

@@ -9,7 +9,7 @@ pub mod linear;
 pub mod rotation;
 pub mod vehicle;
 
-pub use allocation::{Allocation, Rotor};
+pub use allocation::{Allocation, Collective, GeometryError, PerRotor, Rotor, MAX_ROTORS};
 pub use dynamics::{RigidBodyDerivative, RigidBodyState, Wrench};
 pub use rotation::Euler;
-pub use vehicle::{FrameGeometry, Vehicle, VehicleError};
+pub use vehicle::{FrameGeometry, RotorSpec, SpinDirection, Vehicle, VehicleError};

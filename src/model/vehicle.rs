@@ -3,9 +3,11 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-use super::allocation::Rotor;
+use nalgebra::{Vector3, Vector4};
 
-/// How the four rotors are laid out on the body.
+use super::allocation::{Allocation, Collective, Rotor, MAX_ROTORS};
+
+/// A preset rotor layout, expanded to four [`RotorSpec`]s by [`FrameGeometry::rotors`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum FrameGeometry {
@@ -15,6 +17,77 @@ pub enum FrameGeometry {
     Plus,
     /// PX4's quad_x order: 1 front-right CCW, 2 back-left CCW, 3 front-left CW, 4 back-right CW.
     X,
+}
+
+impl FrameGeometry {
+    /// The preset's four rotors with arm length `l` (centre of gravity to rotor axis), in its
+    /// motor order; thrust and drag coefficients are the vehicle's.
+    pub fn rotors(self, l: f64) -> Vec<RotorSpec> {
+        use SpinDirection::{Ccw, Cw};
+        let r = |x: f64, y: f64, direction: SpinDirection| RotorSpec {
+            x,
+            y,
+            direction,
+            thrust_coefficient: None,
+            drag_coefficient: None,
+        };
+        match self {
+            FrameGeometry::Plus => vec![
+                r(l, 0.0, Cw),
+                r(0.0, l, Ccw),
+                r(-l, 0.0, Cw),
+                r(0.0, -l, Ccw),
+            ],
+            FrameGeometry::X => {
+                let a = l / std::f64::consts::SQRT_2;
+                vec![r(a, a, Ccw), r(-a, -a, Ccw), r(a, -a, Cw), r(-a, a, Cw)]
+            }
+        }
+    }
+}
+
+/// Which way a rotor turns, seen from above (looking down the body's +z axis, FRD, when level).
+///
+/// The drag torque the rotor puts on the body is the reaction to the torque that drives it: a
+/// counter-clockwise rotor yaws the body clockwise seen from above, which is positive yaw in FRD
+/// (`+dΩ²` about body z), as PX4's `CA_ROTORn_KM > 0`; a clockwise rotor gives `−dΩ²` (KM < 0).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SpinDirection {
+    /// Clockwise seen from above: angular momentum along body +z (down); yaw moment −dΩ².
+    #[serde(rename = "cw")]
+    Cw,
+    /// Counter-clockwise seen from above: angular momentum along body −z (up); yaw moment +dΩ².
+    #[serde(rename = "ccw")]
+    Ccw,
+}
+
+impl SpinDirection {
+    /// +1 for clockwise, −1 for counter-clockwise: the sign of the rotor's angular momentum
+    /// along body z ([`Rotor::spin`]). PX4's KM sign is the opposite.
+    pub fn spin(self) -> f64 {
+        match self {
+            SpinDirection::Cw => 1.0,
+            SpinDirection::Ccw => -1.0,
+        }
+    }
+}
+
+/// One `[[rotor]]` entry of a vehicle TOML, as PX4's CA_ROTORn_PX / PY / KM.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RotorSpec {
+    /// Rotor axis position forward of the centre of gravity (body FRD x), m.
+    pub x: f64,
+    /// Rotor axis position right of the centre of gravity (body FRD y), m.
+    pub y: f64,
+    /// `"cw"` or `"ccw"`, seen from above.
+    pub direction: SpinDirection,
+    /// b of this rotor (F = bΩ²), N·s²; the vehicle's `thrust_coefficient` when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thrust_coefficient: Option<f64>,
+    /// d of this rotor (τ = dΩ²), N·m·s²; the vehicle's `drag_coefficient` when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drag_coefficient: Option<f64>,
 }
 
 /// Physical parameters of a quadrotor, SI units throughout.
@@ -27,11 +100,12 @@ pub struct Vehicle {
     pub mass: f64,
     /// g, m/s².
     pub gravity: f64,
-    /// l, distance from the centre of gravity to each rotor axis, m.
+    /// l, distance from the centre of gravity to each rotor axis of the `frame` preset, m
+    /// (unused when `rotor` lists the rotors).
     pub arm_length: f64,
-    /// b in F = bΩ² (thesis eq. 3-11), N·s².
+    /// b in F = bΩ² (thesis eq. 3-11), N·s²; every rotor's unless its entry says otherwise.
     pub thrust_coefficient: f64,
-    /// d in τ = dΩ² (thesis eq. 3-11), N·m·s².
+    /// d in τ = dΩ² (thesis eq. 3-11), N·m·s²; every rotor's unless its entry says otherwise.
     pub drag_coefficient: f64,
     /// diag(Ixx, Iyy, Izz), kg·m².
     pub inertia: [f64; 3],
@@ -41,7 +115,7 @@ pub struct Vehicle {
     pub motor_time_constant: f64,
     /// Rotor speed at `controls[i] = 1`, rad/s.
     pub max_rotor_speed: f64,
-    /// Rotor layout.
+    /// Rotor layout preset, used when `rotor` is empty.
     pub frame: FrameGeometry,
     /// Linear aerodynamic drag per body axis on the airspeed, N·s/m.
     pub linear_drag: [f64; 3],
@@ -49,6 +123,10 @@ pub struct Vehicle {
     pub quadratic_drag: [f64; 3],
     /// Rotational aerodynamic damping per body axis, N·m·s/rad.
     pub angular_drag: [f64; 3],
+    /// The rotors, in motor order (`controls[i]` drives `rotor[i]`): the `[[rotor]]` array of
+    /// the TOML. Empty: the `frame` preset with `arm_length`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub rotor: Vec<RotorSpec>,
 }
 
 impl Default for Vehicle {
@@ -73,6 +151,15 @@ pub enum VehicleError {
         value: f64,
         why: &'static str,
     },
+    /// The rotors cannot fly the vehicle: a singular allocation, or a hover out of reach.
+    #[error("vehicle rotor geometry is invalid: {0}")]
+    Geometry(String),
+    /// A description read from `path` was refused.
+    #[error("vehicle file {path}: {source}")]
+    InFile {
+        path: String,
+        source: Box<VehicleError>,
+    },
 }
 
 impl Vehicle {
@@ -95,6 +182,7 @@ impl Vehicle {
             linear_drag: [0.05, 0.05, 0.08],
             quadratic_drag: [0.02, 0.02, 0.04],
             angular_drag: [2e-4, 2e-4, 2e-4],
+            rotor: Vec::new(),
         }
     }
 
@@ -106,13 +194,35 @@ impl Vehicle {
         self
     }
 
-    /// Reads a vehicle from TOML; fields left out keep the DraganFlyer's values.
+    /// Reads a vehicle from TOML; fields left out keep the DraganFlyer's values. The vehicle
+    /// must be flyable by this build: a quadrotor ([`Vehicle::validate`]).
     pub fn from_toml_str(text: &str, path: &str) -> Result<Self, VehicleError> {
-        let vehicle: Vehicle = toml::from_str(text).map_err(|e| VehicleError::Parse {
+        let vehicle = Self::parse_toml(text, path)?;
+        vehicle.validate().map_err(|e| in_file(path, e))?;
+        Ok(vehicle)
+    }
+
+    /// Reads a vehicle from TOML with any number of rotors from 4 to [`MAX_ROTORS`], checking
+    /// its physics and geometry ([`Vehicle::validate_model`]) but not that this build can fly it.
+    pub fn parse_toml(text: &str, path: &str) -> Result<Self, VehicleError> {
+        let parse_error = |message: String| VehicleError::Parse {
             path: path.to_string(),
-            message: e.to_string(),
-        })?;
-        vehicle.validate()?;
+            message,
+        };
+        let vehicle: Vehicle = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+        // a preset and a rotor list together would leave one of them silently unused
+        let table: toml::Table = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+        if table.contains_key("rotor") {
+            for key in ["frame", "arm_length"] {
+                if table.contains_key(key) {
+                    return Err(parse_error(format!(
+                        "`{key}` describes a preset layout and [[rotor]] lists the rotors: \
+                         give one or the other"
+                    )));
+                }
+            }
+        }
+        vehicle.validate_model().map_err(|e| in_file(path, e))?;
         Ok(vehicle)
     }
 
@@ -125,8 +235,23 @@ impl Vehicle {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
-    /// Checks that every parameter is physical.
+    /// Checks that every parameter is physical, that the rotors give independent thrust, roll,
+    /// pitch and yaw torques with the weight carried within `max_rotor_speed`, and that there
+    /// are four of them: the autopilot's output, the HIL link and the plant carry four motors.
     pub fn validate(&self) -> Result<(), VehicleError> {
+        self.validate_model()?;
+        let n = self.rotor_count();
+        if n != 4 {
+            return Err(VehicleError::Geometry(format!(
+                "{n} rotors: the model and the mixer handle up to {MAX_ROTORS}, but the \
+                 autopilot's output, the HIL link and the plant drive exactly 4"
+            )));
+        }
+        Ok(())
+    }
+
+    /// [`Vehicle::validate`] for any rotor count from 4 to [`MAX_ROTORS`].
+    pub fn validate_model(&self) -> Result<(), VehicleError> {
         let positive = [
             ("mass", self.mass),
             ("gravity", self.gravity),
@@ -172,29 +297,111 @@ impl Vehicle {
                 });
             }
         }
-        if self.max_rotor_speed <= self.hover_rotor_speed() {
-            return Err(VehicleError::Invalid {
-                field: "max_rotor_speed",
-                value: self.max_rotor_speed,
-                why: "must exceed the hover rotor speed sqrt(mg/4b)",
-            });
+        let allocation =
+            Allocation::from_rotors(&self.rotors()).map_err(|e| VehicleError::Geometry(e.0))?;
+        if self.rotor.is_empty() {
+            if self.max_rotor_speed <= self.hover_rotor_speed() {
+                return Err(VehicleError::Invalid {
+                    field: "max_rotor_speed",
+                    value: self.max_rotor_speed,
+                    why: "must exceed the hover rotor speed sqrt(mg/4b)",
+                });
+            }
+        } else {
+            // level hover with no torque: every rotor below its maximum (all are pushing, as
+            // the allocation checked)
+            let weight = self.mass * self.gravity;
+            let hover = allocation.rotor_speeds_squared(&Vector4::new(weight, 0.0, 0.0, 0.0));
+            for (i, w2) in hover.iter().enumerate() {
+                if w2.sqrt() >= self.max_rotor_speed {
+                    return Err(VehicleError::Geometry(format!(
+                        "rotor {} must spin at {:.1} rad/s to hover, which is not below \
+                         max_rotor_speed = {}",
+                        i + 1,
+                        w2.sqrt(),
+                        self.max_rotor_speed
+                    )));
+                }
+            }
         }
         Ok(())
     }
 
-    /// ω_H = sqrt(mg / 4b), the rotor speed at which the four rotors carry the weight (eq. 3-19).
+    /// The number of rotors.
+    pub fn rotor_count(&self) -> usize {
+        if self.rotor.is_empty() {
+            4
+        } else {
+            self.rotor.len()
+        }
+    }
+
+    /// The rotors as the TOML gives them: the `[[rotor]]` list, or the `frame` preset.
+    pub fn rotor_specs(&self) -> Vec<RotorSpec> {
+        if self.rotor.is_empty() {
+            self.frame.rotors(self.arm_length)
+        } else {
+            self.rotor.clone()
+        }
+    }
+
+    /// The rotors in motor order, coefficients resolved.
+    pub fn rotors(&self) -> Vec<Rotor> {
+        self.rotor_specs()
+            .iter()
+            .map(|r| Rotor {
+                position: Vector3::new(r.x, r.y, 0.0),
+                spin: r.direction.spin(),
+                thrust_coefficient: r.thrust_coefficient.unwrap_or(self.thrust_coefficient),
+                drag_coefficient: r.drag_coefficient.unwrap_or(self.drag_coefficient),
+            })
+            .collect()
+    }
+
+    /// Σbᵢ, the collective thrust per Ω² when every rotor spins at the same Ω, N·s².
+    fn total_thrust_coefficient(&self) -> f64 {
+        let rotors = self.rotors();
+        let b0 = rotors[0].thrust_coefficient;
+        if rotors.iter().all(|r| r.thrust_coefficient == b0) {
+            // exactly 4b for the presets, as the thesis writes it
+            rotors.len() as f64 * b0
+        } else {
+            rotors.iter().map(|r| r.thrust_coefficient).sum()
+        }
+    }
+
+    /// ω_H = sqrt(mg / Σbᵢ), the rotor speed at which the rotors, all at the same speed, carry
+    /// the weight: sqrt(mg / 4b) for a quadrotor (eq. 3-19). A vehicle whose rotors are not
+    /// balanced hovers at the speeds of [`Vehicle::hover_rotor_speeds`] instead.
     pub fn hover_rotor_speed(&self) -> f64 {
-        (self.mass * self.gravity / (4.0 * self.thrust_coefficient)).sqrt()
+        (self.mass * self.gravity / self.total_thrust_coefficient()).sqrt()
     }
 
-    /// The rotors of this vehicle's frame.
-    pub fn rotors(&self) -> [Rotor; 4] {
-        Rotor::layout(self.frame, self.arm_length)
+    /// Each rotor's speed in a level hover with no torque, rad/s (the inverse allocation of
+    /// u = (mg, 0, 0, 0)); all equal to [`Vehicle::hover_rotor_speed`] on a balanced vehicle.
+    pub fn hover_rotor_speeds(&self) -> Vec<f64> {
+        let allocation = Allocation::new(self);
+        if let Collective::Uniform(_) = allocation.collective {
+            return vec![self.hover_rotor_speed(); allocation.rotor_count()];
+        }
+        let weight = self.mass * self.gravity;
+        allocation
+            .rotor_speeds_squared(&Vector4::new(weight, 0.0, 0.0, 0.0))
+            .iter()
+            .map(|w2| w2.max(0.0).sqrt())
+            .collect()
     }
 
-    /// Total thrust at full rotor speed over weight.
+    /// Total thrust with every rotor at full speed over weight.
     pub fn thrust_to_weight(&self) -> f64 {
-        4.0 * self.thrust_coefficient * self.max_rotor_speed.powi(2) / (self.mass * self.gravity)
+        self.total_thrust_coefficient() * self.max_rotor_speed.powi(2) / (self.mass * self.gravity)
+    }
+}
+
+fn in_file(path: &str, e: VehicleError) -> VehicleError {
+    VehicleError::InFile {
+        path: path.to_string(),
+        source: Box::new(e),
     }
 }
 
