@@ -508,6 +508,7 @@ pub(crate) mod tests {
             spec(0.2, -0.2, Ccw),
             spec(-0.2, -0.2, Ccw),
         ]);
+        eprintln!("{e}");
         assert!(e.contains("singular") && e.contains("roll"), "{e}");
         // all on a line along x
         let e = refuse(vec![
@@ -531,6 +532,7 @@ pub(crate) mod tests {
             spec(0.8, -0.2, Cw),
             spec(0.8, 0.2, Ccw),
         ]);
+        eprintln!("{e}");
         assert!(e.contains("downward"), "{e}");
     }
 }

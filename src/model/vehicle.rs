@@ -226,6 +226,17 @@ impl Vehicle {
         Ok(vehicle)
     }
 
+    /// The vehicle as TOML that [`Vehicle::from_toml_str`] reads back: without `frame` and
+    /// `arm_length` when the rotors are listed (the derived `Serialize` writes every field).
+    pub fn to_toml_string(&self) -> String {
+        let mut table = toml::Table::try_from(self).expect("a vehicle is a TOML table");
+        if !self.rotor.is_empty() {
+            table.remove("frame");
+            table.remove("arm_length");
+        }
+        table.to_string()
+    }
+
     /// Reads a vehicle TOML file.
     pub fn load(path: &Path) -> Result<Self, VehicleError> {
         let text = std::fs::read_to_string(path).map_err(|source| VehicleError::Io {
@@ -433,5 +444,162 @@ mod tests {
         assert!(e.to_string().contains("masss"), "{e}");
         let e = Vehicle::from_toml_str("max_rotor_speed = 100.0\n", "t.toml").unwrap_err();
         assert!(e.to_string().contains("hover"), "{e}");
+    }
+
+    fn example(file: &str) -> Vehicle {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("vehicles")
+            .join(file);
+        Vehicle::load(&path).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn example_vehicles_load() {
+        let x = example("quad_x_1kg.toml");
+        assert_eq!(
+            (x.mass, x.thrust_coefficient, x.drag_coefficient),
+            (1.0, 5e-6, 1e-7)
+        );
+        assert_eq!(x.inertia, [0.025, 0.025, 0.030]);
+        assert_eq!((x.max_rotor_speed, x.motor_time_constant), (1000.0, 0.05));
+        assert_eq!(x.frame, FrameGeometry::X);
+        assert!((x.hover_rotor_speed() - 700.357).abs() < 1e-3);
+        let fl = example("quad_fl_cw.toml");
+        assert_eq!(fl.mass, 0.5);
+        let specs = fl.rotor_specs();
+        let signs: Vec<(f64, f64, SpinDirection)> = specs
+            .iter()
+            .map(|r| (r.x.signum(), r.y.signum(), r.direction))
+            .collect();
+        use SpinDirection::{Ccw, Cw};
+        // FL-CW, FR-CCW, BR-CW, BL-CCW
+        assert_eq!(
+            signs,
+            vec![(1., -1., Cw), (1., 1., Ccw), (-1., 1., Cw), (-1., -1., Ccw)]
+        );
+        assert!(fl.rotors().iter().all(|r| r.thrust_coefficient == 3.13e-5));
+    }
+
+    #[test]
+    fn a_listed_x_layout_is_the_x_preset() {
+        let a = 0.225 / std::f64::consts::SQRT_2;
+        let text = format!(
+            "[[rotor]]\nx = {a}\ny = {a}\ndirection = \"ccw\"\n\
+             [[rotor]]\nx = {m}\ny = {m}\ndirection = \"ccw\"\n\
+             [[rotor]]\nx = {a}\ny = {m}\ndirection = \"cw\"\n\
+             [[rotor]]\nx = {m}\ny = {a}\ndirection = \"cw\"\n",
+            m = -a
+        );
+        let listed = Vehicle::from_toml_str(&text, "t.toml").unwrap();
+        let preset = Vehicle::from_toml_str("frame = \"x\"\n", "t.toml").unwrap();
+        assert_eq!(listed.rotors(), preset.rotors());
+        assert_eq!(Allocation::new(&listed), Allocation::new(&preset));
+        // and a vehicle written back out reads the same
+        let again = Vehicle::from_toml_str(&listed.to_toml_string(), "t.toml").unwrap();
+        assert_eq!(again, listed);
+    }
+
+    #[test]
+    fn per_rotor_coefficients_default_to_the_vehicles() {
+        let text = "thrust_coefficient = 3e-5\n\
+            [[rotor]]\nx = 0.2\ny = 0.0\ndirection = \"cw\"\nthrust_coefficient = 3.3e-5\n\
+            [[rotor]]\nx = 0.0\ny = 0.2\ndirection = \"ccw\"\ndrag_coefficient = 1e-6\n\
+            [[rotor]]\nx = -0.2\ny = 0.0\ndirection = \"cw\"\n\
+            [[rotor]]\nx = 0.0\ny = -0.2\ndirection = \"ccw\"\n";
+        let v = Vehicle::from_toml_str(text, "t.toml").unwrap();
+        let r = v.rotors();
+        assert_eq!(r[0].thrust_coefficient, 3.3e-5);
+        assert_eq!(r[1].thrust_coefficient, 3e-5);
+        assert_eq!(r[1].drag_coefficient, 1e-6);
+        assert_eq!(r[2].drag_coefficient, 9e-7);
+        assert_eq!((r[0].spin, r[1].spin), (1.0, -1.0));
+    }
+
+    #[test]
+    fn geometry_errors_name_the_file_and_the_reason() {
+        // all four clockwise
+        let text = "[[rotor]]\nx = 0.2\ny = 0.2\ndirection = \"cw\"\n\
+            [[rotor]]\nx = -0.2\ny = -0.2\ndirection = \"cw\"\n\
+            [[rotor]]\nx = 0.2\ny = -0.2\ndirection = \"cw\"\n\
+            [[rotor]]\nx = -0.2\ny = 0.2\ndirection = \"cw\"\n";
+        let e = Vehicle::from_toml_str(text, "vehicles/bad.toml")
+            .unwrap_err()
+            .to_string();
+        eprintln!("{e}");
+        assert!(
+            e.contains("vehicles/bad.toml") && e.contains("singular"),
+            "{e}"
+        );
+        assert!(e.contains("yaw") && e.contains("same way"), "{e}");
+        // a preset and a list
+        let text = format!("frame = \"x\"\n{}", text.replace("\"cw\"\n\\\n", ""));
+        let e = Vehicle::from_toml_str(&text, "b.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("b.toml") && e.contains("frame") && e.contains("[[rotor]]"),
+            "{e}"
+        );
+        let e = Vehicle::from_toml_str(
+            "arm_length = 0.3\n[[rotor]]\nx = 0.2\ny = 0.2\ndirection = \"cw\"\n",
+            "c.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("arm_length"), "{e}");
+        // a typo inside a rotor, a direction that is not one
+        let e = Vehicle::from_toml_str(
+            "[[rotor]]\nx = 0.2\nyy = 0.2\ndirection = \"cw\"\n",
+            "d.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("yy"), "{e}");
+        let e = Vehicle::from_toml_str(
+            "[[rotor]]\nx = 0.2\ny = 0.2\ndirection = \"clockwise\"\n",
+            "d.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("clockwise"), "{e}");
+        // hover out of reach on one rotor of an uneven vehicle
+        let text = "max_rotor_speed = 210.0\n\
+            [[rotor]]\nx = 0.2\ny = 0.0\ndirection = \"cw\"\nthrust_coefficient = 2.5e-5\n\
+            [[rotor]]\nx = 0.0\ny = 0.2\ndirection = \"ccw\"\n\
+            [[rotor]]\nx = -0.2\ny = 0.0\ndirection = \"cw\"\n\
+            [[rotor]]\nx = 0.0\ny = -0.2\ndirection = \"ccw\"\n";
+        let e = Vehicle::from_toml_str(text, "e.toml")
+            .unwrap_err()
+            .to_string();
+        eprintln!("{e}");
+        assert!(
+            e.contains("e.toml") && e.contains("rotor 1") && e.contains("hover"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_hexa_is_a_model_but_not_flyable_here() {
+        let mut text = String::new();
+        for k in 0..6 {
+            let angle = (30.0 + 60.0 * k as f64).to_radians();
+            let dir = if k % 2 == 0 { "cw" } else { "ccw" };
+            text += &format!(
+                "[[rotor]]\nx = {}\ny = {}\ndirection = \"{dir}\"\n",
+                0.3 * angle.cos(),
+                0.3 * angle.sin()
+            );
+        }
+        let v = Vehicle::parse_toml(&text, "hexa.toml").unwrap();
+        assert_eq!(v.rotor_count(), 6);
+        assert!((v.thrust_to_weight() - 6.0 * 3.13e-5 * 350.0f64.powi(2) / 4.905).abs() < 1e-9);
+        let e = Vehicle::from_toml_str(&text, "hexa.toml")
+            .unwrap_err()
+            .to_string();
+        eprintln!("{e}");
+        assert!(
+            e.contains("hexa.toml") && e.contains("6 rotors") && e.contains("exactly 4"),
+            "{e}"
+        );
     }
 }
