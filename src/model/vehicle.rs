@@ -403,6 +403,17 @@ impl Vehicle {
             .collect()
     }
 
+    /// The largest collective thrust with no torque, N: every rotor at full speed on a balanced
+    /// vehicle (Σbᵢ·Ω_max²), less when the rotors must hover unequally (the first to reach full
+    /// speed limits it).
+    pub fn max_collective_thrust(&self) -> f64 {
+        let range = self.max_rotor_speed.powi(2);
+        match Allocation::new(self).collective {
+            Collective::Uniform(total_b) => total_b * range,
+            Collective::Shaped(per_newton) => range / per_newton.max(),
+        }
+    }
+
     /// Total thrust with every rotor at full speed over weight.
     pub fn thrust_to_weight(&self) -> f64 {
         self.total_thrust_coefficient() * self.max_rotor_speed.powi(2) / (self.mass * self.gravity)
@@ -601,5 +612,21 @@ mod tests {
             e.contains("hexa.toml") && e.contains("6 rotors") && e.contains("exactly 4"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_design_documents_example_loads() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/DESIGN.md");
+        let doc = std::fs::read_to_string(path).unwrap();
+        let start = doc.find("```toml\n").expect("a TOML example") + 8;
+        let end = start + doc[start..].find("```").unwrap();
+        let v = Vehicle::from_toml_str(&doc[start..end], "DESIGN.md").unwrap();
+        assert_eq!(v.rotors()[1].thrust_coefficient, 3.2e-5);
+        // uneven: rotor 2 reaches full speed last, so the torque-free maximum is below Σbᵢ·Ω²
+        let all_out = (3.0 * 3.13e-5 + 3.2e-5) * 350.0f64.powi(2);
+        assert!(v.max_collective_thrust() < all_out);
+        assert!(v.max_collective_thrust() > 0.97 * all_out);
+        let x = Vehicle::from_toml_str("frame = \"x\"\n", "t.toml").unwrap();
+        assert_eq!(x.max_collective_thrust(), 4.0 * 3.13e-5 * 350.0f64.powi(2));
     }
 }
