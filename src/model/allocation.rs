@@ -14,7 +14,7 @@
 //! The 4×n matrix is inverted exactly for a quadrotor and by the Moore-Penrose pseudo-inverse
 //! Mᵀ(MMᵀ)⁻¹ (the least-squares rotor speeds) for a hexa- or octorotor.
 
-use nalgebra::{DVector, Matrix4, Matrix4xX, MatrixXx4, Vector3, Vector4};
+use nalgebra::{DVector, DVectorView, Matrix4, Matrix4xX, MatrixXx4, Vector3, Vector4};
 
 use super::vehicle::Vehicle;
 
@@ -177,8 +177,14 @@ impl Allocation {
     /// (u1, u2, u3, u4) produced by rotor speeds `rotor_speed` (rad/s).
     pub fn inputs_from_rotor_speeds(&self, rotor_speed: &(impl PerRotor + ?Sized)) -> Vector4<f64> {
         let w = rotor_speed.per_rotor();
-        assert_eq!(w.len(), self.rotor_count(), "one speed per rotor");
-        self.inputs_from_squares(&DVector::from_iterator(w.len(), w.iter().map(|w| w * w)))
+        let n = self.rotor_count();
+        assert_eq!(w.len(), n, "one speed per rotor");
+        // on the stack: the plant calls this four times per physics step
+        let mut squares = [0.0; MAX_ROTORS];
+        for (s, w) in squares.iter_mut().zip(w) {
+            *s = w * w;
+        }
+        &self.forward * DVectorView::from_slice(&squares[..n], n)
     }
 
     /// (u1, u2, u3, u4) produced by rotor speeds squared `squares` (rad²/s²).

@@ -94,12 +94,11 @@ pub fn rotor_wrench(allocation: &Allocation, rotor_speed: &(impl PerRotor + ?Siz
 /// Net angular momentum of the rotors about body z, J_R·Σ sᵢΩᵢ, kg·m²/s, with each rotor's spin
 /// sᵢ (+1 clockwise seen from above, [`crate::model::Rotor::spin`]).
 pub fn rotor_angular_momentum(vehicle: &Vehicle, rotor_speed: &(impl PerRotor + ?Sized)) -> f64 {
-    let rotors = vehicle.rotors();
     let speed = rotor_speed.per_rotor();
-    assert_eq!(speed.len(), rotors.len(), "one speed per rotor");
+    assert_eq!(speed.len(), vehicle.rotor_count(), "one speed per rotor");
     vehicle.rotor_inertia
-        * (0..rotors.len())
-            .map(|i| rotors[i].spin * speed[i])
+        * (0..speed.len())
+            .map(|i| vehicle.rotor_spin(i) * speed[i])
             .sum::<f64>()
 }
 

@@ -23,25 +23,30 @@ impl FrameGeometry {
     /// The preset's four rotors with arm length `l` (centre of gravity to rotor axis), in its
     /// motor order; thrust and drag coefficients are the vehicle's.
     pub fn rotors(self, l: f64) -> Vec<RotorSpec> {
-        use SpinDirection::{Ccw, Cw};
-        let r = |x: f64, y: f64, direction: SpinDirection| RotorSpec {
-            x,
-            y,
-            direction,
-            thrust_coefficient: None,
-            drag_coefficient: None,
+        let a = l / std::f64::consts::SQRT_2;
+        let positions = match self {
+            FrameGeometry::Plus => [(l, 0.0), (0.0, l), (-l, 0.0), (0.0, -l)],
+            FrameGeometry::X => [(a, a), (-a, -a), (a, -a), (-a, a)],
         };
+        positions
+            .iter()
+            .zip(self.directions())
+            .map(|(&(x, y), direction)| RotorSpec {
+                x,
+                y,
+                direction,
+                thrust_coefficient: None,
+                drag_coefficient: None,
+            })
+            .collect()
+    }
+
+    /// The preset's spin directions in its motor order.
+    pub fn directions(self) -> [SpinDirection; 4] {
+        use SpinDirection::{Ccw, Cw};
         match self {
-            FrameGeometry::Plus => vec![
-                r(l, 0.0, Cw),
-                r(0.0, l, Ccw),
-                r(-l, 0.0, Cw),
-                r(0.0, -l, Ccw),
-            ],
-            FrameGeometry::X => {
-                let a = l / std::f64::consts::SQRT_2;
-                vec![r(a, a, Ccw), r(-a, -a, Ccw), r(a, -a, Cw), r(-a, a, Cw)]
-            }
+            FrameGeometry::Plus => [Cw, Ccw, Cw, Ccw],
+            FrameGeometry::X => [Ccw, Ccw, Cw, Cw],
         }
     }
 }
@@ -353,6 +358,16 @@ impl Vehicle {
             self.frame.rotors(self.arm_length)
         } else {
             self.rotor.clone()
+        }
+    }
+
+    /// [`Rotor::spin`] of rotor `i` (0-based), without building the rotor list (for the plant's
+    /// inner loop).
+    pub fn rotor_spin(&self, i: usize) -> f64 {
+        if self.rotor.is_empty() {
+            self.frame.directions()[i].spin()
+        } else {
+            self.rotor[i].direction.spin()
         }
     }
 
