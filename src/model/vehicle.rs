@@ -218,6 +218,13 @@ impl Vehicle {
         // a preset and a rotor list together would leave one of them silently unused
         let table: toml::Table = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
         if table.contains_key("rotor") {
+            if vehicle.rotor.is_empty() {
+                return Err(parse_error(
+                    "`rotor` lists no rotors: give [[rotor]] entries or leave it out for the \
+                     `frame` preset"
+                        .into(),
+                ));
+            }
             for key in ["frame", "arm_length"] {
                 if table.contains_key(key) {
                     return Err(parse_error(format!(
@@ -573,6 +580,10 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("arm_length"), "{e}");
+        let e = Vehicle::from_toml_str("rotor = []\n", "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("f.toml") && e.contains("no rotors"), "{e}");
         // a typo inside a rotor, a direction that is not one
         let e = Vehicle::from_toml_str(
             "[[rotor]]\nx = 0.2\nyy = 0.2\ndirection = \"cw\"\n",
