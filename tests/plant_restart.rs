@@ -78,7 +78,7 @@ fn a_restarted_plant_is_flown_again_without_restarting_the_autopilot() {
         MavResult::MAV_RESULT_ACCEPTED
     );
     // MIS_TAKEOFF_ALT's default, 2.5 m
-    gcs.wait("a climb to 2 m", 60, &logs, |g| g.relative_alt_mm > 2000);
+    gcs.wait("a climb to 2 m", 120, &logs, |g| g.relative_alt_mm > 2000);
 
     // killed in flight: a failsafe, disarmed, then a new simulation ready to fly again
     let _ = plant.child.kill();

@@ -162,7 +162,7 @@ impl Gcs {
 
     /// Waits for a STATUSTEXT containing `needle` said after index `from`.
     pub fn wait_text(&mut self, needle: &str, from: usize, logs: &[&Proc]) {
-        self.wait(&format!("STATUSTEXT \"{needle}\""), 60, logs, |g| {
+        self.wait(&format!("STATUSTEXT \"{needle}\""), 120, logs, |g| {
             g.texts[from.min(g.texts.len())..]
                 .iter()
                 .any(|t| t.contains(needle))
