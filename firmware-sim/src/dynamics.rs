@@ -4,6 +4,14 @@
 //! lag (20 ms) and the rate loop closed around it (a few tens of ms); RK4's error at h = 1 ms is
 //! O(h⁴) on them, far below sensor noise, while a 1 ms step keeps ground contact crisp. Both the
 //! physics and sensor rates are options.
+//!
+//! Ground contact: the legs are a spring-damper (natural frequency [`CONTACT_FREQUENCY`],
+//! damping ratio [`CONTACT_DAMPING_RATIO`], per unit of mass) that acts while the body is below
+//! the ground plane, so a touchdown decelerates the vehicle over a few tens of milliseconds and
+//! the force shows in the accelerometer. The contact is plastic: when the compression stops (the
+//! vertical speed reaches zero) the vehicle comes to rest on the plane z = 0, level, and is held
+//! there until thrust lifts it; it neither sinks nor bounces. The moment of touchdown is located
+//! inside the step, so the touchdown speed (and a hard landing) is that of the first contact.
 
 use kestrel::model::dynamics::{
     aerodynamic_wrench, gyroscopic_torque, newton_euler, RigidBodyDerivative, RigidBodyState,
@@ -33,6 +41,27 @@ pub struct Disturbance {
 
 /// A touchdown faster than this is reported as a hard landing, m/s.
 pub const HARD_LANDING_SPEED: f64 = 2.0;
+
+/// Natural frequency of the legs on the ground (stiffness per unit mass ω²), rad/s.
+pub const CONTACT_FREQUENCY: f64 = 50.0;
+/// Damping ratio of the legs on the ground.
+pub const CONTACT_DAMPING_RATIO: f64 = 0.35;
+
+/// What the integrator measured over one step: what an ideal IMU accumulates.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepIntegrals {
+    /// ∫ specific force dt in body FRD (the accelerometer's Δv), m/s.
+    pub delta_velocity: Vector3<f64>,
+    /// ∫ body rates dt (the gyro's Δθ), rad.
+    pub delta_angle: Vector3<f64>,
+}
+
+impl std::ops::AddAssign for StepIntegrals {
+    fn add_assign(&mut self, o: Self) {
+        self.delta_velocity += o.delta_velocity;
+        self.delta_angle += o.delta_angle;
+    }
+}
 
 /// The quadrotor: vehicle, state, rotor commands and faults, and its contact with the ground.
 #[derive(Clone, Debug)]
@@ -99,51 +128,53 @@ impl Plant {
                     &rotor_accel,
                 ),
         };
+        let ground = Vector3::new(0.0, 0.0, self.contact_force(body));
         let external = Wrench {
-            force: body.attitude.inverse() * d.force,
+            force: body.attitude.inverse() * (d.force + ground),
             torque: d.torque,
         };
         let wrench = rotors + aerodynamic_wrench(&self.vehicle, &air, &body.body_rates) + external;
         (wrench, rotor_accel)
     }
 
+    /// The legs' push on the body, world NED z (≤ 0: upward), N: a spring-damper while the
+    /// body is below the ground plane, pushing only.
+    fn contact_force(&self, body: &RigidBodyState) -> f64 {
+        let z = body.position.z;
+        if z <= 0.0 {
+            return 0.0;
+        }
+        let m = self.vehicle.mass;
+        let w = CONTACT_FREQUENCY;
+        let vz = body.world_velocity().z;
+        let push = m * w * w * z + 2.0 * CONTACT_DAMPING_RATIO * w * m * vz;
+        -push.max(0.0)
+    }
+
+    /// The state derivative, the rotor accelerations and the specific force (body FRD).
     fn derivative(
         &self,
         state: &PlantState,
         d: &Disturbance,
-    ) -> (RigidBodyDerivative, Vector4<f64>) {
+    ) -> (RigidBodyDerivative, Vector4<f64>, Vector3<f64>) {
         let (wrench, rotor_accel) = self.wrench(state, d);
         (
             newton_euler(&self.vehicle, &state.body, &wrench),
             rotor_accel,
+            wrench.force / self.vehicle.mass,
         )
     }
 
-    /// Specific force in body FRD at the current state, m/s² (what an ideal accelerometer reads).
-    pub fn specific_force(&self, d: &Disturbance) -> Vector3<f64> {
-        if self.landed {
-            // the ground carries the weight: the accelerometer reads −g along world down
-            return self.state.body.attitude.inverse()
-                * Vector3::new(0.0, 0.0, -self.vehicle.gravity);
-        }
-        let (wrench, _) = self.wrench(&self.state, d);
-        wrench.force / self.vehicle.mass
-    }
-
-    /// Advances the state by `dt` seconds.
-    pub fn step(&mut self, dt: f64, d: &Disturbance) {
-        if self.landed {
-            self.step_on_ground(dt, d);
-            return;
-        }
-        let s0 = self.state;
-        let (k1, r1) = self.derivative(&s0, d);
-        let s1 = advance(&s0, &k1, &r1, dt / 2.0);
-        let (k2, r2) = self.derivative(&s1, d);
-        let s2 = advance(&s0, &k2, &r2, dt / 2.0);
-        let (k3, r3) = self.derivative(&s2, d);
-        let s3 = advance(&s0, &k3, &r3, dt);
-        let (k4, r4) = self.derivative(&s3, d);
+    /// One RK4 step from `s0`: the new state and the step's integrals, RK4-weighted like the
+    /// state itself.
+    fn rk4(&self, s0: &PlantState, dt: f64, d: &Disturbance) -> (PlantState, StepIntegrals) {
+        let (k1, r1, f1) = self.derivative(s0, d);
+        let s1 = advance(s0, &k1, &r1, dt / 2.0);
+        let (k2, r2, f2) = self.derivative(&s1, d);
+        let s2 = advance(s0, &k2, &r2, dt / 2.0);
+        let (k3, r3, f3) = self.derivative(&s2, d);
+        let s3 = advance(s0, &k3, &r3, dt);
+        let (k4, r4, f4) = self.derivative(&s3, d);
         let sum = RigidBodyDerivative {
             position: k1.position + (k2.position + k3.position) * 2.0 + k4.position,
             velocity: k1.velocity + (k2.velocity + k3.velocity) * 2.0 + k4.velocity,
@@ -151,15 +182,68 @@ impl Plant {
             body_rates: k1.body_rates + (k2.body_rates + k3.body_rates) * 2.0 + k4.body_rates,
         };
         let rotor_sum = r1 + (r2 + r3) * 2.0 + r4;
-        self.state = advance(&s0, &sum, &rotor_sum, dt / 6.0);
-        if self.state.body.position.z > 0.0 {
-            self.touch_down();
+        let w = |a: Vector3<f64>, b: Vector3<f64>, c: Vector3<f64>, e: Vector3<f64>| {
+            (a + (b + c) * 2.0 + e) * (dt / 6.0)
+        };
+        let integrals = StepIntegrals {
+            delta_velocity: w(f1, f2, f3, f4),
+            delta_angle: w(
+                s0.body.body_rates,
+                s1.body.body_rates,
+                s2.body.body_rates,
+                s3.body.body_rates,
+            ),
+        };
+        (advance(s0, &sum, &rotor_sum, dt / 6.0), integrals)
+    }
+
+    /// What the accelerometer reads resting on the ground: −g along world down, in the body.
+    fn resting_specific_force(&self) -> Vector3<f64> {
+        self.state.body.attitude.inverse() * Vector3::new(0.0, 0.0, -self.vehicle.gravity)
+    }
+
+    /// Specific force in body FRD at the current state, m/s² (what an ideal accelerometer reads).
+    pub fn specific_force(&self, d: &Disturbance) -> Vector3<f64> {
+        if self.landed {
+            // the ground carries the weight: the accelerometer reads −g along world down
+            return self.resting_specific_force();
         }
+        let (wrench, _) = self.wrench(&self.state, d);
+        wrench.force / self.vehicle.mass
+    }
+
+    /// Advances the state by `dt` seconds; returns what an ideal IMU integrated over the step.
+    pub fn step(&mut self, dt: f64, d: &Disturbance) -> StepIntegrals {
+        if self.landed {
+            return self.step_on_ground(dt, d);
+        }
+        let s0 = self.state;
+        let (s1, mut integrals) = self.rk4(&s0, dt, d);
+        let (z0, z1) = (s0.body.position.z, s1.body.position.z);
+        if z0 <= 0.0 && z1 > 0.0 {
+            // touchdown inside the step: fly to the contact, then on the legs
+            let alpha = (z0 / (z0 - z1)).clamp(0.0, 1.0);
+            let (at_contact, first) = self.rk4(&s0, alpha * dt, d);
+            self.state = at_contact;
+            self.touch_down();
+            let (s1, second) = self.rk4(&self.state, (1.0 - alpha) * dt, d);
+            self.state = s1;
+            integrals = first;
+            integrals += second;
+        } else {
+            self.state = s1;
+        }
+        let body = &self.state.body;
+        if body.position.z > 0.0 && body.world_velocity().z <= 0.0 {
+            // the legs stopped the descent: the vehicle comes to rest (plastic contact)
+            self.rest_on_ground();
+        }
+        integrals
     }
 
     /// On the ground the body is held level at rest; only the rotors move, until the thrust's
     /// upward pull exceeds the weight and everything else pushing down.
-    fn step_on_ground(&mut self, dt: f64, d: &Disturbance) {
+    fn step_on_ground(&mut self, dt: f64, d: &Disturbance) -> StepIntegrals {
         // the motor lag is linear: integrate it exactly toward the command
         let decay = (-dt / self.vehicle.motor_time_constant).exp();
         self.state.rotor_speed =
@@ -167,18 +251,23 @@ impl Plant {
         let (wrench, _) = self.wrench(&self.state, d);
         let world_force = self.state.body.attitude * wrench.force;
         let net_down = world_force.z + self.vehicle.mass * self.vehicle.gravity;
-        if net_down < 0.0 {
+        // a thrust equal to the weight to rounding does not lift it
+        if net_down < -1e-9 * self.vehicle.mass * self.vehicle.gravity {
             self.landed = false;
+        }
+        StepIntegrals {
+            delta_velocity: self.resting_specific_force() * dt,
+            delta_angle: Vector3::zeros(),
         }
     }
 
+    /// The first contact of a touchdown: its speed is recorded (hard landings counted).
     fn touch_down(&mut self) {
         let speed = self.state.body.world_velocity().z.max(0.0);
         self.last_touchdown_speed = Some(speed);
         if speed > HARD_LANDING_SPEED {
             self.hard_landings += 1;
         }
-        self.rest_on_ground();
     }
 
     fn rest_on_ground(&mut self) {

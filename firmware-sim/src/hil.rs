@@ -1,11 +1,15 @@
 //! The HIL link: PX4's simulator MAVLink API over UDP (default) or TCP, lockstep or free-running.
 //!
-//! The plant answers whoever first sends it a HEARTBEAT or HIL_ACTUATOR_CONTROLS (the peer).
-//! Until the peer's first actuator message it freewheels: it repeats the sample of t = 0 at
-//! real-time pace and holds its clock, so a vehicle that starts in the air waits for its
-//! autopilot and a run does not depend on when the autopilot came up. In lockstep it then sends
-//! the sample for t, waits for the HIL_ACTUATOR_CONTROLS answering t, steps one period, and sends
-//! t + dt. Everything received is untrusted: refused input is counted, never fatal.
+//! The plant answers whoever first sends it a valid MAVLink 2 message (the peer), and handles
+//! that message: PX4's simulator module speaks first with SET_MESSAGE_INTERVAL. From then on,
+//! until the peer's first actuator message, the simulated clock runs at real-time pace (times
+//! the speed factor) from the first period (the first sample's `time_usec` is the period, never
+//! 0), and HIL_SENSOR, HIL_GPS and ground truth flow on it, while the vehicle is held where it
+//! starts (`Simulator::hold`): PX4's boot sleeps on simulated time and sends no actuator message
+//! before it has booted, and a vehicle that starts in the air waits for its autopilot. The first
+//! actuator message starts lockstep: the plant sends the sample for t, waits for the
+//! HIL_ACTUATOR_CONTROLS answering t, steps one period, and sends t + dt. Everything received is
+//! untrusted: refused input is counted, never fatal.
 
 use std::io::Write;
 use std::net::{SocketAddr, UdpSocket};
@@ -104,6 +108,8 @@ impl Default for HilConfig {
 /// What the link saw; printed at exit.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Counters {
+    /// HIL_SENSOR sent on the running clock before the first actuator message (the boot).
+    pub boot_samples: u64,
     pub sensor_messages: u64,
     pub gps_messages: u64,
     pub truth_messages: u64,
@@ -299,8 +305,13 @@ pub struct HilSession<T: Transport> {
     sequence: u8,
     /// The frames of the sample now pending an answer.
     pending: Vec<Vec<u8>>,
+    /// When the clock started running (the peer's first message).
     pub wall_started: Option<Instant>,
+    /// Wall instant and simulated time from which lockstep is paced.
+    pace_origin: Option<(Instant, u64)>,
     pub lockstep_started: bool,
+    /// Simulated time at which lockstep started, µs.
+    pub lockstep_from_us: Option<u64>,
 }
 
 impl<T: Transport> HilSession<T> {
@@ -327,7 +338,9 @@ impl<T: Transport> HilSession<T> {
             sequence: 0,
             pending: Vec::new(),
             wall_started: None,
+            pace_origin: None,
             lockstep_started: false,
+            lockstep_from_us: None,
             config,
         }
     }
@@ -370,13 +383,16 @@ impl<T: Transport> HilSession<T> {
         }
         let truth = self.sim.truth();
         let state = hil_state_quaternion(&truth, &self.config.home, self.sim.plant.vehicle.gravity);
+        // on the grid of the interval, so that the rate is kept when the interval is not a
+        // whole number of sensor periods (PX4 asks 5000 µs of a 4000 µs sample clock: 200 Hz)
+        let next_on_grid = |t: u64, interval: u64| (t / interval + 1) * interval;
         if self.peer_truth_interval_us > 0 && t_us >= self.next_peer_truth_us {
-            self.next_peer_truth_us = t_us + self.peer_truth_interval_us;
+            self.next_peer_truth_us = next_on_grid(t_us, self.peer_truth_interval_us);
             frames.push(self.encode(&state));
             self.counters.truth_messages += 1;
         }
         if self.truth_interval_us > 0 && t_us >= self.next_truth_us {
-            self.next_truth_us = t_us + self.truth_interval_us;
+            self.next_truth_us = next_on_grid(t_us, self.truth_interval_us);
             if let (Some(sock), Some(addr)) = (&self.truth_socket, self.config.truth_addr) {
                 let bytes = encode_v2(header(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID, 0), &state);
                 let _ = sock.send_to(&bytes, addr);
@@ -410,24 +426,19 @@ impl<T: Transport> HilSession<T> {
                 self.counters.mavlink1_refused += 1;
                 continue;
             }
-            let starts_session = matches!(
-                message,
-                MavMessage::HEARTBEAT(_) | MavMessage::HIL_ACTUATOR_CONTROLS(_)
-            );
+            // any valid MAVLink 2 message makes its sender the peer (PX4 speaks first with
+            // SET_MESSAGE_INTERVAL), and a silent peer is replaced by the next one who talks
             let now = Instant::now();
             match &mut self.peer {
                 Some(p) if p.addr == from => p.last_heard = now,
-                Some(p)
-                    if starts_session
-                        && now.duration_since(p.last_heard) > self.config.peer_timeout =>
-                {
+                Some(p) if now.duration_since(p.last_heard) > self.config.peer_timeout => {
                     eprintln!("firmware-sim: peer {} silent, now serving {from}", p.addr);
                     *p = Peer {
                         addr: from,
                         last_heard: now,
                     };
                 }
-                None if starts_session => {
+                None => {
                     eprintln!("firmware-sim: autopilot at {from}");
                     self.peer = Some(Peer {
                         addr: from,
@@ -475,6 +486,8 @@ impl<T: Transport> HilSession<T> {
                     } else {
                         (interval as u64).clamp(1000, 100_000_000)
                     };
+                    // the new rate from the next sample on
+                    self.next_peer_truth_us = 0;
                     MavResult::MAV_RESULT_ACCEPTED
                 } else {
                     MavResult::MAV_RESULT_DENIED
@@ -511,71 +524,104 @@ impl<T: Transport> HilSession<T> {
             self.sim.set_motors(&controls, armed);
         }
         self.sim.advance();
+        self.log_truth();
+        self.prepare_sample();
+    }
+
+    fn log_truth(&mut self) {
         if let Some(log) = &mut self.truth_log {
             if log.record(&self.sim.truth()).is_err() {
                 eprintln!("firmware-sim: truth log write failed; logging stopped");
                 self.truth_log = None;
             }
         }
-        self.prepare_sample();
     }
 
-    /// Wall-clock instant at which simulated time `t_us` is due, or None when unpaced.
-    fn due_at(&self, t_us: u64, sim_origin_us: u64) -> Option<Instant> {
-        match (self.config.speed, self.wall_started) {
-            (Speed::Factor(f), Some(start)) => {
-                Some(start + Duration::from_secs_f64((t_us - sim_origin_us) as f64 * 1e-6 / f))
-            }
+    /// Wall-clock instant at which simulated time `t_us` is due in lockstep or free-running, or
+    /// None when unpaced.
+    fn due_at(&self, t_us: u64) -> Option<Instant> {
+        match (self.config.speed, self.pace_origin) {
+            (Speed::Factor(f), Some((start, origin))) => Some(
+                start + Duration::from_secs_f64(t_us.saturating_sub(origin) as f64 * 1e-6 / f),
+            ),
             _ => None,
+        }
+    }
+
+    /// Takes what arrives until `until`; returns the first actuator message's verdict, if any.
+    fn receive_until(&mut self, until: Instant) -> Option<ControlsVerdict> {
+        loop {
+            let now = Instant::now();
+            if now >= until {
+                return None;
+            }
+            if let Some((from, batch)) = self.transport.recv(until - now) {
+                let r = self.handle(from, batch);
+                if let Some((_, v)) = r.actuators.into_iter().next() {
+                    return Some(v);
+                }
+            }
         }
     }
 
     /// Runs until `stop` is set or the duration has passed.
     pub fn run(&mut self, stop: &AtomicBool) {
-        let period = Duration::from_micros(self.sim.period_us());
-        self.prepare_sample();
-        // wait for a peer, then freewheel at real-time pace until its first actuator message
-        let first = loop {
+        // nobody to talk to: nothing is sent and the clock stands at 0
+        let mut first = None;
+        while self.peer.is_none() {
             if stop.load(Ordering::Relaxed) {
                 return;
             }
-            let tick = Instant::now() + period;
-            self.send_pending();
-            let mut first = None;
-            while first.is_none() {
-                let now = Instant::now();
-                if now >= tick {
-                    break;
-                }
-                if let Some((from, batch)) = self.transport.recv(tick - now) {
-                    let r = self.handle(from, batch);
-                    first = r.actuators.into_iter().map(|(_, v)| v).next();
-                }
-            }
-            if let Some(v) = first {
-                break v;
-            }
-        };
-        self.lockstep_started = true;
-        self.wall_started = Some(Instant::now());
-        let origin = self.sim.time_us();
-        if self.config.lockstep {
-            self.run_lockstep(first, origin, stop);
-        } else {
-            self.run_free(first, origin, stop);
+            first = self.receive_until(Instant::now() + Duration::from_millis(100));
         }
+        // the boot: the clock runs at real-time pace (times the speed factor; "max" boots at
+        // real time, as there is nobody to keep pace with yet) with the vehicle held, until the
+        // peer's first actuator message
+        let boot_speed = match self.config.speed {
+            Speed::Factor(f) => f,
+            Speed::Max => 1.0,
+        };
+        let boot_start = Instant::now();
+        let boot_origin = self.sim.time_us();
+        self.wall_started = Some(boot_start);
+        while first.is_none() {
+            if self.finished(stop) {
+                self.flush_truth_log();
+                return;
+            }
+            self.sim.hold();
+            self.log_truth();
+            self.prepare_sample();
+            self.send_pending();
+            self.counters.boot_samples += 1;
+            let elapsed = (self.sim.time_us() - boot_origin) as f64 * 1e-6 / boot_speed;
+            first = self.receive_until(boot_start + Duration::from_secs_f64(elapsed));
+        }
+        let first = first.unwrap_or(ControlsVerdict::Refused);
+        self.lockstep_started = true;
+        self.lockstep_from_us = Some(self.sim.time_us());
+        self.pace_origin = Some((Instant::now(), self.sim.time_us()));
+        if self.config.lockstep {
+            self.run_lockstep(first, stop);
+        } else {
+            self.run_free(first, stop);
+        }
+        self.flush_truth_log();
+    }
+
+    fn flush_truth_log(&mut self) {
         if let Some(log) = &mut self.truth_log {
             let _ = log.flush();
         }
     }
 
-    fn run_lockstep(&mut self, first: ControlsVerdict, origin: u64, stop: &AtomicBool) {
+    fn run_lockstep(&mut self, first: ControlsVerdict, stop: &AtomicBool) {
         let mut answer = Some(first);
         while !self.finished(stop) {
             if let Some(verdict) = answer.take() {
                 self.counters.lockstep_answers += 1;
                 self.step(verdict);
-                if let Some(due) = self.due_at(self.sim.time_us(), origin) {
+                if let Some(due) = self.due_at(self.sim.time_us()) {
                     let now = Instant::now();
                     if due > now {
                         std::thread::sleep(due - now);
@@ -607,7 +653,7 @@ impl<T: Transport> HilSession<T> {
         }
     }
 
-    fn run_free(&mut self, first: ControlsVerdict, origin: u64, stop: &AtomicBool) {
+    fn run_free(&mut self, first: ControlsVerdict, stop: &AtomicBool) {
         let mut latest = first;
         let mut fresh = true;
         while !self.finished(stop) {
@@ -619,7 +665,7 @@ impl<T: Transport> HilSession<T> {
             self.send_pending();
             let sent_t = self.sim.time_us();
             let due = self
-                .due_at(sent_t + self.sim.period_us(), origin)
+                .due_at(sent_t + self.sim.period_us())
                 .unwrap_or_else(Instant::now);
             loop {
                 let now = Instant::now();
@@ -659,6 +705,14 @@ impl<T: Transport> HilSession<T> {
             s,
             "  physics steps      {} (RK4), sensor periods {}",
             self.sim.physics_steps, c.lockstep_answers
+        );
+        let _ = writeln!(
+            s,
+            "  boot               {} samples on the running clock; lockstep from {}",
+            c.boot_samples,
+            self.lockstep_from_us
+                .map(|t| format!("{:.3} s", t as f64 * 1e-6))
+                .unwrap_or_else(|| "- (no actuator message)".into())
         );
         let _ = writeln!(
             s,

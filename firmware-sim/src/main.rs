@@ -74,6 +74,16 @@ struct Cli {
     /// Do not send GPS.
     #[arg(long)]
     no_gps: bool,
+    /// GPS position error: "correlated" (a receiver's: Gauss-Markov bias of
+    /// `gps_correlation_time`, 60 s, plus small white noise) or "white" (fix to fix, same σ).
+    #[arg(long, default_value = "correlated", value_name = "correlated|white")]
+    gps_error: GpsError,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum GpsError {
+    Correlated,
+    White,
 }
 
 fn load_toml<T: serde::de::DeserializeOwned>(path: &PathBuf) -> Result<T, String> {
@@ -98,6 +108,9 @@ fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
     };
     if cli.no_noise {
         sensors = sensors.noiseless();
+    }
+    if cli.gps_error == GpsError::White {
+        sensors = sensors.white_gps();
     }
     let scenario = match &cli.scenario {
         Some(p) => Scenario::load(p).map_err(|e| e.to_string())?,

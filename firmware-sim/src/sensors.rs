@@ -27,14 +27,21 @@ pub struct SensorConfig {
     pub mag_noise: f64,
     /// Barometer noise σ expressed as altitude, m.
     pub baro_noise: f64,
-    /// GPS horizontal position noise σ, m.
+    /// σ of the GPS position error per horizontal axis (north, east), m; also the reported
+    /// `eph`.
     pub gps_horizontal_noise: f64,
-    /// GPS vertical position noise σ, m.
+    /// σ of the GPS position error, vertical, m; also the reported `epv`.
     pub gps_vertical_noise: f64,
-    /// GPS velocity noise σ per axis, m/s.
+    /// GPS velocity noise σ per axis (white, as a receiver's Doppler velocity), m/s.
     pub gps_velocity_noise: f64,
-    /// Correlation time of the GPS position error, s (0: white noise).
+    /// Correlation time of the GPS position error, s. Above 0 the error is a receiver's: a
+    /// first-order Gauss-Markov bias plus a small white part (`gps_*_white`), together of the σ
+    /// above; 0: all of it white, fix to fix (the older model).
     pub gps_correlation_time: f64,
+    /// The white part of the horizontal error per axis in the correlated model, m.
+    pub gps_horizontal_white: f64,
+    /// The white part of the vertical error in the correlated model, m.
+    pub gps_vertical_white: f64,
     /// Magnetometer rate, Hz.
     pub mag_rate: f64,
     /// Barometer rate, Hz.
@@ -63,7 +70,9 @@ impl Default for SensorConfig {
             gps_horizontal_noise: 0.3,
             gps_vertical_noise: 0.5,
             gps_velocity_noise: 0.1,
-            gps_correlation_time: 0.0,
+            gps_correlation_time: 60.0,
+            gps_horizontal_white: 0.01,
+            gps_vertical_white: 0.02,
             mag_rate: 50.0,
             baro_rate: 50.0,
             gps_rate: 10.0,
@@ -87,7 +96,27 @@ impl SensorConfig {
         self.gps_horizontal_noise = 0.0;
         self.gps_vertical_noise = 0.0;
         self.gps_velocity_noise = 0.0;
+        self.gps_horizontal_white = 0.0;
+        self.gps_vertical_white = 0.0;
         self
+    }
+
+    /// The same sensors with the older GPS error: white, fix to fix, of the same σ.
+    pub fn white_gps(mut self) -> Self {
+        self.gps_correlation_time = 0.0;
+        self
+    }
+
+    /// σ of the correlated (Gauss-Markov) part of the GPS error: horizontal, vertical, m.
+    pub fn gps_bias_sigma(&self) -> (f64, f64) {
+        if self.gps_correlation_time <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let part = |total: f64, white: f64| (total * total - white * white).max(0.0).sqrt();
+        (
+            part(self.gps_horizontal_noise, self.gps_horizontal_white),
+            part(self.gps_vertical_noise, self.gps_vertical_white),
+        )
     }
 
     /// Refuses rates and noises that are not physical.
@@ -103,6 +132,8 @@ impl SensorConfig {
             ("gps_vertical_noise", self.gps_vertical_noise),
             ("gps_velocity_noise", self.gps_velocity_noise),
             ("gps_correlation_time", self.gps_correlation_time),
+            ("gps_horizontal_white", self.gps_horizontal_white),
+            ("gps_vertical_white", self.gps_vertical_white),
             ("gps_latency", self.gps_latency),
         ] {
             if !(v.is_finite() && v >= 0.0) {
@@ -119,6 +150,17 @@ impl SensorConfig {
             if !(v.is_finite() && v > 0.0 && v <= 1000.0) {
                 return Err(format!("sensors.{name} = {v}: must be in (0, 1000] Hz"));
             }
+        }
+        if self.gps_horizontal_white > self.gps_horizontal_noise
+            || self.gps_vertical_white > self.gps_vertical_noise
+        {
+            return Err(format!(
+                "sensors.gps_horizontal_white / gps_vertical_white = {} / {}: the white part cannot exceed the whole error ({} / {} m)",
+                self.gps_horizontal_white,
+                self.gps_vertical_white,
+                self.gps_horizontal_noise,
+                self.gps_vertical_noise
+            ));
         }
         if self.gps_latency > 1.0 {
             return Err(format!(
@@ -232,7 +274,8 @@ pub struct SensorSuite {
     gps_rng: Gaussian,
     accel_bias: Vector3<f64>,
     gyro_bias: Vector3<f64>,
-    gps_error: Vector3<f64>,
+    /// The correlated part of the GPS position error (world NED), None until the first fix.
+    gps_bias: Option<Vector3<f64>>,
     mag_schedule: Schedule,
     baro_schedule: Schedule,
     gps_schedule: Schedule,
@@ -252,7 +295,7 @@ impl SensorSuite {
             gps_rng: Gaussian::new(seed, 5),
             accel_bias,
             gyro_bias,
-            gps_error: Vector3::zeros(),
+            gps_bias: None,
             mag_schedule: Schedule::new(config.mag_rate),
             baro_schedule: Schedule::new(config.baro_rate),
             gps_schedule: Schedule::new(config.gps_rate),
@@ -299,22 +342,39 @@ impl SensorSuite {
     pub fn sample_gps(&mut self, truth: &Truth, dt: f64) -> Option<GpsSample> {
         if self.gps_schedule.due(truth.time) {
             let c = &self.config;
-            let white = Vector3::new(
-                self.gps_rng.scalar(c.gps_horizontal_noise),
-                self.gps_rng.scalar(c.gps_horizontal_noise),
-                self.gps_rng.scalar(c.gps_vertical_noise),
-            );
-            self.gps_error = if c.gps_correlation_time > 0.0 {
-                // first-order Gauss-Markov with the same stationary σ
+            let error = if c.gps_correlation_time > 0.0 {
+                // a receiver's error: a first-order Gauss-Markov bias, started from its
+                // stationary distribution, plus a small white part
+                let (bh, bv) = c.gps_bias_sigma();
                 let a = (-(1.0 / c.gps_rate) / c.gps_correlation_time).exp();
-                self.gps_error * a + white * (1.0 - a * a).sqrt()
+                let q = (1.0 - a * a).sqrt();
+                let draw = Vector3::new(
+                    self.gps_rng.scalar(1.0),
+                    self.gps_rng.scalar(1.0),
+                    self.gps_rng.scalar(1.0),
+                );
+                let sigma = Vector3::new(bh, bh, bv);
+                let bias = match self.gps_bias {
+                    None => draw.component_mul(&sigma),
+                    Some(b) => b * a + draw.component_mul(&sigma) * q,
+                };
+                self.gps_bias = Some(bias);
+                bias + Vector3::new(
+                    self.gps_rng.scalar(c.gps_horizontal_white),
+                    self.gps_rng.scalar(c.gps_horizontal_white),
+                    self.gps_rng.scalar(c.gps_vertical_white),
+                )
             } else {
-                white
+                Vector3::new(
+                    self.gps_rng.scalar(c.gps_horizontal_noise),
+                    self.gps_rng.scalar(c.gps_horizontal_noise),
+                    self.gps_rng.scalar(c.gps_vertical_noise),
+                )
             };
             let velocity = truth.velocity + self.gps_rng.vector(c.gps_velocity_noise);
             self.gps_pending.push_back(GpsSample {
                 time: truth.time,
-                position: c.home.offset(&(truth.position + self.gps_error)),
+                position: c.home.offset(&(truth.position + error)),
                 velocity,
                 eph: c.gps_horizontal_noise.max(0.01),
                 epv: c.gps_vertical_noise.max(0.01),

@@ -3,12 +3,17 @@
 //! One call to [`Simulator::advance`] is one sensor period; the HIL shell sends what
 //! [`Simulator::sample`] measures and feeds back what the autopilot commands. The same
 //! configuration and the same commands give the same run, bit for bit.
+//!
+//! The IMU measures as real IMUs do: the accelerometer reports the mean specific force over
+//! the sensor period (Δv / Δt from the integrator, as an anti-alias filter gives) and the gyro
+//! the mean body rate (Δθ / Δt), before noise and bias. [`Simulator::hold`] moves the clock by
+//! one period with the vehicle held where it is (before the autopilot's first answer).
 
 use kestrel::model::dynamics::RigidBodyState;
 use kestrel::model::Vehicle;
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 
-use crate::dynamics::{Disturbance, Plant, PlantState};
+use crate::dynamics::{Disturbance, Plant, PlantState, StepIntegrals};
 use crate::scenario::{Environment, Event, EventKind, InitialRotors, Scenario};
 use crate::sensors::{GpsSample, ImuSample, SensorConfig, SensorSuite, Truth};
 
@@ -76,6 +81,11 @@ pub struct Simulator {
     pub physics_steps: u64,
     last_specific_force: Vector3<f64>,
     last_acceleration: Vector3<f64>,
+    /// Mean specific force (body FRD) and body rate over the last period: what the IMU measures.
+    mean_specific_force: Vector3<f64>,
+    mean_body_rates: Vector3<f64>,
+    /// The clock moved with the vehicle held still (see [`Simulator::hold`]).
+    held: bool,
     turbulence: Turbulence,
 }
 
@@ -167,6 +177,9 @@ impl Simulator {
             physics_steps: 0,
             last_specific_force: Vector3::zeros(),
             last_acceleration: Vector3::zeros(),
+            mean_specific_force: Vector3::zeros(),
+            mean_body_rates: Vector3::zeros(),
+            held: false,
             turbulence: Turbulence::new(
                 config.scenario.turbulence,
                 config.scenario.turbulence_time_constant,
@@ -175,6 +188,8 @@ impl Simulator {
         };
         sim.last_specific_force = sim.plant.specific_force(&sim.disturbance(0.0));
         sim.last_acceleration = sim.acceleration();
+        sim.mean_specific_force = sim.last_specific_force;
+        sim.mean_body_rates = sim.plant.state.body.body_rates;
         Ok(sim)
     }
 
@@ -252,16 +267,36 @@ impl Simulator {
         self.environment.turbulence = self.turbulence.step(self.environment.turbulence, period);
         let h_us = self.period_us as f64 / self.substeps as f64;
         let h = h_us * 1e-6;
+        let mut integrals = StepIntegrals::default();
         for k in 0..self.substeps {
             let t = (self.time_us as f64 + h_us * k as f64) * 1e-6;
             self.apply_due_events(t);
             let d = self.disturbance(t);
-            self.plant.step(h, &d);
+            integrals += self.plant.step(h, &d);
             self.physics_steps += 1;
         }
         self.time_us += self.period_us;
+        self.held = false;
+        self.mean_specific_force = integrals.delta_velocity / period;
+        self.mean_body_rates = integrals.delta_angle / period;
         let d = self.disturbance(self.time());
         self.last_specific_force = self.plant.specific_force(&d);
+        self.last_acceleration = self.acceleration();
+    }
+
+    /// Moves the clock by one sensor period and nothing else: the vehicle is held where it is
+    /// (no physics, no events, no turbulence), as if on a stand. Its sensors measure a vehicle
+    /// at rest in its attitude: the accelerometer −g along world down, the gyro and GPS
+    /// velocity zero. Used before the autopilot's first answer, so that its clock runs while a
+    /// vehicle that starts in the air waits for it.
+    pub fn hold(&mut self) {
+        self.time_us += self.period_us;
+        self.held = true;
+        let attitude = self.plant.state.body.attitude;
+        self.mean_specific_force =
+            attitude.inverse() * Vector3::new(0.0, 0.0, -self.plant.vehicle.gravity);
+        self.mean_body_rates = Vector3::zeros();
+        self.last_specific_force = self.mean_specific_force;
         self.last_acceleration = self.acceleration();
     }
 
@@ -271,15 +306,20 @@ impl Simulator {
         self.plant.state.body.attitude * self.last_specific_force + g
     }
 
+    /// What the sensors measure from: the IMU the period's means, the others the instant.
     fn sensor_truth(&self) -> Truth {
         let body = &self.plant.state.body;
         Truth {
             time: self.time(),
             position: body.position,
-            velocity: body.world_velocity(),
+            velocity: if self.held {
+                Vector3::zeros()
+            } else {
+                body.world_velocity()
+            },
             attitude: body.attitude,
-            body_rates: body.body_rates,
-            specific_force: self.last_specific_force,
+            body_rates: self.mean_body_rates,
+            specific_force: self.mean_specific_force,
         }
     }
 

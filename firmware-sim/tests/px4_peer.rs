@@ -1,0 +1,164 @@
+//! The plant as a drop-in simulator for stock PX4: a test peer that behaves as PX4 v1.16's
+//! simulator module (SET_MESSAGE_INTERVAL first, samples stamped 0 or not increasing refused,
+//! no actuator message before 2 s of simulated time, then an answer to every sample) boots on
+//! the plant's running clock and steps it into lockstep, over TCP and over UDP.
+
+mod peer;
+use firmware_sim::hil::Speed;
+use firmware_sim::scenario::Scenario;
+use firmware_sim::sensors::SensorConfig;
+use firmware_sim::sim::{SimConfig, Simulator};
+use kestrel::mavlink::dialects::common::MavResult;
+use kestrel::model::Vehicle;
+use peer::*;
+
+const PERIOD: u64 = 4000;
+const BOOT: u64 = 2_000_000;
+
+/// The ideal vehicle 8 m up, rotors at hover, default (noisy) sensors.
+fn eight_metres_up() -> Simulator {
+    Simulator::new(SimConfig {
+        vehicle: Vehicle::draganflyer().without_aerodynamics(),
+        sensors: SensorConfig::default(),
+        scenario: Scenario::parse("[initial]\nposition = [0.0, 0.0, -8.0]\n", "t").unwrap(),
+        ..SimConfig::default()
+    })
+    .unwrap()
+}
+
+fn hover() -> f32 {
+    let v = Vehicle::draganflyer();
+    (v.hover_rotor_speed() / v.max_rotor_speed) as f32
+}
+
+/// What every PX4-like run must show, whatever the transport.
+fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64) {
+    // PX4 boots: samples flow from the first period on, never stamped 0, always increasing;
+    // once booted it answers, here with the hover command
+    p.controls = [hover(); 4];
+    p.armed = true;
+    p.run_until(30.0, |p| p.booted());
+    let booted_at = p.samples.len();
+    assert!(p.refused.is_empty(), "refused stamps {:?}", p.refused);
+    assert_eq!(p.samples[0].0 % PERIOD, 0);
+    assert!(p.samples[0].0 > 0);
+    assert!(
+        p.samples.windows(2).all(|w| w[1].0 - w[0].0 == PERIOD),
+        "the running clock moves one period per sample"
+    );
+    // at the real-time pace times the speed factor
+    let wall = p.samples[booted_at - 1]
+        .3
+        .duration_since(p.samples[0].3)
+        .as_secs_f64();
+    let expected = BOOT as f64 * 1e-6 / speed;
+    assert!(
+        wall > 0.9 * expected && wall < 1.5 * expected + 0.3,
+        "boot of 2 s simulated took {wall:.3} s of wall time at speed {speed}"
+    );
+    // GPS and ground truth flowed on the running clock, and the vehicle was held 8 m up
+    assert!(p.gps.len() >= 19, "{} fixes while booting", p.gps.len());
+    let boot_truth: Vec<_> = p.truth.iter().filter(|t| t.0 <= BOOT).collect();
+    assert!(boot_truth.len() >= 350, "{} truth messages", boot_truth.len());
+    assert!(boot_truth.windows(2).all(|w| w[0].1 == w[1].1), "held");
+
+    // then PX4 answers every sample and the plant steps with it, one period per answer
+    let lockstep_from = p.samples.last().unwrap().0;
+    p.run_until(60.0, |p| p.elapsed_us() >= BOOT + 1_000_000);
+    assert!(p.refused.is_empty(), "refused stamps {:?}", p.refused);
+    assert!(p.samples.windows(2).all(|w| w[1].0 - w[0].0 == PERIOD));
+    // ground truth at the 5000 µs PX4 asked for: 200 Hz of simulated time
+    let lockstep_truth = p
+        .truth
+        .iter()
+        .filter(|t| t.0 > lockstep_from + PERIOD && t.0 <= lockstep_from + 1_000_000 + PERIOD)
+        .count();
+    assert!(
+        (199..=201).contains(&lockstep_truth),
+        "{lockstep_truth} HIL_STATE_QUATERNION in 1 s of lockstep"
+    );
+
+    // no answer: the plant stands still and resends the sample it waits on
+    p.answering = false;
+    // the last sample was answered: the plant steps once more and waits on the next
+    let waiting = p.answered.last().unwrap() + PERIOD;
+    let start = std::time::Instant::now();
+    while start.elapsed().as_secs_f64() < 0.3 {
+        assert!(p.poll());
+    }
+    assert_eq!(p.samples.last().unwrap().0, waiting, "time stood still");
+    assert!(!p.refused.is_empty(), "the resends were seen (and refused as PX4 would)");
+    assert!(p.refused.iter().all(|&t| t == waiting));
+}
+
+fn check_session(session: &firmware_sim::hil::HilSession<impl firmware_sim::hil::Transport>, p: &Px4Peer) {
+    let c = &session.counters;
+    let last_answer = *p.answered.last().unwrap();
+    // lockstep: the plant waits on the sample after the last answer
+    assert_eq!(session.sim.time_us(), last_answer + PERIOD);
+    assert_eq!(c.lockstep_answers + c.stale_actuators, p.answered.len() as u64);
+    // answers to boot samples that were on their way when the first answer arrived
+    assert!(c.stale_actuators <= 10, "{c:?}");
+    assert!(c.boot_samples >= BOOT / PERIOD, "{c:?}");
+    assert_eq!(c.foreign_messages, 0, "{c:?}");
+    // the physics moved only in lockstep, and the vehicle hovered
+    assert_eq!(session.sim.physics_steps, 4 * c.lockstep_answers);
+    let z = session.sim.truth().position.z;
+    assert!((z + 8.0).abs() < 0.05, "z {z}");
+}
+
+#[test]
+fn px4_over_tcp_boots_on_the_running_clock_then_locks_step() {
+    let plant = tcp_plant(
+        eight_metres_up(),
+        config(|c| c.speed = Speed::Factor(1.0)),
+    );
+    let mut p = Px4Peer::tcp(plant.addr, BOOT);
+    // PX4's receive thread asks for ground truth first; its send thread's heartbeat follows
+    p.request_truth(5000.0);
+    p.heartbeat();
+    check_boot_and_lockstep(&mut p, 1.0);
+    assert_eq!(p.acks.len(), 1);
+    assert_eq!(p.acks[0].result, MavResult::MAV_RESULT_ACCEPTED);
+    let session = plant.finish();
+    check_session(&session, &p);
+}
+
+#[test]
+fn px4_over_udp_set_message_interval_alone_makes_the_peer() {
+    // no HEARTBEAT at all: the request for ground truth is the first and only thing it says
+    let plant = udp_plant(
+        eight_metres_up(),
+        config(|c| c.speed = Speed::Factor(10.0)),
+    );
+    let mut p = Px4Peer::udp(plant.addr, BOOT);
+    p.request_truth(5000.0);
+    check_boot_and_lockstep(&mut p, 10.0);
+    assert_eq!(p.acks.len(), 1);
+    assert_eq!(p.acks[0].result, MavResult::MAV_RESULT_ACCEPTED);
+    let session = plant.finish();
+    check_session(&session, &p);
+}
+
+#[test]
+fn truth_interval_minus_one_is_off_and_zero_the_default() {
+    let plant = udp_plant(
+        eight_metres_up(),
+        config(|c| c.speed = Speed::Factor(20.0)),
+    );
+    let mut p = Px4Peer::udp(plant.addr, 500_000);
+    p.request_truth(-1.0);
+    p.run_until(30.0, |p| p.booted());
+    assert!(p.truth.is_empty(), "{} truth messages after -1", p.truth.len());
+    p.request_truth(0.0);
+    let asked_at = p.samples.last().unwrap().0;
+    p.run_until(30.0, |p| p.elapsed_us() >= 2_000_000);
+    // back to the plant's default (50 Hz): about 1.2 s of simulated time since the request
+    let after: Vec<_> = p.truth.iter().filter(|t| t.0 > asked_at + 200_000).collect();
+    let span = (p.samples.last().unwrap().0 - asked_at - 200_000) as f64 * 1e-6;
+    let rate = after.len() as f64 / span;
+    assert!((rate - 50.0).abs() < 3.0, "{rate} Hz");
+    assert!(p.acks.iter().all(|a| a.result == MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(p.acks.len(), 2);
+    plant.finish();
+}
