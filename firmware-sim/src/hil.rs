@@ -541,9 +541,9 @@ impl<T: Transport> HilSession<T> {
     /// None when unpaced.
     fn due_at(&self, t_us: u64) -> Option<Instant> {
         match (self.config.speed, self.pace_origin) {
-            (Speed::Factor(f), Some((start, origin))) => Some(
-                start + Duration::from_secs_f64(t_us.saturating_sub(origin) as f64 * 1e-6 / f),
-            ),
+            (Speed::Factor(f), Some((start, origin))) => {
+                Some(start + Duration::from_secs_f64(t_us.saturating_sub(origin) as f64 * 1e-6 / f))
+            }
             _ => None,
         }
     }

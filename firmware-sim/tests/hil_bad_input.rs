@@ -14,10 +14,18 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     let hover = (197.94 / 350.0) as f32;
     let (mut s, _) = ap.next_sensor().unwrap();
     ap.actuators(s.time_usec, [hover; 4], true);
-    s = ap.next_sensor().unwrap().0;
-    while s.time_usec != 4000 {
-        s = ap.next_sensor().unwrap().0;
+    // the sample the plant waits on: the last before the stream pauses (samples of the running
+    // clock sent before the answer arrived may come first)
+    ap.sock
+        .set_read_timeout(Some(std::time::Duration::from_millis(20)))
+        .unwrap();
+    while let Some((next, _)) = ap.next_sensor() {
+        s = next;
     }
+    ap.sock
+        .set_read_timeout(Some(std::time::Duration::from_secs(5)))
+        .unwrap();
+    let t1 = s.time_usec;
 
     // garbage, empty, a frame with a broken CRC, an unknown message id
     ap.send_raw(b"this is not mavlink at all");
@@ -48,7 +56,7 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
         },
     ));
     s = ap.next_sensor().unwrap().0;
-    assert_eq!(s.time_usec, 8000);
+    assert_eq!(s.time_usec, t1 + 4000);
 
     // a second autopilot: ignored while the first one is alive
     let mut intruder = FakeAutopilot::new(plant.addr);
@@ -57,7 +65,7 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     // out-of-range controls are clamped
     ap.actuators(s.time_usec, [hover, hover, hover, hover + 5.0], true);
     s = ap.next_sensor().unwrap().0;
-    assert_eq!(s.time_usec, 12_000);
+    assert_eq!(s.time_usec, t1 + 8000);
     for _ in 0..100 {
         ap.actuators(s.time_usec, [hover; 4], true);
         s = ap.next_sensor().unwrap().0;

@@ -1,23 +1,58 @@
-//! The HIL link in lockstep over UDP: freewheel, one period per answer, standing still, resends.
+//! The HIL link in lockstep over UDP: the running clock before the first answer, one period per
+//! answer, standing still, resends.
 
 mod common;
 use common::*;
 use firmware_sim::sim::{SimConfig, Simulator};
+use kestrel::mavlink::dialects::common::HIL_SENSOR_DATA;
+
+/// Answers the first sample; returns the sample the plant then waits on in lockstep (samples
+/// of the running clock sent before the answer arrived may be queued before it: the pending
+/// one is the last before the stream pauses).
+fn answer_first(ap: &mut FakeAutopilot, controls: [f32; 4], armed: bool) -> HIL_SENSOR_DATA {
+    let (s, _) = ap.next_sensor().unwrap();
+    ap.actuators(s.time_usec, controls, armed);
+    pending(ap)
+}
+
+/// The last sample before a 20 ms pause (the plant resends after 50 ms here).
+fn pending(ap: &mut FakeAutopilot) -> HIL_SENSOR_DATA {
+    ap.sock
+        .set_read_timeout(Some(std::time::Duration::from_millis(20)))
+        .unwrap();
+    let mut last = None;
+    while let Some((s, _)) = ap.next_sensor() {
+        last = Some(s);
+    }
+    ap.sock
+        .set_read_timeout(Some(std::time::Duration::from_secs(5)))
+        .unwrap();
+    last.expect("a sample after the answer")
+}
 
 #[test]
-fn freewheel_holds_the_clock_until_the_first_answer() {
+fn the_clock_runs_with_the_vehicle_held_until_the_first_answer() {
     let plant = start_plant(ideal(EIGHT_METRES_UP), |_| {});
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
-    // the plant repeats the t = 0 sample while nobody answers
-    for _ in 0..3 {
+    // the first sample is one period in, never 0; then one period per sample at real time
+    let started = std::time::Instant::now();
+    let mut times = Vec::new();
+    for _ in 0..50 {
         let (s, _) = ap.next_sensor().unwrap();
-        assert_eq!(s.time_usec, 0);
+        times.push(s.time_usec);
     }
+    let wall = started.elapsed().as_secs_f64();
+    assert_eq!(times[0], 4000);
+    assert!(times.windows(2).all(|w| w[1] - w[0] == 4000), "{times:?}");
+    // 49 periods of 4 ms at real-time pace ("max" boots at real time)
+    assert!(wall > 0.15 && wall < 0.6, "{wall} s");
     let session = plant.finish();
-    // a vehicle starting in the air waited: no time passed, it did not fall
-    assert_eq!(session.sim.time_us(), 0);
+    // a vehicle starting in the air waited: no physics, it did not fall
+    assert!(session.sim.time_us() >= 50 * 4000);
+    assert_eq!(session.sim.physics_steps, 0);
     assert_eq!(session.sim.truth().position.z, -8.0);
+    assert_eq!(session.counters.lockstep_answers, 0);
 }
 
 #[test]
@@ -26,31 +61,29 @@ fn time_advances_one_period_per_answer_and_stands_still_without() {
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
     let hover = 197.94 / 350.0;
-    let (mut s, _) = ap.next_sensor().unwrap();
+    let mut s = answer_first(&mut ap, [hover; 4], true);
+    let t0 = s.time_usec;
     for k in 0..500u64 {
-        // skip freewheel repeats of the first sample
-        while s.time_usec != k * 4000 {
-            assert!(
-                s.time_usec < k * 4000,
-                "time ran ahead: {} at answer {k}",
-                s.time_usec
-            );
-            s = ap.next_sensor().unwrap().0;
-        }
+        assert_eq!(s.time_usec, t0 + k * 4000, "one period per answer");
         ap.actuators(s.time_usec, [hover; 4], true);
         s = ap.next_sensor().unwrap().0;
-        assert_eq!(s.time_usec, (k + 1) * 4000, "one period per answer");
     }
     // no answer: the plant resends the same sample (every 50 ms here) and its clock stands
     for _ in 0..3 {
         let (again, _) = ap.next_sensor().unwrap();
-        assert_eq!(again.time_usec, 500 * 4000);
+        assert_eq!(again.time_usec, t0 + 500 * 4000);
     }
     let session = plant.finish();
-    assert_eq!(session.sim.time_us(), 500 * 4000);
-    assert_eq!(session.counters.lockstep_answers, 500);
+    assert_eq!(session.sim.time_us(), t0 + 500 * 4000);
+    assert_eq!(
+        session.counters.lockstep_answers,
+        501 - session.counters.stale_actuators
+    );
     assert!(session.counters.resent_samples >= 3);
-    assert_eq!(session.sim.physics_steps, 2000);
+    assert_eq!(
+        session.sim.physics_steps,
+        4 * session.counters.lockstep_answers
+    );
 }
 
 #[test]
@@ -58,19 +91,19 @@ fn stale_and_duplicate_answers_do_not_step_the_plant() {
     let plant = start_plant(ideal(EIGHT_METRES_UP), |_| {});
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
-    let (s, _) = ap.next_sensor().unwrap();
-    ap.actuators(s.time_usec, [0.5; 4], true);
-    let (s1, _) = ap.next_sensor().unwrap();
-    assert_eq!(s1.time_usec, 4000);
-    // an old answer (for t = 0) and one from the future: both refused as stale
+    let s1 = answer_first(&mut ap, [0.5; 4], true);
+    let stale_at_start = s1.time_usec / 4000 - 2;
+    // an old answer and one from the future: both refused as stale
     ap.actuators(1, [0.5; 4], true);
-    ap.actuators(999_999, [0.5; 4], true);
+    ap.actuators(999_999_999, [0.5; 4], true);
     ap.actuators(s1.time_usec, [0.5; 4], true);
     let (s2, _) = ap.next_sensor().unwrap();
-    assert_eq!(s2.time_usec, 8000);
+    assert_eq!(s2.time_usec, s1.time_usec + 4000);
     let session = plant.finish();
-    assert_eq!(session.counters.stale_actuators, 2);
-    assert_eq!(session.sim.time_us(), 8000);
+    // (answers to samples of the running clock still on their way count as stale too)
+    assert!(session.counters.stale_actuators >= 2);
+    assert!(session.counters.stale_actuators <= 2 + stale_at_start);
+    assert_eq!(session.sim.time_us(), s1.time_usec + 4000);
 }
 
 #[test]
@@ -79,7 +112,7 @@ fn sensor_groups_and_gps_rate_in_simulated_time() {
     let plant = start_plant(sim, |_| {});
     let mut ap = FakeAutopilot::new(plant.addr);
     ap.heartbeat();
-    let (mut s, _) = ap.next_sensor().unwrap();
+    let mut s = answer_first(&mut ap, [0.0; 4], false);
     let mut gps_times = Vec::new();
     let mut groups = std::collections::BTreeMap::new();
     while s.time_usec < 2_000_000 {
@@ -91,6 +124,14 @@ fn sensor_groups_and_gps_rate_in_simulated_time() {
                 gps_times.push(g.time_usec);
             }
         }
+        // mag+baro at 50 Hz of simulated time, on its grid
+        assert_eq!(
+            next.fields_updated.bits() == 0x1BFF,
+            next.time_usec % 20_000 == 0,
+            "{} at {}",
+            next.fields_updated.bits(),
+            next.time_usec
+        );
         *groups.entry(next.fields_updated.bits()).or_insert(0) += 1;
         s = next;
     }
@@ -100,9 +141,9 @@ fn sensor_groups_and_gps_rate_in_simulated_time() {
         gps_times.windows(2).all(|w| w[1] - w[0] == 100_000),
         "{gps_times:?}"
     );
-    assert_eq!(gps_times.len(), 20);
-    // accel+gyro every sample, mag+baro at 50 Hz with them
-    assert_eq!(groups.get(&0x3F), Some(&400));
-    assert_eq!(groups.get(&0x1BFF), Some(&100));
+    assert_eq!(*gps_times.last().unwrap(), 1_900_000);
+    // accel+gyro every sample, mag+baro with them
+    assert!(groups.get(&0x3F).is_some_and(|&n| n > 350));
+    assert!(groups.get(&0x1BFF).is_some_and(|&n| n > 90));
     assert_eq!(groups.len(), 2);
 }

@@ -72,13 +72,17 @@ fn lockstep_over_tcp_and_a_second_connection_is_refused() {
     // the sample after the last answer proves the plant stepped before we stop it
     loop {
         if let (_, MavMessage::HIL_SENSOR(s)) = reader.read_any_message::<MavMessage>().unwrap() {
-            assert_eq!(s.time_usec, 250 * 4000);
+            assert_eq!(s.time_usec, last + 4000);
             break;
         }
     }
     stop.store(true, Ordering::Relaxed);
     let session = handle.join().unwrap();
-    assert_eq!(session.sim.time_us(), 250 * 4000);
+    assert_eq!(session.sim.time_us(), last + 4000);
+    // every answer stepped the plant, but those to samples of the running clock already on
+    // their way when the first answer arrived
+    let c = &session.counters;
+    assert_eq!(c.lockstep_answers + c.stale_actuators, 250);
     assert_eq!(session.transport.refused_connections(), 1);
     assert!((session.sim.truth().position.z + 8.0).abs() < 1e-3);
 }

@@ -59,7 +59,11 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64) {
     // GPS and ground truth flowed on the running clock, and the vehicle was held 8 m up
     assert!(p.gps.len() >= 19, "{} fixes while booting", p.gps.len());
     let boot_truth: Vec<_> = p.truth.iter().filter(|t| t.0 <= BOOT).collect();
-    assert!(boot_truth.len() >= 350, "{} truth messages", boot_truth.len());
+    assert!(
+        boot_truth.len() >= 350,
+        "{} truth messages",
+        boot_truth.len()
+    );
     assert!(boot_truth.windows(2).all(|w| w[0].1 == w[1].1), "held");
 
     // then PX4 answers every sample and the plant steps with it, one period per answer
@@ -87,16 +91,25 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64) {
         assert!(p.poll());
     }
     assert_eq!(p.samples.last().unwrap().0, waiting, "time stood still");
-    assert!(!p.refused.is_empty(), "the resends were seen (and refused as PX4 would)");
+    assert!(
+        !p.refused.is_empty(),
+        "the resends were seen (and refused as PX4 would)"
+    );
     assert!(p.refused.iter().all(|&t| t == waiting));
 }
 
-fn check_session(session: &firmware_sim::hil::HilSession<impl firmware_sim::hil::Transport>, p: &Px4Peer) {
+fn check_session(
+    session: &firmware_sim::hil::HilSession<impl firmware_sim::hil::Transport>,
+    p: &Px4Peer,
+) {
     let c = &session.counters;
     let last_answer = *p.answered.last().unwrap();
     // lockstep: the plant waits on the sample after the last answer
     assert_eq!(session.sim.time_us(), last_answer + PERIOD);
-    assert_eq!(c.lockstep_answers + c.stale_actuators, p.answered.len() as u64);
+    assert_eq!(
+        c.lockstep_answers + c.stale_actuators,
+        p.answered.len() as u64
+    );
     // answers to boot samples that were on their way when the first answer arrived
     assert!(c.stale_actuators <= 10, "{c:?}");
     assert!(c.boot_samples >= BOOT / PERIOD, "{c:?}");
@@ -109,10 +122,7 @@ fn check_session(session: &firmware_sim::hil::HilSession<impl firmware_sim::hil:
 
 #[test]
 fn px4_over_tcp_boots_on_the_running_clock_then_locks_step() {
-    let plant = tcp_plant(
-        eight_metres_up(),
-        config(|c| c.speed = Speed::Factor(1.0)),
-    );
+    let plant = tcp_plant(eight_metres_up(), config(|c| c.speed = Speed::Factor(1.0)));
     let mut p = Px4Peer::tcp(plant.addr, BOOT);
     // PX4's receive thread asks for ground truth first; its send thread's heartbeat follows
     p.request_truth(5000.0);
@@ -127,10 +137,7 @@ fn px4_over_tcp_boots_on_the_running_clock_then_locks_step() {
 #[test]
 fn px4_over_udp_set_message_interval_alone_makes_the_peer() {
     // no HEARTBEAT at all: the request for ground truth is the first and only thing it says
-    let plant = udp_plant(
-        eight_metres_up(),
-        config(|c| c.speed = Speed::Factor(10.0)),
-    );
+    let plant = udp_plant(eight_metres_up(), config(|c| c.speed = Speed::Factor(10.0)));
     let mut p = Px4Peer::udp(plant.addr, BOOT);
     p.request_truth(5000.0);
     check_boot_and_lockstep(&mut p, 10.0);
@@ -142,23 +149,31 @@ fn px4_over_udp_set_message_interval_alone_makes_the_peer() {
 
 #[test]
 fn truth_interval_minus_one_is_off_and_zero_the_default() {
-    let plant = udp_plant(
-        eight_metres_up(),
-        config(|c| c.speed = Speed::Factor(20.0)),
-    );
+    let plant = udp_plant(eight_metres_up(), config(|c| c.speed = Speed::Factor(20.0)));
     let mut p = Px4Peer::udp(plant.addr, 500_000);
     p.request_truth(-1.0);
     p.run_until(30.0, |p| p.booted());
-    assert!(p.truth.is_empty(), "{} truth messages after -1", p.truth.len());
+    assert!(
+        p.truth.is_empty(),
+        "{} truth messages after -1",
+        p.truth.len()
+    );
     p.request_truth(0.0);
     let asked_at = p.samples.last().unwrap().0;
     p.run_until(30.0, |p| p.elapsed_us() >= 2_000_000);
     // back to the plant's default (50 Hz): about 1.2 s of simulated time since the request
-    let after: Vec<_> = p.truth.iter().filter(|t| t.0 > asked_at + 200_000).collect();
+    let after: Vec<_> = p
+        .truth
+        .iter()
+        .filter(|t| t.0 > asked_at + 200_000)
+        .collect();
     let span = (p.samples.last().unwrap().0 - asked_at - 200_000) as f64 * 1e-6;
     let rate = after.len() as f64 / span;
     assert!((rate - 50.0).abs() < 3.0, "{rate} Hz");
-    assert!(p.acks.iter().all(|a| a.result == MavResult::MAV_RESULT_ACCEPTED));
+    assert!(p
+        .acks
+        .iter()
+        .all(|a| a.result == MavResult::MAV_RESULT_ACCEPTED));
     assert_eq!(p.acks.len(), 2);
     plant.finish();
 }

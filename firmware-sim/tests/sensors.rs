@@ -128,7 +128,15 @@ fn the_barometer_tracks_the_true_altitude() {
 
 #[test]
 fn gps_reports_the_position_around_home_with_its_noise() {
-    let mut sim = noisy("[initial]\nposition = [30.0, -40.0, -20.0]\n", 14);
+    // the white model: the correlated one (the default) is measured in gps_error.rs
+    let mut sim = Simulator::new(SimConfig {
+        seed: 14,
+        scenario: Scenario::parse("[initial]\nposition = [30.0, -40.0, -20.0]\n", "t").unwrap(),
+        vehicle: Vehicle::draganflyer().without_aerodynamics(),
+        sensors: SensorConfig::default().white_gps(),
+        ..SimConfig::default()
+    })
+    .unwrap();
     let home = SensorConfig::default().home;
     let mut errors = Vec::new();
     for _ in 0..2500 {

@@ -226,7 +226,12 @@ impl Px4Peer {
                         return None;
                     }
                     if let Ok(n) = sock.recv(&mut buf) {
-                        queue.extend(decode_datagram(&buf[..n]).messages.into_iter().map(|d| d.message));
+                        queue.extend(
+                            decode_datagram(&buf[..n])
+                                .messages
+                                .into_iter()
+                                .map(|d| d.message),
+                        );
                     }
                 }
                 queue.pop_front()
@@ -259,12 +264,8 @@ impl Px4Peer {
                     self.refused.push(s.time_usec);
                     return true;
                 }
-                self.samples.push((
-                    s.time_usec,
-                    s.fields_updated.bits(),
-                    s.zacc,
-                    Instant::now(),
-                ));
+                self.samples
+                    .push((s.time_usec, s.fields_updated.bits(), s.zacc, Instant::now()));
                 if self.booted() && self.answering {
                     let mut c = [0.0f32; 16];
                     c[..4].copy_from_slice(&self.controls);
