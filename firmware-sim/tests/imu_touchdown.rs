@@ -24,9 +24,12 @@ fn hover(sim: &Simulator) -> f64 {
     sim.plant.vehicle.hover_rotor_speed() / sim.plant.vehicle.max_rotor_speed
 }
 
+/// One sample: simulated time, accelerometer, landed.
+type Row = (f64, Vector3<f64>, bool);
+
 /// Descends at `speed` with the rotors at hover (thrust = weight, no drag: the speed holds)
 /// from 0.3 m onto the ground; returns (time, accel, landed) per sample and the contact time.
-fn touchdown(speed: f64) -> (Simulator, Vec<(f64, Vector3<f64>, bool)>, f64) {
+fn touchdown(speed: f64) -> (Simulator, Vec<Row>, f64) {
     let mut sim = ideal(&format!(
         "[initial]\nposition = [0.0, 0.0, -0.3]\nvelocity = [0.0, 0.0, {speed}]\nrotors = \"hover\"\n"
     ));
