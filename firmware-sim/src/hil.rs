@@ -74,11 +74,15 @@ pub struct HilConfig {
     pub truth_rate: f64,
     /// Stop after this much simulated time, s.
     pub duration: Option<f64>,
-    /// Resend the pending sample when no answer came for this long (datagrams get lost).
+    /// Resend the pending sample when no answer came for this long (UDP: datagrams get lost;
+    /// over TCP the plant never resends).
     pub resend_after: Duration,
     /// A peer silent this long may be replaced by a new one.
     pub peer_timeout: Duration,
     pub home: GeoPoint,
+    /// A peer known from the start (UDP): the plant speaks first, as PX4's UDP mode
+    /// (`simulator_mavlink start -u 14560`) waits for, and only this address is served.
+    pub peer: Option<SocketAddr>,
     /// Which sensor groups are sent.
     pub send_mag: bool,
     pub send_baro: bool,
@@ -98,6 +102,7 @@ impl Default for HilConfig {
             resend_after: Duration::from_millis(500),
             peer_timeout: Duration::from_secs(5),
             home: GeoPoint::default(),
+            peer: None,
             send_mag: true,
             send_baro: true,
             send_gps: true,
@@ -324,11 +329,15 @@ impl<T: Transport> HilSession<T> {
         } else {
             0
         };
+        let peer = config.peer.map(|addr| Peer {
+            addr,
+            last_heard: Instant::now(),
+        });
         Self {
             sim,
             transport,
             counters: Counters::default(),
-            peer: None,
+            peer,
             truth_socket,
             truth_log: None,
             peer_truth_interval_us: truth_interval_us,
@@ -431,7 +440,10 @@ impl<T: Transport> HilSession<T> {
             let now = Instant::now();
             match &mut self.peer {
                 Some(p) if p.addr == from => p.last_heard = now,
-                Some(p) if now.duration_since(p.last_heard) > self.config.peer_timeout => {
+                Some(p)
+                    if self.config.peer.is_none()
+                        && now.duration_since(p.last_heard) > self.config.peer_timeout =>
+                {
                     eprintln!("firmware-sim: peer {} silent, now serving {from}", p.addr);
                     *p = Peer {
                         addr: from,
@@ -566,7 +578,8 @@ impl<T: Transport> HilSession<T> {
 
     /// Runs until `stop` is set or the duration has passed.
     pub fn run(&mut self, stop: &AtomicBool) {
-        // nobody to talk to: nothing is sent and the clock stands at 0
+        // nobody to talk to: nothing is sent and the clock stands at 0 (unless the peer was
+        // given: then the plant speaks first)
         let mut first = None;
         while self.peer.is_none() {
             if stop.load(Ordering::Relaxed) {
@@ -634,8 +647,12 @@ impl<T: Transport> HilSession<T> {
             while answer.is_none() && !stop.load(Ordering::Relaxed) {
                 let now = Instant::now();
                 if now >= deadline {
-                    self.counters.resent_samples += 1;
-                    self.send_pending();
+                    // a datagram may have been lost; over TCP nothing is, and a duplicate
+                    // would only be refused (PX4's vehicle_imu rejects a repeated stamp)
+                    if self.config.transport == TransportKind::Udp {
+                        self.counters.resent_samples += 1;
+                        self.send_pending();
+                    }
                     break;
                 }
                 let wait = (deadline - now).min(Duration::from_millis(100));

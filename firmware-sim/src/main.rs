@@ -50,6 +50,10 @@ struct Cli {
     /// Address the HIL link listens on.
     #[arg(long, default_value = "127.0.0.1:4560", value_name = "ADDR")]
     bind: SocketAddr,
+    /// UDP: serve this autopilot address from the start, speaking first (PX4's UDP mode,
+    /// `simulator_mavlink start -u 14560`, waits for the simulator's first datagram).
+    #[arg(long, value_name = "ADDR")]
+    peer: Option<SocketAddr>,
     /// Where ground truth (HIL_STATE_QUATERNION) is streamed for tools; "none" to stop it.
     #[arg(long, default_value = "127.0.0.1:19410", value_name = "ADDR|none")]
     truth_addr: String,
@@ -143,6 +147,9 @@ fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
                 format!("--truth-addr '{a}' is not an address (host:port) or 'none'")
             })?),
         };
+    if cli.peer.is_some() && cli.tcp {
+        return Err("--peer is for UDP: over TCP the autopilot connects to --bind".into());
+    }
     let home = sensors.home;
     let sim = SimConfig {
         vehicle,
@@ -165,6 +172,7 @@ fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
         truth_rate: cli.truth_rate,
         duration: cli.duration,
         home,
+        peer: cli.peer,
         send_mag: !cli.no_mag,
         send_baro: !cli.no_baro,
         send_gps: !cli.no_gps,

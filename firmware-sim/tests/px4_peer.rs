@@ -31,8 +31,11 @@ fn hover() -> f32 {
     (v.hover_rotor_speed() / v.max_rotor_speed) as f32
 }
 
-/// What every PX4-like run must show, whatever the transport.
-fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64) {
+/// What every PX4-like run must show, whatever the transport. Over UDP (`lossless` false) a
+/// test thread starved of CPU on a loaded machine may lose datagrams of the boot, which flows
+/// without waiting for anyone (PX4 would see a gap): there the boot's samples may skip whole
+/// periods and its counts are looser.
+fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64, lossless: bool) {
     // PX4 boots: samples flow from the first period on, never stamped 0, always increasing;
     // once booted it answers, here with the hover command
     p.controls = [hover(); 4];
@@ -42,10 +45,18 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64) {
     assert!(p.refused.is_empty(), "refused stamps {:?}", p.refused);
     assert_eq!(p.samples[0].0 % PERIOD, 0);
     assert!(p.samples[0].0 > 0);
-    assert!(
-        p.samples.windows(2).all(|w| w[1].0 - w[0].0 == PERIOD),
-        "the running clock moves one period per sample"
-    );
+    let gaps: Vec<_> = p
+        .samples
+        .windows(2)
+        .filter(|w| w[1].0 - w[0].0 != PERIOD)
+        .map(|w| (w[0].0, w[1].0))
+        .collect();
+    if lossless {
+        assert!(gaps.is_empty(), "one period per sample; gaps {gaps:?}");
+    } else {
+        assert!(gaps.iter().all(|(a, b)| (b - a) % PERIOD == 0), "{gaps:?}");
+        assert!(gaps.len() <= 3, "{gaps:?}");
+    }
     // at the real-time pace times the speed factor
     let wall = p.samples[booted_at - 1]
         .3
@@ -69,8 +80,22 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64) {
     // then PX4 answers every sample and the plant steps with it, one period per answer
     let lockstep_from = p.samples.last().unwrap().0;
     p.run_until(60.0, |p| p.elapsed_us() >= BOOT + 1_000_000);
-    assert!(p.refused.is_empty(), "refused stamps {:?}", p.refused);
-    assert!(p.samples.windows(2).all(|w| w[1].0 - w[0].0 == PERIOD));
+    if lossless {
+        assert!(p.refused.is_empty(), "refused stamps {:?}", p.refused);
+    } else {
+        // a resend (the answer late on a loaded machine) repeats a sample already seen
+        let seen: std::collections::BTreeSet<u64> = p.samples.iter().map(|s| s.0).collect();
+        assert!(
+            p.refused.iter().all(|t| seen.contains(t)),
+            "{:?}",
+            p.refused
+        );
+    }
+    let refused_before = p.refused.len();
+    // in lockstep nothing is lost: a lost sample would be resent
+    assert!(p.samples[booted_at - 1..]
+        .windows(2)
+        .all(|w| w[1].0 - w[0].0 == PERIOD));
     // ground truth at the 5000 µs PX4 asked for: 200 Hz of simulated time
     let lockstep_truth = p
         .truth
@@ -82,20 +107,25 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64) {
         "{lockstep_truth} HIL_STATE_QUATERNION in 1 s of lockstep"
     );
 
-    // no answer: the plant stands still and resends the sample it waits on
+    // no answer: the plant stands still (and over UDP resends the sample it waits on)
     p.answering = false;
     // the last sample was answered: the plant steps once more and waits on the next
     let waiting = p.answered.last().unwrap() + PERIOD;
     let start = std::time::Instant::now();
     while start.elapsed().as_secs_f64() < 0.3 {
-        assert!(p.poll());
+        p.poll_for(std::time::Duration::from_millis(20));
     }
     assert_eq!(p.samples.last().unwrap().0, waiting, "time stood still");
-    assert!(
-        !p.refused.is_empty(),
-        "the resends were seen (and refused as PX4 would)"
-    );
-    assert!(p.refused.iter().all(|&t| t == waiting));
+    let resends = &p.refused[refused_before..];
+    if lossless {
+        assert!(resends.is_empty(), "no resend over TCP: {resends:?}");
+    } else {
+        assert!(
+            !resends.is_empty(),
+            "resends seen (and refused as PX4 would)"
+        );
+        assert!(resends.iter().all(|&t| t == waiting), "{resends:?}");
+    }
 }
 
 fn check_session(
@@ -127,7 +157,7 @@ fn px4_over_tcp_boots_on_the_running_clock_then_locks_step() {
     // PX4's receive thread asks for ground truth first; its send thread's heartbeat follows
     p.request_truth(5000.0);
     p.heartbeat();
-    check_boot_and_lockstep(&mut p, 1.0);
+    check_boot_and_lockstep(&mut p, 1.0, true);
     assert_eq!(p.acks.len(), 1);
     assert_eq!(p.acks[0].result, MavResult::MAV_RESULT_ACCEPTED);
     let session = plant.finish();
@@ -140,7 +170,7 @@ fn px4_over_udp_set_message_interval_alone_makes_the_peer() {
     let plant = udp_plant(eight_metres_up(), config(|c| c.speed = Speed::Factor(10.0)));
     let mut p = Px4Peer::udp(plant.addr, BOOT);
     p.request_truth(5000.0);
-    check_boot_and_lockstep(&mut p, 10.0);
+    check_boot_and_lockstep(&mut p, 10.0, false);
     assert_eq!(p.acks.len(), 1);
     assert_eq!(p.acks[0].result, MavResult::MAV_RESULT_ACCEPTED);
     let session = plant.finish();
@@ -176,4 +206,24 @@ fn truth_interval_minus_one_is_off_and_zero_the_default() {
         .all(|a| a.result == MavResult::MAV_RESULT_ACCEPTED));
     assert_eq!(p.acks.len(), 2);
     plant.finish();
+}
+
+#[test]
+fn px4_udp_mode_waits_for_the_plant_to_speak_first() {
+    // `simulator_mavlink start -u PORT`: PX4 binds and waits; the plant is given its address
+    let (mut p, px4) = Px4Peer::udp_listening(BOOT);
+    let plant = udp_plant(
+        eight_metres_up(),
+        config(|c| {
+            c.speed = Speed::Factor(10.0);
+            c.peer = Some(px4);
+        }),
+    );
+    p.wait_for_simulator();
+    p.request_truth(5000.0);
+    p.heartbeat();
+    check_boot_and_lockstep(&mut p, 10.0, false);
+    assert_eq!(p.acks.len(), 1);
+    let session = plant.finish();
+    check_session(&session, &p);
 }

@@ -10,7 +10,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use firmware_sim::hil::{HilConfig, HilSession, Speed, TcpTransport, Transport, UdpTransport};
+use firmware_sim::hil::{
+    HilConfig, HilSession, Speed, TcpTransport, Transport, TransportKind, UdpTransport,
+};
 use firmware_sim::sim::Simulator;
 use kestrel::link::codec::{decode_datagram, encode_v2, header};
 use kestrel::mavlink::dialects::common::*;
@@ -72,7 +74,8 @@ pub fn udp_plant(sim: Simulator, c: HilConfig) -> Plant<UdpTransport> {
     spawn(sim, transport, c)
 }
 
-pub fn tcp_plant(sim: Simulator, c: HilConfig) -> Plant<TcpTransport> {
+pub fn tcp_plant(sim: Simulator, mut c: HilConfig) -> Plant<TcpTransport> {
+    c.transport = TransportKind::Tcp;
     // TcpTransport binds a listener; check the port with a plain bind first so that a busy
     // port is skipped rather than reported
     let transport = on_free_port(|a| {
@@ -86,7 +89,8 @@ pub fn tcp_plant(sim: Simulator, c: HilConfig) -> Plant<TcpTransport> {
 enum Link {
     Udp {
         sock: UdpSocket,
-        plant: SocketAddr,
+        /// Where the plant is: given, or learnt from what it sent (PX4's UDP mode).
+        plant: Option<SocketAddr>,
         queue: std::collections::VecDeque<MavMessage>,
     },
     Tcp {
@@ -148,11 +152,39 @@ impl Px4Peer {
         Self::new(
             Link::Udp {
                 sock,
-                plant,
+                plant: Some(plant),
                 queue: Default::default(),
             },
             boot_us,
         )
+    }
+
+    /// PX4's UDP mode (`simulator_mavlink start -u PORT`): bound to a random free port, it
+    /// waits for the simulator's first datagram and answers where that came from. Returns the
+    /// peer and the address the plant must send to.
+    pub fn udp_listening(boot_us: u64) -> (Self, SocketAddr) {
+        let sock = on_free_port(UdpSocket::bind);
+        sock.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let addr = sock.local_addr().unwrap();
+        let link = Link::Udp {
+            sock,
+            plant: None,
+            queue: Default::default(),
+        };
+        (Self::new(link, boot_us), addr)
+    }
+
+    /// Waits (at most 5 s) for the first datagram in PX4's UDP mode.
+    pub fn wait_for_simulator(&mut self) {
+        let start = Instant::now();
+        while matches!(self.link, Link::Udp { plant: None, .. }) {
+            assert!(
+                start.elapsed() < Duration::from_secs(5),
+                "the plant never spoke"
+            );
+            let _ = self.poll_for(Duration::from_millis(200));
+        }
     }
 
     /// Over TCP, as a client of the plant's server (PX4's `simulator_mavlink start -c 4560`).
@@ -178,7 +210,8 @@ impl Px4Peer {
         self.seq = self.seq.wrapping_add(1);
         match &mut self.link {
             Link::Udp { sock, plant, .. } => {
-                sock.send_to(&bytes, *plant).unwrap();
+                let to = plant.expect("PX4's UDP mode sends only once the simulator spoke");
+                sock.send_to(&bytes, to).unwrap();
             }
             Link::Tcp { stream, .. } => {
                 use std::io::Write;
@@ -218,14 +251,16 @@ impl Px4Peer {
 
     fn next_message(&mut self, timeout: Duration) -> Option<MavMessage> {
         match &mut self.link {
-            Link::Udp { sock, queue, .. } => {
+            Link::Udp { sock, queue, plant } => {
                 let deadline = Instant::now() + timeout;
                 let mut buf = [0u8; 2048];
                 while queue.is_empty() {
                     if Instant::now() >= deadline {
                         return None;
                     }
-                    if let Ok(n) = sock.recv(&mut buf) {
+                    if let Ok((n, from)) = sock.recv_from(&mut buf) {
+                        // PX4 answers whoever sent last (its recvfrom's address)
+                        *plant = Some(from);
                         queue.extend(
                             decode_datagram(&buf[..n])
                                 .messages
@@ -254,7 +289,12 @@ impl Px4Peer {
 
     /// Handles one message; returns false after 5 s of wall time without any.
     pub fn poll(&mut self) -> bool {
-        let Some(msg) = self.next_message(Duration::from_secs(5)) else {
+        self.poll_for(Duration::from_secs(5))
+    }
+
+    /// Handles one message; returns false after `timeout` without any.
+    pub fn poll_for(&mut self, timeout: Duration) -> bool {
+        let Some(msg) = self.next_message(timeout) else {
             return false;
         };
         match msg {
