@@ -449,6 +449,9 @@ impl<T: Transport> HilSession<T> {
                         addr: from,
                         last_heard: now,
                     };
+                    // the new peer gets the sample the plant waits on at once (over TCP it
+                    // would not be resent)
+                    self.send_pending();
                 }
                 None => {
                     eprintln!("firmware-sim: autopilot at {from}");

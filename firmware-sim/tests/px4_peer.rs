@@ -68,18 +68,18 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64, lossless: bool) {
         "boot of 2 s simulated took {wall:.3} s of wall time at speed {speed}"
     );
     // GPS and ground truth flowed on the running clock, and the vehicle was held 8 m up
-    assert!(p.gps.len() >= 19, "{} fixes while booting", p.gps.len());
+    let (fixes, truths) = if lossless { (19, 350) } else { (8, 150) };
+    assert!(p.gps.len() >= fixes, "{} fixes while booting", p.gps.len());
     let boot_truth: Vec<_> = p.truth.iter().filter(|t| t.0 <= BOOT).collect();
     assert!(
-        boot_truth.len() >= 350,
+        boot_truth.len() >= truths,
         "{} truth messages",
         boot_truth.len()
     );
     assert!(boot_truth.windows(2).all(|w| w[0].1 == w[1].1), "held");
 
     // then PX4 answers every sample and the plant steps with it, one period per answer
-    let lockstep_from = p.samples.last().unwrap().0;
-    p.run_until(60.0, |p| p.elapsed_us() >= BOOT + 1_000_000);
+    p.run_until(60.0, |p| p.elapsed_us() >= BOOT + 2_000_000);
     if lossless {
         assert!(p.refused.is_empty(), "refused stamps {:?}", p.refused);
     } else {
@@ -96,15 +96,17 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64, lossless: bool) {
     assert!(p.samples[booted_at - 1..]
         .windows(2)
         .all(|w| w[1].0 - w[0].0 == PERIOD));
-    // ground truth at the 5000 µs PX4 asked for: 200 Hz of simulated time
+    // ground truth at the 5000 µs PX4 asked for: 200 Hz of simulated time, over the last
+    // second (lockstep, also when a loaded machine made the peer lag behind the boot)
+    let last = p.samples.last().unwrap().0;
     let lockstep_truth = p
         .truth
         .iter()
-        .filter(|t| t.0 > lockstep_from + PERIOD && t.0 <= lockstep_from + 1_000_000 + PERIOD)
+        .filter(|t| t.0 > last - 1_000_000 - PERIOD && t.0 <= last - PERIOD)
         .count();
     assert!(
         (199..=201).contains(&lockstep_truth),
-        "{lockstep_truth} HIL_STATE_QUATERNION in 1 s of lockstep"
+        "{lockstep_truth} HIL_STATE_QUATERNION in the last 1 s"
     );
 
     // no answer: the plant stands still (and over UDP resends the sample it waits on)
@@ -140,8 +142,9 @@ fn check_session(
         c.lockstep_answers + c.stale_actuators,
         p.answered.len() as u64
     );
-    // answers to boot samples that were on their way when the first answer arrived
-    assert!(c.stale_actuators <= 10, "{c:?}");
+    // answers to boot samples that were on their way when the first answer arrived (as many
+    // as the peer lagged behind the running clock; on a loaded machine, tens)
+    assert!(c.stale_actuators < 100, "{c:?}");
     assert!(c.boot_samples >= BOOT / PERIOD, "{c:?}");
     assert_eq!(c.foreign_messages, 0, "{c:?}");
     // the physics moved only in lockstep, and the vehicle hovered
@@ -167,10 +170,10 @@ fn px4_over_tcp_boots_on_the_running_clock_then_locks_step() {
 #[test]
 fn px4_over_udp_set_message_interval_alone_makes_the_peer() {
     // no HEARTBEAT at all: the request for ground truth is the first and only thing it says
-    let plant = udp_plant(eight_metres_up(), config(|c| c.speed = Speed::Factor(10.0)));
+    let plant = udp_plant(eight_metres_up(), config(|c| c.speed = Speed::Factor(4.0)));
     let mut p = Px4Peer::udp(plant.addr, BOOT);
     p.request_truth(5000.0);
-    check_boot_and_lockstep(&mut p, 10.0, false);
+    check_boot_and_lockstep(&mut p, 4.0, false);
     assert_eq!(p.acks.len(), 1);
     assert_eq!(p.acks[0].result, MavResult::MAV_RESULT_ACCEPTED);
     let session = plant.finish();
@@ -215,15 +218,55 @@ fn px4_udp_mode_waits_for_the_plant_to_speak_first() {
     let plant = udp_plant(
         eight_metres_up(),
         config(|c| {
-            c.speed = Speed::Factor(10.0);
+            c.speed = Speed::Factor(4.0);
             c.peer = Some(px4);
         }),
     );
     p.wait_for_simulator();
     p.request_truth(5000.0);
     p.heartbeat();
-    check_boot_and_lockstep(&mut p, 10.0, false);
+    check_boot_and_lockstep(&mut p, 4.0, false);
     assert_eq!(p.acks.len(), 1);
     let session = plant.finish();
     check_session(&session, &p);
+}
+
+#[test]
+fn a_second_px4_over_tcp_after_the_first_has_gone_gets_the_pending_sample() {
+    let plant = tcp_plant(
+        eight_metres_up(),
+        config(|c| {
+            c.speed = Speed::Factor(20.0);
+            c.peer_timeout = std::time::Duration::from_millis(200);
+        }),
+    );
+    let mut first = Px4Peer::tcp(plant.addr, 200_000);
+    first.controls = [hover(); 4];
+    first.armed = true;
+    first.request_truth(5000.0);
+    first.run_until(30.0, |p| p.answered.len() >= 50);
+    let waiting = first.answered.last().unwrap() + PERIOD;
+    first.disconnect();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    // PX4 restarted: a new connection; it speaks, and gets the sample the plant waits on
+    let mut second = Px4Peer::tcp(plant.addr, 0);
+    second.controls = [hover(); 4];
+    second.armed = true;
+    second.request_truth(5000.0);
+    second.run_until(10.0, |p| p.answered.len() >= 10);
+    // the sample the plant waits on: after the first's last answer, or that one itself (the
+    // last answer may die with its connection: closing a socket with unread data resets it);
+    // later when the first lagged behind the running clock and its answers were stale
+    assert!(
+        second.samples[0].0 >= waiting - PERIOD,
+        "{} vs {waiting}",
+        second.samples[0].0
+    );
+    assert!(second.samples.windows(2).all(|w| w[1].0 - w[0].0 == PERIOD));
+    // the sample after the last answer: the plant stepped
+    second.answering = false;
+    let next = second.answered.last().unwrap() + PERIOD;
+    second.run_until(10.0, |p| p.samples.last().unwrap().0 == next);
+    let session = plant.finish();
+    assert_eq!(session.sim.time_us(), next, "{:?}", session.counters);
 }

@@ -220,6 +220,13 @@ impl Px4Peer {
         }
     }
 
+    /// Closes a TCP connection (PX4 stopped).
+    pub fn disconnect(&mut self) {
+        if let Link::Tcp { stream, .. } = &self.link {
+            let _ = stream.shutdown(std::net::Shutdown::Both);
+        }
+    }
+
     /// SET_MESSAGE_INTERVAL(HIL_STATE_QUATERNION, `interval_us`), as PX4 sends it: targets 0.
     pub fn request_truth(&mut self, interval_us: f32) {
         self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
