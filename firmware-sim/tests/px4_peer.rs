@@ -57,15 +57,17 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64, lossless: bool) {
         assert!(gaps.iter().all(|(a, b)| (b - a) % PERIOD == 0), "{gaps:?}");
         assert!(gaps.len() <= 3, "{gaps:?}");
     }
-    // at the real-time pace times the speed factor
+    // at the real-time pace times the speed factor: the sample of 2 s is not due before 2 s
+    // (divided by the speed) after the peer first spoke (PX4 over UDP in its own mode: after
+    // the plant spoke, which is earlier)
     let wall = p.samples[booted_at - 1]
         .3
-        .duration_since(p.samples[0].3)
+        .duration_since(p.first_sent.unwrap().min(p.samples[0].3))
         .as_secs_f64();
-    let expected = BOOT as f64 * 1e-6 / speed;
+    let expected = (p.samples[booted_at - 1].0 - PERIOD) as f64 * 1e-6 / speed;
     assert!(
-        wall > 0.9 * expected && wall < 1.5 * expected + 0.3,
-        "boot of 2 s simulated took {wall:.3} s of wall time at speed {speed}"
+        wall > 0.98 * expected && wall < 1.5 * expected + 0.5,
+        "a boot of {expected:.3} s of wall time took {wall:.3} s at speed {speed}"
     );
     // GPS and ground truth flowed on the running clock, and the vehicle was held 8 m up
     let (fixes, truths) = if lossless { (19, 350) } else { (8, 150) };
@@ -99,11 +101,14 @@ fn check_boot_and_lockstep(p: &mut Px4Peer, speed: f64, lossless: bool) {
     // ground truth at the 5000 µs PX4 asked for: 200 Hz of simulated time, over the last
     // second (lockstep, also when a loaded machine made the peer lag behind the boot)
     let last = p.samples.last().unwrap().0;
+    // (distinct stamps: a resent sample over UDP carries its truth again)
     let lockstep_truth = p
         .truth
         .iter()
-        .filter(|t| t.0 > last - 1_000_000 - PERIOD && t.0 <= last - PERIOD)
-        .count();
+        .map(|t| t.0)
+        .filter(|&t| t > last - 1_000_000 - PERIOD && t <= last - PERIOD)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
     assert!(
         (199..=201).contains(&lockstep_truth),
         "{lockstep_truth} HIL_STATE_QUATERNION in the last 1 s"
@@ -192,15 +197,20 @@ fn truth_interval_minus_one_is_off_and_zero_the_default() {
         p.truth.len()
     );
     p.request_truth(0.0);
+    // the ACK follows the samples sent before the request was handled
+    p.run_until(30.0, |p| p.acks.len() == 2);
     let asked_at = p.samples.last().unwrap().0;
-    p.run_until(30.0, |p| p.elapsed_us() >= 2_000_000);
-    // back to the plant's default (50 Hz): about 1.2 s of simulated time since the request
-    let after: Vec<_> = p
+    p.run_until(30.0, |p| {
+        p.samples.last().unwrap().0 >= asked_at + 1_200_000
+    });
+    // back to the plant's default (50 Hz) from the next sample on
+    let after: std::collections::BTreeSet<_> = p
         .truth
         .iter()
-        .filter(|t| t.0 > asked_at + 200_000)
+        .map(|t| t.0)
+        .filter(|&t| t > asked_at)
         .collect();
-    let span = (p.samples.last().unwrap().0 - asked_at - 200_000) as f64 * 1e-6;
+    let span = (p.samples.last().unwrap().0 - asked_at) as f64 * 1e-6;
     let rate = after.len() as f64 / span;
     assert!((rate - 50.0).abs() < 3.0, "{rate} Hz");
     assert!(p

@@ -124,6 +124,8 @@ pub struct Px4Peer {
     pub truth: Vec<(u64, i32)>,
     pub gps: Vec<u64>,
     pub acks: Vec<COMMAND_ACK_DATA>,
+    /// When it first spoke (the plant's clock starts then).
+    pub first_sent: Option<Instant>,
 }
 
 impl Px4Peer {
@@ -141,6 +143,7 @@ impl Px4Peer {
             truth: Vec::new(),
             gps: Vec::new(),
             acks: Vec::new(),
+            first_sent: None,
         }
     }
 
@@ -208,6 +211,7 @@ impl Px4Peer {
         // PX4's MAV_SYS_ID 1, MAV_COMP_ID 1
         let bytes = encode_v2(header(1, 1, self.seq), msg);
         self.seq = self.seq.wrapping_add(1);
+        self.first_sent.get_or_insert_with(Instant::now);
         match &mut self.link {
             Link::Udp { sock, plant, .. } => {
                 let to = plant.expect("PX4's UDP mode sends only once the simulator spoke");
