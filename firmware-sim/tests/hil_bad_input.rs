@@ -14,12 +14,10 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     let hover = (197.94 / 350.0) as f32;
     let (mut s, _) = ap.sensor();
     ap.actuators(s.time_usec, [hover; 4], true);
-    s = ap.sensor().0;
-    let deadline = Deadline::new(WAIT, "the sample at t = 4 ms");
-    while s.time_usec != 4000 {
-        deadline.check();
-        s = ap.sensor().0;
-    }
+    // the sample the plant waits on: the last before the stream pauses (samples of the running
+    // clock sent before the answer arrived may come first)
+    s = ap.pending_sensor(std::time::Duration::from_millis(20));
+    let t1 = s.time_usec;
 
     // garbage, empty, a frame with a broken CRC, an unknown message id
     ap.send_raw(b"this is not mavlink at all");
@@ -50,7 +48,7 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
         },
     ));
     s = ap.sensor_after(s.time_usec).0;
-    assert_eq!(s.time_usec, 8000);
+    assert_eq!(s.time_usec, t1 + 4000);
 
     // a second autopilot: ignored while the first one is alive
     let mut intruder = FakeAutopilot::new(plant.addr);
@@ -59,7 +57,7 @@ fn garbage_mavlink1_unknown_ids_nan_and_a_second_sender() {
     // out-of-range controls are clamped
     ap.actuators(s.time_usec, [hover, hover, hover, hover + 5.0], true);
     s = ap.sensor_after(s.time_usec).0;
-    assert_eq!(s.time_usec, 12_000);
+    assert_eq!(s.time_usec, t1 + 8000);
     for _ in 0..100 {
         ap.actuators(s.time_usec, [hover; 4], true);
         s = ap.sensor_after(s.time_usec).0;

@@ -221,6 +221,28 @@ impl FakeAutopilot {
         }
     }
 
+    /// The sample the plant waits on after the first answer: the last one before the stream
+    /// pauses for `quiet` (samples of the running clock sent before the answer arrived may come
+    /// first); bounded by [`WAIT`] overall.
+    pub fn pending_sensor(&self, quiet: Duration) -> HIL_SENSOR_DATA {
+        let deadline = Deadline::new(WAIT, "a pause in the samples after the first answer");
+        let mut buf = [0u8; 2048];
+        let mut last = None;
+        loop {
+            self.sock.set_read_timeout(Some(quiet)).unwrap();
+            let Ok(n) = self.sock.recv(&mut buf) else {
+                break;
+            };
+            for d in decode_datagram(&buf[..n]).messages {
+                if let MavMessage::HIL_SENSOR(s) = d.message {
+                    last = Some(s);
+                }
+            }
+            deadline.check();
+        }
+        last.unwrap_or_else(|| panic!("no HIL_SENSOR from the plant at {}", self.plant))
+    }
+
     /// The next HIL_SENSOR, or a panic that says what did not come.
     pub fn sensor(&self) -> (HIL_SENSOR_DATA, Vec<MavMessage>) {
         self.next_sensor().unwrap_or_else(|| {
