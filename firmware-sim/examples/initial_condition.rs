@@ -47,7 +47,7 @@ fn main() {
         let t = sim.truth();
         let (r, p, y) = t.attitude.euler_angles();
         if std::env::var("TRACE").is_ok() && sim.time_us().is_multiple_of(40_000) {
-            eprintln!("t {:.2} pos {:.3} {:.3} {:.3} vel {:.2} {:.2} att {:.4} {:.4} {:.4} demand {:.2} {:.3} {:.3} {:.3}", sim.time(), t.position.x, t.position.y, t.position.z, t.velocity.x, t.velocity.y, r, p, y, ap.last_demand.thrust, ap.last_demand.torque.x, ap.last_demand.torque.y, ap.last_demand.torque.z);
+            eprintln!("t {:.2} pos {:.3} {:.3} {:.3} vel {:.2} {:.2} att {:.4} {:.4} {:.4} demand {:.2} {:.3} {:.3} {:.3} hover {:.4}", sim.time(), t.position.x, t.position.y, t.position.z, t.velocity.x, t.velocity.y, r, p, y, ap.last_demand.thrust, ap.last_demand.torque.x, ap.last_demand.torque.y, ap.last_demand.torque.z, ap.hover.hover_thrust());
         }
         peak_tilt = peak_tilt.max((r.cos() * p.cos()).acos());
         let v = [t.position.x, t.position.y, t.position.z, r, p, y];

@@ -3,13 +3,16 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::commander::{Commander, CommanderConfig, Outcome, Request};
+use crate::commander::{
+    Commander, CommanderConfig, FailureConfig, FailureInput, LandDetectorConfig, Outcome, Request,
+};
 use crate::control::lqr::{LqrController, LqrDesign, LqrWeights};
 use crate::control::mixer::Mixer;
 use crate::control::pid::{PidCascade, PidGains};
 use crate::control::{Controller, ThrustTorque, VehicleState};
 use crate::estimation::{
-    AttitudeGains, Estimator, EstimatorStatus, GpsInput, ImuInput, PositionNoise,
+    AttitudeGains, Estimator, EstimatorStatus, GpsInput, HoverThrustConfig, HoverThrustEstimator,
+    ImuInput, PositionNoise,
 };
 use crate::model::geodesy::GeoPoint;
 use crate::model::Vehicle;
@@ -35,7 +38,49 @@ fn commander_config(p: &Params) -> CommanderConfig {
         disarm_after_land: g("COM_DISARM_LAND"),
         disarm_preflight: g("COM_DISARM_PRFLT"),
         max_altitude_above_home: g("GF_MAX_VER_DIST"),
+        land_detector: LandDetectorConfig {
+            max_vertical_speed: g("LNDMC_Z_VEL_MAX"),
+            max_horizontal_speed: g("LNDMC_XY_VEL_MAX"),
+            max_rotation: g("LNDMC_ROT_MAX").to_radians(),
+            low_thrust: g("LNDMC_LOW_T_THR"),
+            ..LandDetectorConfig::default()
+        },
+        failure: FailureConfig {
+            max_roll: g("FD_FAIL_R").to_radians(),
+            max_pitch: g("FD_FAIL_P").to_radians(),
+            roll_time: g("FD_FAIL_R_TTRI"),
+            pitch_time: g("FD_FAIL_P_TTRI"),
+            takeoff_check_time: g("KES_FD_TKO_T"),
+        },
         ..CommanderConfig::default()
+    }
+}
+
+fn hover_thrust_config(p: &Params, gravity: f64) -> HoverThrustConfig {
+    let g = |n: &str| p.get(n) as f64;
+    HoverThrustConfig {
+        process_noise: g("HTE_HT_NOISE"),
+        initial_error: g("HTE_HT_ERR_INIT"),
+        gate: g("HTE_ACC_GATE"),
+        max_horizontal_speed: g("HTE_VXY_THR"),
+        max_vertical_speed: g("HTE_VZ_THR"),
+        gravity,
+    }
+}
+
+/// The model's maximum collective, 4·b·Ω_max² (N): the unit of the normalised hover thrust.
+pub fn max_thrust(vehicle: &Vehicle) -> f64 {
+    4.0 * vehicle.thrust_coefficient * vehicle.max_rotor_speed.powi(2)
+}
+
+/// The hover thrust the estimator starts from, normalised: MPC_THR_HOVER, or the model's
+/// m·g / T_max when it is 0.
+pub fn initial_hover_thrust(vehicle: &Vehicle, p: &Params) -> f64 {
+    let set = p.get("MPC_THR_HOVER") as f64;
+    if set > 0.0 {
+        set
+    } else {
+        vehicle.mass * vehicle.gravity / max_thrust(vehicle)
     }
 }
 
@@ -124,6 +169,16 @@ pub struct Autopilot {
     truth_origin: Option<GeoPoint>,
     last_imu_us: Option<u64>,
     last_gyro: Vector3<f64>,
+    /// The hover-thrust estimator (normalised by [`max_thrust`]).
+    pub hover: HoverThrustEstimator,
+    /// The delivered collective through the model's motor lag, normalised.
+    lagged_thrust: f64,
+    /// How long the controller has been flying (its lagged thrust is known after a while), s.
+    commanding_for: f64,
+    /// What the mixer delivered last step.
+    pub last_achieved: ThrustTorque,
+    /// The last failure the detector found, if any.
+    pub last_failure: Option<crate::commander::Failure>,
     /// The last demand and what the mixer made of it.
     pub last_demand: ThrustTorque,
     pub last_output: ActuatorOutput,
@@ -139,7 +194,16 @@ impl Autopilot {
             declination: (params.get("KES_MAG_DECL") as f64).to_radians(),
             ..AttitudeGains::default()
         };
+        let hover = HoverThrustEstimator::new(
+            hover_thrust_config(&params, vehicle.gravity),
+            initial_hover_thrust(&vehicle, &params),
+        );
         Ok(Self {
+            hover,
+            lagged_thrust: 0.0,
+            commanding_for: 0.0,
+            last_achieved: ThrustTorque::default(),
+            last_failure: None,
             estimator: Estimator::new(gains, PositionNoise::default(), vehicle.gravity),
             mixer: Mixer::new(&vehicle),
             commander: Commander::new(commander_config(&params)),
@@ -207,6 +271,11 @@ impl Autopilot {
             return Err("the controller cannot change while armed".into());
         }
         self.commander.config = commander_config(&self.params);
+        self.hover.config = hover_thrust_config(&self.params, self.vehicle.gravity);
+        if !self.commander.armed {
+            self.hover
+                .reset(initial_hover_thrust(&self.vehicle, &self.params));
+        }
         self.estimator.attitude.gains.declination =
             (self.params.get("KES_MAG_DECL") as f64).to_radians();
         Ok(())
@@ -265,9 +334,64 @@ impl Autopilot {
         self.truth = Some(*truth);
     }
 
-    /// The last collective thrust demand over the hover thrust (0 with the motors off or idle).
+    /// The collective (N, as the mixer counts it) that carries the weight: the hover-thrust
+    /// estimate (MPC_USE_HTE = 1) or MPC_THR_HOVER / the model's weight.
+    pub fn hover_thrust(&self) -> f64 {
+        let normalised = if self.params.get("MPC_USE_HTE") as i32 == 1 {
+            self.hover.hover_thrust()
+        } else {
+            initial_hover_thrust(&self.vehicle, &self.params)
+        };
+        normalised * max_thrust(&self.vehicle)
+    }
+
+    /// The last collective thrust demand over the (estimated) hover thrust (0 with the motors
+    /// off or idle).
     pub fn thrust_ratio(&self) -> f64 {
-        self.last_demand.thrust / (self.vehicle.mass * self.vehicle.gravity)
+        self.last_demand.thrust / self.hover_thrust()
+    }
+
+    /// One step of the hover-thrust estimator: the delivered collective through the motor lag
+    /// against the upward acceleration, fused only in flight, off the ground, in its envelope.
+    fn estimate_hover_thrust(&mut self, imu: &ImuInput, state: &VehicleState, dt: f64) {
+        let t_max = max_thrust(&self.vehicle);
+        let lag = (dt / self.vehicle.motor_time_constant.max(dt)).clamp(0.0, 1.0);
+        let delivered = if self.last_output.armed {
+            self.last_achieved.thrust / t_max
+        } else {
+            0.0
+        };
+        self.lagged_thrust += (delivered - self.lagged_thrust) * lag;
+        self.commanding_for = if self.last_demand.thrust > 0.0 {
+            self.commanding_for + dt
+        } else {
+            0.0
+        };
+        self.hover.predict(dt);
+        // after the lag's settling (five time constants), in the air
+        let flying = self.commander.armed
+            && self.commanding_for > 5.0 * self.vehicle.motor_time_constant
+            && self.last_demand.thrust > 0.0
+            && !self.commander.landed()
+            && !self.commander.land_detector.ground_contact
+            && self.hover.in_envelope(state.velocity.xy().norm(), state.velocity.z);
+        if !flying {
+            return;
+        }
+        let body_z = state.attitude * Vector3::z();
+        if body_z.z < 0.7 {
+            return;
+        }
+        let a = state.attitude * imu.accel + Vector3::new(0.0, 0.0, self.vehicle.gravity);
+        // the model's drag (on the ground speed) is not the rotors': take it out
+        let drag = crate::model::dynamics::aerodynamic_wrench(
+            &self.vehicle,
+            &(state.attitude.inverse() * state.velocity),
+            &state.body_rates,
+        );
+        let drag_accel = state.attitude * drag.force / self.vehicle.mass;
+        self.hover
+            .fuse(-(a.z - drag_accel.z), self.lagged_thrust * body_z.z, dt);
     }
 
     pub fn request(&mut self, request: Request) -> Outcome {
@@ -308,14 +432,38 @@ impl Autopilot {
             }
         }
         let state = self.state();
+        self.estimate_hover_thrust(imu, &state, dt);
+        // the failure detector first: a failure stops the motors this very step
+        let j = Vector3::from(self.vehicle.inertia);
+        let fd_input = FailureInput {
+            attitude: state.attitude,
+            body_rates: state.body_rates,
+            commanded_angular_accel: self.last_achieved.torque.component_div(&j),
+        };
+        if let Some(f) =
+            self.commander
+                .failure_check(&fd_input, self.vehicle.motor_time_constant, dt)
+        {
+            self.last_failure = Some(f);
+        }
         let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
+        let hover_thrust = self.hover_thrust();
         let output = match setpoint {
             Some(sp) => {
                 let controller = self.controller.get_mut();
-                let demand = controller.update(&state, &sp, dt);
+                controller.set_hover_thrust(hover_thrust);
+                let mut demand = controller.update(&state, &sp, dt);
+                let ceiling = sp.max_thrust.map(|c| c * hover_thrust);
+                let capped = ceiling.is_some_and(|c| demand.thrust > c);
+                if let Some(c) = ceiling {
+                    demand.thrust = demand.thrust.min(c);
+                }
                 let mixed = self.mixer.mix(&demand);
-                controller.saturation(&mixed.saturation);
+                let mut saturation = mixed.saturation;
+                saturation.thrust_upper |= capped;
+                controller.saturation(&saturation);
                 self.last_demand = demand;
+                self.last_achieved = mixed.achieved;
                 ActuatorOutput {
                     controls: mixed.controls,
                     armed: true,
@@ -324,6 +472,7 @@ impl Autopilot {
             None => {
                 self.controller.get_mut().reset();
                 self.last_demand = ThrustTorque::default();
+                self.last_achieved = ThrustTorque::default();
                 let idle = if self.commander.armed {
                     IDLE_CONTROL
                 } else {

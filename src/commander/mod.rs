@@ -2,6 +2,7 @@
 //! custom-mode numbers, the land detector and automatic disarm. Pure: commands and state in,
 //! setpoints and messages out.
 
+pub mod failure_detector;
 pub mod land_detector;
 
 use nalgebra::Vector3;
@@ -9,7 +10,13 @@ use nalgebra::Vector3;
 use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
 use crate::model::geodesy::GeoPoint;
-pub use land_detector::LandDetector;
+pub use failure_detector::{Failure, FailureConfig, FailureDetector, FailureInput};
+pub use land_detector::{LandDetector, LandDetectorConfig, LandInput};
+
+/// On ground contact in LAND the collective's ceiling falls from the hover thrust to nothing
+/// over this long, s: whatever the controller's descent-rate gain, the thrust drops below the
+/// land detector's threshold.
+pub const LAND_SPOOL_DOWN_TIME: f64 = 1.0;
 
 /// PX4's main modes and AUTO sub-modes (custom_mode = main << 16 | sub << 24).
 pub mod px4_mode {
@@ -95,6 +102,10 @@ pub struct CommanderConfig {
     pub disarm_preflight: f64,
     /// GF_MAX_VER_DIST: the highest target above home a takeoff may have, m; 0 disables.
     pub max_altitude_above_home: f64,
+    /// LNDMC_*.
+    pub land_detector: LandDetectorConfig,
+    /// FD_* and the ESC check.
+    pub failure: FailureConfig,
 }
 
 impl Default for CommanderConfig {
@@ -108,6 +119,8 @@ impl Default for CommanderConfig {
             disarm_after_land: 1.0,
             disarm_preflight: 10.0,
             max_altitude_above_home: 120.0,
+            land_detector: LandDetectorConfig::default(),
+            failure: FailureConfig::default(),
         }
     }
 }
@@ -142,6 +155,9 @@ pub struct Commander {
     pub armed: bool,
     pub mode: FlightMode,
     pub land_detector: LandDetector,
+    pub failure_detector: FailureDetector,
+    /// Time in ground contact during LAND, s (the collective's ceiling winds down).
+    contact_for: f64,
     /// Home in local NED (set at arming) and as a geographic point.
     pub home: Option<Vector3<f64>>,
     pub home_geo: Option<GeoPoint>,
@@ -167,7 +183,9 @@ impl Commander {
             config,
             armed: false,
             mode: FlightMode::Hold,
-            land_detector: LandDetector::default(),
+            land_detector: LandDetector::new(config.land_detector),
+            failure_detector: FailureDetector::new(config.failure),
+            contact_for: 0.0,
             home: None,
             home_geo: None,
             hold_position: Vector3::zeros(),
@@ -226,6 +244,11 @@ impl Commander {
                     if !self.landed() {
                         self.say("Arming denied: not landed");
                         return Outcome::Denied("not landed".into());
+                    }
+                    if let Some(why) = self.tilt_check(state) {
+                        let why = format!("Arming denied: {why}");
+                        self.say(why.clone());
+                        return Outcome::Denied(why);
                     }
                 }
                 self.arm(state, origin);
@@ -382,7 +405,45 @@ impl Commander {
         }
     }
 
+    /// Roll or pitch beyond the failure detector's limits (a vehicle on its back), for arming.
+    fn tilt_check(&self, state: &VehicleState) -> Option<String> {
+        let (roll, pitch, _) = state.attitude.euler_angles();
+        let f = &self.config.failure;
+        if f.max_roll > 0.0 && roll.abs() > f.max_roll {
+            return Some(format!("roll {:.0} deg > FD_FAIL_R", roll.abs().to_degrees()));
+        }
+        if f.max_pitch > 0.0 && pitch.abs() > f.max_pitch {
+            return Some(format!("pitch {:.0} deg > FD_FAIL_P", pitch.abs().to_degrees()));
+        }
+        None
+    }
+
+    /// The failure detector's step, while armed: a failure terminates the flight (disarms, the
+    /// motors stop) with a STATUSTEXT naming it. `motor_time_constant` is the model's, s.
+    pub fn failure_check(
+        &mut self,
+        input: &FailureInput,
+        motor_time_constant: f64,
+        dt: f64,
+    ) -> Option<Failure> {
+        if !self.armed {
+            return None;
+        }
+        self.failure_detector.config = self.config.failure;
+        let failure = self.failure_detector.update(input, motor_time_constant, dt)?;
+        let text = failure.text(&self.config.failure);
+        self.disarm(&text);
+        Some(failure)
+    }
+
+    /// The collective ceiling (fraction of the hover thrust) LAND asks for now, if any.
+    pub fn thrust_ceiling(&self) -> Option<f64> {
+        (self.contact_for > 0.0).then(|| (1.0 - self.contact_for / LAND_SPOOL_DOWN_TIME).max(0.0))
+    }
+
     fn disarm(&mut self, why: &str) {
+        self.failure_detector.reset();
+        self.contact_for = 0.0;
         self.armed = false;
         self.climb = None;
         self.pending_takeoff = None;
@@ -418,14 +479,28 @@ impl Commander {
     /// One step: the setpoint for the controller, or None when the motors must stay off (or
     /// idle on the ground). `thrust_ratio` is the last collective over the hover thrust.
     pub fn step(&mut self, state: &VehicleState, thrust_ratio: f64, dt: f64) -> Option<Setpoint> {
-        let landed = self.land_detector.update(
-            state.velocity.z,
-            state.velocity.xy().norm(),
-            thrust_ratio,
+        let was_landed = self.land_detector.landed;
+        self.land_detector.config = self.config.land_detector;
+        self.land_detector.hold_time = self.config.land_detector.hold_time;
+        let landed = self.land_detector.update_with(
+            &LandInput {
+                vertical_speed: state.velocity.z,
+                horizontal_speed: state.velocity.xy().norm(),
+                rotation: state.body_rates.norm(),
+                thrust_ratio,
+                descending: self.armed && self.mode == FlightMode::Land && self.climb.is_none(),
+            },
             dt,
         );
         if !self.armed {
             return None;
+        }
+        if was_landed && !landed {
+            // liftoff: the first second must show the expected attitude response
+            self.failure_detector.start_takeoff_check();
+        }
+        if self.mode != FlightMode::Land || self.climb.is_some() {
+            self.contact_for = 0.0;
         }
         if let Some(c) = &mut self.climb {
             // a trapezoid toward the target: accelerate, cruise, brake to stop on it
@@ -466,12 +541,19 @@ impl Commander {
                 } else {
                     self.landed_for = 0.0;
                 }
+                // on the ground the collective winds down, whatever the controller asks
+                if self.land_detector.ground_contact {
+                    self.contact_for += dt;
+                } else {
+                    self.contact_for = 0.0;
+                }
                 let height = self.home.map(|h| h.z - state.position.z).unwrap_or(0.0);
                 let blend = ((height - 1.5) / 3.0).clamp(0.0, 1.0);
                 let speed = self.config.land_speed
                     + (self.config.descent_speed - self.config.land_speed) * blend;
                 let mut sp = Setpoint::hold(self.hold_position, self.hold_yaw);
                 sp.vertical_velocity = Some(speed);
+                sp.max_thrust = self.thrust_ceiling();
                 Some(sp)
             }
             FlightMode::Hold | FlightMode::Takeoff => {

@@ -38,7 +38,11 @@ pub struct LqrWeights {
     pub angle_rate: Vector3<f64>,
     /// Q on the integrals of the x, y, z and ψ errors.
     pub integral: [f64; 4],
-    /// R on δu1 (N) and the three torques (N·m).
+    /// R on the inputs per unit of the vehicle: δu1/m (m/s²) and the torques over the inertia
+    /// (τ/Ixx, τ/Iyy, τ/Izz, rad/s²). In these units the hover model's input matrix is the same
+    /// for every vehicle (ẍ = gθ, z̈ = −δu1/m, φ̈ = u2/Ixx, ...), so the same weights give the
+    /// same closed loop on a 0.5 kg and a 1 kg quadrotor; [`weight_matrices`] turns them into
+    /// the R on N and N·m that the design uses (R_N = r/m², R_τ = r/J²).
     pub input: [f64; 4],
 }
 
@@ -83,8 +87,8 @@ pub fn servo_model(vehicle: &Vehicle) -> (DMatrix<f64>, DMatrix<f64>) {
     (aa, bb)
 }
 
-/// The weight matrices of `w` in the servo's state order.
-pub fn weight_matrices(w: &LqrWeights) -> (DMatrix<f64>, DMatrix<f64>) {
+/// The weight matrices of `w` in the servo's state order, R in the vehicle's N and N·m.
+pub fn weight_matrices(w: &LqrWeights, vehicle: &Vehicle) -> (DMatrix<f64>, DMatrix<f64>) {
     let mut q = DVector::zeros(SERVO_STATES);
     for (axis, (p, v)) in [(idx::X, idx::VX), (idx::Y, idx::VY), (idx::Z, idx::VZ)]
         .iter()
@@ -107,9 +111,17 @@ pub fn weight_matrices(w: &LqrWeights) -> (DMatrix<f64>, DMatrix<f64>) {
     for k in 0..4 {
         q[STATES + k] = w.integral[k];
     }
+    let [jx, jy, jz] = vehicle.inertia;
+    let per_unit = [vehicle.mass, jx, jy, jz];
+    let r: Vec<f64> = w
+        .input
+        .iter()
+        .zip(per_unit)
+        .map(|(r, unit)| r / (unit * unit))
+        .collect();
     (
         DMatrix::from_diagonal(&q),
-        DMatrix::from_diagonal(&DVector::from_row_slice(&w.input)),
+        DMatrix::from_diagonal(&DVector::from_vec(r)),
     )
 }
 
@@ -131,7 +143,7 @@ pub struct LqrDesign {
 impl LqrDesign {
     pub fn new(vehicle: &Vehicle, weights: &LqrWeights, dt: f64) -> Result<Self, RiccatiError> {
         let (a, b) = servo_model(vehicle);
-        let (q, r) = weight_matrices(weights);
+        let (q, r) = weight_matrices(weights, vehicle);
         let (ad, bd) = discretise(&a, &b, dt);
         let (k, p) = dlqr_gain(&ad, &bd, &q, &r)?;
         let k = SMatrix::<f64, INPUTS, SERVO_STATES>::from_iterator(k.iter().cloned());
@@ -165,6 +177,9 @@ pub struct LqrController {
     pub design: LqrDesign,
     mass: f64,
     gravity: f64,
+    /// The collective (N, as the mixer counts it) that carries the weight: the estimator's,
+    /// m·g until it says otherwise.
+    hover_thrust: f64,
     integral: SVector<f64, 4>,
     saturation: Saturation,
 }
@@ -175,6 +190,7 @@ impl LqrController {
             design: LqrDesign::new(vehicle, weights, dt)?,
             mass: vehicle.mass,
             gravity: vehicle.gravity,
+            hover_thrust: vehicle.mass * vehicle.gravity,
             integral: SVector::zeros(),
             saturation: Saturation::default(),
         })
@@ -220,10 +236,18 @@ impl Controller for LqrController {
         let errors = [x[idx::X], x[idx::Y], x[idx::Z], x[idx::YAW]];
         let limits = [2.0, 2.0, 2.0, 1.0];
         // integrate only near the setpoint (conditional integration): far away the servo
-        // would wind up on errors the proportional part is already removing
+        // would wind up on errors the proportional part is already removing. The vertical one
+        // is never frozen for good: beyond its band it integrates the error bounded to the
+        // band, so an offset the feed-forward leaves is always removed
         let near = [0.5, 0.5, 0.5, 0.3];
         for k in 0..4 {
-            let freeze = errors[k].abs() > near[k]
+            let far = errors[k].abs() > near[k];
+            if k == 2 && far && !blocked && setpoint.vertical_velocity.is_none() {
+                let e = errors[k].clamp(-near[k], near[k]);
+                self.integral[k] = (self.integral[k] - e * dt).clamp(-limits[k], limits[k]);
+                continue;
+            }
+            let freeze = far
                 || (k == 2 && (blocked || setpoint.vertical_velocity.is_some()))
                 || (k < 2
                     && (self.saturation.positive[0]
@@ -238,11 +262,14 @@ impl Controller for LqrController {
         full.fixed_rows_mut::<STATES>(0).copy_from(&x);
         full.fixed_rows_mut::<4>(STATES).copy_from(&self.integral);
         let u = -self.design.k * full;
-        // gravity feed-forward with tilt compensation: the linear model's δu1 is about mg
+        // gravity feed-forward with tilt compensation: the linear model's δu1 is about mg.
+        // Everything in the model's newtons is scaled by the estimated hover thrust over the
+        // model's weight, so a thrust or mass error of the model changes no closed-loop pole
         let e = Euler::from_quaternion(&state.attitude);
         let tilt = (e.roll.cos() * e.pitch.cos()).max(0.5);
         let weight = self.mass * self.gravity;
-        let thrust = (weight + u[0]).max(MIN_THRUST_RATIO * weight) / tilt;
+        let scale = self.hover_thrust / weight;
+        let thrust = scale * (weight + u[0]).max(MIN_THRUST_RATIO * weight) / tilt;
         ThrustTorque {
             thrust,
             torque: Vector3::new(u[1], u[2], u[3]),
@@ -256,6 +283,12 @@ impl Controller for LqrController {
     fn reset(&mut self) {
         self.integral = SVector::zeros();
         self.saturation = Saturation::default();
+    }
+
+    fn set_hover_thrust(&mut self, thrust: f64) {
+        if thrust.is_finite() && thrust > 0.0 {
+            self.hover_thrust = thrust;
+        }
     }
 
     fn name(&self) -> &'static str {
@@ -279,5 +312,36 @@ mod tests {
         assert!(worst < 1.0, "closed-loop spectral radius {worst}");
         // every mode decays; the integrators' are the slowest (their weights are small on purpose)
         assert!(rates[0] > 0.01, "slowest pole {}", rates[0]);
+    }
+
+    #[test]
+    fn the_same_weights_give_the_same_closed_loop_on_a_heavier_vehicle() {
+        let small = Vehicle::draganflyer().without_aerodynamics();
+        let big = Vehicle {
+            mass: 1.0,
+            inertia: [0.025, 0.025, 0.030],
+            thrust_coefficient: 5e-6,
+            drag_coefficient: 1e-7,
+            max_rotor_speed: 1000.0,
+            ..Vehicle::draganflyer().without_aerodynamics()
+        };
+        let w = LqrWeights::default();
+        let poles = |v: &Vehicle| {
+            let mut p: Vec<f64> = LqrDesign::new(v, &w, 0.004)
+                .unwrap()
+                .closed_loop_eigenvalues()
+                .iter()
+                .map(|e| e.norm())
+                .collect();
+            p.sort_by(f64::total_cmp);
+            p
+        };
+        let (a, b) = (poles(&small), poles(&big));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-9, "{a:?} vs {b:?}");
+        }
+        // the gains scale with the vehicle: thrust per m/s of descent with the mass
+        let k = |v: &Vehicle| LqrDesign::new(v, &w, 0.004).unwrap().k[(0, idx::VZ)];
+        assert!((k(&big) / k(&small) - 2.0).abs() < 1e-6);
     }
 }

@@ -46,6 +46,9 @@ pub struct Setpoint {
     /// When set, the vertical axis follows this velocity (m/s, down positive) instead of the
     /// position's z (landing).
     pub vertical_velocity: Option<f64>,
+    /// A ceiling on the collective, as a fraction of the estimated hover thrust (the commander
+    /// winds it down on ground contact; the autopilot applies it to any controller).
+    pub max_thrust: Option<f64>,
 }
 
 impl Setpoint {
@@ -56,6 +59,7 @@ impl Setpoint {
             acceleration: Vector3::zeros(),
             yaw,
             vertical_velocity: None,
+            max_thrust: None,
         }
     }
 }
@@ -86,6 +90,10 @@ pub trait Controller: Send {
     fn saturation(&mut self, _saturation: &Saturation) {}
     /// Forget integrators and filters (on arming).
     fn reset(&mut self);
+    /// The collective (N, as the mixer counts it) that the hover-thrust estimator finds carries
+    /// the weight. Controllers scale their thrust by it over the model's m·g, so that a thrust or
+    /// mass error of the vehicle model leaves no offset; m·g until called.
+    fn set_hover_thrust(&mut self, _thrust: f64) {}
     /// A name for logs.
     fn name(&self) -> &'static str;
 }

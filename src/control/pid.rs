@@ -12,6 +12,10 @@ use super::{Controller, Saturation, Setpoint, ThrustTorque, VehicleState};
 use crate::model::Vehicle;
 use crate::params::Params;
 
+/// Bound of the vertical velocity integrator, m/s² (half of g: with the hover-thrust estimate
+/// it only trims what the estimate leaves).
+pub const Z_INTEGRATOR_LIMIT: f64 = 5.0;
+
 /// The cascade's gains and limits.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PidGains {
@@ -179,6 +183,8 @@ pub struct PidCascade {
     mass: f64,
     gravity: f64,
     inertia: Vector3<f64>,
+    /// The collective (N, as the mixer counts it) that carries the weight (the estimator's).
+    hover_thrust: f64,
     velocity_integral: Vector3<f64>,
     last_velocity: Option<Vector3<f64>>,
     outer_elapsed: f64,
@@ -197,6 +203,7 @@ impl PidCascade {
             mass: vehicle.mass,
             gravity: vehicle.gravity,
             inertia: Vector3::from(vehicle.inertia),
+            hover_thrust: vehicle.mass * vehicle.gravity,
             velocity_integral: Vector3::zeros(),
             last_velocity: None,
             outer_elapsed: f64::INFINITY,
@@ -237,9 +244,12 @@ impl PidCascade {
         let d = Vector3::new(g.xy_vel_d, g.xy_vel_d, g.z_vel_d);
         let accel_sp =
             p.component_mul(&vel_err) + self.velocity_integral - d.component_mul(&accel_meas);
-        // thrust vector F = m(a − g), at least 10 % of the weight upward, tilt-limited
-        let mut force = (accel_sp - Vector3::new(0.0, 0.0, self.gravity)) * self.mass;
-        let min_up = 0.1 * self.mass * self.gravity;
+        // thrust vector F = m(a − g), at least 10 % of the weight upward, tilt-limited; in the
+        // mixer's newtons the mass is the estimated hover thrust over g (PX4's normalisation by
+        // MPC_THR_HOVER), so a thrust or mass error of the model leaves the loop gains as tuned
+        let effective_mass = self.hover_thrust / self.gravity;
+        let mut force = (accel_sp - Vector3::new(0.0, 0.0, self.gravity)) * effective_mass;
+        let min_up = 0.1 * self.hover_thrust;
         force.z = force.z.min(-min_up);
         let max_xy = -force.z * g.tilt_max.tan();
         let f_xy = force.xy().norm();
@@ -255,15 +265,18 @@ impl PidCascade {
             self.velocity_integral.x = (self.velocity_integral.x + step.x).clamp(-3.0, 3.0);
             self.velocity_integral.y = (self.velocity_integral.y + step.y).clamp(-3.0, 3.0);
         }
-        // NED: negative step.z asks for more upward thrust
-        let z_blocked = (step.z < 0.0 && self.saturation.thrust_upper)
-            || (step.z > 0.0 && self.saturation.thrust_lower)
-            || vel_err.z.abs() > 0.5
+        // the vertical integrator is bounded, never frozen for good: a large error is
+        // integrated at a bounded rate (as if it were 0.5 m/s), so an offset that persists is
+        // always removed. NED: negative step.z asks for more upward thrust
+        let step_z = g.z_vel_i * vel_err.z.clamp(-0.5, 0.5) * dt;
+        let z_blocked = (step_z < 0.0 && self.saturation.thrust_upper)
+            || (step_z > 0.0 && self.saturation.thrust_lower)
             // a commanded climb or descent is the feed-forward's and P's: the drag it meets
             // must not wind into the hover integrator (it would overshoot at the top)
             || sp.velocity.z.abs() > 0.1;
         if !z_blocked {
-            self.velocity_integral.z = (self.velocity_integral.z + step.z).clamp(-5.0, 5.0);
+            self.velocity_integral.z =
+                (self.velocity_integral.z + step_z).clamp(-Z_INTEGRATOR_LIMIT, Z_INTEGRATOR_LIMIT);
         }
         self.thrust_vector = force;
         self.attitude_setpoint = attitude_from_thrust_direction(&(-force), sp.yaw);
@@ -334,20 +347,28 @@ impl Controller for PidCascade {
     fn reset(&mut self) {
         let gains = self.gains.clone();
         let (mass, gravity, inertia) = (self.mass, self.gravity, self.inertia);
+        let hover_thrust = self.hover_thrust;
         *self = Self {
             gains,
             mass,
             gravity,
             inertia,
+            hover_thrust,
             velocity_integral: Vector3::zeros(),
             last_velocity: None,
             outer_elapsed: f64::INFINITY,
-            thrust_vector: Vector3::new(0.0, 0.0, -mass * gravity),
+            thrust_vector: Vector3::new(0.0, 0.0, -hover_thrust),
             attitude_setpoint: UnitQuaternion::identity(),
             rate: RateController::default(),
             saturation: Saturation::default(),
             horizontal_limited: false,
         };
+    }
+
+    fn set_hover_thrust(&mut self, thrust: f64) {
+        if thrust.is_finite() && thrust > 0.0 {
+            self.hover_thrust = thrust;
+        }
     }
 
     fn name(&self) -> &'static str {

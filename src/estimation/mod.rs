@@ -3,6 +3,7 @@
 //! state out; the clock is the samples' timestamps.
 
 pub mod attitude;
+pub mod hover_thrust;
 pub mod position;
 
 use nalgebra::Vector3;
@@ -10,6 +11,7 @@ use nalgebra::Vector3;
 use crate::control::VehicleState;
 use crate::model::geodesy::GeoPoint;
 pub use attitude::{AttitudeFilter, AttitudeGains};
+pub use hover_thrust::{HoverThrustConfig, HoverThrustEstimator};
 pub use position::{PositionFilter, PositionNoise};
 
 /// One IMU sample (HIL_SENSOR), SI units.

@@ -1,0 +1,316 @@
+//! The failure detector, after PX4's `FailureDetector`: roll beyond FD_FAIL_R for
+//! FD_FAIL_R_TTRI, or pitch beyond FD_FAIL_P for FD_FAIL_P_TTRI, is a failure; the commander
+//! terminates the flight (motors off). A vehicle flipped by a wrong rotor layout, a failed
+//! motor or an impact, or lying on its back, never keeps its motors running.
+//!
+//! The ESC check adds a test PX4 does with ESC telemetry: for KES_FD_TKO_T after liftoff the
+//! body's angular acceleration must go the way the commanded torque asks (the model's
+//! J⁻¹·τ, lagged by the motor time constant). Both are low-passed alike; with enough
+//! excitation, a negative correlation (the rotors turn the body against the command: a wrong
+//! layout, swapped motors or spin directions) or a tilt beyond half the attitude limits within
+//! that first second stops the motors before the vehicle flips.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+/// FD_* in SI units (0 disables a limit).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FailureConfig {
+    /// FD_FAIL_R, FD_FAIL_P, rad.
+    pub max_roll: f64,
+    pub max_pitch: f64,
+    /// FD_FAIL_R_TTRI, FD_FAIL_P_TTRI, s.
+    pub roll_time: f64,
+    pub pitch_time: f64,
+    /// KES_FD_TKO_T, s.
+    pub takeoff_check_time: f64,
+}
+
+impl Default for FailureConfig {
+    fn default() -> Self {
+        Self {
+            max_roll: 60f64.to_radians(),
+            max_pitch: 60f64.to_radians(),
+            roll_time: 0.3,
+            pitch_time: 0.3,
+            takeoff_check_time: 1.0,
+        }
+    }
+}
+
+/// What was found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Failure {
+    /// |roll| (rad) beyond FD_FAIL_R for FD_FAIL_R_TTRI.
+    Roll(f64),
+    Pitch(f64),
+    /// The ESC check after liftoff: the correlation of the angular acceleration with the
+    /// command (−1..1), or the tilt (rad) that exceeded half the limits.
+    AttitudeResponse(f64),
+    TakeoffTilt(f64),
+}
+
+impl Failure {
+    /// The STATUSTEXT (the cause first: it must fit the first 50-byte chunk).
+    pub fn text(&self, config: &FailureConfig) -> String {
+        match self {
+            Failure::Roll(r) => format!(
+                "Flight termination: roll {:.0} deg > FD_FAIL_R {:.0}",
+                r.to_degrees(),
+                config.max_roll.to_degrees()
+            ),
+            Failure::Pitch(p) => format!(
+                "Flight termination: pitch {:.0} deg > FD_FAIL_P {:.0}",
+                p.to_degrees(),
+                config.max_pitch.to_degrees()
+            ),
+            Failure::AttitudeResponse(c) => {
+                format!("ESC check failed: attitude response {c:.2}: motors off")
+            }
+            Failure::TakeoffTilt(t) => format!(
+                "ESC check failed: tilt {:.0} deg at takeoff: motors off",
+                t.to_degrees()
+            ),
+        }
+    }
+}
+
+/// One sample for the detector.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FailureInput {
+    pub attitude: UnitQuaternion<f64>,
+    /// Body rates, rad/s.
+    pub body_rates: Vector3<f64>,
+    /// The angular acceleration the model expects from the torque the mixer delivered (body,
+    /// rad/s², before the motor lag: the detector applies it).
+    pub commanded_angular_accel: Vector3<f64>,
+}
+
+/// Excitation below which the ESC check cannot judge: mean square of the expected angular
+/// acceleration over the check, (rad/s²)².
+const ESC_MIN_EXCITATION: f64 = 4.0;
+/// Low-pass of both signals of the ESC check, Hz.
+const ESC_FILTER_HZ: f64 = 8.0;
+
+#[derive(Clone, Debug, Default)]
+pub struct FailureDetector {
+    pub config: FailureConfig,
+    roll_for: f64,
+    pitch_for: f64,
+    /// Time since liftoff while the ESC check runs (None: not running).
+    check_elapsed: Option<f64>,
+    lagged_command: Vector3<f64>,
+    expected: Vector3<f64>,
+    measured: Vector3<f64>,
+    last_rates: Option<Vector3<f64>>,
+    sum_em: f64,
+    sum_ee: f64,
+    sum_mm: f64,
+    samples: u64,
+}
+
+impl FailureDetector {
+    pub fn new(config: FailureConfig) -> Self {
+        Self {
+            config,
+            ..Self::default()
+        }
+    }
+
+    /// Forgets the timers and any check under way (on disarm).
+    pub fn reset(&mut self) {
+        *self = Self::new(self.config);
+    }
+
+    /// The ESC check starts (at liftoff).
+    pub fn start_takeoff_check(&mut self) {
+        if self.config.takeoff_check_time > 0.0 {
+            *self = Self {
+                check_elapsed: Some(0.0),
+                ..Self::new(self.config)
+            };
+        }
+    }
+
+    pub fn takeoff_check_running(&self) -> bool {
+        self.check_elapsed.is_some()
+    }
+
+    /// The roll and pitch (ZYX Euler, as PX4's) of `attitude`.
+    fn roll_pitch(attitude: &UnitQuaternion<f64>) -> (f64, f64) {
+        let (r, p, _) = attitude.euler_angles();
+        (r, p)
+    }
+
+    /// One step while armed and flying (`motor_time_constant` of the model, s).
+    pub fn update(
+        &mut self,
+        input: &FailureInput,
+        motor_time_constant: f64,
+        dt: f64,
+    ) -> Option<Failure> {
+        let c = self.config;
+        let (roll, pitch) = Self::roll_pitch(&input.attitude);
+        let timer = |limit: f64, value: f64, t: &mut f64| {
+            if limit > 0.0 && value.abs() > limit {
+                *t += dt;
+            } else {
+                *t = 0.0;
+            }
+            *t
+        };
+        if timer(c.max_roll, roll, &mut self.roll_for) >= c.roll_time - 1e-9 && c.max_roll > 0.0 {
+            return Some(Failure::Roll(roll.abs()));
+        }
+        if timer(c.max_pitch, pitch, &mut self.pitch_for) >= c.pitch_time - 1e-9 && c.max_pitch > 0.0
+        {
+            return Some(Failure::Pitch(pitch.abs()));
+        }
+        self.takeoff_check(input, roll, pitch, motor_time_constant, dt)
+    }
+
+    fn takeoff_check(
+        &mut self,
+        input: &FailureInput,
+        roll: f64,
+        pitch: f64,
+        motor_time_constant: f64,
+        dt: f64,
+    ) -> Option<Failure> {
+        let elapsed = self.check_elapsed? + dt;
+        let c = self.config;
+        if elapsed > c.takeoff_check_time {
+            self.check_elapsed = None;
+            return None;
+        }
+        self.check_elapsed = Some(elapsed);
+        // the tilt must stay within half the limits
+        let tilt_limit = [c.max_roll, c.max_pitch]
+            .into_iter()
+            .filter(|l| *l > 0.0)
+            .fold(f64::INFINITY, f64::min)
+            * 0.5;
+        let tilt = (roll.cos() * pitch.cos()).clamp(-1.0, 1.0).acos();
+        if tilt > tilt_limit {
+            return Some(Failure::TakeoffTilt(tilt));
+        }
+        // expected and measured angular acceleration (roll and pitch), filtered alike
+        let lag = (dt / motor_time_constant.max(dt)).clamp(0.0, 1.0);
+        self.lagged_command += (input.commanded_angular_accel - self.lagged_command) * lag;
+        let measured = match self.last_rates {
+            Some(last) if dt > 0.0 => (input.body_rates - last) / dt,
+            _ => Vector3::zeros(),
+        };
+        self.last_rates = Some(input.body_rates);
+        let alpha = (dt / (dt + 1.0 / (std::f64::consts::TAU * ESC_FILTER_HZ))).clamp(0.0, 1.0);
+        self.expected += (self.lagged_command - self.expected) * alpha;
+        self.measured += (measured - self.measured) * alpha;
+        if self.samples > 0 {
+            let (e, m) = (self.expected.xy(), self.measured.xy());
+            self.sum_em += e.dot(&m) * dt;
+            self.sum_ee += e.norm_squared() * dt;
+            self.sum_mm += m.norm_squared() * dt;
+        }
+        self.samples += 1;
+        let excited = self.sum_ee > ESC_MIN_EXCITATION * 0.1 && self.sum_mm > ESC_MIN_EXCITATION * 0.1;
+        if excited {
+            let correlation = self.sum_em / (self.sum_ee * self.sum_mm).sqrt();
+            if correlation < 0.0 {
+                return Some(Failure::AttitudeResponse(correlation));
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn level() -> FailureInput {
+        FailureInput {
+            attitude: UnitQuaternion::identity(),
+            body_rates: Vector3::zeros(),
+            commanded_angular_accel: Vector3::zeros(),
+        }
+    }
+
+    #[test]
+    fn roll_or_pitch_beyond_the_limit_for_the_trigger_time_is_a_failure() {
+        let mut d = FailureDetector::new(FailureConfig::default());
+        for _ in 0..1000 {
+            assert_eq!(d.update(&level(), 0.02, 0.004), None);
+        }
+        let tilted = |r: f64, p: f64| FailureInput {
+            attitude: UnitQuaternion::from_euler_angles(r.to_radians(), p.to_radians(), 0.0),
+            ..level()
+        };
+        // 59° for ever: fine; 61° for 0.3 s: failure
+        for _ in 0..1000 {
+            assert_eq!(d.update(&tilted(59.0, -59.0), 0.02, 0.004), None);
+        }
+        let mut t: f64 = 0.0;
+        let failure = loop {
+            t += 0.004;
+            if let Some(f) = d.update(&tilted(61.0, 0.0), 0.02, 0.004) {
+                break f;
+            }
+            assert!(t < 1.0);
+        };
+        assert!((t - 0.3).abs() < 0.005, "{t}");
+        assert!(matches!(failure, Failure::Roll(r) if (r.to_degrees() - 61.0).abs() < 1e-6));
+        let text = failure.text(&d.config);
+        assert!(text.len() <= 50 && text.contains("FD_FAIL_R 60"), "{text}");
+        // on its back: roll 180°
+        let mut d = FailureDetector::new(FailureConfig::default());
+        let back = FailureInput {
+            attitude: UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            ..level()
+        };
+        assert!((0..100).find_map(|_| d.update(&back, 0.02, 0.004)).is_some());
+        // a short excursion resets the timer; 0 disables the limit
+        let mut d = FailureDetector::new(FailureConfig {
+            max_pitch: 0.0,
+            ..FailureConfig::default()
+        });
+        for _ in 0..1000 {
+            assert_eq!(d.update(&tilted(0.0, 80.0), 0.02, 0.004), None);
+        }
+    }
+
+    /// A body whose roll answers the commanded angular acceleration with `sign`, under a PD
+    /// loop: a reversed one diverges.
+    fn takeoff(sign: f64) -> Option<(f64, Failure)> {
+        let mut d = FailureDetector::new(FailureConfig::default());
+        d.start_takeoff_check();
+        let (mut roll, mut rate, mut accel) = (0.01, 0.0, 0.0);
+        let dt = 0.004;
+        for k in 0..400 {
+            let command = -40.0 * roll - 10.0 * rate;
+            // first-order motor lag of 20 ms
+            accel += (sign * command - accel) * dt / 0.02;
+            rate += accel * dt;
+            roll += rate * dt;
+            let input = FailureInput {
+                attitude: UnitQuaternion::from_euler_angles(roll, 0.0, 0.0),
+                body_rates: Vector3::new(rate, 0.0, 0.0),
+                commanded_angular_accel: Vector3::new(command, 0.0, 0.0),
+            };
+            if let Some(f) = d.update(&input, 0.02, dt) {
+                return Some((k as f64 * dt, f));
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn the_esc_check_stops_a_reversed_response_before_it_flips() {
+        assert_eq!(takeoff(1.0), None, "a healthy response passes");
+        let (t, f) = takeoff(-1.0).expect("a reversed response is caught");
+        assert!(t < 1.0, "{t}");
+        assert!(
+            matches!(f, Failure::AttitudeResponse(_) | Failure::TakeoffTilt(_)),
+            "{f:?}"
+        );
+        assert!(f.text(&FailureConfig::default()).starts_with("ESC check failed"));
+    }
+}
