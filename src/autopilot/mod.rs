@@ -374,7 +374,9 @@ impl Autopilot {
             && self.last_demand.thrust > 0.0
             && !self.commander.landed()
             && !self.commander.land_detector.ground_contact
-            && self.hover.in_envelope(state.velocity.xy().norm(), state.velocity.z);
+            && self
+                .hover
+                .in_envelope(state.velocity.xy().norm(), state.velocity.z);
         if !flying {
             return;
         }

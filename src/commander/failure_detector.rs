@@ -96,6 +96,7 @@ pub struct FailureDetector {
     pub config: FailureConfig,
     roll_for: f64,
     pitch_for: f64,
+    either_for: f64,
     /// Time since liftoff while the ESC check runs (None: not running).
     check_elapsed: Option<f64>,
     lagged_command: Vector3<f64>,
@@ -161,9 +162,40 @@ impl FailureDetector {
         if timer(c.max_roll, roll, &mut self.roll_for) >= c.roll_time - 1e-9 && c.max_roll > 0.0 {
             return Some(Failure::Roll(roll.abs()));
         }
-        if timer(c.max_pitch, pitch, &mut self.pitch_for) >= c.pitch_time - 1e-9 && c.max_pitch > 0.0
+        if timer(c.max_pitch, pitch, &mut self.pitch_for) >= c.pitch_time - 1e-9
+            && c.max_pitch > 0.0
         {
             return Some(Failure::Pitch(pitch.abs()));
+        }
+        // a tumble passes from roll to pitch and back (the Euler angles of a vehicle on its back
+        // jump): beyond either limit counts as one excursion, for the longer trigger time (it may
+        // pass through roll 50°, pitch 50°: a tilt of 66°), so the tilt of the body's z axis
+        // beyond the smaller limit counts too
+        let beyond_roll = c.max_roll > 0.0 && roll.abs() > c.max_roll;
+        let beyond_pitch = c.max_pitch > 0.0 && pitch.abs() > c.max_pitch;
+        // (with both limits enabled: disabling one leaves that axis free)
+        let smaller = if c.max_roll > 0.0 && c.max_pitch > 0.0 {
+            c.max_roll.min(c.max_pitch)
+        } else {
+            f64::INFINITY
+        };
+        let tilt = (roll.cos() * pitch.cos()).clamp(-1.0, 1.0).acos();
+        // and a tumble that swings back and forth across the limit (a controller righting a
+        // flipped vehicle and overshooting) must not restart the clock on every swing: within
+        // the limits this timer runs down at the rate it ran up, instead of resetting
+        if beyond_roll || beyond_pitch || tilt > smaller {
+            self.either_for += dt;
+        } else {
+            self.either_for = (self.either_for - dt).max(0.0);
+        }
+        if self.either_for >= c.roll_time.max(c.pitch_time) - 1e-9 {
+            return Some(
+                if beyond_roll || (!beyond_pitch && roll.abs() >= pitch.abs()) {
+                    Failure::Roll(roll.abs())
+                } else {
+                    Failure::Pitch(pitch.abs())
+                },
+            );
         }
         self.takeoff_check(input, roll, pitch, motor_time_constant, dt)
     }
@@ -211,7 +243,8 @@ impl FailureDetector {
             self.sum_mm += m.norm_squared() * dt;
         }
         self.samples += 1;
-        let excited = self.sum_ee > ESC_MIN_EXCITATION * 0.1 && self.sum_mm > ESC_MIN_EXCITATION * 0.1;
+        let excited =
+            self.sum_ee > ESC_MIN_EXCITATION * 0.1 && self.sum_mm > ESC_MIN_EXCITATION * 0.1;
         if excited {
             let correlation = self.sum_em / (self.sum_ee * self.sum_mm).sqrt();
             if correlation < 0.0 {
@@ -244,9 +277,10 @@ mod tests {
             attitude: UnitQuaternion::from_euler_angles(r.to_radians(), p.to_radians(), 0.0),
             ..level()
         };
-        // 59° for ever: fine; 61° for 0.3 s: failure
+        // 59° of roll or of pitch for ever: fine; 61° for 0.3 s: failure
         for _ in 0..1000 {
-            assert_eq!(d.update(&tilted(59.0, -59.0), 0.02, 0.004), None);
+            assert_eq!(d.update(&tilted(59.0, 0.0), 0.02, 0.004), None);
+            assert_eq!(d.update(&tilted(0.0, -59.0), 0.02, 0.004), None);
         }
         let mut t: f64 = 0.0;
         let failure = loop {
@@ -266,8 +300,29 @@ mod tests {
             attitude: UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
             ..level()
         };
-        assert!((0..100).find_map(|_| d.update(&back, 0.02, 0.004)).is_some());
-        // a short excursion resets the timer; 0 disables the limit
+        assert!((0..100)
+            .find_map(|_| d.update(&back, 0.02, 0.004))
+            .is_some());
+        // 50° of roll with 50° of pitch is a 66° tilt: a failure too
+        let mut d = FailureDetector::new(FailureConfig::default());
+        assert!((0..100)
+            .find_map(|_| d.update(&tilted(50.0, 50.0), 0.02, 0.004))
+            .is_some());
+        // a swing back and forth across the limit (0.2 s beyond, 0.1 s within) adds up
+        let mut d = FailureDetector::new(FailureConfig::default());
+        let mut t = 0.0;
+        let caught = (0..1000).find_map(|k| {
+            t += 0.004;
+            let roll = if k % 75 < 50 { 80.0 } else { 30.0 };
+            d.update(&tilted(roll, 0.0), 0.02, 0.004)
+        });
+        assert!(caught.is_some() && t < 1.0, "{t}");
+        // a single short excursion is forgiven; 0 disables the limit
+        let mut d = FailureDetector::new(FailureConfig::default());
+        for k in 0..1000 {
+            let roll = if k < 50 { 80.0 } else { 0.0 };
+            assert_eq!(d.update(&tilted(roll, 0.0), 0.02, 0.004), None);
+        }
         let mut d = FailureDetector::new(FailureConfig {
             max_pitch: 0.0,
             ..FailureConfig::default()
@@ -311,6 +366,8 @@ mod tests {
             matches!(f, Failure::AttitudeResponse(_) | Failure::TakeoffTilt(_)),
             "{f:?}"
         );
-        assert!(f.text(&FailureConfig::default()).starts_with("ESC check failed"));
+        assert!(f
+            .text(&FailureConfig::default())
+            .starts_with("ESC check failed"));
     }
 }

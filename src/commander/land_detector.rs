@@ -114,7 +114,8 @@ impl LandDetector {
             self.contact_for = 0.0;
         }
         self.ground_contact = self.contact_for >= c.contact_time || (self.landed && still);
-        self.maybe_landed = still && input.rotation < c.max_rotation && input.thrust_ratio < c.low_thrust;
+        self.maybe_landed =
+            still && input.rotation < c.max_rotation && input.thrust_ratio < c.low_thrust;
         if self.maybe_landed {
             self.elapsed += dt;
             if self.elapsed >= self.hold_time {

@@ -410,10 +410,16 @@ impl Commander {
         let (roll, pitch, _) = state.attitude.euler_angles();
         let f = &self.config.failure;
         if f.max_roll > 0.0 && roll.abs() > f.max_roll {
-            return Some(format!("roll {:.0} deg > FD_FAIL_R", roll.abs().to_degrees()));
+            return Some(format!(
+                "roll {:.0} deg > FD_FAIL_R",
+                roll.abs().to_degrees()
+            ));
         }
         if f.max_pitch > 0.0 && pitch.abs() > f.max_pitch {
-            return Some(format!("pitch {:.0} deg > FD_FAIL_P", pitch.abs().to_degrees()));
+            return Some(format!(
+                "pitch {:.0} deg > FD_FAIL_P",
+                pitch.abs().to_degrees()
+            ));
         }
         None
     }
@@ -430,7 +436,9 @@ impl Commander {
             return None;
         }
         self.failure_detector.config = self.config.failure;
-        let failure = self.failure_detector.update(input, motor_time_constant, dt)?;
+        let failure = self
+            .failure_detector
+            .update(input, motor_time_constant, dt)?;
         let text = failure.text(&self.config.failure);
         self.disarm(&text);
         Some(failure)
@@ -587,6 +595,43 @@ mod tests {
             attitude_ok: true,
             position_ok: true,
         }
+    }
+
+    #[test]
+    fn a_vehicle_on_its_back_is_not_armed_and_never_keeps_its_motors_running() {
+        let mut c = Commander::default();
+        let back = VehicleState {
+            attitude: nalgebra::UnitQuaternion::from_euler_angles(3.1, 0.0, 0.0),
+            ..VehicleState::default()
+        };
+        let out = c.handle(Request::Arm { force: false }, &back, &ready(), None);
+        assert!(
+            matches!(&out, Outcome::Denied(w) if w.contains("FD_FAIL_R")),
+            "{out:?}"
+        );
+        assert!(!c.armed);
+        // forced, or turned over once armed: the failure detector stops the motors
+        c.handle(Request::Arm { force: true }, &back, &ready(), None);
+        assert!(c.armed);
+        let input = FailureInput {
+            attitude: back.attitude,
+            body_rates: Vector3::zeros(),
+            commanded_angular_accel: Vector3::zeros(),
+        };
+        let mut t = 0.0;
+        while c.armed {
+            c.failure_check(&input, 0.02, 0.004);
+            assert!(c.step(&back, 0.0, 0.004).is_none() || c.armed);
+            t += 0.004;
+            assert!(t < 1.0, "still armed");
+        }
+        assert!(
+            c.messages
+                .last()
+                .is_some_and(|m| m.starts_with("Flight termination: roll")),
+            "{:?}",
+            c.messages
+        );
     }
 
     #[test]

@@ -1,0 +1,421 @@
+//! Issue 8: the autopilot on plants it does not know exactly, through the in-process simulator
+//! (no network; default sensor noise, fixed seeds, deterministic). Takeoff to 10 m, hover, land
+//! and disarm with both controllers on two vehicles with matched models, with the autopilot's
+//! model off the plant's (mass, thrust coefficient, inertia, motor lag), and the failure cases:
+//! a wrong rotor layout, a motor failure and a vehicle on its back end with the motors off
+//! within 1 s of the attitude limit.
+//!
+//! `cargo test --release -p firmware-sim --test robust_flights -- --nocapture` prints the
+//! figures of every flight.
+
+use firmware_sim::scenario::Scenario;
+use firmware_sim::sensors::SensorConfig;
+use firmware_sim::sim::{SimConfig, Simulator};
+use kestrel::autopilot::Autopilot;
+use kestrel::commander::Request;
+use kestrel::model::vehicle::FrameGeometry;
+use kestrel::model::Vehicle;
+use kestrel::params::Params;
+use nalgebra::Vector3;
+
+const PID: f32 = 0.0;
+const LQR: f32 = 1.0;
+const DT: f64 = 0.004;
+
+/// The third-party plant of the issue: a 1 kg quad_x.
+fn quad_x_1kg() -> Vehicle {
+    Vehicle {
+        name: "1 kg quad_x".into(),
+        mass: 1.0,
+        inertia: [0.025, 0.025, 0.030],
+        thrust_coefficient: 5e-6,
+        drag_coefficient: 1e-7,
+        max_rotor_speed: 1000.0,
+        motor_time_constant: 0.05,
+        arm_length: 0.25,
+        frame: FrameGeometry::X,
+        ..Vehicle::draganflyer()
+    }
+}
+
+fn name(controller: f32) -> &'static str {
+    if controller == LQR {
+        "lqr"
+    } else {
+        "pid"
+    }
+}
+
+/// What one flight showed (times from the takeoff's acceptance, heights above the arming
+/// point, from ground truth).
+#[derive(Debug, Default)]
+struct Flight {
+    t95: Option<f64>,
+    overshoot: f64,
+    rms_horizontal: f64,
+    rms_vertical: f64,
+    mean_vertical: f64,
+    touchdown_speed: Option<f64>,
+    /// From the LAND request to the disarm, s.
+    disarm_after_land: Option<f64>,
+    disarmed: bool,
+    /// Touchdowns after the LAND (more than one: it bounced).
+    touchdowns: u32,
+    texts: Vec<String>,
+}
+
+impl std::fmt::Display for Flight {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "t95 {:.2} s, overshoot {:.3} m, hover RMS {:.3} / {:.3} m (mean {:+.3}), touchdown {:.2} m/s ({} contact), disarmed {:.1} s after LAND",
+            self.t95.unwrap_or(f64::NAN),
+            self.overshoot,
+            self.rms_horizontal,
+            self.rms_vertical,
+            self.mean_vertical,
+            self.touchdown_speed.unwrap_or(f64::NAN),
+            self.touchdowns,
+            self.disarm_after_land.unwrap_or(f64::NAN)
+        )
+    }
+}
+
+fn params(controller: f32) -> Params {
+    let mut p = Params::default();
+    p.set("KES_CTRL", controller).unwrap();
+    p.set("MIS_TAKEOFF_ALT", 10.0).unwrap();
+    p
+}
+
+/// Takeoff to 10 m, hover until 25 s after the takeoff was accepted, LAND, until disarmed.
+fn fly(plant: Vehicle, model: Vehicle, controller: f32, seed: u64) -> Flight {
+    let mut sim = Simulator::new(SimConfig {
+        vehicle: plant,
+        seed,
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let mut ap = Autopilot::new(model, params(controller), DT).unwrap();
+    let home = SensorConfig::default().home;
+    ap.set_truth_origin(home);
+    let mut flight = Flight::default();
+    let (mut t_ack, mut t_land) = (None::<f64>, None::<f64>);
+    let mut start = Vector3::zeros();
+    let mut hover = Vec::new();
+    let mut touchdowns = 0;
+    let mut peak: f64 = f64::MIN;
+    while sim.time() < 120.0 {
+        let out = firmware_sim::direct::fly_one_period(&mut sim, &mut ap, &home);
+        let now = sim.time();
+        let truth = sim.truth();
+        match (t_ack, t_land) {
+            (None, _) => {
+                if ap.status().ready() && now > 2.0 {
+                    assert_eq!(
+                        ap.request(Request::Arm { force: false }),
+                        kestrel::commander::Outcome::Accepted
+                    );
+                    ap.request(Request::Takeoff { altitude: None });
+                    t_ack = Some(now);
+                    start = truth.position;
+                }
+            }
+            (Some(ta), None) => {
+                let height = start.z - truth.position.z;
+                peak = peak.max(height);
+                if flight.t95.is_none() && height >= 9.5 {
+                    flight.t95 = Some(now - ta);
+                }
+                if now - ta >= 10.0 {
+                    hover.push((truth.position - start).xy().norm());
+                    flight.mean_vertical += height - 10.0;
+                    flight.rms_vertical += (height - 10.0).powi(2);
+                }
+                if now - ta >= 25.0 {
+                    assert_eq!(
+                        ap.request(Request::Land),
+                        kestrel::commander::Outcome::Accepted
+                    );
+                    t_land = Some(now);
+                    sim.plant.last_touchdown_speed = None;
+                }
+                assert!(out.armed, "disarmed in flight: {:?}", ap.commander.messages);
+            }
+            (Some(_), Some(tl)) => {
+                if let Some(v) = sim.plant.last_touchdown_speed.take() {
+                    touchdowns += 1;
+                    flight.touchdown_speed = Some(flight.touchdown_speed.unwrap_or(0.0).max(v));
+                }
+                if !out.armed {
+                    flight.disarmed = true;
+                    flight.disarm_after_land = Some(now - tl);
+                    break;
+                }
+            }
+        }
+    }
+    let n = hover.len().max(1) as f64;
+    flight.rms_horizontal = (hover.iter().map(|h| h * h).sum::<f64>() / n).sqrt();
+    flight.rms_vertical = (flight.rms_vertical / n).sqrt();
+    flight.mean_vertical /= n;
+    flight.overshoot = peak - 10.0;
+    flight.touchdowns = touchdowns;
+    flight.texts = std::mem::take(&mut ap.commander.messages);
+    flight
+}
+
+fn check_matched(what: &str, f: &Flight) {
+    eprintln!("{what}: {f}");
+    assert!(f.t95.is_some_and(|t| t <= 6.0), "{what}: {f}");
+    assert!(f.overshoot <= 0.2, "{what}: {f}");
+    assert!(f.rms_horizontal <= 0.15, "{what}: {f}");
+    assert!(f.rms_vertical <= 0.08, "{what}: {f}");
+    assert!(f.touchdown_speed.is_some_and(|v| v <= 0.7), "{what}: {f}");
+    assert!(f.disarmed, "{what}: {f} {:?}", f.texts);
+    assert!(
+        f.texts.iter().any(|t| t == "Landed: disarmed"),
+        "{what}: {:?}",
+        f.texts
+    );
+}
+
+#[test]
+fn both_controllers_fly_a_1kg_quad_x_and_the_draganflyer_matched() {
+    let cases = [
+        ("1 kg quad_x", quad_x_1kg()),
+        ("0.5 kg DraganFlyer", Vehicle::draganflyer()),
+    ];
+    for (vehicle, v) in cases {
+        for controller in [PID, LQR] {
+            let f = fly(v.clone(), v.clone(), controller, 11);
+            check_matched(
+                &format!("{} on the {vehicle}, matched", name(controller)),
+                &f,
+            );
+        }
+    }
+}
+
+/// The autopilot's model of the DraganFlyer, off the plant by one factor.
+fn mismatched() -> Vec<(&'static str, Vehicle)> {
+    let v = Vehicle::draganflyer;
+    let scaled_inertia = |k: f64| {
+        let mut m = v();
+        m.inertia = m.inertia.map(|j| j * k);
+        m
+    };
+    vec![
+        ("mass -30 %", Vehicle { mass: 0.35, ..v() }),
+        ("mass +30 %", Vehicle { mass: 0.65, ..v() }),
+        (
+            "thrust coefficient -35 %",
+            Vehicle {
+                thrust_coefficient: 3.13e-5 * 0.65,
+                ..v()
+            },
+        ),
+        (
+            "thrust coefficient +35 %",
+            Vehicle {
+                thrust_coefficient: 3.13e-5 * 1.35,
+                ..v()
+            },
+        ),
+        ("inertia -30 %", scaled_inertia(0.7)),
+        ("inertia +30 %", scaled_inertia(1.3)),
+        (
+            "motor time constant x2",
+            Vehicle {
+                motor_time_constant: 0.04,
+                ..v()
+            },
+        ),
+        (
+            "motor time constant /2",
+            Vehicle {
+                motor_time_constant: 0.01,
+                ..v()
+            },
+        ),
+    ]
+}
+
+fn check_mismatch(what: &str, f: &Flight) {
+    eprintln!("{what}: {f}");
+    assert!(
+        f.t95.is_some_and(|t| t <= 10.0),
+        "{what}: did not climb: {f}"
+    );
+    assert!(f.rms_vertical <= 0.15, "{what}: {f}");
+    assert!(
+        f.mean_vertical.abs() <= 0.05,
+        "{what}: a steady offset: {f}"
+    );
+    assert!(f.touchdown_speed.is_some_and(|v| v <= 1.0), "{what}: {f}");
+    assert!(f.disarmed, "{what}: {f} {:?}", f.texts);
+}
+
+fn mismatch_flights(controller: f32) {
+    for (what, model) in mismatched() {
+        let f = fly(Vehicle::draganflyer(), model, controller, 12);
+        check_mismatch(&format!("{} with the model's {what}", name(controller)), &f);
+    }
+    // the issue's case: the DraganFlyer's numbers flying the 1 kg quad_x (the right layout)
+    let model = Vehicle {
+        frame: FrameGeometry::X,
+        ..Vehicle::draganflyer()
+    };
+    let f = fly(quad_x_1kg(), model, controller, 13);
+    check_mismatch(
+        &format!(
+            "{} with the DraganFlyer's numbers on the 1 kg quad_x",
+            name(controller)
+        ),
+        &f,
+    );
+}
+
+#[test]
+fn pid_holds_without_offset_and_lands_with_the_model_off() {
+    mismatch_flights(PID);
+}
+
+#[test]
+fn lqr_holds_without_offset_and_lands_with_the_model_off() {
+    mismatch_flights(LQR);
+}
+
+/// Flies until the motors stop or `seconds` pass; returns the time from the first moment roll
+/// or pitch exceeded 60° to the motors' stop, and the texts.
+fn until_motors_off(
+    sim: &mut Simulator,
+    ap: &mut Autopilot,
+    seconds: f64,
+    takeoff: bool,
+) -> (Option<f64>, Vec<String>) {
+    let home = SensorConfig::default().home;
+    let mut exceeded: Option<f64> = None;
+    let mut beyond = 0.0;
+    let mut requested = !takeoff;
+    let mut was_armed = false;
+    let end = sim.time() + seconds;
+    while sim.time() < end {
+        let out = firmware_sim::direct::fly_one_period(sim, ap, &home);
+        if !requested && ap.status().ready() && sim.time() > 2.0 {
+            ap.request(Request::Arm { force: false });
+            ap.request(Request::Takeoff { altitude: None });
+            requested = true;
+        }
+        let (r, p, _) = sim.truth().attitude.euler_angles();
+        if r.abs() > 60f64.to_radians() || p.abs() > 60f64.to_radians() {
+            beyond += DT;
+            if exceeded.is_none() {
+                exceeded = Some(sim.time());
+            }
+        }
+        was_armed |= out.armed;
+        if was_armed && !out.armed && out.controls.iter().all(|c| *c == 0.0) {
+            let t = sim.time();
+            // the plant's rotors spin down from here: no thrust is commanded any more (0: they
+            // stopped before the limit was reached)
+            return (
+                Some(exceeded.map_or(0.0, |e| t - e)),
+                std::mem::take(&mut ap.commander.messages),
+            );
+        }
+    }
+    eprintln!("  {beyond:.3} s beyond 60 deg in all");
+    (None, std::mem::take(&mut ap.commander.messages))
+}
+
+#[test]
+fn a_wrong_layout_stops_the_motors_at_takeoff() {
+    for controller in [PID, LQR] {
+        // a "+" mixer on the x plant
+        let model = Vehicle {
+            frame: FrameGeometry::Plus,
+            ..quad_x_1kg()
+        };
+        let mut sim = Simulator::new(SimConfig {
+            vehicle: quad_x_1kg(),
+            seed: 21,
+            ..SimConfig::default()
+        })
+        .unwrap();
+        let mut ap = Autopilot::new(model, params(controller), DT).unwrap();
+        ap.set_truth_origin(SensorConfig::default().home);
+        let (after, texts) = until_motors_off(&mut sim, &mut ap, 60.0, true);
+        eprintln!(
+            "{} with a + mixer on the x plant: motors off {:.2} s after 60 deg (0: before); {:?}",
+            name(controller),
+            after.unwrap_or(f64::NAN),
+            texts.last()
+        );
+        let after = after.expect("the motors kept running");
+        assert!(after <= 1.0, "{after} s");
+        assert!(
+            texts
+                .iter()
+                .any(|t| t.starts_with("ESC check failed") || t.starts_with("Flight termination")),
+            "{texts:?}"
+        );
+        assert!(!ap.commander.armed);
+    }
+}
+
+#[test]
+fn a_motor_failure_or_a_vehicle_on_its_back_stops_the_motors() {
+    for controller in [PID, LQR] {
+        // motor 1 fails in hover at 8 m: the vehicle flips
+        let scenario = "[initial]\nposition = [0.0, 0.0, -8.0]\n[[event]]\ntime = 3.0\nkind = \"motor_failure\"\nmotor = 1\n";
+        let mut sim = Simulator::new(SimConfig {
+            seed: 22,
+            sensors: SensorConfig::default().noiseless(),
+            scenario: Scenario::parse(scenario, "failure.toml").unwrap(),
+            ..SimConfig::default()
+        })
+        .unwrap();
+        let mut p = params(controller);
+        p.set("KES_EST_SRC", 1.0).unwrap();
+        let mut ap = Autopilot::new(Vehicle::draganflyer(), p.clone(), DT).unwrap();
+        ap.set_truth_origin(SensorConfig::default().home);
+        ap.commander
+            .take_over_in_air(Vector3::new(0.0, 0.0, -8.0), 0.0);
+        let (after, texts) = until_motors_off(&mut sim, &mut ap, 10.0, false);
+        eprintln!(
+            "{} with motor 1 failed at 8 m: motors off {:.2} s after 60 deg; {:?}",
+            name(controller),
+            after.unwrap_or(f64::NAN),
+            texts.last()
+        );
+        let after = after.expect("the motors kept running");
+        assert!(after <= 1.0 && after > 0.0, "{after} s");
+        assert!(
+            texts.iter().any(|t| t.starts_with("Flight termination")),
+            "{texts:?}"
+        );
+
+        // on its back in the air
+        let scenario = "[initial]\nposition = [0.0, 0.0, -8.0]\nattitude = [3.0, 0.0, 0.0]\n";
+        let mut sim = Simulator::new(SimConfig {
+            seed: 23,
+            sensors: SensorConfig::default().noiseless(),
+            scenario: Scenario::parse(scenario, "back.toml").unwrap(),
+            ..SimConfig::default()
+        })
+        .unwrap();
+        let mut ap = Autopilot::new(Vehicle::draganflyer(), p, DT).unwrap();
+        ap.set_truth_origin(SensorConfig::default().home);
+        ap.commander
+            .take_over_in_air(Vector3::new(0.0, 0.0, -8.0), 0.0);
+        let (after, texts) = until_motors_off(&mut sim, &mut ap, 5.0, false);
+        eprintln!(
+            "{} on its back: motors off {:.2} s after 60 deg; {:?}",
+            name(controller),
+            after.unwrap_or(f64::NAN),
+            texts.last()
+        );
+        assert!(after.expect("the motors kept running") <= 1.0);
+    }
+}
