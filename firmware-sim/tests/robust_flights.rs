@@ -143,6 +143,23 @@ fn fly(plant: Vehicle, model: Vehicle, controller: f32, seed: u64) -> Flight {
                 assert!(out.armed, "disarmed in flight: {:?}", ap.commander.messages);
             }
             (Some(_), Some(tl)) => {
+                if std::env::var("TRACE_LAND").is_ok() && start.z - truth.position.z < 0.3 {
+                    let st = ap.state();
+                    eprintln!(
+                        "t {:.3} h {:.3} vz {:.3} est vz {:.3} thrust {:.3} ratio {:.3} contact {} maybe {} landed {} ceiling {:?} hover {:.4}",
+                        now - tl,
+                        start.z - truth.position.z,
+                        truth.velocity.z,
+                        st.velocity.z,
+                        ap.last_demand.thrust,
+                        ap.thrust_ratio(),
+                        ap.commander.land_detector.ground_contact,
+                        ap.commander.land_detector.maybe_landed,
+                        ap.commander.landed(),
+                        ap.commander.thrust_ceiling(),
+                        ap.hover.hover_thrust()
+                    );
+                }
                 if let Some(v) = sim.plant.last_touchdown_speed.take() {
                     touchdowns += 1;
                     flight.touchdown_speed = Some(flight.touchdown_speed.unwrap_or(0.0).max(v));

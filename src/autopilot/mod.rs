@@ -21,6 +21,9 @@ use crate::params::{ParamError, Params};
 /// Rotor command fraction while armed on the ground (spinning, not lifting).
 pub const IDLE_CONTROL: f64 = 0.15;
 
+/// Below this height above home in LAND the hover-thrust estimator does not fuse, m.
+pub const NO_HOVER_FUSION_HEIGHT: f64 = 1.0;
+
 /// What one iteration sends to the plant.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ActuatorOutput {
@@ -351,6 +354,16 @@ impl Autopilot {
         self.last_demand.thrust / self.hover_thrust()
     }
 
+    /// Landing within a metre of home's height: the ground may carry part of the weight before
+    /// the land detector (which waits for the estimated descent to stop) says so.
+    fn near_touchdown(&self, state: &VehicleState) -> bool {
+        let height = self
+            .commander
+            .home
+            .map_or(f64::INFINITY, |h| h.z - state.position.z);
+        self.commander.mode == crate::commander::FlightMode::Land && height < NO_HOVER_FUSION_HEIGHT
+    }
+
     /// One step of the hover-thrust estimator: the delivered collective through the motor lag
     /// against the upward acceleration, fused only in flight, off the ground, in its envelope.
     fn estimate_hover_thrust(&mut self, imu: &ImuInput, state: &VehicleState, dt: f64) {
@@ -374,6 +387,7 @@ impl Autopilot {
             && self.last_demand.thrust > 0.0
             && !self.commander.landed()
             && !self.commander.land_detector.ground_contact
+            && !self.near_touchdown(state)
             && self
                 .hover
                 .in_envelope(state.velocity.xy().norm(), state.velocity.z);
