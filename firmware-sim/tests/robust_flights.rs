@@ -55,12 +55,16 @@ struct Flight {
     rms_horizontal: f64,
     rms_vertical: f64,
     mean_vertical: f64,
+    /// The mean over the last 5 s of the hover.
+    mean_vertical_late: f64,
     touchdown_speed: Option<f64>,
     /// From the LAND request to the disarm, s.
     disarm_after_land: Option<f64>,
     disarmed: bool,
     /// Touchdowns after the LAND (more than one: it bounced).
     touchdowns: u32,
+    /// The hover-thrust estimate at the end over the plant's true hover thrust, − 1.
+    hover_error: f64,
     texts: Vec<String>,
 }
 
@@ -68,15 +72,17 @@ impl std::fmt::Display for Flight {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "t95 {:.2} s, overshoot {:.3} m, hover RMS {:.3} / {:.3} m (mean {:+.3}), touchdown {:.2} m/s ({} contact), disarmed {:.1} s after LAND",
+            "t95 {:.2} s, overshoot {:.3} m, hover RMS {:.3} / {:.3} m (mean {:+.3}, last 5 s {:+.3}), touchdown {:.2} m/s ({} contact), disarmed {:.1} s after LAND; hover thrust estimate {:+.1} %",
             self.t95.unwrap_or(f64::NAN),
             self.overshoot,
             self.rms_horizontal,
             self.rms_vertical,
             self.mean_vertical,
+            self.mean_vertical_late,
             self.touchdown_speed.unwrap_or(f64::NAN),
             self.touchdowns,
-            self.disarm_after_land.unwrap_or(f64::NAN)
+            self.disarm_after_land.unwrap_or(f64::NAN),
+            self.hover_error * 100.0
         )
     }
 }
@@ -90,13 +96,19 @@ fn params(controller: f32) -> Params {
 
 /// Takeoff to 10 m, hover until 25 s after the takeoff was accepted, LAND, until disarmed.
 fn fly(plant: Vehicle, model: Vehicle, controller: f32, seed: u64) -> Flight {
+    fly_with(plant, model, params(controller), seed)
+}
+
+fn fly_with(plant: Vehicle, model: Vehicle, params: Params, seed: u64) -> Flight {
+    // the hover thrust as a fraction of the maximum: what the estimator should find
+    let plant_hover = 1.0 / plant.thrust_to_weight();
     let mut sim = Simulator::new(SimConfig {
         vehicle: plant,
         seed,
         ..SimConfig::default()
     })
     .unwrap();
-    let mut ap = Autopilot::new(model, params(controller), DT).unwrap();
+    let mut ap = Autopilot::new(model, params, DT).unwrap();
     let home = SensorConfig::default().home;
     ap.set_truth_origin(home);
     let mut flight = Flight::default();
@@ -104,6 +116,7 @@ fn fly(plant: Vehicle, model: Vehicle, controller: f32, seed: u64) -> Flight {
     let mut start = Vector3::zeros();
     let mut hover = Vec::new();
     let mut touchdowns = 0;
+    let mut late = Vec::new();
     let mut peak: f64 = f64::MIN;
     while sim.time() < 120.0 {
         let out = firmware_sim::direct::fly_one_period(&mut sim, &mut ap, &home);
@@ -131,6 +144,9 @@ fn fly(plant: Vehicle, model: Vehicle, controller: f32, seed: u64) -> Flight {
                     hover.push((truth.position - start).xy().norm());
                     flight.mean_vertical += height - 10.0;
                     flight.rms_vertical += (height - 10.0).powi(2);
+                }
+                if now - ta >= 20.0 {
+                    late.push(height - 10.0);
                 }
                 if now - ta >= 25.0 {
                     assert_eq!(
@@ -176,9 +192,11 @@ fn fly(plant: Vehicle, model: Vehicle, controller: f32, seed: u64) -> Flight {
     flight.rms_horizontal = (hover.iter().map(|h| h * h).sum::<f64>() / n).sqrt();
     flight.rms_vertical = (flight.rms_vertical / n).sqrt();
     flight.mean_vertical /= n;
+    flight.mean_vertical_late = late.iter().sum::<f64>() / late.len().max(1) as f64;
     flight.overshoot = peak - 10.0;
     flight.touchdowns = touchdowns;
     flight.texts = std::mem::take(&mut ap.commander.messages);
+    flight.hover_error = ap.hover.hover_thrust() / plant_hover - 1.0;
     flight
 }
 
@@ -271,6 +289,7 @@ fn check_mismatch(what: &str, f: &Flight) {
     );
     assert!(f.touchdown_speed.is_some_and(|v| v <= 1.0), "{what}: {f}");
     assert!(f.disarmed, "{what}: {f} {:?}", f.texts);
+    assert!(f.hover_error.abs() < 0.03, "{what}: {f}");
 }
 
 fn mismatch_flights(controller: f32) {
@@ -296,6 +315,35 @@ fn mismatch_flights(controller: f32) {
 #[test]
 fn pid_holds_without_offset_and_lands_with_the_model_off() {
     mismatch_flights(PID);
+}
+
+#[test]
+fn without_the_estimator_the_bounded_vertical_integrators_still_remove_the_offset() {
+    // the case, MPC_USE_HTE = 0: the feed-forward is 35 % wrong, the integrators (never
+    // frozen for good) take it up
+    for controller in [PID, LQR] {
+        let mut p = params(controller);
+        p.set("MPC_USE_HTE", 0.0).unwrap();
+        let model = Vehicle {
+            thrust_coefficient: 3.13e-5 * 1.35,
+            ..Vehicle::draganflyer()
+        };
+        let f = fly_with(Vehicle::draganflyer(), model, p, 14);
+        let what = format!(
+            "{} without the hover-thrust estimator, thrust coefficient +35 %",
+            name(controller)
+        );
+        eprintln!("{what}: {f}");
+        assert!(f.rms_vertical <= 0.15, "{what}: {f}");
+        // the integrators converge more slowly than the estimator (the LQ-servo's integral
+        // weight is the thesis's small one: tens of seconds), but they do converge
+        assert!(f.mean_vertical_late.abs() <= 0.08, "{what}: {f}");
+        assert!(
+            f.mean_vertical_late.abs() < f.mean_vertical.abs(),
+            "{what}: {f}"
+        );
+        assert!(f.disarmed, "{what}: {f} {:?}", f.texts);
+    }
 }
 
 #[test]

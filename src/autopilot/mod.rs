@@ -174,6 +174,8 @@ pub struct Autopilot {
     last_gyro: Vector3<f64>,
     /// The hover-thrust estimator (normalised by [`max_thrust`]).
     pub hover: HoverThrustEstimator,
+    /// Where it started (MPC_THR_HOVER or the model's).
+    hover_start: f64,
     /// The delivered collective through the model's motor lag, normalised.
     lagged_thrust: f64,
     /// How long the controller has been flying (its lagged thrust is known after a while), s.
@@ -197,12 +199,12 @@ impl Autopilot {
             declination: (params.get("KES_MAG_DECL") as f64).to_radians(),
             ..AttitudeGains::default()
         };
-        let hover = HoverThrustEstimator::new(
-            hover_thrust_config(&params, vehicle.gravity),
-            initial_hover_thrust(&vehicle, &params),
-        );
+        let hover_start = initial_hover_thrust(&vehicle, &params);
+        let hover =
+            HoverThrustEstimator::new(hover_thrust_config(&params, vehicle.gravity), hover_start);
         Ok(Self {
             hover,
+            hover_start,
             lagged_thrust: 0.0,
             commanding_for: 0.0,
             last_achieved: ThrustTorque::default(),
@@ -275,10 +277,13 @@ impl Autopilot {
         }
         self.commander.config = commander_config(&self.params);
         self.hover.config = hover_thrust_config(&self.params, self.vehicle.gravity);
-        if !self.commander.armed {
-            self.hover
-                .reset(initial_hover_thrust(&self.vehicle, &self.params));
+        // a new MPC_THR_HOVER restarts the estimator (disarmed); any other change keeps what it
+        // learnt
+        let start = initial_hover_thrust(&self.vehicle, &self.params);
+        if !self.commander.armed && start != self.hover_start {
+            self.hover.reset(start);
         }
+        self.hover_start = start;
         self.estimator.attitude.gains.declination =
             (self.params.get("KES_MAG_DECL") as f64).to_radians();
         Ok(())
@@ -640,6 +645,22 @@ mod tests {
         let got = ap.controller.get_mut().update(&state, &sp, 0.004);
         let want = expected.get_mut().update(&state, &sp, 0.004);
         assert_eq!(got, want, "the servo's integrals were not carried over");
+    }
+
+    #[test]
+    fn the_hover_thrust_starts_from_the_model_or_mpc_thr_hover_and_scales_the_thrust_ratio() {
+        let mut ap = autopilot();
+        let v = Vehicle::draganflyer();
+        let model = v.mass * v.gravity / max_thrust(&v);
+        assert!((ap.hover.hover_thrust() - model).abs() < 1e-12);
+        assert!((ap.hover_thrust() - v.mass * v.gravity).abs() < 1e-9);
+        assert_eq!(ap.set_param("MPC_THR_HOVER", 0.5), Ok(0.5));
+        assert!((ap.hover.hover_thrust() - 0.5).abs() < 1e-6);
+        ap.last_demand.thrust = 0.25 * max_thrust(&v);
+        assert!((ap.thrust_ratio() - 0.5).abs() < 1e-6);
+        // without the estimator the fixed value holds
+        assert_eq!(ap.set_param("MPC_USE_HTE", 0.0), Ok(0.0));
+        assert!((ap.hover_thrust() - 0.5 * max_thrust(&v)).abs() < 1e-6);
     }
 
     #[test]

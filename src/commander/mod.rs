@@ -156,6 +156,9 @@ pub struct Commander {
     pub mode: FlightMode,
     pub land_detector: LandDetector,
     pub failure_detector: FailureDetector,
+    /// The failure that terminated the last flight (cleared at arming), for the link (PX4
+    /// reports MAV_STATE_FLIGHT_TERMINATION).
+    pub termination: Option<Failure>,
     /// Time in ground contact during LAND, s (the collective's ceiling winds down).
     contact_for: f64,
     /// Home in local NED (set at arming) and as a geographic point.
@@ -185,6 +188,7 @@ impl Commander {
             mode: FlightMode::Hold,
             land_detector: LandDetector::new(config.land_detector),
             failure_detector: FailureDetector::new(config.failure),
+            termination: None,
             contact_for: 0.0,
             home: None,
             home_geo: None,
@@ -399,6 +403,7 @@ impl Commander {
         self.hold_position = state.position;
         self.hold_yaw = crate::model::Euler::from_quaternion(&state.attitude).yaw;
         self.armed_idle_for = 0.0;
+        self.termination = None;
         self.say("Armed");
         if let Some(altitude) = self.pending_takeoff.take() {
             self.start_takeoff(altitude, state, origin);
@@ -441,6 +446,7 @@ impl Commander {
             .update(input, motor_time_constant, dt)?;
         let text = failure.text(&self.config.failure);
         self.disarm(&text);
+        self.termination = Some(failure);
         Some(failure)
     }
 
@@ -598,6 +604,31 @@ mod tests {
     }
 
     #[test]
+    fn land_winds_the_thrust_down_on_ground_contact_whatever_the_controller_asks() {
+        // the LQR: on the ground in LAND it asked for 0.72 of the hover thrust for ever
+        let mut c = Commander::default();
+        let s = VehicleState::default();
+        c.handle(Request::Arm { force: false }, &s, &ready(), None);
+        c.land_detector.set_landed(false);
+        c.handle(Request::Land, &s, &ready(), None);
+        let mut ratio = 0.72;
+        let mut t: f64 = 0.0;
+        while c.armed {
+            let sp = c.step(&s, ratio, 0.004);
+            // the autopilot applies the ceiling to the controller's demand
+            ratio = sp
+                .and_then(|sp| sp.max_thrust)
+                .map_or(0.72, |ceiling| ceiling.min(0.72));
+            t += 0.004;
+            assert!(t < 5.0, "still armed: ceiling {:?}", c.thrust_ceiling());
+        }
+        // contact after 0.25 s, below 0.7 at 0.28 s more, landed 0.5 s later, disarmed 1 s later
+        assert!((t - 2.03).abs() < 0.05, "{t}");
+        assert!(c.messages.iter().any(|m| m == "Landed: disarmed"));
+        assert_eq!(c.thrust_ceiling(), None);
+    }
+
+    #[test]
     fn a_vehicle_on_its_back_is_not_armed_and_never_keeps_its_motors_running() {
         let mut c = Commander::default();
         let back = VehicleState {
@@ -632,6 +663,7 @@ mod tests {
             "{:?}",
             c.messages
         );
+        assert!(matches!(c.termination, Some(Failure::Roll(_))));
     }
 
     #[test]
