@@ -21,6 +21,13 @@ use crate::params::{ParamError, Params};
 /// Rotor command fraction while armed on the ground (spinning, not lifting).
 pub const IDLE_CONTROL: f64 = 0.15;
 
+/// The hover-thrust estimator fuses only while the delivered collective is within this
+/// fraction of the hover thrust from its lagged value.
+pub const HOVER_FUSION_MAX_THRUST_STEP: f64 = 0.1;
+
+/// ... and while the body turns slower than this, rad/s.
+pub const HOVER_FUSION_MAX_RATE: f64 = 1.0;
+
 /// Below this height above home in LAND the hover-thrust estimator does not fuse, m.
 pub const NO_HOVER_FUSION_HEIGHT: f64 = 1.0;
 
@@ -400,7 +407,12 @@ impl Autopilot {
             return;
         }
         let body_z = state.attitude * Vector3::z();
-        if body_z.z < 0.7 {
+        // the lag is modelled on the thrust, the rotors lag on their speed: while the collective
+        // changes fast, or the rotors spread apart for a fast rotation, the two differ, so only a
+        // steady collective in calm flight is fused
+        let settling = (delivered - self.lagged_thrust).abs()
+            > HOVER_FUSION_MAX_THRUST_STEP * self.hover.hover_thrust();
+        if body_z.z < 0.7 || settling || state.body_rates.norm() > HOVER_FUSION_MAX_RATE {
             return;
         }
         let a = state.attitude * imu.accel + Vector3::new(0.0, 0.0, self.vehicle.gravity);
