@@ -189,8 +189,6 @@ pub struct Autopilot {
     commanding_for: f64,
     /// What the mixer delivered last step.
     pub last_achieved: ThrustTorque,
-    /// The last failure the detector found, if any.
-    pub last_failure: Option<crate::commander::Failure>,
     /// The last demand and what the mixer made of it.
     pub last_demand: ThrustTorque,
     pub last_output: ActuatorOutput,
@@ -215,7 +213,6 @@ impl Autopilot {
             lagged_thrust: 0.0,
             commanding_for: 0.0,
             last_achieved: ThrustTorque::default(),
-            last_failure: None,
             estimator: Estimator::new(gains, PositionNoise::default(), vehicle.gravity),
             mixer: Mixer::new(&vehicle),
             commander: Commander::new(commander_config(&params)),
@@ -473,12 +470,9 @@ impl Autopilot {
             body_rates: state.body_rates,
             commanded_angular_accel: self.last_achieved.torque.component_div(&j),
         };
-        if let Some(f) =
-            self.commander
-                .failure_check(&fd_input, self.vehicle.motor_time_constant, dt)
-        {
-            self.last_failure = Some(f);
-        }
+        // (the commander keeps it in `termination` and says it in a STATUSTEXT)
+        self.commander
+            .failure_check(&fd_input, self.vehicle.motor_time_constant, dt);
         let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
         let hover_thrust = self.hover_thrust();
         let output = match setpoint {
