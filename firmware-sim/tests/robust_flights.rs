@@ -364,6 +364,7 @@ fn until_motors_off(
     let mut beyond = 0.0;
     let mut requested = !takeoff;
     let mut was_armed = false;
+    let mut max_tilt = f64::NAN;
     let end = sim.time() + seconds;
     while sim.time() < end {
         let out = firmware_sim::direct::fly_one_period(sim, ap, &home);
@@ -373,6 +374,10 @@ fn until_motors_off(
             requested = true;
         }
         let (r, p, _) = sim.truth().attitude.euler_angles();
+        let tilt = (r.cos() * p.cos()).clamp(-1.0, 1.0).acos();
+        if was_armed && max_tilt.is_nan() || tilt > max_tilt {
+            max_tilt = tilt;
+        }
         if r.abs() > 60f64.to_radians() || p.abs() > 60f64.to_radians() {
             beyond += DT;
             if exceeded.is_none() {
@@ -384,6 +389,7 @@ fn until_motors_off(
             let t = sim.time();
             // the plant's rotors spin down from here: no thrust is commanded any more (0: they
             // stopped before the limit was reached)
+            eprintln!("  largest tilt until then {:.0} deg", max_tilt.to_degrees());
             return (
                 Some(exceeded.map_or(0.0, |e| t - e)),
                 std::mem::take(&mut ap.commander.messages),
@@ -392,6 +398,61 @@ fn until_motors_off(
     }
     eprintln!("  {beyond:.3} s beyond 60 deg in all");
     (None, std::mem::take(&mut ap.commander.messages))
+}
+
+#[test]
+fn a_takeoff_in_wind_and_turbulence_passes_the_esc_check() {
+    for controller in [PID, LQR] {
+        for (vehicle, v) in [
+            ("DraganFlyer", Vehicle::draganflyer()),
+            ("1 kg quad_x", quad_x_1kg()),
+        ] {
+            let mut sim = Simulator::new(SimConfig {
+                vehicle: v.clone(),
+                seed: 31,
+                scenario: Scenario::parse(
+                    "wind = [4.0, 2.0, 0.0]\nturbulence = 1.5\nturbulence_time_constant = 0.5\n",
+                    "gusty.toml",
+                )
+                .unwrap(),
+                ..SimConfig::default()
+            })
+            .unwrap();
+            let mut ap = Autopilot::new(v, params(controller), DT).unwrap();
+            let home = SensorConfig::default().home;
+            ap.set_truth_origin(home);
+            let mut t_ack = None;
+            let mut highest: f64 = 0.0;
+            while sim.time() < 60.0 {
+                let out = firmware_sim::direct::fly_one_period(&mut sim, &mut ap, &home);
+                match t_ack {
+                    None if ap.status().ready() && sim.time() > 2.0 => {
+                        ap.request(Request::Arm { force: false });
+                        ap.request(Request::Takeoff { altitude: None });
+                        t_ack = Some(sim.time());
+                    }
+                    Some(ta) => {
+                        highest = highest.max(-sim.truth().position.z);
+                        assert!(
+                            out.armed,
+                            "{} on the {vehicle}: {:?}",
+                            name(controller),
+                            ap.commander.messages
+                        );
+                        if sim.time() - ta > 12.0 {
+                            break;
+                        }
+                    }
+                    None => {}
+                }
+            }
+            eprintln!(
+                "{} on the {vehicle} in wind and turbulence: climbed to {highest:.1} m, still armed",
+                name(controller)
+            );
+            assert!(highest > 9.0);
+        }
+    }
 }
 
 #[test]

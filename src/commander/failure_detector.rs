@@ -64,12 +64,14 @@ impl Failure {
                 config.max_pitch.to_degrees()
             ),
             Failure::AttitudeResponse(c) => {
-                format!("ESC check failed: attitude response {c:.2}: motors off")
+                format!("ESC check failed: response {c:.2}, motors off")
             }
-            Failure::TakeoffTilt(t) => format!(
-                "ESC check failed: tilt {:.0} deg at takeoff: motors off",
-                t.to_degrees()
-            ),
+            Failure::TakeoffTilt(t) => {
+                format!(
+                    "ESC check failed: tilt {:.0} deg, motors off",
+                    t.to_degrees()
+                )
+            }
         }
     }
 }
@@ -366,8 +368,20 @@ mod tests {
             matches!(f, Failure::AttitudeResponse(_) | Failure::TakeoffTilt(_)),
             "{f:?}"
         );
-        assert!(f
-            .text(&FailureConfig::default())
-            .starts_with("ESC check failed"));
+        let text = f.text(&FailureConfig::default());
+        assert!(
+            text.starts_with("ESC check failed") && text.len() <= 50,
+            "{text}"
+        );
+        for f in [
+            Failure::AttitudeResponse(-0.999),
+            Failure::TakeoffTilt(3.0),
+            Failure::Pitch(3.1),
+        ] {
+            assert!(
+                f.text(&FailureConfig::default()).len() <= 50,
+                "one STATUSTEXT chunk"
+            );
+        }
     }
 }
