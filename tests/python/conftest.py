@@ -1,10 +1,11 @@
 """Shared fixtures: the built binaries, free loopback ports, processes that always get stopped."""
 
+import ctypes
 import os
 import random
+import signal
 import socket
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -25,58 +26,128 @@ def binary(name: str) -> Path:
 _handed_out = set()
 
 
-def free_udp_port() -> int:
-    """A free loopback UDP port below the kernel's ephemeral range, so that no socket bound to
-    port 0 (pymavlink's, the autopilot's) can take it between now and the process binding it."""
+def free_port(tcp: bool = True) -> int:
+    """A free loopback port (UDP, and TCP too unless told otherwise) for a process to bind.
+
+    Chosen at random below the kernel's ephemeral range, so that no socket bound to port 0 (ours,
+    pymavlink's, the autopilot's, another suite's) can take it between now and the process
+    binding it; two suites running side by side pick from some 10 000 ports independently. Use it
+    only for addresses a child process must bind itself: sockets the harness owns bind port 0."""
     low = 20000
     try:
         low = min(low, int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0]) - 5000)
     except (OSError, ValueError, IndexError):
         pass
-    rng = random.Random()
+    rng = random.SystemRandom()
     for _ in range(1000):
         port = rng.randrange(max(1024, low - 10000), low)
         if port in _handed_out:
             continue
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
+        kinds = [socket.SOCK_DGRAM, socket.SOCK_STREAM] if tcp else [socket.SOCK_DGRAM]
+        try:
+            for kind in kinds:
+                with socket.socket(socket.AF_INET, kind) as s:
+                    s.bind(("127.0.0.1", port))
+        except OSError:
+            continue
         _handed_out.add(port)
         return port
-    raise RuntimeError("no free UDP port")
+    raise RuntimeError("no free loopback port")
+
+
+free_udp_port = free_port
+
+
+def bound_udp_socket(rcvbuf: int = 0) -> socket.socket:
+    """A UDP socket on a loopback port the kernel picks (no SO_REUSEADDR: no one can share it)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    if rcvbuf:
+        set_rcvbuf(s, rcvbuf)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+def set_rcvbuf(s: socket.socket, size: int) -> int:
+    """Asks for a receive buffer of `size` bytes (beyond net.core.rmem_max when root); returns
+    what the kernel granted."""
+    try:
+        s.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), size)
+    except OSError:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+    return s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+_libc = ctypes.CDLL(None, use_errno=True)
+
+
+def _die_with_us():
+    """In the child before exec: SIGKILL when the test process dies, however it dies (the
+    autopilot passes the same to its plant), and a process group of its own."""
+    _libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    os.setpgid(0, 0)
 
 
 class Process:
-    """A child process stopped at teardown; its stderr kept for messages and assertions."""
+    """A child process (and its process group) stopped at teardown; its stdout and stderr go to
+    one log file, kept for messages and assertions."""
 
     def __init__(self, args, log_path: Path):
+        self.args = [str(a) for a in args]
         self.log_path = log_path
         self.log = open(log_path, "wb")
-        self.proc = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(self.args, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     preexec_fn=_die_with_us)
+
+    def _signal_group(self, sig):
+        try:
+            os.killpg(self.proc.pid, sig)
+        except ProcessLookupError:
+            pass
 
     def stop(self, timeout=10.0) -> str:
+        """Ctrl-C (SIGINT to the process group, as a terminal sends it), then SIGKILL after
+        `timeout` s of wall time; returns the whole log."""
         if self.proc.poll() is None:
-            self.proc.send_signal(2)  # SIGINT, as Ctrl-C: prints the summary
+            self._signal_group(signal.SIGINT)
             try:
                 self.proc.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
+                self._signal_group(signal.SIGKILL)
                 self.proc.wait()
-        self.log.close()
+        self._signal_group(signal.SIGKILL)  # a straggler of the group (the plant)
+        if not self.log.closed:
+            self.log.close()
         return self.log_path.read_text(errors="replace")
+
+    def tail(self, lines=40) -> str:
+        """The last `lines` lines of the log, for failure messages."""
+        try:
+            with open(self.log_path, "rb") as f:
+                f.seek(0, os.SEEK_END)
+                f.seek(max(0, f.tell() - 16384))
+                text = f.read().decode(errors="replace")
+        except OSError as e:
+            return f"(cannot read {self.log_path}: {e})"
+        state = "running" if self.proc.poll() is None else f"exited with code {self.proc.returncode}"
+        body = "\n".join(text.splitlines()[-lines:])
+        return f"--- last {lines} lines of {self.log_path} ({Path(self.args[0]).name}, {state}) ---\n{body}\n---"
 
 
 @pytest.fixture
 def spawn(tmp_path):
+    """spawn(args, name) starts a process logging to tmp_path/name.log; all are stopped at
+    teardown, after the callables added with spawn.on_teardown."""
     started = []
+    finalizers = []
 
     def _spawn(args, name="proc"):
-        p = Process([str(a) for a in args], tmp_path / f"{name}.log")
+        p = Process(args, tmp_path / f"{name}.log")
         started.append(p)
         return p
 
+    _spawn.on_teardown = finalizers.append
     yield _spawn
+    for f in reversed(finalizers):
+        f()
     for p in started:
         p.stop()

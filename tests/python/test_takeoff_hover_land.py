@@ -11,9 +11,10 @@ NAN = float("nan")
 ARM, TAKEOFF, LAND = 400, 22, 21
 
 
+@pytest.mark.timeout(240)
 @pytest.mark.parametrize("controller", ["pid", "lqr"])
 def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
-    sitl = Sitl(spawn, tmp_path, "--controller", controller)
+    sitl = Sitl(spawn, tmp_path, "--controller", controller, truth_log=True)
     sitl.wait_ready()
     assert sitl.set_param("MIS_TAKEOFF_ALT", 10.0).param_value == 10.0
     assert sitl.command(ARM, 1) == 0
@@ -22,9 +23,9 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
     sitl.wait_until(t_ack + 36.0)
     assert sitl.command(LAND) == 0
     t_land = sitl.sim_ms / 1000.0
-    sitl.wait_disarmed(t_land + 40.0)
+    sitl.wait_disarmed(40.0)
+    sitl.wait_text("'Landed: disarmed'", lambda t: "Landed: disarmed" in t)
     log = sitl.proc.stop()
-    assert "Landed: disarmed" in " ".join(sitl.texts)
 
     rows = sitl.truth()
     at = lambda t: min(rows, key=lambda r: abs(r["time_s"] - t))
@@ -33,7 +34,7 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
     height = lambda r: z0 - r["z_m"]
     flight = [r for r in rows if t_ack <= r["time_s"] <= t_land]
     # 9.5 m within 6 s of the takeoff ACK, overshoot at most 0.2 m
-    reached = next(r["time_s"] for r in flight if height(r) >= 9.5)
+    reached = next((r["time_s"] for r in flight if height(r) >= 9.5), math.inf)
     overshoot = max(height(r) for r in flight) - 10.0
     # hover: RMS error from the setpoint over 20 s, well after the climb
     hover = [r for r in flight if t_ack + 12.0 <= r["time_s"] <= t_ack + 32.0]
@@ -41,14 +42,15 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
     vertical = rms([height(r) - 10.0 for r in hover])
     # touchdown: the fastest descent in the second before the first ground contact after the
     # land command, and where it came to rest
-    contact = next(r["time_s"] for r in rows if r["time_s"] > t_land and r["landed"] == 1.0)
+    contact = next((r["time_s"] for r in rows if r["time_s"] > t_land and r["landed"] == 1.0), None)
+    assert contact is not None, "no ground contact in the truth log after the land command"
     speed = max(r["vd_mps"] for r in rows if contact - 1.0 <= r["time_s"] < contact)
     final = rows[-1]
     distance = math.hypot(final["x_m"] - x0, final["y_m"] - y0)
     print(f"{controller}: 9.5 m at +{reached - t_ack:.2f} s, overshoot {overshoot:.3f} m, hover RMS "
           f"{horizontal:.3f} m horizontal / {vertical:.3f} m vertical, touchdown {speed:.2f} m/s "
           f"{distance:.2f} m from the takeoff point")
-    assert reached - t_ack <= 6.0
+    assert reached - t_ack <= 6.0, "9.5 m too late (inf: never)"
     assert overshoot <= 0.2
     assert horizontal <= 0.15
     assert vertical <= 0.08

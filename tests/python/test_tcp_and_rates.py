@@ -14,14 +14,15 @@ NAN = float("nan")
     ids=["tcp", "500Hz", "free-running"],
 )
 def test_takes_off(spawn, tmp_path, extra, speed):
-    sitl = Sitl(spawn, tmp_path, *extra, speed=speed)
+    sitl = Sitl(spawn, tmp_path, *extra, speed=speed, truth_log=True)
     sitl.wait_ready()
     assert sitl.command(400, 1) == 0
     assert sitl.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
     t_ack = sitl.sim_ms / 1000.0
     sitl.wait_until(t_ack + 6.0)
-    sitl.proc.stop()
+    log = sitl.proc.stop()
     rows = sitl.truth()
+    assert len(rows) > 1000, (len(rows), log[-2000:])
     assert rows[1]["time_s"] - rows[0]["time_s"] == pytest.approx(0.002 if "500" in extra else 0.004, abs=1e-6)
     top = max(-r["z_m"] for r in rows)
     # MIS_TAKEOFF_ALT defaults to 2.5 m, as PX4's
