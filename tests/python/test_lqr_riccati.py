@@ -11,7 +11,7 @@ from conftest import binary
 
 
 def design(*args):
-    out = subprocess.run([binary("kestrel"), "lqr", *args], check=True, capture_output=True, text=True).stdout
+    out = subprocess.run([binary("kestrel"), "lqr", *args], check=True, capture_output=True, text=True, timeout=60).stdout
     return {k: np.array(v) if isinstance(v, list) else v for k, v in json.loads(out).items()}
 
 

@@ -1,8 +1,14 @@
-"""pymavlink stands in for an autopilot and drives firmware-sim over UDP (MAVLink 2)."""
+"""pymavlink stands in for an autopilot and drives firmware-sim over UDP (MAVLink 2).
+
+The test is the autopilot: the plant steps only when it answers, so the simulated clock is the
+samples' own; each wait is bounded in wall time."""
+
+import time
 
 from pymavlink import mavutil
 
-from conftest import binary, free_udp_port
+from conftest import binary, free_port
+from sitl import WALL_FACTOR
 
 ARMED = 128
 ACCEL_GYRO = 0x3F
@@ -10,14 +16,14 @@ MAG = 0x1C0
 BARO = 0x1A00
 
 
-def connect(port):
+def connect(port, plant):
     """Heartbeats until the plant answers: the first may be sent before it listens."""
     m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
-    for _ in range(50):
+    for _ in range(int(50 * WALL_FACTOR)):
         m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0)
         if m.recv_match(type="HIL_SENSOR", blocking=True, timeout=0.2) is not None:
             return m
-    raise AssertionError("the plant never answered")
+    raise AssertionError(f"the plant never answered 50 heartbeats 0.2 s apart\n{plant.tail()}")
 
 
 def answer(m, time_usec, throttle, armed):
@@ -25,15 +31,18 @@ def answer(m, time_usec, throttle, armed):
 
 
 def test_pymavlink_autopilot_drives_the_plant(spawn):
-    port = free_udp_port()
+    port = free_port(tcp=False)
     plant = spawn([binary("firmware-sim"), "--speed", "max", "--bind", f"127.0.0.1:{port}", "--truth-addr", "none"], "plant")
-    m = connect(port)
+    m = connect(port, plant)
+    spawn.on_teardown(m.close)
     sensor_times, gps_times, groups, altitudes = [], [], {}, []
     phase_end = {"climb": 1.0, "fall": 8.0}
     answered = 0
+    deadline = time.monotonic() + 60 * WALL_FACTOR  # 8 s of simulated time take about 1 s
     while True:
-        msg = m.recv_match(type=["HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION"], blocking=True, timeout=10)
-        assert msg is not None, "the plant went silent: " + plant.log_path.read_text()
+        assert time.monotonic() < deadline, f"8 s of simulated time took over a minute of wall time\n{plant.tail()}"
+        msg = m.recv_match(type=["HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION"], blocking=True, timeout=2)
+        assert msg is not None, f"the plant went silent for 2 s of wall time\n{plant.tail()}"
         kind = msg.get_type()
         if kind == "HIL_GPS":
             assert msg.fix_type == 3
@@ -45,7 +54,12 @@ def test_pymavlink_autopilot_drives_the_plant(spawn):
             continue
         t = msg.time_usec / 1e6
         if sensor_times and msg.time_usec == sensor_times[-1]:
-            continue  # a freewheel repeat of the first sample
+            # a freewheel repeat of the first sample, or a resend (every 0.5 s of wall time) of
+            # one whose answer was lost: answer that again, as the autopilot does (an answer
+            # stamped 0 would step any sample, so the first one is answered once)
+            if msg.time_usec and t < phase_end["fall"]:
+                answer(m, msg.time_usec, 1.0 if t < phase_end["climb"] else 0.0, t < phase_end["climb"])
+            continue
         sensor_times.append(msg.time_usec)
         assert msg.fields_updated & ACCEL_GYRO == ACCEL_GYRO
         groups[msg.fields_updated] = groups.get(msg.fields_updated, 0) + 1
