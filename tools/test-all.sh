@@ -14,4 +14,15 @@ if [[ ! -x .venv/bin/python ]] || ! cmp -s tests/python/requirements.txt .venv/r
     .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
     cp tests/python/requirements.txt .venv/requirements.txt
 fi
-KESTREL_BIN_DIR="$PWD/target/release" .venv/bin/python -m pytest tests/python -q
+# each run in a temporary folder of its own (two runs side by side share no path), removed when
+# all passed; the failed tests' folders (logs, truth logs) are kept and named. Every test has a
+# timeout (tests/python/pytest.ini); extra arguments go to pytest.
+basetemp=$(mktemp -d "${TMPDIR:-/tmp}/kestrel-pytest.XXXXXX")
+status=0
+KESTREL_BIN_DIR="$PWD/target/release" .venv/bin/python -m pytest tests/python -q --basetemp="$basetemp" "$@" || status=$?
+if [[ $status -eq 0 ]]; then
+    rm -rf "$basetemp"
+else
+    echo "the failed tests' logs are in $basetemp" >&2
+fi
+exit $status
