@@ -151,3 +151,11 @@ def spawn(tmp_path):
         f()
     for p in started:
         p.stop()
+
+
+def pytest_terminal_summary(terminalreporter):
+    """How often the harness had to resend a command or a parameter (answers lost or late)."""
+    import sitl
+
+    if sitl.RESENDS:
+        terminalreporter.write_line("harness resends: " + ", ".join(f"{k} x{v}" for k, v in sorted(sitl.RESENDS.items())))

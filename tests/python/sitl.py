@@ -31,6 +31,9 @@ RCVBUF = 8 << 20  # the client's UDP receive buffer: a burst at --speed max must
 RESEND_WALL_S = 1.0  # a ground station's wait for an answer before it sends again
 ATTEMPTS = 5  # sends of one command or parameter before giving up
 
+# resends of the whole session, by what was resent: the terminal summary shows them
+RESENDS = collections.Counter()
+
 CLOCKED = {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYSTEM_TIME", "ATTITUDE_QUATERNION"}
 
 
@@ -233,6 +236,10 @@ class Sitl:
         sim_start, wall_start = self.sim_ms, time.monotonic()
         match = lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd
         for confirmation in range(attempts):
+            if confirmation:
+                RESENDS[f"COMMAND_LONG {cmd_name(cmd)}"] += 1
+                print(f"no COMMAND_ACK of {cmd_name(cmd)} within {resend_wall_s:g} s of wall time: "
+                      f"resent with confirmation {confirmation}")
             self.m.mav.command_long_send(self.target_system, self.target_component, cmd, confirmation, *p)
             ack = self.wait("", match, wall_s=resend_wall_s * WALL_FACTOR, fail=False)
             while ack is not None and ack.result == MAV_RESULT_IN_PROGRESS:
@@ -252,6 +259,9 @@ class Sitl:
         sim_start, wall_start = self.sim_ms, time.monotonic()
         match = lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name
         for n in range(attempts):
+            if n:
+                RESENDS[f"PARAM_SET {name}"] += 1
+                print(f"no PARAM_VALUE of {name} within {resend_wall_s:g} s of wall time: resent")
             self.m.mav.param_set_send(self.target_system, self.target_component, name.encode(), value, kind)
             v = self.wait("", match, wall_s=resend_wall_s * WALL_FACTOR, fail=False)
             if v is not None:

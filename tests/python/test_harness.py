@@ -2,6 +2,7 @@
 that names the command and shows the log, instead of hanging; a few lost ACKs are outlived by
 resending; a message that never comes fails on the simulated bound."""
 
+import collections
 import math
 import select
 import threading
@@ -9,6 +10,7 @@ import time
 
 import pytest
 
+import sitl as harness
 from conftest import bound_udp_socket
 from sitl import RCVBUF, Sitl
 
@@ -66,6 +68,12 @@ class AckDropper:
         if self.thread.is_alive():
             self.thread.join(timeout=5)
         self.sock.close()
+
+
+@pytest.fixture(autouse=True)
+def own_resend_count(monkeypatch):
+    """The resends these tests cause on purpose stay out of the session's count."""
+    monkeypatch.setattr(harness, "RESENDS", collections.Counter())
 
 
 def proxied(spawn, tmp_path, dropper):
