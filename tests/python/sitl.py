@@ -89,6 +89,10 @@ class Sitl:
         self._stale_params = collections.Counter()
 
     def close(self):
+        """At teardown; what it prints shows with a failed test's report."""
+        print(f"simulated time at the end {self.sim_ms / 1000:.3f} s; heard "
+              + ", ".join(f"{k} {v}" for k, v in self.heard.most_common()))
+        print("STATUSTEXTs:" + "".join(f"\n  {t}" for t in self.texts))
         self.m.close()
         self.api_sink.close()
 

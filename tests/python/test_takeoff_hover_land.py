@@ -17,6 +17,8 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
     sitl = Sitl(spawn, tmp_path, "--controller", controller, truth_log=True)
     sitl.wait_ready()
     assert sitl.set_param("MIS_TAKEOFF_ALT", 10.0).param_value == 10.0
+    # no auto-disarm between the arming and the takeoff, whatever the load (see test_tcp_and_rates)
+    assert sitl.set_param("COM_DISARM_PRFLT", 0.0).param_value == 0.0
     assert sitl.command(ARM, 1) == 0
     assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
     t_ack = sitl.sim_ms / 1000.0

@@ -16,6 +16,10 @@ NAN = float("nan")
 def test_takes_off(spawn, tmp_path, extra, speed):
     sitl = Sitl(spawn, tmp_path, *extra, speed=speed, truth_log=True)
     sitl.wait_ready()
+    # at --speed max the 10 s of COM_DISARM_PRFLT pass in a tenth of a second of wall time: a
+    # loaded machine may delay the takeoff that long after the arming, and the vehicle would
+    # disarm before it (and stay on the ground with the takeoff pending); so no auto-disarm
+    assert sitl.set_param("COM_DISARM_PRFLT", 0.0).param_value == 0.0
     assert sitl.command(400, 1) == 0
     assert sitl.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
     t_ack = sitl.sim_ms / 1000.0
