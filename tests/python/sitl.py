@@ -27,6 +27,7 @@ MAV_RESULT_IN_PROGRESS = 5
 
 WALL_FACTOR = float(os.environ.get("KESTREL_WALL_FACTOR", "1"))
 MIN_WALL_S = 20.0  # the least wall time any wait gets
+MAX_PACE = 10.0  # the least real-time factor of --speed max the wall bounds allow for
 RCVBUF = 8 << 20  # the client's UDP receive buffer: a burst at --speed max must not overflow it
 RESEND_WALL_S = 1.0  # a ground station's wait for an answer before it sends again
 ATTEMPTS = 5  # sends of one command or parameter before giving up
@@ -100,8 +101,9 @@ class Sitl:
 
     def wall_bound(self, sim_s):
         """Wall time allowed for `sim_s` of simulated time: 3x the nominal pace (max counts as
-        real time), and at least MIN_WALL_S; times KESTREL_WALL_FACTOR."""
-        pace = 1.0 if self.speed == "max" else float(self.speed)
+        10x real time: it runs 40-120x on 2 loaded cores), plus MIN_WALL_S; times
+        KESTREL_WALL_FACTOR."""
+        pace = MAX_PACE if self.speed == "max" else float(self.speed)
         return WALL_FACTOR * (MIN_WALL_S + 3.0 * sim_s / pace)
 
     def fail(self, what, sim_start_ms, wall_start, why):

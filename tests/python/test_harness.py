@@ -1,6 +1,7 @@
 """The harness itself: a lost COMMAND_ACK makes a command fail within its bound, with a message
 that names the command and shows the log, instead of hanging; a few lost ACKs are outlived by
-resending; a message that never comes fails on the simulated bound."""
+resending; a message that never comes fails on the simulated bound, a simulation that crawls on
+the wall bound."""
 
 import collections
 import math
@@ -124,8 +125,20 @@ def test_a_message_that_never_comes_fails_on_the_simulated_bound(spawn, tmp_path
     message = str(failure.value)
     assert "waited for a message of ['MISSION_CURRENT']: not within 2 s of simulated time" in message, message
     assert "kestrel sitl: plant pid" in message, message
-    # at --speed max, 2 s of simulated time take well under the wall bound
-    assert time.monotonic() - start < sitl.wall_bound(2.0)
+    # at --speed max, 2 s of simulated time take milliseconds
+    assert time.monotonic() - start < 5.0
+
+
+@pytest.mark.timeout(60)
+def test_a_crawling_simulation_fails_on_the_wall_bound(spawn, tmp_path):
+    sitl = Sitl(spawn, tmp_path, speed="0.2")
+    sitl.wait_heartbeat()
+    start = time.monotonic()
+    with pytest.raises(AssertionError) as failure:
+        sitl.wait("simulated time 60 s", lambda m: sitl.sim_ms >= 60_000, sim_s=100.0, wall_s=2.0)
+    message = str(failure.value)
+    assert "waited for simulated time 60 s: not within 2.0 s of wall time (nor 100 s of simulated time)" in message, message
+    assert 2.0 <= time.monotonic() - start < 4.0
 
 
 def test_every_test_has_a_timeout(request):
