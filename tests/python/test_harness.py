@@ -42,9 +42,9 @@ class AckDropper:
         self.thread = threading.Thread(target=self.run, daemon=True)
 
     def via(self, client_port):
-        """For Sitl(gcs_via=...): the port the autopilot should stream to."""
+        """For Sitl(gcs_via=...): the port the autopilot should stream to (the thread starts
+        after the autopilot, not to fork it from a threaded process)."""
         self.client = ("127.0.0.1", client_port)
-        self.thread.start()
         return self.sock.getsockname()[1]
 
     def run(self):
@@ -79,6 +79,7 @@ def own_resend_count(monkeypatch):
 
 def proxied(spawn, tmp_path, dropper):
     sitl = Sitl(spawn, tmp_path, gcs_via=dropper.via)
+    dropper.thread.start()
     spawn.on_teardown(dropper.stop)
     sitl.wait_heartbeat()
     return sitl
