@@ -77,6 +77,19 @@ def set_rcvbuf(s: socket.socket, size: int) -> int:
     return s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
+def udp_drops(s: socket.socket) -> int:
+    """Datagrams the kernel dropped on this socket (a full receive buffer): /proc/net/udp."""
+    inode = os.fstat(s.fileno()).st_ino
+    try:
+        for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+            fields = line.split()
+            if int(fields[9]) == inode:
+                return int(fields[-1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return -1
+
+
 _libc = ctypes.CDLL(None, use_errno=True)
 
 
@@ -154,8 +167,11 @@ def spawn(tmp_path):
 
 
 def pytest_terminal_summary(terminalreporter):
-    """How often the harness had to resend a command or a parameter (answers lost or late)."""
+    """How often the harness had to resend a command or a parameter (answers lost or late), and
+    what the clients' sockets dropped."""
     import sitl
 
     if sitl.RESENDS:
         terminalreporter.write_line("harness resends: " + ", ".join(f"{k} x{v}" for k, v in sorted(sitl.RESENDS.items())))
+    if sitl.CLIENT_DROPS:
+        terminalreporter.write_line(f"datagrams dropped by full client sockets: {sitl.CLIENT_DROPS}")

@@ -19,7 +19,7 @@ import time
 
 from pymavlink import mavutil
 
-from conftest import binary, bound_udp_socket, free_port, set_rcvbuf
+from conftest import binary, bound_udp_socket, free_port, set_rcvbuf, udp_drops
 
 PREARM_CHECK = 0x10000000
 ARMED = 128
@@ -28,12 +28,14 @@ MAV_RESULT_IN_PROGRESS = 5
 WALL_FACTOR = float(os.environ.get("KESTREL_WALL_FACTOR", "1"))
 MIN_WALL_S = 20.0  # the least wall time any wait gets
 MAX_PACE = 10.0  # the least real-time factor of --speed max the wall bounds allow for
-RCVBUF = 8 << 20  # the client's UDP receive buffer: a burst at --speed max must not overflow it
+RCVBUF = int(os.environ.get("KESTREL_CLIENT_RCVBUF", 8 << 20))  # the client's UDP receive buffer, bytes: a burst at --speed max must not overflow it
 RESEND_WALL_S = 1.0  # a ground station's wait for an answer before it sends again
 ATTEMPTS = 5  # sends of one command or parameter before giving up
 
-# resends of the whole session, by what was resent: the terminal summary shows them
+# resends of the whole session, by what was resent, and datagrams the clients' full sockets
+# dropped: the terminal summary shows them
 RESENDS = collections.Counter()
+CLIENT_DROPS = 0
 
 CLOCKED = {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYSTEM_TIME", "ATTITUDE_QUATERNION"}
 
@@ -91,7 +93,10 @@ class Sitl:
 
     def close(self):
         """At teardown; what it prints shows with a failed test's report."""
-        print(f"simulated time at the end {self.sim_ms / 1000:.3f} s; heard "
+        global CLIENT_DROPS
+        drops = udp_drops(self.m.port)
+        CLIENT_DROPS += max(drops, 0)
+        print(f"simulated time at the end {self.sim_ms / 1000:.3f} s; client socket drops {drops}; heard "
               + ", ".join(f"{k} {v}" for k, v in self.heard.most_common()))
         print("STATUSTEXTs:" + "".join(f"\n  {t}" for t in self.texts))
         self.m.close()
