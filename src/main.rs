@@ -10,11 +10,12 @@ use std::sync::Arc;
 
 use clap::{Args, Parser, Subcommand};
 use kestrel::autopilot::Autopilot;
-use kestrel::link::gcs::{GcsLink, LinkConfig};
+use kestrel::link::gcs::{GcsLink, LinkConfig, Persist};
+use kestrel::link::telemetry::Snapshot;
 use kestrel::link::transport::{TcpClientTransport, Transport, UdpTransport};
 use kestrel::model::Vehicle;
 use kestrel::params::Params;
-use kestrel::scheduler::ControlLoop;
+use kestrel::scheduler::{ControlLoop, LoopLinks};
 
 /// Kestrel: a SITL quadrotor autopilot that ground stations fly as they fly PX4.
 #[derive(Parser, Debug)]
@@ -43,6 +44,9 @@ struct AutopilotArgs {
     /// Instance i: adds i to the HIL, API and local GCS ports and to the system id.
     #[arg(long, default_value_t = 0, global = true)]
     instance: u16,
+    /// MAVLink system id (1-254); default: MAV_SYS_ID from --params, else instance + 1.
+    #[arg(long, value_name = "ID", global = true)]
+    sysid: Option<u8>,
     /// The simulator's HIL address (default 127.0.0.1:4560+i).
     #[arg(long, value_name = "ADDR", global = true)]
     hil: Option<SocketAddr>,
@@ -81,6 +85,9 @@ struct AutopilotArgs {
     /// Loop rate the LQR is first designed for, Hz (redesigned for the plant's actual rate).
     #[arg(long, default_value_t = 250.0, value_name = "HZ", global = true)]
     rate: f64,
+    /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -114,14 +121,24 @@ fn offset(addr: &str, i: u16) -> SocketAddr {
     a
 }
 
+/// The parameter file's values (a missing file: the defaults, and it is created on the first
+/// change).
+fn load_params(path: &Path) -> Result<Params, String> {
+    if path.exists() {
+        Params::load(path)
+    } else {
+        Ok(Params::default())
+    }
+}
+
 fn build_autopilot(args: &AutopilotArgs) -> Result<Autopilot, String> {
     let vehicle = match &args.vehicle {
         Some(p) => Vehicle::load(p).map_err(|e| e.to_string())?,
         None => Vehicle::draganflyer(),
     };
     let mut params = match &args.params {
-        Some(p) if p.exists() => Params::load(p)?,
-        _ => Params::default(),
+        Some(p) => load_params(p)?,
+        None => Params::default(),
     };
     match args.controller.as_deref() {
         Some("pid") => params
@@ -141,14 +158,33 @@ fn build_autopilot(args: &AutopilotArgs) -> Result<Autopilot, String> {
     if !(args.rate.is_finite() && (100.0..=1000.0).contains(&args.rate)) {
         return Err(format!("--rate {}: must be in [100, 1000] Hz", args.rate));
     }
+    let id = system_id(args, &params)?;
+    params
+        .set("MAV_SYS_ID", id as f32)
+        .map_err(|e| e.to_string())?;
     Autopilot::new(vehicle, params, 1.0 / args.rate)
+}
+
+/// The system id: --sysid, else a MAV_SYS_ID the parameter file sets, else instance + 1 (so
+/// instances stay apart, as PX4's SITL numbers them).
+fn system_id(args: &AutopilotArgs, file: &Params) -> Result<u8, String> {
+    let from_file = file.get("MAV_SYS_ID") as u8;
+    match args.sysid {
+        Some(0 | 255) => Err("--sysid must be in 1..=254".into()),
+        Some(id) => Ok(id),
+        None if from_file != 1 => Ok(from_file),
+        None => u8::try_from(args.instance + 1)
+            .ok()
+            .filter(|id| *id < 255)
+            .ok_or_else(|| "--instance must be below 254".to_string()),
+    }
 }
 
 /// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else).
 fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
     let autopilot = build_autopilot(args)?;
     let i = args.instance;
-    let system_id = u8::try_from(i + 1).map_err(|_| "--instance must be below 255".to_string())?;
+    let system_id = autopilot.params.get("MAV_SYS_ID") as u8;
     let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
     let api = args.api.unwrap_or_else(|| offset("127.0.0.1:14540", i));
     let links = [
@@ -169,11 +205,14 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             system_id,
         },
     ];
+    // requests: bounded (a full queue answers TEMPORARILY_REJECTED); replies: lossless;
+    // telemetry: the latest snapshot, which each link takes when it can
     let (to_control, from_links) = sync_channel(64);
+    let (telemetry, telemetry_rx) = tokio::sync::watch::channel(Snapshot::default());
     let mut to_links = Vec::new();
     let mut handles = Vec::new();
     for (index, config) in links.into_iter().enumerate() {
-        let (tx, rx) = sync_channel(512);
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         to_links.push(tx);
         let name = config.name;
         let mut link = GcsLink::new(
@@ -182,13 +221,19 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             autopilot.params.clone(),
             to_control.clone(),
             rx,
+            telemetry_rx.clone(),
         )
         .map_err(|e| format!("cannot open the {name} link: {e}"))?;
         if index == 0 {
-            link.persist = args.params.clone();
+            if let Some(path) = &args.params {
+                link.persist = Some(Persist {
+                    path: path.clone(),
+                    saved: load_params(path)?,
+                });
+            }
         }
-        eprintln!(
-            "kestrel: {name} link on {} streaming to {}",
+        log::info!(
+            "{name} link on {} streaming to {}",
             link.local_addr(),
             link.config.default_peer
         );
@@ -203,8 +248,8 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
                 .map_err(|e| e.to_string())?,
         );
     }
-    eprintln!(
-        "kestrel: system {system_id}, controller {}, {} ; simulator at {} {hil}",
+    log::info!(
+        "system {system_id}, controller {}, {}; simulator at {} {hil}",
         autopilot.controller_name(),
         if autopilot.uses_truth() {
             "flying on ground truth"
@@ -213,14 +258,20 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         },
         if args.tcp { "TCP" } else { "UDP" }
     );
+    let loop_dt = 1.0 / args.rate;
+    let links = LoopLinks {
+        from_links,
+        to_links,
+        telemetry,
+    };
     let summary = if args.tcp {
         let mut l = ControlLoop::new(
             autopilot,
             TcpClientTransport::connect(hil),
             hil,
             system_id,
-            from_links,
-            to_links,
+            links,
+            loop_dt,
         );
         l.run(&stop);
         l.counters.to_string()
@@ -228,7 +279,7 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         let transport = UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
             .map_err(|e| e.to_string())?;
         let _ = transport.local_addr();
-        let mut l = ControlLoop::new(autopilot, transport, hil, system_id, from_links, to_links);
+        let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
         l.run(&stop);
         l.counters.to_string()
     };
@@ -247,22 +298,46 @@ fn find_plant() -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let dir = exe.parent().ok_or("no directory for this executable")?;
     let plant = dir.join("firmware-sim");
-    if plant.exists() {
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").map(PathBuf::from);
+    let built_at = std::fs::metadata(&plant).and_then(|m| m.modified()).ok();
+    let stale = match (&manifest, built_at) {
+        // started by cargo: a plant older than the sources would fly yesterday's physics
+        (Some(root), Some(t)) => newest_source(root).is_some_and(|s| s > t),
+        _ => false,
+    };
+    if built_at.is_some() && !stale {
         return Ok(plant);
     }
+    // started by `cargo run`, which builds only kestrel: build the plant beside it. It reuses
+    // kestrel's dependencies (same features: see Cargo.toml), so only the plant's own crates
+    // compile.
     if let Ok(cargo) = std::env::var("CARGO") {
         let release = dir.file_name().is_some_and(|n| n == "release");
-        eprintln!("kestrel: building firmware-sim (cargo run builds only kestrel)");
+        let profile = if release { " --release" } else { "" };
+        if stale {
+            eprintln!("kestrel: the plant is older than its sources: rebuilding it");
+        } else {
+            eprintln!(
+                "kestrel: building the plant (firmware-sim) once with `cargo build{profile} -p \
+                 firmware-sim`: its own crates only, about {} s on 2 cores; later starts skip this",
+                if release { 30 } else { 15 }
+            );
+        }
+        let started = std::time::Instant::now();
         let mut cmd = Command::new(cargo);
         cmd.args(["build", "-p", "firmware-sim"]);
         if release {
             cmd.arg("--release");
         }
-        if let Ok(manifest) = std::env::var("CARGO_MANIFEST_DIR") {
-            cmd.current_dir(manifest);
+        if let Some(root) = &manifest {
+            cmd.current_dir(root);
         }
         let status = cmd.status().map_err(|e| format!("cannot run cargo: {e}"))?;
         if status.success() && plant.exists() {
+            eprintln!(
+                "kestrel: plant built in {:.0} s; starting it",
+                started.elapsed().as_secs_f64()
+            );
             return Ok(plant);
         }
     }
@@ -270,6 +345,34 @@ fn find_plant() -> Result<PathBuf, String> {
         "{} not found: build it with `cargo build --release --workspace`",
         plant.display()
     ))
+}
+
+/// When the newest file the plant is built from was written (the sources of both crates and
+/// the manifests); None outside a checkout.
+fn newest_source(root: &Path) -> Option<std::time::SystemTime> {
+    fn walk(path: &Path, newest: &mut Option<std::time::SystemTime>) {
+        let Ok(meta) = std::fs::metadata(path) else {
+            return;
+        };
+        if meta.is_dir() {
+            for entry in std::fs::read_dir(path).into_iter().flatten().flatten() {
+                walk(&entry.path(), newest);
+            }
+        } else if let Ok(t) = meta.modified() {
+            *newest = (*newest).max(Some(t));
+        }
+    }
+    let mut newest = None;
+    for part in [
+        "src",
+        "firmware-sim/src",
+        "Cargo.toml",
+        "Cargo.lock",
+        "firmware-sim/Cargo.toml",
+    ] {
+        walk(&root.join(part), &mut newest);
+    }
+    newest
 }
 
 fn spawn_plant(plant: &Path, args: &AutopilotArgs, sitl: &SitlArgs) -> Result<Child, String> {
@@ -324,8 +427,8 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     build_autopilot(args)?;
     let plant = find_plant()?;
     let mut child = spawn_plant(&plant, args, sitl)?;
-    eprintln!(
-        "kestrel sitl: plant pid {} ({}); connect a ground station to UDP {} (QGroundControl listens there), MAVSDK to {}",
+    log::info!(
+        "sitl: plant pid {} ({}); connect a ground station to UDP {} (QGroundControl listens there), MAVSDK to {}",
         child.id(),
         plant.display(),
         args.gcs,
@@ -338,7 +441,7 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
         loop {
             if let Ok(Some(status)) = child.try_wait() {
                 if !status.success() && !watcher_stop.load(Ordering::Relaxed) {
-                    eprintln!("kestrel sitl: firmware-sim exited with {status}");
+                    log::error!("sitl: firmware-sim exited with {status}");
                 }
                 watcher_stop.store(true, Ordering::Relaxed);
                 break;
@@ -367,8 +470,22 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     result
 }
 
+/// The console: one line per event, `kestrel LEVEL message`; level from RUST_LOG, else -v.
+fn init_logging(verbose: u8) {
+    use std::io::Write;
+    let level = match verbose {
+        0 => "info",
+        1 => "debug",
+        _ => "trace",
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level))
+        .format(|buf, record| writeln!(buf, "kestrel {:5} {}", record.level(), record.args()))
+        .init();
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    init_logging(cli.autopilot.verbose);
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     if let Err(e) = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed)) {
