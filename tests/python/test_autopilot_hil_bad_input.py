@@ -5,6 +5,7 @@ STATUSTEXT.
 The test is the plant here, so there is no simulated clock but the samples it sends: its waits
 are in wall time, each bounded."""
 
+import re
 import socket
 import time
 
@@ -119,5 +120,7 @@ def test_bad_hil_input_is_refused_and_a_timeout_reported(spawn):
     assert any("Sensor timeout" in t for t in texts), (texts, ap.tail())
     assert after_timeout and not after_timeout[0] & GYRO_ACCEL, (after_timeout, ap.tail())
     log = ap.stop()
-    for counter in ["MAVLink 1 1,", "out of order 1,", "refused 1)", "second plant 1,", "wrong system id 1;", "sensor timeouts 1;"]:
-        assert counter in log, (counter, log)
+    # each counted once in the summary (whatever punctuation follows)
+    for counter in [r"MAVLink 1 1\b", r"out of order 1\b", r"refused 1\)", r"second plant 1\b", r"wrong system id 1\b",
+                    r"sensor timeouts 1\b"]:
+        assert re.search(counter, log), (counter, log)

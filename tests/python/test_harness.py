@@ -101,7 +101,8 @@ def test_a_lost_ack_fails_the_command_within_its_bound_naming_it(spawn, tmp_path
     assert "COMMAND_ACK of MAV_CMD_COMPONENT_ARM_DISARM (400)" in message, message
     assert "no answer to 3 sends (confirmation 0..2)" in message, message
     assert "wall time" in message and "simulated time" in message, message
-    assert f"last 40 lines of {tmp_path / 'sitl.log'}" in message and "kestrel sitl: plant pid" in message, message
+    assert f"last 40 lines of {tmp_path / 'sitl.log'}" in message, message
+    assert "plant pid" in message and "firmware-sim: " in message, message  # both processes' lines
     assert dropper.dropped >= 1, "the autopilot answered none of the three sends"
 
 
@@ -125,7 +126,7 @@ def test_a_message_that_never_comes_fails_on_the_simulated_bound(spawn, tmp_path
         sitl.recv(["MISSION_CURRENT"], sim_s=2.0)
     message = str(failure.value)
     assert "waited for a message of ['MISSION_CURRENT']: not within 2 s of simulated time" in message, message
-    assert "kestrel sitl: plant pid" in message, message
+    assert "plant pid" in message and "firmware-sim: " in message, message
     # at --speed max, 2 s of simulated time take milliseconds
     assert time.monotonic() - start < 5.0
 
