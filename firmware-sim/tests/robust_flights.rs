@@ -102,9 +102,13 @@ fn fly(plant: Vehicle, model: Vehicle, controller: f32, seed: u64) -> Flight {
 fn fly_with(plant: Vehicle, model: Vehicle, params: Params, seed: u64) -> Flight {
     // the hover thrust as a fraction of the maximum: what the estimator should find
     let plant_hover = 1.0 / plant.thrust_to_weight();
+    // white GPS noise, as the bars were set: a receiver's slowly wandering bias (the
+    // plant's default) moves the hold point in truth whatever the controller does, which the
+    // Python suite measures separately as the spread about the mean hover point
     let mut sim = Simulator::new(SimConfig {
         vehicle: plant,
         seed,
+        sensors: SensorConfig::default().white_gps(),
         ..SimConfig::default()
     })
     .unwrap();
@@ -216,10 +220,22 @@ fn check_matched(what: &str, f: &Flight) {
 }
 
 #[test]
-fn both_controllers_fly_a_1kg_quad_x_and_the_draganflyer_matched() {
+fn both_controllers_fly_the_1kg_quad_x_the_draganflyer_and_the_fl_cw_quad_matched() {
+    let example = |file: &str| {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../vehicles")
+            .join(file);
+        Vehicle::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    };
     let cases = [
         ("1 kg quad_x", quad_x_1kg()),
         ("0.5 kg DraganFlyer", Vehicle::draganflyer()),
+        // the numbering neither preset has: FL-CW, FR-CCW, BR-CW, BL-CCW
+        ("0.5 kg FL-CW quad", example("quad_fl_cw.toml")),
+        (
+            "1 kg quad_x (vehicles/quad_x_1kg.toml)",
+            example("quad_x_1kg.toml"),
+        ),
     ];
     for (vehicle, v) in cases {
         for controller in [PID, LQR] {
