@@ -44,6 +44,8 @@ struct Flight {
     max_height_error: f64,
     /// Horizontal distance from the start at the end, m.
     drift: f64,
+    /// Why the failure detector stopped the motors, if it did.
+    terminated: Option<String>,
 }
 
 /// Takes off from the ground to `MIS_TAKEOFF_ALT` with the PID cascade on `autopilot_vehicle`
@@ -79,6 +81,7 @@ fn takeoff_and_hover(plant_vehicle: Vehicle, autopilot_vehicle: Vehicle, seconds
         mean_height_error: 0.0,
         max_height_error: 0.0,
         drift: 0.0,
+        terminated: None,
     };
     let steps = (seconds / 0.004) as usize;
     let last = steps - (3.0 / 0.004) as usize;
@@ -98,6 +101,7 @@ fn takeoff_and_hover(plant_vehicle: Vehicle, autopilot_vehicle: Vehicle, seconds
         }
         flight.drift = (t.position.xy() - start.position.xy()).norm();
     }
+    flight.terminated = ap.commander.termination.as_ref().map(|f| format!("{f:?}"));
     flight
 }
 
@@ -131,7 +135,7 @@ fn quad_fl_cw_takes_off_and_hovers() {
 }
 
 #[test]
-fn an_autopilot_on_another_numbering_than_the_plants_flips() {
+fn an_autopilot_on_another_numbering_than_the_plants_is_stopped_at_takeoff() {
     // issue 8's case: the "+" preset flying the 1 kg quad_x; and the FL-CW and x numberings
     // swapped between the plant and the autopilot. (A "+" autopilot on the FL-CW plant is not
     // here: it is the same spin pattern turned by 45°, which flies, badly.)
@@ -158,8 +162,9 @@ fn an_autopilot_on_another_numbering_than_the_plants_flips() {
     ] {
         let f = takeoff_and_hover(plant, autopilot, 6.0);
         eprintln!("{name}: {f:?}");
+        // the takeoff's ESC check (or the attitude limit) stops the motors before it flips
         assert!(
-            f.max_tilt > 0.5 || f.max_yaw_change > 0.5,
+            f.terminated.is_some() && f.max_tilt < 1.0,
             "a wrong numbering went unnoticed: {name}: {f:?}"
         );
     }

@@ -63,6 +63,9 @@ def test_pymavlink_autopilot_drives_the_plant(spawn):
         sensor_times.append(msg.time_usec)
         assert msg.fields_updated & ACCEL_GYRO == ACCEL_GYRO
         groups[msg.fields_updated] = groups.get(msg.fields_updated, 0) + 1
+        # mag and baro at 50 Hz, on the 20 ms grid of simulated time
+        assert (msg.time_usec % 20_000 == 0) == (msg.fields_updated == ACCEL_GYRO | MAG | BARO), (
+            msg.time_usec, msg.fields_updated)
         if t < phase_end["climb"]:
             answer(m, msg.time_usec, 1.0, True)  # full throttle
         elif t < phase_end["fall"]:
@@ -72,16 +75,18 @@ def test_pymavlink_autopilot_drives_the_plant(spawn):
         answered += 1
     log = plant.stop()
 
-    # 250 Hz in simulated time: every sample 4000 µs after the last, one per answer
+    # 250 Hz in simulated time: every sample 4000 µs after the last, one per answer. The clock
+    # starts one period in and runs at real time until the first answer (the plant's boot, as
+    # Gazebo's for PX4), so the first sample seen here is a few periods in: `connect` took one.
+    assert sensor_times[0] > 0
     steps = {b - a for a, b in zip(sensor_times, sensor_times[1:])}
     assert steps == {4000}, steps
-    assert answered == 2000
-    # mag and baro at 50 Hz: the samples at t = 0, 0.02, ... 8.0 carry all groups
-    assert len(sensor_times) == 2001
-    assert groups.get(ACCEL_GYRO | MAG | BARO, 0) == 401, groups
+    assert len(sensor_times) == (8_000_000 - sensor_times[0]) // 4000 + 1
+    assert answered == len(sensor_times) - 1
+    assert groups.get(ACCEL_GYRO | MAG | BARO, 0) == sum(1 for t in sensor_times if t % 20_000 == 0), groups
     assert set(groups) == {ACCEL_GYRO, ACCEL_GYRO | MAG | BARO}
-    # GPS at 10 Hz of simulated time
-    gps_steps = {b - a for a, b in zip(gps_times, gps_times[1:])}
+    # GPS at 10 Hz of simulated time (the first fix comes with the first sample, off the grid)
+    gps_steps = {b - a for a, b in zip(gps_times[1:], gps_times[2:])}
     assert gps_steps == {100_000}, gps_steps
     # it climbed at full throttle, then fell back to the ground when the motors stopped
     home = altitudes[0][1]

@@ -1,5 +1,12 @@
 """Arm, take off to 10 m, hover 30 s, land, disarm — with pymavlink, for both controllers, the
-estimator in the loop and default sensor noise. Judged from the plant's truth log."""
+estimator in the loop and sensor noise. Judged from the plant's truth log.
+
+Two GPS error models: white noise (the error the control-quality bars were set on), and the
+plant's default, a receiver's slowly wandering bias (Gauss-Markov, 60 s). With the bias no
+GPS-only estimator can hold the true takeoff point: the vehicle holds where its estimate is,
+and that moves with the bias's change since arming (about 0.24 m per axis over the flight). So
+on the default model the hover is judged by its spread about its own mean point, and the
+distance from the takeoff point gets the bias's bound instead."""
 
 import math
 
@@ -12,9 +19,11 @@ ARM, TAKEOFF, LAND = 400, 22, 21
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.parametrize("gps", ["white", "receiver"])
 @pytest.mark.parametrize("controller", ["pid", "lqr"])
-def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
-    sitl = Sitl(spawn, tmp_path, "--controller", controller, truth_log=True)
+def test_arm_takeoff_hover_land(spawn, tmp_path, controller, gps):
+    plant = ["--", "--gps-error", "white"] if gps == "white" else []
+    sitl = Sitl(spawn, tmp_path, "--controller", controller, *plant, truth_log=True)
     sitl.wait_ready()
     assert sitl.set_param("MIS_TAKEOFF_ALT", 10.0).param_value == 10.0
     # no auto-disarm between the arming and the takeoff, whatever the load (see test_tcp_and_rates)
@@ -42,6 +51,9 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
     hover = [r for r in flight if t_ack + 12.0 <= r["time_s"] <= t_ack + 32.0]
     horizontal = rms([math.hypot(r["x_m"] - x0, r["y_m"] - y0) for r in hover])
     vertical = rms([height(r) - 10.0 for r in hover])
+    mx = sum(r["x_m"] for r in hover) / len(hover)
+    my = sum(r["y_m"] for r in hover) / len(hover)
+    spread = rms([math.hypot(r["x_m"] - mx, r["y_m"] - my) for r in hover])
     # touchdown: the fastest descent in the second before the first ground contact after the
     # land command, and where it came to rest
     contact = next((r["time_s"] for r in rows if r["time_s"] > t_land and r["landed"] == 1.0), None)
@@ -49,13 +61,19 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller):
     speed = max(r["vd_mps"] for r in rows if contact - 1.0 <= r["time_s"] < contact)
     final = rows[-1]
     distance = math.hypot(final["x_m"] - x0, final["y_m"] - y0)
-    print(f"{controller}: 9.5 m at +{reached - t_ack:.2f} s, overshoot {overshoot:.3f} m, hover RMS "
-          f"{horizontal:.3f} m horizontal / {vertical:.3f} m vertical, touchdown {speed:.2f} m/s "
-          f"{distance:.2f} m from the takeoff point")
+    print(f"{controller}, {gps} GPS: 9.5 m at +{reached - t_ack:.2f} s, overshoot {overshoot:.3f} m, "
+          f"hover RMS {horizontal:.3f} m horizontal (spread about its mean {spread:.3f} m) / "
+          f"{vertical:.3f} m vertical, touchdown {speed:.2f} m/s {distance:.2f} m from the takeoff point")
     assert reached - t_ack <= 6.0, "9.5 m too late (inf: never)"
     assert overshoot <= 0.2
-    assert horizontal <= 0.15
     assert vertical <= 0.08
     assert speed <= 0.7
-    assert distance <= 0.3
+    if gps == "white":
+        assert horizontal <= 0.15
+        assert distance <= 0.3
+    else:
+        # the bias's change since arming moves the hold point (99.9th percentile about 0.9 m)
+        assert spread <= 0.25
+        assert horizontal <= 0.9
+        assert distance <= 1.2
     assert "hard landings 0" in log
