@@ -84,6 +84,11 @@ const BARO_TIMEOUT_US: u64 = 500_000;
 const GPS_TIMEOUT_US: u64 = 1_000_000;
 /// Horizontal position variance under which the estimate counts as converged, m².
 const POSITION_CONVERGED_VAR: f64 = 0.045 * 0.045;
+/// Vertical position variance under which the estimate counts as converged, m².
+const HEIGHT_CONVERGED_VAR: f64 = 0.1 * 0.1;
+/// Once converged, the variances may grow this much before it no longer counts: the
+/// variance breathes between GPS fixes, and arming must not flicker with it.
+const CONVERGED_HYSTERESIS: f64 = 2.0;
 /// GPS fixes averaged for the local origin.
 const ORIGIN_FIXES: usize = 10;
 
@@ -106,6 +111,8 @@ pub struct Estimator {
     /// Set by the autopilot while disarmed on the ground: fuse zero velocity.
     pub at_rest: bool,
     last_rest_fusion_us: u64,
+    /// The position estimate converged (judged at each GPS fix, with hysteresis).
+    position_converged: bool,
 }
 
 impl Estimator {
@@ -125,6 +132,7 @@ impl Estimator {
             refused_samples: 0,
             at_rest: false,
             last_rest_fusion_us: 0,
+            position_converged: false,
         }
     }
 
@@ -240,6 +248,16 @@ impl Estimator {
             g.epv.max(0.1),
             use_altitude,
         );
+        let var = self.position.position_variance();
+        let k = if self.position_converged {
+            CONVERGED_HYSTERESIS
+        } else {
+            1.0
+        };
+        self.position_converged = self.position.gps_fused >= 10
+            && var.x < k * POSITION_CONVERGED_VAR
+            && var.y < k * POSITION_CONVERGED_VAR
+            && var.z < k * HEIGHT_CONVERGED_VAR;
     }
 
     fn recent(&self, last: Option<u64>, timeout: u64) -> bool {
@@ -254,7 +272,6 @@ impl Estimator {
     }
 
     pub fn status(&self) -> EstimatorStatus {
-        let var = self.position.position_variance();
         let gps_ok = self.recent(self.last_gps_us, GPS_TIMEOUT_US);
         EstimatorStatus {
             imu_ok: self.last_imu_us.is_some(),
@@ -262,13 +279,8 @@ impl Estimator {
             baro_ok: self.baro_healthy(),
             gps_ok,
             attitude_ok: self.attitude.initialised() && self.attitude.samples > 250,
-            // converged: horizontal σ under 4.5 cm, vertical under 10 cm
-            position_ok: self.origin.is_some()
-                && gps_ok
-                && self.position.gps_fused >= 10
-                && var.x < POSITION_CONVERGED_VAR
-                && var.y < POSITION_CONVERGED_VAR
-                && var.z < 0.01,
+            // converged: horizontal σ under 4.5 cm, vertical under 10 cm (at a GPS fix)
+            position_ok: self.origin.is_some() && gps_ok && self.position_converged,
         }
     }
 
@@ -279,6 +291,60 @@ impl Estimator {
             velocity: self.position.velocity(),
             attitude: self.attitude.attitude(),
             body_rates: gyro - self.attitude.gyro_bias(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// A normal sample (Box-Muller), σ = `sigma`.
+    fn normal(rng: &mut impl Rng, sigma: f64) -> f64 {
+        let (u, v): (f64, f64) = (rng.random(), rng.random());
+        sigma * (-2.0 * (1.0 - u).ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    /// At rest with white GPS noise: once ready, the estimator stays ready (the variance
+    /// breathes between fixes; the arming checks must not flicker with it).
+    #[test]
+    fn readiness_does_not_flicker_at_rest() {
+        for seed in 0..4 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut e = Estimator::new(AttitudeGains::default(), PositionNoise::default(), 9.81);
+            e.at_rest = true;
+            let home = GeoPoint::default();
+            let (mut ready_at, mut lost) = (None, 0);
+            for k in 0..(60 * 250u64) {
+                let t = 4000 * (k + 1);
+                e.update_imu(&ImuInput {
+                    time_us: t,
+                    accel: Vector3::new(0.0, 0.0, -9.81),
+                    gyro: Vector3::zeros(),
+                    mag: (k % 5 == 0).then(|| Vector3::new(0.2176, 0.0114, 0.4277)),
+                    baro_altitude: (k % 5 == 0).then_some(home.altitude),
+                });
+                if k % 25 == 0 {
+                    let offset = Vector3::new(normal(&mut rng, 0.3), normal(&mut rng, 0.3), 0.0);
+                    e.update_gps(&GpsInput {
+                        time_us: t,
+                        position: home.offset(&offset),
+                        velocity: Vector3::zeros(),
+                        eph: 0.3,
+                        epv: 0.5,
+                        fix_type: 3,
+                        satellites: 10,
+                    });
+                }
+                match (e.status().ready(), ready_at) {
+                    (true, None) => ready_at = Some(t),
+                    (false, Some(_)) => lost += 1,
+                    _ => {}
+                }
+            }
+            assert!(ready_at.is_some(), "seed {seed}: never ready");
+            assert_eq!(lost, 0, "seed {seed}: ready at {ready_at:?}, then lost it");
         }
     }
 }
