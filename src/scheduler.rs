@@ -355,6 +355,7 @@ impl<T: Transport> ControlLoop<T> {
             sensor_timeout: self.sensor_timeout,
             last_gps: self.last_gps,
             thrust_ratio: ap.thrust_ratio(),
+            terminated: c.termination.is_some(),
         }
     }
 

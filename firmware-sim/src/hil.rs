@@ -39,6 +39,24 @@ pub enum Speed {
     Max,
 }
 
+/// One console line in one write, so that it does not interleave with the autopilot's lines on
+/// a shared terminal.
+pub fn console(line: std::fmt::Arguments) {
+    use std::io::Write;
+    let text = format!("firmware-sim: {line}\n");
+    let _ = std::io::stderr().write_all(text.as_bytes());
+}
+
+impl std::fmt::Display for Speed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Speed::Factor(x) if *x == 1.0 => write!(f, "real time"),
+            Speed::Factor(x) => write!(f, "{x}x real time"),
+            Speed::Max => write!(f, "as fast as the autopilot answers"),
+        }
+    }
+}
+
 impl std::str::FromStr for Speed {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
@@ -444,7 +462,7 @@ impl<T: Transport> HilSession<T> {
                     if self.config.peer.is_none()
                         && now.duration_since(p.last_heard) > self.config.peer_timeout =>
                 {
-                    eprintln!("firmware-sim: peer {} silent, now serving {from}", p.addr);
+                    console(format_args!("peer {} silent, now serving {from}", p.addr));
                     *p = Peer {
                         addr: from,
                         last_heard: now,
@@ -454,7 +472,7 @@ impl<T: Transport> HilSession<T> {
                     self.send_pending();
                 }
                 None => {
-                    eprintln!("firmware-sim: autopilot at {from}");
+                    console(format_args!("autopilot at {from}"));
                     self.peer = Some(Peer {
                         addr: from,
                         last_heard: now,
@@ -546,7 +564,7 @@ impl<T: Transport> HilSession<T> {
     fn log_truth(&mut self) {
         if let Some(log) = &mut self.truth_log {
             if log.record(&self.sim.truth()).is_err() {
-                eprintln!("firmware-sim: truth log write failed; logging stopped");
+                console(format_args!("truth log write failed; logging stopped"));
                 self.truth_log = None;
             }
         }
@@ -616,6 +634,15 @@ impl<T: Transport> HilSession<T> {
         let first = first.unwrap_or(ControlsVerdict::Refused);
         self.lockstep_started = true;
         self.lockstep_from_us = Some(self.sim.time_us());
+        console(format_args!(
+            "first answer at {:.3} s of simulated time: {}",
+            self.sim.time_us() as f64 * 1e-6,
+            if self.config.lockstep {
+                "lockstep from here"
+            } else {
+                "free-running from here"
+            }
+        ));
         self.pace_origin = Some((Instant::now(), self.sim.time_us()));
         if self.config.lockstep {
             self.run_lockstep(first, stop);

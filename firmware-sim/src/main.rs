@@ -195,8 +195,8 @@ fn serve<T: Transport>(
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .map_err(|e| format!("cannot install the Ctrl-C handler: {e}"))?;
-    eprintln!(
-        "firmware-sim: {} (thrust/weight {:.1}) on {} {} ({}, speed {:?}); waiting for an autopilot",
+    firmware_sim::hil::console(format_args!(
+        "{} (thrust/weight {:.1}) on {} {} ({}, {}); waiting for an autopilot",
         sim.plant.vehicle.name,
         sim.plant.vehicle.thrust_to_weight(),
         if cli.tcp { "TCP" } else { "UDP" },
@@ -207,7 +207,7 @@ fn serve<T: Transport>(
             "free-running"
         },
         hil.speed
-    );
+    ));
     let mut session = HilSession::new(sim, transport, hil);
     if let Some(path) = &cli.truth_log {
         let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;

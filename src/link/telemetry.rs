@@ -27,6 +27,8 @@ pub struct Snapshot {
     pub last_gps: Option<GpsInput>,
     /// Collective thrust over hover thrust.
     pub thrust_ratio: f64,
+    /// The failure detector stopped the motors (until the next arming).
+    pub terminated: bool,
 }
 
 impl Default for Snapshot {
@@ -43,6 +45,7 @@ impl Default for Snapshot {
             sensor_timeout: false,
             last_gps: None,
             thrust_ratio: 0.0,
+            terminated: false,
         }
     }
 }
@@ -58,7 +61,9 @@ pub fn heartbeat(s: &Snapshot) -> MavMessage {
             | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
             | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
     }
-    let system_status = if s.sensor_timeout {
+    let system_status = if s.terminated && !s.armed {
+        MavState::MAV_STATE_FLIGHT_TERMINATION
+    } else if s.sensor_timeout {
         MavState::MAV_STATE_CRITICAL
     } else if s.armed {
         MavState::MAV_STATE_ACTIVE
