@@ -6,7 +6,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 echo "== cargo test (release: the same binaries the Python suite drives)"
-cargo test --release --workspace
+# every Rust test bounds its own waits; this bound is the last resort (libtest has no timeout)
+cargo build --release --workspace --all-targets
+status=0
+timeout --kill-after=10 900 cargo test --release --workspace || status=$?
+if [[ $status -eq 124 ]]; then
+    echo "cargo test ran past 15 minutes: a test hangs (the last 'Running' line above names it)" >&2
+fi
+[[ $status -eq 0 ]] || exit $status
 
 echo "== Python suite"
 if [[ ! -x .venv/bin/python ]] || ! cmp -s tests/python/requirements.txt .venv/requirements.txt; then
