@@ -3,35 +3,19 @@
 
 mod common;
 
-use std::process::Command;
-
-use common::{bin, free_port, Gcs, Proc};
+use common::{autopilot_command, free_port, Gcs, Proc, TempDir};
 
 #[test]
 fn the_parameter_file_gets_accepted_changes_but_not_command_line_overrides() {
-    let dir = std::env::temp_dir().join(format!("kestrel-params-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = TempDir::new("params-cli");
     let file = dir.join("params.toml");
     std::fs::write(&file, "MPC_Z_P = 2.0\n").unwrap();
     let gcs_port = free_port();
     let mut gcs = Gcs::new(gcs_port);
     let autopilot = Proc::start(
-        Command::new(bin("kestrel"))
+        autopilot_command(free_port(), gcs_port)
             .args(["--controller", "lqr", "--params"])
-            .arg(&file)
-            .args(["--hil", &format!("127.0.0.1:{}", free_port())])
-            .args([
-                "--gcs",
-                &format!("127.0.0.1:{gcs_port}"),
-                "--gcs-bind",
-                "127.0.0.1:0",
-            ])
-            .args([
-                "--api",
-                &format!("127.0.0.1:{}", free_port()),
-                "--api-bind",
-                "127.0.0.1:0",
-            ]),
+            .arg(&file),
         dir.join("kestrel.log"),
     );
     // the heartbeat tells us where the link is
@@ -48,34 +32,15 @@ fn the_parameter_file_gets_accepted_changes_but_not_command_line_overrides() {
         "--controller was saved: {saved}"
     );
     drop(autopilot);
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// The system id a `kestrel` started with `args` (and the parameter file `file`) heartbeats with.
 fn heard_system_id(args: &[&str], file: Option<&str>) -> u8 {
-    let dir = std::env::temp_dir().join(format!(
-        "kestrel-sysid-{}-{}",
-        std::process::id(),
-        free_port()
-    ));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = TempDir::new("sysid");
     let gcs_port = free_port();
     let mut gcs = Gcs::new(gcs_port);
-    let mut cmd = Command::new(bin("kestrel"));
-    cmd.args(args)
-        .args(["--hil", &format!("127.0.0.1:{}", free_port())])
-        .args([
-            "--gcs",
-            &format!("127.0.0.1:{gcs_port}"),
-            "--gcs-bind",
-            "127.0.0.1:0",
-        ])
-        .args([
-            "--api",
-            &format!("127.0.0.1:{}", free_port()),
-            "--api-bind",
-            "127.0.0.1:0",
-        ]);
+    let mut cmd = autopilot_command(free_port(), gcs_port);
+    cmd.args(args);
     if let Some(text) = file {
         let path = dir.join("params.toml");
         std::fs::write(&path, text).unwrap();
@@ -85,7 +50,6 @@ fn heard_system_id(args: &[&str], file: Option<&str>) -> u8 {
     gcs.wait("a HEARTBEAT", 30, &[&autopilot], |g| g.autopilot.is_some());
     let id = gcs.system_id;
     drop(autopilot);
-    std::fs::remove_dir_all(&dir).ok();
     id
 }
 

@@ -7,10 +7,10 @@ mod common;
 
 use std::process::Command;
 
-use common::{bin, free_port, Gcs, Proc};
+use common::{autopilot_command, bin, free_port, Gcs, Proc, TempDir};
 use mavlink::dialects::common::*;
 
-fn start_plant(hil: u16, dir: &std::path::Path, n: u32) -> Proc {
+fn start_plant(hil: u16, dir: &TempDir, n: u32) -> Proc {
     Proc::start(
         Command::new(bin("firmware-sim")).args([
             "--bind",
@@ -20,7 +20,7 @@ fn start_plant(hil: u16, dir: &std::path::Path, n: u32) -> Proc {
             "--truth-addr",
             "none",
         ]),
-        dir.join(format!("plant{n}.log")),
+        dir.join(&format!("plant{n}.log")),
     )
 }
 
@@ -28,23 +28,11 @@ const NAN: f32 = f32::NAN;
 
 #[test]
 fn a_restarted_plant_is_flown_again_without_restarting_the_autopilot() {
-    let dir = std::env::temp_dir().join(format!("kestrel-restart-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (hil, gcs_port, api) = (free_port(), free_port(), free_port());
+    let dir = TempDir::new("restart");
+    let (hil, gcs_port) = (free_port(), free_port());
     let mut gcs = Gcs::new(gcs_port);
     let autopilot = Proc::start(
-        Command::new(bin("kestrel")).args([
-            "--hil",
-            &format!("127.0.0.1:{hil}"),
-            "--gcs",
-            &format!("127.0.0.1:{gcs_port}"),
-            "--gcs-bind",
-            "127.0.0.1:0",
-            "--api",
-            &format!("127.0.0.1:{api}"),
-            "--api-bind",
-            "127.0.0.1:0",
-        ]),
+        &mut autopilot_command(hil, gcs_port),
         dir.join("kestrel.log"),
     );
     let mut plant = start_plant(hil, &dir, 1);
@@ -61,14 +49,7 @@ fn a_restarted_plant_is_flown_again_without_restarting_the_autopilot() {
 
     // and it flies: arm, take off, climb
     let logs = [&autopilot, &plant];
-    assert_eq!(
-        gcs.command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            &logs
-        ),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
+    gcs.arm(&logs);
     assert_eq!(
         gcs.command(
             MavCmd::MAV_CMD_NAV_TAKEOFF,
@@ -89,15 +70,7 @@ fn a_restarted_plant_is_flown_again_without_restarting_the_autopilot() {
     gcs.wait_text("Failsafe: simulator restarted in flight", mark, &logs);
     gcs.wait("disarmed after the failsafe", 30, &logs, |g| !g.armed);
     gcs.wait_text("Ready to arm", mark, &logs);
-    assert_eq!(
-        gcs.command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-            &logs
-        ),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
+    gcs.arm(&logs);
     drop(plant);
     drop(autopilot);
-    std::fs::remove_dir_all(&dir).ok();
 }

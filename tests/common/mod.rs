@@ -28,6 +28,52 @@ pub fn bin(name: &str) -> std::path::PathBuf {
     std::path::PathBuf::from(env!("CARGO_BIN_EXE_kestrel")).with_file_name(name)
 }
 
+/// A temporary folder of the test's own, removed when it goes out of scope (also when the test
+/// fails).
+pub struct TempDir(pub std::path::PathBuf);
+
+impl TempDir {
+    pub fn new(what: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!(
+            "kestrel-{what}-{}-{}",
+            std::process::id(),
+            free_port()
+        ));
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+
+    pub fn join(&self, name: &str) -> std::path::PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// `kestrel` (the autopilot alone) streaming its GCS link to `gcs_port` on loopback, with every
+/// other port free and its own.
+pub fn autopilot_command(hil_port: u16, gcs_port: u16) -> Command {
+    let mut cmd = Command::new(bin("kestrel"));
+    cmd.args(["--hil", &format!("127.0.0.1:{hil_port}")])
+        .args([
+            "--gcs",
+            &format!("127.0.0.1:{gcs_port}"),
+            "--gcs-bind",
+            "127.0.0.1:0",
+        ])
+        .args([
+            "--api",
+            &format!("127.0.0.1:{}", free_port()),
+            "--api-bind",
+            "127.0.0.1:0",
+        ]);
+    cmd
+}
+
 /// A child whose stderr goes to a file, killed at drop.
 pub struct Proc {
     pub child: Child,
@@ -202,6 +248,16 @@ impl Gcs {
                 .collect::<Vec<_>>()
                 .join("\n----\n")
         );
+    }
+
+    /// ARM_DISARM(1) until its ACK, which must be ACCEPTED.
+    pub fn arm(&mut self, logs: &[&Proc]) {
+        let result = self.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            logs,
+        );
+        assert_eq!(result, MavResult::MAV_RESULT_ACCEPTED, "arming refused");
     }
 
     /// PARAM_SET of a float, re-sent every second of wall time until its PARAM_VALUE comes.
