@@ -9,6 +9,7 @@ on the default model the hover is judged by its spread about its own mean point,
 distance from the takeoff point gets the bias's bound instead."""
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -18,12 +19,21 @@ NAN = float("nan")
 ARM, TAKEOFF, LAND = 400, 22, 21
 
 
+ROOT = Path(__file__).resolve().parents[2]
+
+CASES = [(c, g, None) for c in ("pid", "lqr") for g in ("white", "receiver")] + [
+    # issue 8's other vehicles, both processes reading the same file: a 1 kg quad_x and a quad
+    # numbered FL-CW, FR-CCW, BR-CW, BL-CCW
+    (c, "white", v) for c in ("pid", "lqr") for v in ("quad_x_1kg.toml", "quad_fl_cw.toml")
+]
+
+
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("gps", ["white", "receiver"])
-@pytest.mark.parametrize("controller", ["pid", "lqr"])
-def test_arm_takeoff_hover_land(spawn, tmp_path, controller, gps):
+@pytest.mark.parametrize("controller,gps,vehicle", CASES)
+def test_arm_takeoff_hover_land(spawn, tmp_path, controller, gps, vehicle):
+    extra = ["--vehicle", ROOT / "vehicles" / vehicle] if vehicle else []
     plant = ["--", "--gps-error", "white"] if gps == "white" else []
-    sitl = Sitl(spawn, tmp_path, "--controller", controller, *plant, truth_log=True)
+    sitl = Sitl(spawn, tmp_path, "--controller", controller, *extra, *plant, truth_log=True)
     sitl.wait_ready()
     assert sitl.set_param("MIS_TAKEOFF_ALT", 10.0).param_value == 10.0
     # no auto-disarm between the arming and the takeoff, whatever the load (see test_tcp_and_rates)
@@ -61,7 +71,7 @@ def test_arm_takeoff_hover_land(spawn, tmp_path, controller, gps):
     speed = max(r["vd_mps"] for r in rows if contact - 1.0 <= r["time_s"] < contact)
     final = rows[-1]
     distance = math.hypot(final["x_m"] - x0, final["y_m"] - y0)
-    print(f"{controller}, {gps} GPS: 9.5 m at +{reached - t_ack:.2f} s, overshoot {overshoot:.3f} m, "
+    print(f"{controller}, {gps} GPS, {vehicle or 'DraganFlyer'}: 9.5 m at +{reached - t_ack:.2f} s, overshoot {overshoot:.3f} m, "
           f"hover RMS {horizontal:.3f} m horizontal (spread about its mean {spread:.3f} m) / "
           f"{vertical:.3f} m vertical, touchdown {speed:.2f} m/s {distance:.2f} m from the takeoff point")
     assert reached - t_ack <= 6.0, "9.5 m too late (inf: never)"
