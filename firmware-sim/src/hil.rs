@@ -714,19 +714,16 @@ impl<T: Transport> HilSession<T> {
             let due = self
                 .due_at(sent_t + self.sim.period_us())
                 .unwrap_or_else(Instant::now);
-            loop {
-                let now = Instant::now();
-                if now >= due {
-                    break;
-                }
-                if let Some((from, batch)) = self.transport.recv(due - now) {
-                    for (t, verdict) in self.handle(from, batch).actuators {
-                        if t != 0 && t < sent_t {
-                            self.counters.late_actuators += 1;
-                        }
-                        latest = verdict;
-                        fresh = true;
+            // until the next period is due; unpaced (`--speed max`), at least what already came
+            while let Some((from, batch)) =
+                self.transport.recv(due.saturating_duration_since(Instant::now()))
+            {
+                for (t, verdict) in self.handle(from, batch).actuators {
+                    if t != 0 && t < sent_t {
+                        self.counters.late_actuators += 1;
                     }
+                    latest = verdict;
+                    fresh = true;
                 }
             }
         }
