@@ -8,7 +8,7 @@
 //! old value, STATUSTEXT) and a counter, never a panic.
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant};
 
 use tokio::sync::{mpsc::UnboundedReceiver, watch};
@@ -80,8 +80,13 @@ impl std::fmt::Display for LinkCounters {
 
 /// Peers a link answers at once; a newcomer beyond this replaces the longest silent one.
 const MAX_PEERS: usize = 16;
-/// How long a link sleeps in its socket at most between looks at the control loop's output.
-const POLL: Duration = Duration::from_millis(5);
+/// How long a link sleeps in its socket at most between looks at the control loop's output:
+/// telemetry is the latest snapshot, so a look every 20 ms skips nothing that matters...
+const POLL: Duration = Duration::from_millis(20);
+/// ...but while a reply is awaited (a request went to the control loop), it looks every
+/// millisecond, for at most this long, so an ACK goes out at once.
+const REPLY_POLL: Duration = Duration::from_millis(1);
+const REPLY_WAIT: Duration = Duration::from_millis(200);
 
 fn stream_message(id: u32, s: &Snapshot) -> Option<MavMessage> {
     match id {
@@ -218,6 +223,9 @@ pub struct GcsLink {
     snapshot: Snapshot,
     streams: Streams,
     started: Instant,
+    /// A request went to the control loop: poll fast until its reply (or this time).
+    reply_due: Option<Instant>,
+    poll: Duration,
     last_heartbeat: Option<Instant>,
     sequence: u8,
     pub counters: LinkCounters,
@@ -250,6 +258,8 @@ impl GcsLink {
             snapshot: Snapshot::default(),
             streams: Streams::default(),
             started: Instant::now(),
+            reply_due: None,
+            poll: POLL,
             last_heartbeat: None,
             sequence: 0,
             counters: LinkCounters::default(),
@@ -271,6 +281,14 @@ impl GcsLink {
         };
         self.sequence = self.sequence.wrapping_add(1);
         let _ = self.socket.send_to(&encode_v2(header, msg), addr);
+    }
+
+    /// Hands a request to the control loop (a full queue: Err, to be refused at once) and
+    /// looks for its reply often until it comes.
+    fn forward(&mut self, request: ToControl) -> Result<(), ()> {
+        self.to_control.try_send(request).map_err(|_| ())?;
+        self.reply_due = Some(Instant::now() + REPLY_WAIT);
+        Ok(())
     }
 
     /// Remembers who talked; the table is bounded (a flood of spoofed sources evicts only the
@@ -422,12 +440,9 @@ impl GcsLink {
                         system_id: sys,
                         component_id: comp,
                     };
-                    match self
-                        .to_control
-                        .try_send(ToControl::Command { request, reply })
-                    {
+                    match self.forward(ToControl::Command { request, reply }) {
                         Ok(()) => {}
-                        Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                        Err(()) => {
                             self.counters.busy += 1;
                             self.ack(
                                 from,
@@ -478,11 +493,7 @@ impl GcsLink {
         match result {
             Ok(()) => {
                 // the control loop applies it and broadcasts the PARAM_VALUE it then holds
-                if self
-                    .to_control
-                    .try_send(ToControl::SetParam { name, value })
-                    .is_err()
-                {
+                if self.forward(ToControl::SetParam { name, value }).is_err() {
                     self.counters.busy += 1;
                     if let Some(m) = self.param_value(index) {
                         self.send_to(from, &m);
@@ -542,8 +553,7 @@ impl GcsLink {
                             component_id: 0,
                         };
                         if self
-                            .to_control
-                            .try_send(ToControl::Command { request, reply })
+                            .forward(ToControl::Command { request, reply })
                             .is_err()
                         {
                             self.counters.busy += 1;
@@ -684,7 +694,15 @@ impl GcsLink {
             }
             // replies first: an ACK never waits behind telemetry
             while let Ok(m) = self.replies.try_recv() {
+                self.reply_due = None;
                 self.on_reply(m);
+            }
+            let poll = match self.reply_due {
+                Some(t) if Instant::now() < t => REPLY_POLL,
+                _ => POLL,
+            };
+            if poll != self.poll && self.socket.set_read_timeout(Some(poll)).is_ok() {
+                self.poll = poll;
             }
             if self.telemetry.has_changed().unwrap_or(false) {
                 let s = self.telemetry.borrow_and_update().clone();
