@@ -715,8 +715,9 @@ impl<T: Transport> HilSession<T> {
                 .due_at(sent_t + self.sim.period_us())
                 .unwrap_or_else(Instant::now);
             // until the next period is due; unpaced (`--speed max`), at least what already came
-            while let Some((from, batch)) =
-                self.transport.recv(due.saturating_duration_since(Instant::now()))
+            while let Some((from, batch)) = self
+                .transport
+                .recv(due.saturating_duration_since(Instant::now()))
             {
                 for (t, verdict) in self.handle(from, batch).actuators {
                     if t != 0 && t < sent_t {

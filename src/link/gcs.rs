@@ -552,10 +552,7 @@ impl GcsLink {
                             system_id: 0,
                             component_id: 0,
                         };
-                        if self
-                            .forward(ToControl::Command { request, reply })
-                            .is_err()
-                        {
+                        if self.forward(ToControl::Command { request, reply }).is_err() {
                             self.counters.busy += 1;
                         }
                     }
