@@ -396,6 +396,24 @@ impl Commander {
         }
     }
 
+    /// Sets home where the vehicle is once its global position is first valid, as PX4 does (so a
+    /// ground station sees HOME_POSITION before arming); arming sets it again.
+    pub fn update_home(
+        &mut self,
+        state: &VehicleState,
+        origin: Option<GeoPoint>,
+        position_valid: bool,
+    ) {
+        if self.home.is_some() || self.armed || !position_valid {
+            return;
+        }
+        if let Some(o) = origin {
+            self.home = Some(state.position);
+            self.home_geo = Some(o.offset(&state.position));
+            self.say("Home set");
+        }
+    }
+
     fn arm(&mut self, state: &VehicleState, origin: Option<GeoPoint>) {
         self.armed = true;
         self.home = Some(state.position);
@@ -664,6 +682,31 @@ mod tests {
             c.messages
         );
         assert!(matches!(c.termination, Some(Failure::Roll(_))));
+    }
+
+    #[test]
+    fn home_is_set_once_the_position_is_valid_and_again_at_arming() {
+        let mut c = Commander::default();
+        let origin = GeoPoint::default();
+        let here = VehicleState {
+            position: Vector3::new(1.0, 2.0, 0.0),
+            ..VehicleState::default()
+        };
+        c.update_home(&here, Some(origin), false);
+        assert_eq!(c.home, None, "no valid position yet");
+        c.update_home(&here, Some(origin), true);
+        assert_eq!(c.home, Some(here.position));
+        assert!(c.home_geo.is_some());
+        assert_eq!(c.messages, ["Home set"]);
+        // once: moving on the ground does not move it, arming does
+        let there = VehicleState {
+            position: Vector3::new(3.0, 2.0, 0.0),
+            ..VehicleState::default()
+        };
+        c.update_home(&there, Some(origin), true);
+        assert_eq!(c.home, Some(here.position));
+        c.handle(Request::Arm { force: false }, &there, &ready(), Some(origin));
+        assert_eq!(c.home, Some(there.position));
     }
 
     #[test]
