@@ -705,7 +705,12 @@ mod tests {
         };
         c.update_home(&there, Some(origin), true);
         assert_eq!(c.home, Some(here.position));
-        c.handle(Request::Arm { force: false }, &there, &ready(), Some(origin));
+        c.handle(
+            Request::Arm { force: false },
+            &there,
+            &ready(),
+            Some(origin),
+        );
         assert_eq!(c.home, Some(there.position));
     }
 

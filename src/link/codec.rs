@@ -1,7 +1,7 @@
 //! MAVLink framing over datagrams and byte streams: decode what arrives (untrusted), encode what
 //! leaves. Nothing here panics on input.
 
-use mavlink::dialects::common::MavMessage;
+use mavlink::dialects::common::{MavCmd, MavMessage, MavResult, COMMAND_ACK_DATA};
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkVersion, Message};
 
 /// One message taken off the wire.
@@ -21,6 +21,66 @@ pub struct DecodedDatagram {
     /// True when the datagram held bytes but no valid frame at all (garbage, unknown message
     /// ids, CRC failures, truncated frames).
     pub garbage: bool,
+    /// COMMAND_LONG / COMMAND_INT frames whose command id the dialect does not define: they do
+    /// not decode, but deserve their COMMAND_ACK (UNSUPPORTED) all the same.
+    pub unknown_commands: Vec<UnknownCommand>,
+}
+
+/// A command the dialect has no MAV_CMD for, read from the raw frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UnknownCommand {
+    pub header: MavHeader,
+    pub command: u16,
+    pub target_system: u8,
+    pub target_component: u8,
+}
+
+/// COMMAND_LONG (76) and COMMAND_INT (75) both carry the command at bytes 28..30 of the
+/// payload and the target system and component right after it.
+fn unknown_command(raw: &MAVLinkMessageRaw) -> Option<UnknownCommand> {
+    if !matches!(raw.message_id(), 75 | 76) {
+        return None;
+    }
+    let mut p = [0u8; 32];
+    let n = raw.payload().len().min(32);
+    p[..n].copy_from_slice(&raw.payload()[..n]); // MAVLink 2 drops trailing zeros
+    Some(UnknownCommand {
+        header: MavHeader {
+            system_id: raw.system_id(),
+            component_id: raw.component_id(),
+            sequence: raw.sequence(),
+        },
+        command: u16::from_le_bytes([p[28], p[29]]),
+        target_system: p[30],
+        target_component: p[31],
+    })
+}
+
+/// A MAVLink 2 COMMAND_ACK for a command id the dialect's MavCmd cannot hold: a normal frame
+/// with the command field written in and the checksum made again.
+pub fn command_ack_for_id(
+    header: MavHeader,
+    command: u16,
+    result: MavResult,
+    target_system: u8,
+    target_component: u8,
+) -> Vec<u8> {
+    let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system,
+        target_component,
+    });
+    let mut frame = encode_v2(header, &ack);
+    // header: magic, len, incompat, compat, seq, sys, comp, id (3 bytes); then the payload
+    const PAYLOAD: usize = 10;
+    let len = frame[1] as usize;
+    frame[PAYLOAD..PAYLOAD + 2].copy_from_slice(&command.to_le_bytes());
+    let crc = mavlink::calculate_crc(&frame[1..PAYLOAD + len], MavMessage::extra_crc(77));
+    frame[PAYLOAD + len..PAYLOAD + len + 2].copy_from_slice(&crc.to_le_bytes());
+    frame
 }
 
 /// Decodes one CRC-checked raw frame; None when its payload does not parse.
@@ -45,10 +105,16 @@ pub fn decode_datagram(bytes: &[u8]) -> DecodedDatagram {
     while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
         match decode_raw(&raw) {
             Some(d) => out.messages.push(d),
-            None => out.bad_frames += 1,
+            None => match unknown_command(&raw) {
+                Some(c) => out.unknown_commands.push(c),
+                None => out.bad_frames += 1,
+            },
         }
     }
-    out.garbage = !bytes.is_empty() && out.messages.is_empty() && out.bad_frames == 0;
+    out.garbage = !bytes.is_empty()
+        && out.messages.is_empty()
+        && out.bad_frames == 0
+        && out.unknown_commands.is_empty();
     out
 }
 
@@ -89,6 +155,63 @@ mod tests {
             system_status: MavState::MAV_STATE_STANDBY,
             mavlink_version: 3,
         })
+    }
+
+    /// A COMMAND_LONG frame whose command field says `id`, whatever the dialect defines.
+    pub fn command_long_with_id(id: u16, target_system: u8) -> Vec<u8> {
+        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            target_system,
+            target_component: 1,
+            command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+            confirmation: 0,
+            param1: 1.0,
+            param2: 0.0,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+        });
+        let header = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 7,
+        };
+        let mut frame = encode_v2(header, &msg);
+        let len = frame[1] as usize;
+        frame[10 + 28..10 + 30].copy_from_slice(&id.to_le_bytes());
+        let crc = mavlink::calculate_crc(&frame[1..10 + len], MavMessage::extra_crc(76));
+        frame[10 + len..10 + len + 2].copy_from_slice(&crc.to_le_bytes());
+        frame
+    }
+
+    #[test]
+    fn a_command_id_the_dialect_lacks_is_read_from_the_raw_frame_and_acked() {
+        for id in [0u16, 3, 12345, 65535] {
+            let d = decode_datagram(&command_long_with_id(id, 1));
+            assert!(
+                d.messages.is_empty() && !d.garbage && d.bad_frames == 0,
+                "{id}: {d:?}"
+            );
+            let c = d.unknown_commands[0];
+            assert_eq!((c.command, c.target_system, c.target_component), (id, 1, 1));
+            assert_eq!(c.header.system_id, 255);
+            // the ACK carries the same id, with a valid checksum
+            let header = MavHeader {
+                system_id: 1,
+                component_id: 1,
+                sequence: 0,
+            };
+            let ack = command_ack_for_id(header, id, MavResult::MAV_RESULT_UNSUPPORTED, 255, 190);
+            let mut reader = mavlink::MavlinkReader::new(&ack[..]);
+            let raw = reader
+                .read_any_raw_message::<MavMessage>()
+                .expect("a frame whose checksum holds");
+            assert_eq!(raw.message_id(), 77);
+            let p = raw.payload();
+            assert_eq!(u16::from_le_bytes([p[0], p[1]]), id);
+            assert_eq!(p[2], MavResult::MAV_RESULT_UNSUPPORTED as u8);
+        }
     }
 
     #[test]

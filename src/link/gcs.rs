@@ -16,7 +16,7 @@ use tokio::sync::{mpsc::UnboundedReceiver, watch};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 
-use super::codec::{decode_datagram, encode_v2};
+use super::codec::{command_ack_for_id, decode_datagram, encode_v2};
 use super::streams::Streams;
 use super::telemetry::{self, Snapshot};
 use crate::commander::{px4_mode, Request};
@@ -712,8 +712,30 @@ impl GcsLink {
                     self.counters.garbage += 1;
                 }
                 self.counters.bad_frames += d.bad_frames as u64;
-                if !d.messages.is_empty() {
+                if !d.messages.is_empty() || !d.unknown_commands.is_empty() {
                     self.saw_peer(from);
+                }
+                // a command id the dialect does not define: UNSUPPORTED, as for any unknown one
+                for c in &d.unknown_commands {
+                    if !self.for_us(c.target_system, c.target_component) {
+                        self.counters.not_for_us += 1;
+                        continue;
+                    }
+                    self.counters.unsupported_commands += 1;
+                    let header = MavHeader {
+                        system_id: self.config.system_id as u32,
+                        component_id: 1,
+                        sequence: self.sequence,
+                    };
+                    self.sequence = self.sequence.wrapping_add(1);
+                    let ack = command_ack_for_id(
+                        header,
+                        c.command,
+                        MavResult::MAV_RESULT_UNSUPPORTED,
+                        c.header.system_id as u8,
+                        c.header.component_id,
+                    );
+                    let _ = self.socket.send_to(&ack, from);
                 }
                 // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1)
                 for m in d.messages {
