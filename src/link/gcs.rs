@@ -87,6 +87,8 @@ const POLL: Duration = Duration::from_millis(20);
 /// millisecond, for at most this long, so an ACK goes out at once.
 const REPLY_POLL: Duration = Duration::from_millis(1);
 const REPLY_WAIT: Duration = Duration::from_millis(200);
+/// An unknown parameter's name is said in a STATUSTEXT at most this often (the rest counted).
+const UNKNOWN_PARAM_TEXT_EVERY: Duration = Duration::from_secs(1);
 
 fn stream_message(id: u32, s: &Snapshot) -> Option<MavMessage> {
     match id {
@@ -226,6 +228,7 @@ pub struct GcsLink {
     /// A request went to the control loop: poll fast until its reply (or this time).
     reply_due: Option<Instant>,
     poll: Duration,
+    last_unknown_param_text: Option<Instant>,
     last_heartbeat: Option<Instant>,
     sequence: u8,
     pub counters: LinkCounters,
@@ -260,6 +263,7 @@ impl GcsLink {
             started: Instant::now(),
             reply_due: None,
             poll: POLL,
+            last_unknown_param_text: None,
             last_heartbeat: None,
             sequence: 0,
             counters: LinkCounters::default(),
@@ -468,10 +472,23 @@ impl GcsLink {
         let name = param_name(&p.param_id);
         let Some(index) = Params::index_of(&name) else {
             self.counters.refused_params += 1;
-            self.status_text(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                &format!("PARAM_SET: unknown parameter {name}"),
-            );
+            // said at most once a second (a flood of them must not flood the ground stations),
+            // the name printable only
+            let now = Instant::now();
+            if self
+                .last_unknown_param_text
+                .is_none_or(|t| now.duration_since(t) >= UNKNOWN_PARAM_TEXT_EVERY)
+            {
+                self.last_unknown_param_text = Some(now);
+                let printable: String = name
+                    .chars()
+                    .map(|c| if c.is_ascii_graphic() { c } else { '?' })
+                    .collect();
+                self.status_text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("PARAM_SET: unknown parameter {printable}"),
+                );
+            }
             return;
         };
         let def = Params::def(index).expect("index from the table");
