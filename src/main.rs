@@ -131,15 +131,23 @@ fn load_params(path: &Path) -> Result<Params, String> {
     }
 }
 
-fn build_autopilot(args: &AutopilotArgs) -> Result<Autopilot, String> {
+/// The autopilot the flags describe, and the parameter file's own values (what it persists:
+/// without the command line's overrides).
+fn build_autopilot(args: &AutopilotArgs) -> Result<(Autopilot, Option<Persist>), String> {
     let vehicle = match &args.vehicle {
         Some(p) => Vehicle::load(p).map_err(|e| e.to_string())?,
         None => Vehicle::draganflyer(),
     };
-    let mut params = match &args.params {
-        Some(p) => load_params(p)?,
-        None => Params::default(),
+    let persist = match &args.params {
+        Some(path) => Some(Persist {
+            path: path.clone(),
+            saved: load_params(path)?,
+        }),
+        None => None,
     };
+    let mut params = persist
+        .as_ref()
+        .map_or_else(Params::default, |p| p.saved.clone());
     match args.controller.as_deref() {
         Some("pid") => params
             .set("KES_CTRL", 0.0)
@@ -162,7 +170,8 @@ fn build_autopilot(args: &AutopilotArgs) -> Result<Autopilot, String> {
     params
         .set("MAV_SYS_ID", id as f32)
         .map_err(|e| e.to_string())?;
-    Autopilot::new(vehicle, params, 1.0 / args.rate)
+    let autopilot = Autopilot::new(vehicle, params, 1.0 / args.rate)?;
+    Ok((autopilot, persist))
 }
 
 /// The system id: --sysid, else a MAV_SYS_ID the parameter file sets, else instance + 1 (so
@@ -182,7 +191,7 @@ fn system_id(args: &AutopilotArgs, file: &Params) -> Result<u8, String> {
 
 /// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else).
 fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
-    let autopilot = build_autopilot(args)?;
+    let (autopilot, mut persist) = build_autopilot(args)?;
     let i = args.instance;
     let system_id = autopilot.params.get("MAV_SYS_ID") as u8;
     let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
@@ -225,12 +234,7 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         )
         .map_err(|e| format!("cannot open the {name} link: {e}"))?;
         if index == 0 {
-            if let Some(path) = &args.params {
-                link.persist = Some(Persist {
-                    path: path.clone(),
-                    saved: load_params(path)?,
-                });
-            }
+            link.persist = persist.take();
         }
         log::info!(
             "{name} link on {} streaming to {}",
@@ -499,7 +503,7 @@ fn main() -> ExitCode {
             print!("{}", kestrel::params::markdown());
             Ok(())
         }
-        Some(Cmd::Lqr) => build_autopilot(&cli.autopilot).and_then(|ap| lqr_json(&ap)),
+        Some(Cmd::Lqr) => build_autopilot(&cli.autopilot).and_then(|(ap, _)| lqr_json(&ap)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

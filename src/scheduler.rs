@@ -15,7 +15,7 @@ use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MavlinkVersion};
 
 use crate::autopilot::Autopilot;
-use crate::commander::Outcome;
+use crate::commander::{FlightMode, LandedState, Outcome};
 use crate::link::codec::encode_v2;
 use crate::link::gcs::{ToControl, ToLink};
 use crate::link::hil::{
@@ -110,24 +110,9 @@ pub struct ControlLoop<T: Transport> {
     ready_announced: bool,
     last_ready_us: u64,
     backwards_run: u32,
-    /// What the log last said of the vehicle: (armed, custom mode, landed state).
-    logged_state: Option<(bool, u32, crate::commander::LandedState)>,
-}
-
-/// PX4's name of a custom mode, for the log.
-pub fn mode_name(mode: u32) -> String {
-    use crate::commander::px4_mode::*;
-    let (main, sub) = ((mode >> 16) & 0xff, (mode >> 24) & 0xff);
-    match (main, sub) {
-        (MAIN_AUTO, SUB_TAKEOFF) => "AUTO.TAKEOFF".into(),
-        (MAIN_AUTO, SUB_LOITER) => "AUTO.LOITER".into(),
-        (MAIN_AUTO, SUB_MISSION) => "AUTO.MISSION".into(),
-        (MAIN_AUTO, SUB_RTL) => "AUTO.RTL".into(),
-        (MAIN_AUTO, SUB_LAND) => "AUTO.LAND".into(),
-        (MAIN_POSCTL, _) => "POSCTL".into(),
-        (MAIN_OFFBOARD, _) => "OFFBOARD".into(),
-        _ => format!("{main}.{sub}"),
-    }
+    /// What the log last said of the vehicle: its mode and landed state (arming is the
+    /// commander's own event).
+    logged_state: Option<(FlightMode, LandedState)>,
 }
 
 fn severity_of(text: &str) -> MavSeverity {
@@ -219,20 +204,20 @@ impl<T: Transport> ControlLoop<T> {
         self.send_to_links(ToLink::StatusText { severity, text });
     }
 
-    /// Logs changes of arming, mode and landed state (the heartbeat and EXTENDED_SYS_STATE
-    /// tell the ground station; no STATUSTEXT).
+    /// Logs changes of mode and landed state (the heartbeat and EXTENDED_SYS_STATE tell the
+    /// ground station; no STATUSTEXT).
     fn log_state_changes(&mut self) {
         let c = &self.autopilot.commander;
-        let now = (c.armed, c.mode.custom_mode(), c.landed_state());
-        let Some(before) = self.logged_state.replace(now) else {
+        let (mode, landed) = (c.mode, c.landed_state());
+        let Some((mode_before, landed_before)) = self.logged_state.replace((mode, landed)) else {
             return;
         };
         let t = self.sim_s();
-        if before.1 != now.1 {
-            log::info!("[{t:9.3} s] mode {}", mode_name(now.1));
+        if mode != mode_before {
+            log::info!("[{t:9.3} s] mode {}", mode.px4_name());
         }
-        if before.2 != now.2 {
-            log::info!("[{t:9.3} s] landed state {:?}", now.2);
+        if landed != landed_before {
+            log::info!("[{t:9.3} s] landed state {landed:?}");
         }
     }
 

@@ -473,9 +473,10 @@ impl Autopilot {
         // (the commander keeps it in `termination` and says it in a STATUSTEXT)
         self.commander
             .failure_check(&fd_input, self.vehicle.motor_time_constant, dt);
-        let position_valid = self.status().position_ok;
-        let origin = self.origin();
-        self.commander.update_home(&state, origin, position_valid);
+        if self.commander.home.is_none() {
+            let (valid, origin) = (self.status().position_ok, self.origin());
+            self.commander.update_home(&state, origin, valid);
+        }
         let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
         let hover_thrust = self.hover_thrust();
         let output = match setpoint {

@@ -54,6 +54,15 @@ impl FlightMode {
             FlightMode::Land => custom_mode(MAIN_AUTO, SUB_LAND),
         }
     }
+
+    /// PX4's name of the mode, for the log.
+    pub fn px4_name(&self) -> &'static str {
+        match self {
+            FlightMode::Takeoff => "AUTO.TAKEOFF",
+            FlightMode::Hold => "AUTO.LOITER",
+            FlightMode::Land => "AUTO.LAND",
+        }
+    }
 }
 
 /// MAV_LANDED_STATE, for EXTENDED_SYS_STATE.

@@ -74,13 +74,20 @@ pub fn command_ack_for_id(
         target_component,
     });
     let mut frame = encode_v2(header, &ack);
+    patch_payload(&mut frame, 0, &command.to_le_bytes());
+    frame
+}
+
+/// Writes `bytes` at `offset` into the payload of one MAVLink 2 frame and makes its checksum
+/// again (with the message's CRC_EXTRA), for fields the generated types cannot hold.
+pub fn patch_payload(frame: &mut [u8], offset: usize, bytes: &[u8]) {
     // header: magic, len, incompat, compat, seq, sys, comp, id (3 bytes); then the payload
     const PAYLOAD: usize = 10;
     let len = frame[1] as usize;
-    frame[PAYLOAD..PAYLOAD + 2].copy_from_slice(&command.to_le_bytes());
-    let crc = mavlink::calculate_crc(&frame[1..PAYLOAD + len], MavMessage::extra_crc(77));
+    let id = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
+    frame[PAYLOAD + offset..PAYLOAD + offset + bytes.len()].copy_from_slice(bytes);
+    let crc = mavlink::calculate_crc(&frame[1..PAYLOAD + len], MavMessage::extra_crc(id));
     frame[PAYLOAD + len..PAYLOAD + len + 2].copy_from_slice(&crc.to_le_bytes());
-    frame
 }
 
 /// Decodes one CRC-checked raw frame; None when its payload does not parse.
@@ -178,10 +185,7 @@ mod tests {
             sequence: 7,
         };
         let mut frame = encode_v2(header, &msg);
-        let len = frame[1] as usize;
-        frame[10 + 28..10 + 30].copy_from_slice(&id.to_le_bytes());
-        let crc = mavlink::calculate_crc(&frame[1..10 + len], MavMessage::extra_crc(76));
-        frame[10 + len..10 + len + 2].copy_from_slice(&crc.to_le_bytes());
+        patch_payload(&mut frame, 28, &id.to_le_bytes());
         frame
     }
 

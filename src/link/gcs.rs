@@ -277,13 +277,19 @@ impl GcsLink {
         self.socket.local_addr().expect("bound")
     }
 
-    fn send_to(&mut self, addr: SocketAddr, msg: &MavMessage) {
+    /// Our header for the next frame this link sends.
+    fn next_header(&mut self) -> MavHeader {
         let header = MavHeader {
             system_id: self.config.system_id as u32,
             component_id: 1,
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
+        header
+    }
+
+    fn send_to(&mut self, addr: SocketAddr, msg: &MavMessage) {
+        let header = self.next_header();
         let _ = self.socket.send_to(&encode_v2(header, msg), addr);
     }
 
@@ -739,12 +745,7 @@ impl GcsLink {
                         continue;
                     }
                     self.counters.unsupported_commands += 1;
-                    let header = MavHeader {
-                        system_id: self.config.system_id as u32,
-                        component_id: 1,
-                        sequence: self.sequence,
-                    };
-                    self.sequence = self.sequence.wrapping_add(1);
+                    let header = self.next_header();
                     let ack = command_ack_for_id(
                         header,
                         c.command,
