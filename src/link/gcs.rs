@@ -87,6 +87,27 @@ const POLL: Duration = Duration::from_millis(20);
 /// millisecond, for at most this long, so an ACK goes out at once.
 const REPLY_POLL: Duration = Duration::from_millis(1);
 const REPLY_WAIT: Duration = Duration::from_millis(200);
+/// The link socket's receive buffer, bytes: a client's burst (a parameter upload, a flood)
+/// must wait for a link thread that a loaded machine starves, not be dropped by the kernel
+/// (Linux caps it at net.core.rmem_max).
+const RECEIVE_BUFFER: usize = 2 << 20;
+
+/// SO_RCVBUF; a refusal leaves the system's default, which still works, only drops sooner.
+fn set_receive_buffer(socket: &UdpSocket, bytes: usize) {
+    use std::os::fd::AsRawFd;
+    let value = bytes as libc::c_int;
+    // SAFETY: a valid socket and a c_int option of the size given
+    let _ = unsafe {
+        libc::setsockopt(
+            socket.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            (&value as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+}
+
 /// An unknown parameter's name is said in a STATUSTEXT at most this often (the rest counted).
 const UNKNOWN_PARAM_TEXT_EVERY: Duration = Duration::from_secs(1);
 
@@ -249,6 +270,7 @@ impl GcsLink {
     ) -> std::io::Result<Self> {
         let socket = UdpSocket::bind(config.bind)?;
         socket.set_read_timeout(Some(POLL))?;
+        set_receive_buffer(&socket, RECEIVE_BUFFER);
         Ok(Self {
             config,
             index,
