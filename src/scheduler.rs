@@ -375,6 +375,7 @@ impl<T: Transport> ControlLoop<T> {
             }
             Some(last) if s.time_usec < last => {
                 self.counters.out_of_order_samples += 1;
+                log::debug!("HIL_SENSOR at {} µs after {last} µs: refused", s.time_usec);
                 return;
             }
             _ => {}
@@ -464,10 +465,12 @@ impl<T: Transport> ControlLoop<T> {
                     }
                     Some((addr, _)) if addr != from => {
                         self.counters.foreign_plant += 1;
+                        log::debug!("HIL message from {from}, not our plant: refused");
                         continue;
                     }
                     Some((_, sys)) if sys != d.header.system_id => {
                         self.counters.wrong_system += 1;
+                        log::debug!("HIL message from system {}: refused", d.header.system_id);
                         continue;
                     }
                     None if is_sensor => {

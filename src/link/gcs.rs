@@ -423,6 +423,10 @@ impl GcsLink {
         params: [f32; 7],
     ) {
         let (sys, comp) = (h.system_id as u8, h.component_id);
+        log::debug!(
+            "{} link: {command:?} {params:?} from {from} ({sys}/{comp})",
+            self.config.name
+        );
         match command {
             MavCmd::MAV_CMD_REQUEST_MESSAGE | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 let id = if command == MavCmd::MAV_CMD_REQUEST_MESSAGE {
