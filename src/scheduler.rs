@@ -321,6 +321,10 @@ impl<T: Transport> ControlLoop<T> {
                         self.request_truth();
                     }
                 }
+                ToControl::Offboard(sp) => self.autopilot.offboard_setpoint(&sp),
+                ToControl::Manual(m) => self.autopilot.manual_input(&m),
+                // issue 9: the data-link-loss clock
+                ToControl::GcsHeartbeat { .. } => {}
             }
         }
     }
@@ -341,6 +345,7 @@ impl<T: Transport> ControlLoop<T> {
             last_gps: self.last_gps,
             thrust_ratio: ap.thrust_ratio(),
             terminated: c.termination.is_some(),
+            battery: ap.battery(),
         }
     }
 

@@ -1,6 +1,8 @@
 //! The autopilot without I/O: estimator → commander → controller → mixer, one iteration per
 //! IMU sample, on the samples' clock. The link shells feed it and send what it returns.
 
+pub mod battery;
+
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::commander::{
@@ -434,6 +436,20 @@ impl Autopilot {
             self.controller.get_mut().reset();
         }
         out
+    }
+
+    /// An offboard setpoint from a link (its arrival restarts COM_OF_LOSS_T).
+    pub fn offboard_setpoint(&mut self, _setpoint: &crate::commander::OffboardSetpoint) {}
+
+    /// A MANUAL_CONTROL sample from a link (its arrival restarts COM_RC_LOSS_T).
+    pub fn manual_input(&mut self, _input: &crate::commander::ManualInput) {}
+
+    /// The ground station's heartbeat was lost (true) or came back (false): NAV_DLL_ACT.
+    pub fn set_datalink_lost(&mut self, _lost: bool) {}
+
+    /// The simulated battery now.
+    pub fn battery(&self) -> battery::BatteryState {
+        battery::BatteryState::default()
     }
 
     /// One control iteration for one IMU sample; a sample the estimator refuses (out of time

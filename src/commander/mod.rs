@@ -3,6 +3,7 @@
 //! setpoints and messages out.
 
 pub mod failure_detector;
+pub mod inputs;
 pub mod land_detector;
 
 use nalgebra::Vector3;
@@ -11,6 +12,7 @@ use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
 use crate::model::geodesy::GeoPoint;
 pub use failure_detector::{Failure, FailureConfig, FailureDetector, FailureInput};
+pub use inputs::{HomeRequest, ManualInput, OffboardSetpoint, Reposition};
 pub use land_detector::{LandDetector, LandDetectorConfig, LandInput};
 
 /// On ground contact in LAND the collective's ceiling falls from the hover thrust to nothing
@@ -20,6 +22,8 @@ pub const LAND_SPOOL_DOWN_TIME: f64 = 1.0;
 
 /// PX4's main modes and AUTO sub-modes (custom_mode = main << 16 | sub << 24).
 pub mod px4_mode {
+    pub const MAIN_MANUAL: u32 = 1;
+    pub const MAIN_ALTCTL: u32 = 2;
     pub const MAIN_POSCTL: u32 = 3;
     pub const MAIN_AUTO: u32 = 4;
     pub const MAIN_OFFBOARD: u32 = 6;
@@ -43,6 +47,16 @@ pub enum FlightMode {
     Hold,
     /// AUTO.LAND: descending to touchdown, then disarming.
     Land,
+    /// AUTO.RTL: climb to RTL_RETURN_ALT, fly home, descend, land, disarm.
+    ReturnToLaunch,
+    /// AUTO.MISSION: flying the stored mission.
+    Mission,
+    /// POSCTL: sticks command velocities; centred, the position holds.
+    Position,
+    /// ALTCTL: sticks command tilt; the altitude holds.
+    Altitude,
+    /// OFFBOARD: following the setpoints a companion streams.
+    Offboard,
 }
 
 impl FlightMode {
@@ -52,7 +66,28 @@ impl FlightMode {
             FlightMode::Takeoff => custom_mode(MAIN_AUTO, SUB_TAKEOFF),
             FlightMode::Hold => custom_mode(MAIN_AUTO, SUB_LOITER),
             FlightMode::Land => custom_mode(MAIN_AUTO, SUB_LAND),
+            FlightMode::ReturnToLaunch => custom_mode(MAIN_AUTO, SUB_RTL),
+            FlightMode::Mission => custom_mode(MAIN_AUTO, SUB_MISSION),
+            FlightMode::Position => custom_mode(MAIN_POSCTL, 0),
+            FlightMode::Altitude => custom_mode(MAIN_ALTCTL, 0),
+            FlightMode::Offboard => custom_mode(MAIN_OFFBOARD, 0),
         }
+    }
+
+    /// The mode a PX4 (main, sub) custom mode names, if Kestrel has it.
+    pub fn from_px4(main: u32, sub: u32) -> Option<FlightMode> {
+        use px4_mode::*;
+        Some(match (main, sub) {
+            (MAIN_AUTO, SUB_TAKEOFF) => FlightMode::Takeoff,
+            (MAIN_AUTO, SUB_LOITER) => FlightMode::Hold,
+            (MAIN_AUTO, SUB_LAND) => FlightMode::Land,
+            (MAIN_AUTO, SUB_RTL) => FlightMode::ReturnToLaunch,
+            (MAIN_AUTO, SUB_MISSION) => FlightMode::Mission,
+            (MAIN_POSCTL, _) => FlightMode::Position,
+            (MAIN_ALTCTL, _) => FlightMode::Altitude,
+            (MAIN_OFFBOARD, _) => FlightMode::Offboard,
+            _ => return None,
+        })
     }
 
     /// PX4's name of the mode, for the log.
@@ -61,6 +96,11 @@ impl FlightMode {
             FlightMode::Takeoff => "AUTO.TAKEOFF",
             FlightMode::Hold => "AUTO.LOITER",
             FlightMode::Land => "AUTO.LAND",
+            FlightMode::ReturnToLaunch => "AUTO.RTL",
+            FlightMode::Mission => "AUTO.MISSION",
+            FlightMode::Position => "POSCTL",
+            FlightMode::Altitude => "ALTCTL",
+            FlightMode::Offboard => "OFFBOARD",
         }
     }
 }
@@ -89,6 +129,19 @@ pub enum Request {
     },
     Land,
     Hold,
+    /// DO_SET_MODE or SET_MODE to any mode (Hold, Land and Takeoff behave as their requests).
+    SetMode(FlightMode),
+    ReturnToLaunch,
+    Reposition(Reposition),
+    /// DO_CHANGE_SPEED: ground speed of the auto modes, m/s (None: back to MPC_XY_CRUISE).
+    ChangeSpeed {
+        ground_speed: Option<f64>,
+    },
+    SetHome(HomeRequest),
+    /// MISSION_START from `first` (None: where the mission is).
+    MissionStart {
+        first: Option<u16>,
+    },
 }
 
 /// The answer, mapped onto MAV_RESULT by the link.
@@ -358,6 +411,13 @@ impl Commander {
                 self.mode = FlightMode::Hold;
                 Outcome::Accepted
             }
+            // issue 9 fills these in
+            Request::SetMode(_)
+            | Request::ReturnToLaunch
+            | Request::Reposition(_)
+            | Request::ChangeSpeed { .. }
+            | Request::SetHome(_)
+            | Request::MissionStart { .. } => Outcome::Denied("not supported yet".into()),
         }
     }
 
@@ -597,7 +657,7 @@ impl Commander {
                 sp.max_thrust = self.thrust_ceiling();
                 Some(sp)
             }
-            FlightMode::Hold | FlightMode::Takeoff => {
+            _ => {
                 if landed {
                     // armed on the ground without a takeoff: idle, and give up after a while
                     self.armed_idle_for += dt;

@@ -25,8 +25,21 @@ use crate::params::{ParamType, Params};
 /// From a link to the control loop.
 #[derive(Debug)]
 pub enum ToControl {
-    Command { request: Request, reply: Reply },
-    SetParam { name: String, value: f32 },
+    Command {
+        request: Request,
+        reply: Reply,
+    },
+    SetParam {
+        name: String,
+        value: f32,
+    },
+    /// Streamed, no reply: a full queue drops it (the next one follows within 20-500 ms).
+    Offboard(crate::commander::OffboardSetpoint),
+    Manual(crate::commander::ManualInput),
+    /// A ground station's HEARTBEAT reached link `link` (the data-link-loss failsafe's clock).
+    GcsHeartbeat {
+        link: usize,
+    },
 }
 
 /// Who to answer, and for which command.

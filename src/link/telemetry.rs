@@ -29,6 +29,7 @@ pub struct Snapshot {
     pub thrust_ratio: f64,
     /// The failure detector stopped the motors (until the next arming).
     pub terminated: bool,
+    pub battery: crate::autopilot::battery::BatteryState,
 }
 
 impl Default for Snapshot {
@@ -46,6 +47,7 @@ impl Default for Snapshot {
             last_gps: None,
             thrust_ratio: 0.0,
             terminated: false,
+            battery: Default::default(),
         }
     }
 }
