@@ -53,6 +53,8 @@ pub struct Reposition {
     pub yaw: Option<f64>,
     /// Ground speed, m/s.
     pub ground_speed: Option<f64>,
+    /// MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: enter Hold to go there (else only honoured in Hold).
+    pub change_mode: bool,
 }
 
 /// Where a new home is.
