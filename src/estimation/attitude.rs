@@ -38,6 +38,12 @@ pub struct AttitudeFilter {
     /// IMU samples since initialisation.
     pub samples: u64,
     waited: u64,
+    /// The last sample's tilt innovation (measured × expected gravity direction, body, about
+    /// the angle in rad), None when the accelerometer gate left it out.
+    pub tilt_innovation: Option<Vector3<f64>>,
+    /// The last magnetometer sample's heading innovation: the angle from the horizontal field as
+    /// the estimate puts it in the world to north plus the declination, rad; None without one.
+    pub heading_innovation: Option<f64>,
 }
 
 /// IMU samples to wait for a first magnetometer sample before starting without one.
@@ -53,6 +59,8 @@ impl AttitudeFilter {
             last_mag: None,
             samples: 0,
             waited: 0,
+            tilt_innovation: None,
+            heading_innovation: None,
         }
     }
 
@@ -102,6 +110,8 @@ impl AttitudeFilter {
         if let Some(m) = mag {
             self.last_mag = Some(*m);
         }
+        self.tilt_innovation = None;
+        self.heading_innovation = None;
         if !self.initialised {
             self.waited += 1;
             match self.last_mag {
@@ -126,7 +136,9 @@ impl AttitudeFilter {
         let (na, ne) = (accel.norm(), expected.norm());
         if na > 1e-3 && ne > 1e-3 && (na - ne).abs() < 0.25 * gravity {
             // ω = k (u_meas × u_est) turns the estimate toward the measurement
-            correction += (accel / na).cross(&(expected / ne)) * self.gains.accel_p;
+            let innovation = (accel / na).cross(&(expected / ne));
+            self.tilt_innovation = Some(innovation);
+            correction += innovation * self.gains.accel_p;
         }
         if let Some(m) = mag {
             // heading only: compare the horizontal field direction in the world with north+declination
@@ -140,6 +152,7 @@ impl AttitudeFilter {
                     0.0,
                 );
                 let err_world = Vector3::new(0.0, 0.0, h.cross(&reference).z);
+                self.heading_innovation = Some(err_world.z.atan2(h.dot(&reference)));
                 correction += q.inverse() * err_world * self.gains.mag_p;
             }
         }

@@ -82,8 +82,10 @@ impl EstimatorStatus {
 const MAG_TIMEOUT_US: u64 = 500_000;
 const BARO_TIMEOUT_US: u64 = 500_000;
 const GPS_TIMEOUT_US: u64 = 1_000_000;
-/// Horizontal position variance under which the estimate counts as converged, m².
-const POSITION_CONVERGED_VAR: f64 = 0.045 * 0.045;
+/// Horizontal position variance under which the estimate counts as converged, m²: σ 8.5 cm,
+/// about 35 fixes averaged at rest (the origin's ten and each later one), 3.5 s of GPS, as long
+/// as PX4 takes to be ready. The takeoff point is held where this average puts it.
+const POSITION_CONVERGED_VAR: f64 = 0.085 * 0.085;
 /// Vertical position variance under which the estimate counts as converged, m².
 const HEIGHT_CONVERGED_VAR: f64 = 0.1 * 0.1;
 /// Once converged, the variances may grow this much before it no longer counts: the
@@ -91,6 +93,50 @@ const HEIGHT_CONVERGED_VAR: f64 = 0.1 * 0.1;
 const CONVERGED_HYSTERESIS: f64 = 2.0;
 /// GPS fixes averaged for the local origin.
 const ORIGIN_FIXES: usize = 10;
+/// The GPS checks (as EKF2's EKF2_REQ_NSATS, EKF2_REQ_EPH, EKF2_REQ_EPV): a 3D fix with this many
+/// satellites and accuracies at most these (m), passing without a break for GPS_CHECK_US.
+const GPS_MIN_SATELLITES: u8 = 6;
+const GPS_MAX_EPH: f64 = 3.0;
+const GPS_MAX_EPV: f64 = 5.0;
+const GPS_CHECK_US: u64 = 1_000_000;
+/// Fixes refused by the innovation gate for this long: the position is reset to GPS, as EKF2
+/// does after EKF2_NOAID_TOUT (a jump the estimate would otherwise never follow), µs.
+const GPS_RESET_US: u64 = 5_000_000;
+/// The pre-flight consistency checks (as EKF2's pre-flight innovation checks, judged while at
+/// rest on the ground): innovations low-passed with this time constant, s, must stay under the
+/// first limit to become consistent and lose it only beyond the second (no flicker).
+const INNOVATION_TAU: f64 = 1.0;
+/// Tilt innovation, rad (3°, 6°).
+const TILT_LIMITS: (f64, f64) = (0.05, 0.1);
+/// Heading innovation against the magnetometer, rad (6°, 11°).
+const HEADING_LIMITS: (f64, f64) = (0.1, 0.2);
+/// Horizontal GPS test ratio (innovation² over its variance, north plus east; about 0.8 at rest
+/// with the plant's white GPS, whose σ is under the filter's floor; 2 when the filter is right).
+const GPS_RATIO_LIMITS: (f64, f64) = (2.0, 6.0);
+/// IMU samples after initialisation before the tilt counts as aligned (EKF2 aligns in about 1 s).
+const ALIGN_SAMPLES: u64 = 250;
+
+/// First-order low-pass; the first sample starts it (a filter started at zero would pass a
+/// consistency check it has no evidence for).
+fn lowpass<T>(state: &mut Option<T>, x: T, alpha: f64) -> T
+where
+    T: Copy
+        + std::ops::Add<Output = T>
+        + std::ops::Sub<Output = T>
+        + std::ops::Mul<f64, Output = T>,
+{
+    let y = match *state {
+        Some(s) => s + (x - s) * alpha,
+        None => x,
+    };
+    *state = Some(y);
+    y
+}
+
+/// Under `limits.0` to pass, over `limits.1` to fail once passed.
+fn within(value: f64, limits: (f64, f64), passed: bool) -> bool {
+    value < if passed { limits.1 } else { limits.0 }
+}
 
 #[derive(Clone, Debug)]
 pub struct Estimator {
@@ -113,6 +159,22 @@ pub struct Estimator {
     last_rest_fusion_us: u64,
     /// The position estimate converged (judged at each GPS fix, with hysteresis).
     position_converged: bool,
+    /// Tilt and heading agree with the accelerometer and magnetometer (judged at rest).
+    attitude_aligned: bool,
+    tilt_innovation: Option<Vector3<f64>>,
+    /// The heading innovation's (cos, sin, 0), low-passed: a wrong heading near 180° flips the
+    /// innovation's sign fix to fix, and the angle's own mean would cancel it.
+    heading_innovation: Option<Vector3<f64>>,
+    gps_ratio: Option<f64>,
+    gps_consistent: bool,
+    /// Since when the GPS checks have passed without a break, µs.
+    gps_good_since: Option<u64>,
+    /// Since when every fix has been refused, µs.
+    gps_refused_since: Option<u64>,
+    /// Position resets to GPS after long refusals.
+    pub gps_resets: u64,
+    /// When the heading innovation was last low-passed, µs.
+    last_mag_judged_us: Option<u64>,
 }
 
 impl Estimator {
@@ -133,6 +195,15 @@ impl Estimator {
             at_rest: false,
             last_rest_fusion_us: 0,
             position_converged: false,
+            attitude_aligned: false,
+            tilt_innovation: None,
+            heading_innovation: None,
+            gps_ratio: None,
+            gps_consistent: false,
+            gps_good_since: None,
+            gps_refused_since: None,
+            gps_resets: 0,
+            last_mag_judged_us: None,
         }
     }
 
@@ -179,6 +250,7 @@ impl Estimator {
             self.gravity,
             dt,
         );
+        self.judge_attitude(dt);
         if let Some(alt) = s.baro_altitude {
             self.last_baro_us = Some(s.time_us);
             match self.baro_reference {
@@ -191,7 +263,7 @@ impl Estimator {
                     }
                 }
                 Some(reference) if self.origin.is_some() => {
-                    self.position.fuse_baro(-(alt - reference))
+                    self.position.fuse_baro(-(alt - reference));
                 }
                 Some(_) => {}
             }
@@ -222,6 +294,13 @@ impl Estimator {
             return;
         }
         self.last_gps_us = Some(g.time_us);
+        let quality =
+            g.satellites >= GPS_MIN_SATELLITES && g.eph <= GPS_MAX_EPH && g.epv <= GPS_MAX_EPV;
+        self.gps_good_since = match self.gps_good_since {
+            _ if !quality => None,
+            None => Some(g.time_us),
+            since => since,
+        };
         let Some(origin) = self.origin else {
             self.origin_fixes.push(g.position);
             if self.origin_fixes.len() >= ORIGIN_FIXES {
@@ -232,15 +311,19 @@ impl Estimator {
                     altitude: self.origin_fixes.iter().map(|p| p.altitude).sum::<f64>() / n,
                 };
                 self.origin = Some(mean);
-                let here = mean.ned_to(&g.position);
-                self.position.reset(here, g.eph * g.eph, g.epv * g.epv);
+                // the estimate starts at the fixes' mean (the origin), as certain as n fixes
+                // make it with the filter's own GPS noise floor: their information is not thrown away
+                let floor = self.position.noise.gps_position_min;
+                let (eph, epv) = (g.eph.max(floor), g.epv.max(floor));
+                self.position
+                    .reset(Vector3::zeros(), eph * eph / n, epv * epv / n);
             }
             return;
         };
         let ned = origin.ned_to(&g.position);
         // with a barometer the height comes from it; GPS altitude only without one
         let use_altitude = !self.baro_healthy();
-        self.position.fuse_gps(
+        let fused = self.position.fuse_gps(
             g.time_us,
             &ned,
             &g.velocity,
@@ -248,16 +331,77 @@ impl Estimator {
             g.epv.max(0.1),
             use_altitude,
         );
+        if fused {
+            self.gps_refused_since = None;
+        } else {
+            let since = *self.gps_refused_since.get_or_insert(g.time_us);
+            if g.time_us.saturating_sub(since) >= GPS_RESET_US {
+                // the GPS moved and stayed: follow it, and converge again from its accuracy
+                self.position.reset_to_gps(&ned, g.eph, g.epv, use_altitude);
+                self.gps_resets += 1;
+                self.gps_refused_since = None;
+                self.gps_ratio = None;
+                self.gps_consistent = false;
+                self.position_converged = false;
+            }
+        }
+        if self.at_rest {
+            let ratio = lowpass(
+                &mut self.gps_ratio,
+                self.position.gps_test_ratio,
+                (0.1 / INNOVATION_TAU).min(1.0),
+            );
+            self.gps_consistent = within(ratio, GPS_RATIO_LIMITS, self.gps_consistent);
+        }
         let var = self.position.position_variance();
         let k = if self.position_converged {
             CONVERGED_HYSTERESIS
         } else {
             1.0
         };
-        self.position_converged = self.position.gps_fused >= 10
+        let checks_passed = self
+            .gps_good_since
+            .is_some_and(|t| g.time_us.saturating_sub(t) >= GPS_CHECK_US);
+        self.position_converged = checks_passed
+            && fused
+            && self.gps_consistent
             && var.x < k * POSITION_CONVERGED_VAR
             && var.y < k * POSITION_CONVERGED_VAR
             && var.z < k * HEIGHT_CONVERGED_VAR;
+    }
+
+    /// Tilt and heading against the accelerometer and magnetometer, on the ground (in flight
+    /// the vehicle's own acceleration tilts the reference; the judgement made on the ground stands).
+    fn judge_attitude(&mut self, dt: f64) {
+        if !self.at_rest || !self.attitude.initialised() {
+            return;
+        }
+        let alpha = (dt / INNOVATION_TAU).clamp(0.0, 1.0);
+        if let Some(i) = self.attitude.tilt_innovation {
+            lowpass(&mut self.tilt_innovation, i, alpha);
+        }
+        if let Some(h) = self.attitude.heading_innovation {
+            // magnetometer samples come at their own rate: the filter counts its time since the last
+            let dt_mag = self
+                .last_mag_judged_us
+                .map_or(dt, |t| (self.last_imu_us.unwrap_or(t) - t) as f64 * 1e-6);
+            self.last_mag_judged_us = self.last_imu_us;
+            let alpha = (dt_mag / INNOVATION_TAU).clamp(0.0, 1.0);
+            lowpass(
+                &mut self.heading_innovation,
+                Vector3::new(h.cos(), h.sin(), 0.0),
+                alpha,
+            );
+        }
+        let aligned = self.attitude_aligned;
+        let tilt_ok = self
+            .tilt_innovation
+            .is_some_and(|v| within(v.norm(), TILT_LIMITS, aligned));
+        // without a magnetometer the heading is unknown: never aligned
+        let heading_ok = self
+            .heading_innovation
+            .is_some_and(|v| within(v.y.atan2(v.x).abs(), HEADING_LIMITS, aligned));
+        self.attitude_aligned = self.attitude.samples >= ALIGN_SAMPLES && tilt_ok && heading_ok;
     }
 
     fn recent(&self, last: Option<u64>, timeout: u64) -> bool {
@@ -278,8 +422,8 @@ impl Estimator {
             mag_ok: self.recent(self.last_mag_us, MAG_TIMEOUT_US),
             baro_ok: self.baro_healthy(),
             gps_ok,
-            attitude_ok: self.attitude.initialised() && self.attitude.samples > 250,
-            // converged: horizontal σ under 4.5 cm, vertical under 10 cm (at a GPS fix)
+            attitude_ok: self.attitude.initialised() && self.attitude_aligned,
+            // GPS checks passed, the fixes consistent with the estimate, σ under 10 cm
             position_ok: self.origin.is_some() && gps_ok && self.position_converged,
         }
     }
@@ -298,12 +442,261 @@ impl Estimator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::UnitQuaternion;
     use rand::{Rng, SeedableRng};
 
     /// A normal sample (Box-Muller), σ = `sigma`.
     fn normal(rng: &mut impl Rng, sigma: f64) -> f64 {
         let (u, v): (f64, f64) = (rng.random(), rng.random());
         sigma * (-2.0 * (1.0 - u).ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    /// The plant's default sensors at rest (firmware-sim's `SensorConfig` defaults and models):
+    /// IMU noise and a bias drawn per run, the Zurich field with noise at 50 Hz, barometer at
+    /// 50 Hz, GPS at 10 Hz with a receiver's error (Gauss-Markov, τ 60 s, plus a small white
+    /// part) or white noise of the same σ. The vehicle stands level with heading `yaw`.
+    struct Plant {
+        rng: rand_chacha::ChaCha8Rng,
+        yaw: f64,
+        accel_bias: Vector3<f64>,
+        gyro_bias: Vector3<f64>,
+        gps_bias: Vector3<f64>,
+        correlated: bool,
+        home: GeoPoint,
+        k: u64,
+    }
+
+    const FIELD: [f64; 3] = [0.2176, 0.0114, 0.4277];
+
+    impl Plant {
+        fn new(seed: u64, correlated: bool, yaw: f64) -> Self {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut draw = |s: f64| {
+                Vector3::new(
+                    normal(&mut rng, s),
+                    normal(&mut rng, s),
+                    normal(&mut rng, s),
+                )
+            };
+            let (accel_bias, gyro_bias) = (draw(0.02), draw(0.002));
+            let mut p = Self {
+                rng,
+                yaw,
+                accel_bias,
+                gyro_bias,
+                gps_bias: Vector3::zeros(),
+                correlated,
+                home: GeoPoint::default(),
+                k: 0,
+            };
+            // the receiver's error starts from its stationary distribution
+            let b = p.noise3(0.3, 0.5);
+            p.gps_bias = b;
+            p
+        }
+
+        fn noise3(&mut self, horizontal: f64, vertical: f64) -> Vector3<f64> {
+            Vector3::new(
+                normal(&mut self.rng, horizontal),
+                normal(&mut self.rng, horizontal),
+                normal(&mut self.rng, vertical),
+            )
+        }
+
+        fn time_us(&self) -> u64 {
+            4000 * (self.k + 1)
+        }
+
+        /// The next 4 ms period: its IMU sample and, every 100 ms, a GPS fix (GPS first, as the
+        /// HIL link delivers them).
+        fn step(&mut self, field: Option<Vector3<f64>>) -> (ImuInput, Option<GpsInput>) {
+            let t = self.time_us();
+            let body = UnitQuaternion::from_euler_angles(0.0, 0.0, self.yaw).inverse();
+            let gps = (self.k % 25 == 0).then(|| {
+                let error = if self.correlated {
+                    // first-order Gauss-Markov over 0.1 s with τ 60 s, σ 0.3 / 0.5 m in all
+                    let a = (-0.1f64 / 60.0).exp();
+                    let drive = (1.0 - a * a).sqrt();
+                    let w = self.noise3(0.3 * drive, 0.5 * drive);
+                    self.gps_bias = self.gps_bias * a + w;
+                    self.gps_bias + self.noise3(0.01, 0.02)
+                } else {
+                    self.noise3(0.3, 0.5)
+                };
+                let v = self.noise3(0.1, 0.1);
+                GpsInput {
+                    time_us: t,
+                    position: self.home.offset(&error),
+                    velocity: v,
+                    eph: 0.3,
+                    epv: 0.5,
+                    fix_type: 3,
+                    satellites: 10,
+                }
+            });
+            let accel =
+                body * Vector3::new(0.0, 0.0, -9.81) + self.accel_bias + self.noise3(0.05, 0.05);
+            let gyro = self.gyro_bias + self.noise3(0.005, 0.005);
+            let mag_noise = self.noise3(0.005, 0.005);
+            let baro = self.home.altitude + normal(&mut self.rng, 0.1);
+            let slow = self.k % 5 == 0;
+            let earth = field.unwrap_or(Vector3::from(FIELD));
+            let imu = ImuInput {
+                time_us: t,
+                accel,
+                gyro,
+                mag: slow.then(|| body * earth + mag_noise),
+                baro_altitude: slow.then_some(baro),
+            };
+            self.k += 1;
+            (imu, gps)
+        }
+    }
+
+    fn at_rest_estimator() -> Estimator {
+        let mut e = Estimator::new(AttitudeGains::default(), PositionNoise::default(), 9.81);
+        e.at_rest = true;
+        e
+    }
+
+    /// One period into the estimator.
+    fn feed(e: &mut Estimator, (imu, gps): (ImuInput, Option<GpsInput>)) {
+        if let Some(g) = gps {
+            e.update_gps(&g);
+        }
+        e.update_imu(&imu);
+    }
+
+    /// Issue 9: ready to arm within 5 s of simulated time with the plant's default sensors
+    /// (Gauss-Markov GPS) and with white GPS, for several seeds and headings, and then ready
+    /// without a break for two minutes at rest (the receiver's error wanders meanwhile).
+    #[test]
+    fn ready_within_5_s_with_the_default_sensors_and_stays_ready() {
+        for correlated in [true, false] {
+            for seed in 0..6 {
+                let yaw = [0.0, 2.0, -2.9][seed as usize % 3];
+                let mut plant = Plant::new(seed, correlated, yaw);
+                let mut e = at_rest_estimator();
+                let (mut ready_at, mut lost) = (None, 0);
+                while plant.time_us() < 120_000_000 {
+                    let t = plant.time_us();
+                    feed(&mut e, plant.step(None));
+                    match (e.status().ready(), ready_at) {
+                        (true, None) => ready_at = Some(t),
+                        (false, Some(_)) => lost += 1,
+                        _ => {}
+                    }
+                }
+                let ready_at = ready_at.expect("never ready");
+                assert!(
+                    ready_at <= 5_000_000,
+                    "seed {seed}, correlated {correlated}: ready at {ready_at} µs"
+                );
+                assert_eq!(
+                    lost, 0,
+                    "seed {seed}, correlated {correlated}: ready, then lost"
+                );
+                let heading = e.attitude.attitude().euler_angles().2;
+                let error = (heading - yaw - 0.0114f64.atan2(0.2176) + 3.0f64.to_radians()).sin();
+                assert!(error.abs() < 0.02, "heading error {error}");
+            }
+        }
+    }
+
+    /// A disturbed field at power-on (the first magnetometer samples 90° off): the attitude
+    /// starts with a wrong heading, and the vehicle is not ready until the magnetometer has
+    /// pulled the heading back.
+    #[test]
+    fn a_wrong_initial_heading_delays_readiness() {
+        let mut plant = Plant::new(3, true, 0.5);
+        let mut e = at_rest_estimator();
+        let turned = UnitQuaternion::from_euler_angles(0.0, 0.0, 1.6) * Vector3::from(FIELD);
+        let mut ready_at = None;
+        while plant.time_us() < 60_000_000 && ready_at.is_none() {
+            let disturbed = (plant.time_us() < 100_000).then_some(turned);
+            feed(&mut e, plant.step(disturbed));
+            if e.status().ready() {
+                ready_at = Some(plant.time_us());
+            }
+        }
+        let ready_at = ready_at.expect("never ready");
+        assert!(
+            ready_at > 6_000_000,
+            "ready at {ready_at} µs with the heading still off"
+        );
+        assert!(!e.status().missing().contains(&"position not converged"));
+        // when it becomes ready, the heading is right
+        let heading = e.attitude.attitude().euler_angles().2;
+        let truth = 0.5 + 3.0f64.to_radians() - 0.0114f64.atan2(0.2176);
+        assert!(
+            (heading - truth).abs() < 0.12,
+            "heading off by {}",
+            heading - truth
+        );
+    }
+
+    /// A GPS that jumps and stays there (a receiver reacquiring): the fixes are refused or
+    /// disagree with the estimate, the position is not converged, and only once the estimate
+    /// has followed the GPS (reset to it after 5 s of refusals) and converged again is the
+    /// vehicle ready. The same jump after readiness takes it away.
+    #[test]
+    fn a_gps_jump_delays_readiness() {
+        for (jump_at, jump) in [(2_000_000, 5.0), (10_000_000, 5.0), (2_000_000, 3.0)] {
+            let mut plant = Plant::new(5, false, 0.0);
+            let mut e = at_rest_estimator();
+            let (mut ready_before, mut ready_again) = (false, None);
+            while plant.time_us() < 40_000_000 && ready_again.is_none() {
+                let t = plant.time_us();
+                let (imu, mut gps) = plant.step(None);
+                if t >= jump_at {
+                    if let Some(g) = gps.as_mut() {
+                        g.position = g.position.offset(&Vector3::new(jump, 0.0, 0.0));
+                    }
+                }
+                feed(&mut e, (imu, gps));
+                let ready = e.status().ready();
+                if t < jump_at {
+                    ready_before |= ready;
+                } else if ready && t > jump_at + 200_000 {
+                    ready_again = Some(t);
+                }
+                if t >= jump_at && t < jump_at + 5_000_000 {
+                    assert!(
+                        !ready || t < jump_at + 200_000,
+                        "ready at {t} µs after the jump"
+                    );
+                }
+            }
+            assert_eq!(ready_before, jump_at > 5_000_000);
+            let again = ready_again.expect("never ready after the jump");
+            assert!(again > jump_at + 5_000_000, "ready again at {again} µs");
+            // far beyond the gate, the fixes are refused until the reset; at the gate's edge
+            // a noisy fix now and then gets through and the estimate creeps there instead
+            assert_eq!(e.gps_resets, u64::from(jump > 4.0));
+            // and it is where the GPS now says it is (after the creep, within the test ratio's
+            // acceptance: the innovation under about 0.7 m)
+            let p = e.position.position();
+            let near = if jump > 4.0 { 0.3 } else { 0.75 };
+            assert!((p.x - jump).abs() < near && p.y.abs() < 0.3, "estimate {p}");
+        }
+    }
+
+    /// Without a magnetometer the heading is unknown: the attitude is level but never counts
+    /// as converged (the arming checks name it).
+    #[test]
+    fn without_a_magnetometer_the_attitude_does_not_converge() {
+        let mut plant = Plant::new(1, true, 0.0);
+        let mut e = at_rest_estimator();
+        while plant.time_us() < 10_000_000 {
+            let (mut imu, gps) = plant.step(None);
+            imu.mag = None;
+            feed(&mut e, (imu, gps));
+        }
+        let (roll, pitch, _) = e.attitude.attitude().euler_angles();
+        assert!(roll.abs() < 0.01 && pitch.abs() < 0.01);
+        let missing = e.status().missing();
+        assert!(missing.contains(&"attitude not converged"), "{missing:?}");
+        assert!(missing.contains(&"no magnetometer"), "{missing:?}");
     }
 
     /// At rest with white GPS noise: once ready, the estimator stays ready (the variance

@@ -108,6 +108,9 @@ pub struct PositionFilter {
     pub baro_fused: u64,
     /// The vehicle rests on the ground (set by the estimator each sample).
     pub at_rest: bool,
+    /// The last GPS fix's horizontal test ratio: its position innovation squared over the
+    /// innovation variance, north plus east (about 2 or less for a consistent filter).
+    pub gps_test_ratio: f64,
 }
 
 impl PositionFilter {
@@ -120,6 +123,7 @@ impl PositionFilter {
             gps_rejected: 0,
             baro_fused: 0,
             at_rest: false,
+            gps_test_ratio: 0.0,
         }
     }
 
@@ -151,6 +155,31 @@ impl PositionFilter {
             axis.x = Vector3::new(position[i], 0.0, 0.0);
             let var = if i < 2 { horizontal_var } else { vertical_var };
             axis.p = Matrix3::from_diagonal(&Vector3::new(var, 0.25, 0.01));
+        }
+        self.history.clear();
+    }
+
+    /// Moves the horizontal position (and the height when `altitude`) to a GPS fix with its
+    /// variance, keeping the velocity: after the fixes were refused for long (a GPS jump the
+    /// estimate will not follow otherwise), as EKF2 resets to GPS.
+    pub fn reset_to_gps(&mut self, position: &Vector3<f64>, eph: f64, epv: f64, altitude: bool) {
+        let (eph, epv) = (
+            eph.max(self.noise.gps_position_min),
+            epv.max(self.noise.gps_position_min),
+        );
+        for i in 0..3 {
+            if i == 2 && !altitude {
+                continue;
+            }
+            let axis = &mut self.axes[i];
+            axis.x[0] = position[i];
+            let var = if i < 2 { eph * eph } else { epv * epv };
+            // the old position's correlations with velocity and bias say nothing about the new one
+            axis.p[(0, 0)] = var;
+            axis.p[(0, 1)] = 0.0;
+            axis.p[(1, 0)] = 0.0;
+            axis.p[(0, 2)] = 0.0;
+            axis.p[(2, 0)] = 0.0;
         }
         self.history.clear();
     }
@@ -201,6 +230,9 @@ impl PositionFilter {
         );
         let r_pos = [eph * eph, eph * eph, epv * epv];
         let gate = self.gps_fused > 10;
+        self.gps_test_ratio = (0..2)
+            .map(|i| (position[i] - p_then[i]).powi(2) / (self.axes[i].p[(0, 0)] + r_pos[i]))
+            .sum::<f64>();
         for i in 0..3 {
             let s = self.axes[i].p[(0, 0)] + r_pos[i];
             let innovation = position[i] - p_then[i];
@@ -232,11 +264,12 @@ impl PositionFilter {
         }
     }
 
-    /// Fuses a barometric height as NED down `down` (m).
-    pub fn fuse_baro(&mut self, down: f64) {
+    /// Fuses a barometric height as NED down `down` (m); returns the innovation (m).
+    pub fn fuse_baro(&mut self, down: f64) -> f64 {
         let innovation = down - self.axes[2].x[0];
         self.axes[2].correct(0, innovation, self.noise.baro.powi(2));
         self.baro_fused += 1;
+        innovation
     }
 }
 
