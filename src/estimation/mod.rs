@@ -512,7 +512,7 @@ mod tests {
         fn step(&mut self, field: Option<Vector3<f64>>) -> (ImuInput, Option<GpsInput>) {
             let t = self.time_us();
             let body = UnitQuaternion::from_euler_angles(0.0, 0.0, self.yaw).inverse();
-            let gps = (self.k % 25 == 0).then(|| {
+            let gps = self.k.is_multiple_of(25).then(|| {
                 let error = if self.correlated {
                     // first-order Gauss-Markov over 0.1 s with τ 60 s, σ 0.3 / 0.5 m in all
                     let a = (-0.1f64 / 60.0).exp();
@@ -539,7 +539,7 @@ mod tests {
             let gyro = self.gyro_bias + self.noise3(0.005, 0.005);
             let mag_noise = self.noise3(0.005, 0.005);
             let baro = self.home.altitude + normal(&mut self.rng, 0.1);
-            let slow = self.k % 5 == 0;
+            let slow = self.k.is_multiple_of(5);
             let earth = field.unwrap_or(Vector3::from(FIELD));
             let imu = ImuInput {
                 time_us: t,
