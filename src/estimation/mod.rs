@@ -82,10 +82,10 @@ impl EstimatorStatus {
 const MAG_TIMEOUT_US: u64 = 500_000;
 const BARO_TIMEOUT_US: u64 = 500_000;
 const GPS_TIMEOUT_US: u64 = 1_000_000;
-/// Horizontal position variance under which the estimate counts as converged, m²: σ 8.5 cm,
-/// about 35 fixes averaged at rest (the origin's ten and each later one), 3.5 s of GPS, as long
-/// as PX4 takes to be ready. The takeoff point is held where this average puts it.
-const POSITION_CONVERGED_VAR: f64 = 0.085 * 0.085;
+/// Horizontal position variance under which the estimate counts as converged, m²: σ 10 cm,
+/// 25 fixes averaged at rest (the origin's ten and each later one), 2.5 s of GPS (PX4 is ready
+/// in about 3.5 s). The takeoff point is held where this average puts it.
+const POSITION_CONVERGED_VAR: f64 = 0.1 * 0.1;
 /// Vertical position variance under which the estimate counts as converged, m².
 const HEIGHT_CONVERGED_VAR: f64 = 0.1 * 0.1;
 /// Once converged, the variances may grow this much before it no longer counts: the
