@@ -5,6 +5,7 @@
 pub mod failure_detector;
 pub mod inputs;
 pub mod land_detector;
+pub mod trajectory;
 
 use nalgebra::Vector3;
 
