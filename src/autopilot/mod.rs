@@ -40,9 +40,22 @@ pub struct ActuatorOutput {
     pub armed: bool,
 }
 
-fn commander_config(p: &Params) -> CommanderConfig {
+fn commander_config(p: &Params, gravity: f64) -> CommanderConfig {
     let g = |n: &str| p.get(n) as f64;
     CommanderConfig {
+        cruise_speed: g("MPC_XY_CRUISE"),
+        horizontal_acceleration: g("MPC_ACC_HOR"),
+        up_speed: g("MPC_Z_VEL_MAX_UP"),
+        manual_speed: g("MPC_VEL_MANUAL"),
+        manual_yaw_rate: g("MPC_MAN_Y_MAX").to_radians(),
+        manual_loss_time: g("COM_RC_LOSS_T"),
+        rtl_return_alt: g("RTL_RETURN_ALT"),
+        rtl_descend_alt: g("RTL_DESCEND_ALT"),
+        rtl_land_delay: g("RTL_LAND_DELAY"),
+        datalink_action: p.get("NAV_DLL_ACT") as i32,
+        offboard_loss_time: g("COM_OF_LOSS_T"),
+        low_battery_action: p.get("COM_LOW_BAT_ACT") as i32,
+        gravity,
         takeoff_altitude: g("MIS_TAKEOFF_ALT"),
         takeoff_speed: g("MPC_TKO_SPEED").min(g("MPC_Z_VEL_MAX_UP")),
         land_speed: g("MPC_LAND_SPEED"),
@@ -177,6 +190,8 @@ pub struct Autopilot {
     design_dt: f64,
     mixer: Mixer,
     pub commander: Commander,
+    /// The simulated battery, drained by the commanded thrust.
+    pub battery: battery::Battery,
     truth: Option<TruthSample>,
     truth_origin: Option<GeoPoint>,
     last_imu_us: Option<u64>,
@@ -217,7 +232,8 @@ impl Autopilot {
             last_achieved: ThrustTorque::default(),
             estimator: Estimator::new(gains, PositionNoise::default(), vehicle.gravity),
             mixer: Mixer::new(&vehicle),
-            commander: Commander::new(commander_config(&params)),
+            commander: Commander::new(commander_config(&params, vehicle.gravity)),
+            battery: battery::Battery::new(battery::BatteryConfig::from_params(&params)),
             controller,
             design_dt: loop_dt,
             vehicle,
@@ -281,7 +297,8 @@ impl Autopilot {
         } else {
             return Err("the controller cannot change while armed".into());
         }
-        self.commander.config = commander_config(&self.params);
+        self.commander.config = commander_config(&self.params, self.vehicle.gravity);
+        self.battery.config = battery::BatteryConfig::from_params(&self.params);
         self.hover.config = hover_thrust_config(&self.params, self.vehicle.gravity);
         // a new MPC_THR_HOVER restarts the estimator (disarmed); any other change keeps what it
         // learnt
@@ -372,7 +389,7 @@ impl Autopilot {
             .commander
             .home
             .map_or(f64::INFINITY, |h| h.z - state.position.z);
-        self.commander.mode == crate::commander::FlightMode::Land && height < NO_HOVER_FUSION_HEIGHT
+        self.commander.landing() && height < NO_HOVER_FUSION_HEIGHT
     }
 
     /// One step of the hover-thrust estimator: the delivered collective through the motor lag
@@ -438,18 +455,28 @@ impl Autopilot {
         out
     }
 
-    /// An offboard setpoint from a link (its arrival restarts COM_OF_LOSS_T).
-    pub fn offboard_setpoint(&mut self, _setpoint: &crate::commander::OffboardSetpoint) {}
+    /// An offboard setpoint from a link (its arrival restarts COM_OF_LOSS_T), stamped with
+    /// the simulated time.
+    pub fn offboard_setpoint(&mut self, setpoint: &crate::commander::OffboardSetpoint) {
+        let now = self.commander.time;
+        self.commander.offboard.receive(*setpoint, now);
+    }
 
     /// A MANUAL_CONTROL sample from a link (its arrival restarts COM_RC_LOSS_T).
-    pub fn manual_input(&mut self, _input: &crate::commander::ManualInput) {}
+    pub fn manual_input(&mut self, input: &crate::commander::ManualInput) {
+        let now = self.commander.time;
+        self.commander.manual.receive(*input, now);
+    }
 
     /// The ground station's heartbeat was lost (true) or came back (false): NAV_DLL_ACT.
-    pub fn set_datalink_lost(&mut self, _lost: bool) {}
+    pub fn set_datalink_lost(&mut self, lost: bool) {
+        let state = self.state();
+        self.commander.set_datalink_lost(lost, &state);
+    }
 
     /// The simulated battery now.
     pub fn battery(&self) -> battery::BatteryState {
-        battery::BatteryState::default()
+        self.battery.state()
     }
 
     /// One control iteration for one IMU sample; a sample the estimator refuses (out of time
@@ -493,6 +520,9 @@ impl Autopilot {
             let (valid, origin) = (self.status().position_ok, self.origin());
             self.commander.update_home(&state, origin, valid);
         }
+        let battery = self.battery.state();
+        self.commander.battery_check(&battery, &state);
+        self.commander.hover_thrust = self.hover_thrust() / max_thrust(&self.vehicle);
         let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
         let hover_thrust = self.hover_thrust();
         let output = match setpoint {
@@ -532,6 +562,9 @@ impl Autopilot {
             }
         };
         self.last_output = output;
+        // the battery drains with the collective the controller commanded
+        self.battery
+            .step(self.commander.armed, self.thrust_ratio(), dt);
         output
     }
 }

@@ -1,20 +1,31 @@
-//! The commander: arming and its checks, the auto modes (takeoff, hold, land) with PX4's
-//! custom-mode numbers, the land detector and automatic disarm. Pure: commands and state in,
-//! setpoints and messages out.
+//! The commander: arming and its checks, the modes with PX4's custom-mode numbers (takeoff,
+//! hold and reposition, land, return, offboard, position and altitude control), the failsafes,
+//! the land detector and automatic disarm. Pure: commands and state in, setpoints and messages
+//! out. Each concern has its own file; this one holds the state and the step.
 
+pub mod failsafe;
 pub mod failure_detector;
 pub mod inputs;
 pub mod land_detector;
+pub mod manual;
+mod modes;
+pub mod offboard;
+pub mod rtl;
 pub mod trajectory;
 
 use nalgebra::Vector3;
 
+use crate::autopilot::battery::BatteryWarning;
 use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
 use crate::model::geodesy::GeoPoint;
 pub use failure_detector::{Failure, FailureConfig, FailureDetector, FailureInput};
 pub use inputs::{HomeRequest, ManualInput, OffboardSetpoint, Reposition};
 pub use land_detector::{LandDetector, LandDetectorConfig, LandInput};
+use manual::{heading, Manual, ManualLimits};
+use offboard::Offboard;
+use rtl::{Rtl, RtlPhase};
+use trajectory::{Limits, Trajectory};
 
 /// On ground contact in LAND the collective's ceiling falls from the hover thrust to nothing
 /// over this long, s: whatever the controller's descent-rate gain, the thrust drops below the
@@ -169,6 +180,24 @@ pub struct CommanderConfig {
     pub land_detector: LandDetectorConfig,
     /// FD_* and the ESC check.
     pub failure: FailureConfig,
+    /// MPC_XY_CRUISE, MPC_ACC_HOR, MPC_Z_VEL_MAX_UP: the auto modes' limits.
+    pub cruise_speed: f64,
+    pub horizontal_acceleration: f64,
+    pub up_speed: f64,
+    /// MPC_VEL_MANUAL, MPC_MAN_Y_MAX (rad/s), COM_RC_LOSS_T.
+    pub manual_speed: f64,
+    pub manual_yaw_rate: f64,
+    pub manual_loss_time: f64,
+    /// RTL_RETURN_ALT, RTL_DESCEND_ALT, RTL_LAND_DELAY.
+    pub rtl_return_alt: f64,
+    pub rtl_descend_alt: f64,
+    pub rtl_land_delay: f64,
+    /// NAV_DLL_ACT, COM_OF_LOSS_T, COM_LOW_BAT_ACT.
+    pub datalink_action: i32,
+    pub offboard_loss_time: f64,
+    pub low_battery_action: i32,
+    /// The model's gravity, m/s² (offboard attitude setpoints, ALTCTL tilt).
+    pub gravity: f64,
 }
 
 impl Default for CommanderConfig {
@@ -184,6 +213,19 @@ impl Default for CommanderConfig {
             max_altitude_above_home: 120.0,
             land_detector: LandDetectorConfig::default(),
             failure: FailureConfig::default(),
+            cruise_speed: 5.0,
+            horizontal_acceleration: 3.0,
+            up_speed: 3.0,
+            manual_speed: 10.0,
+            manual_yaw_rate: 150f64.to_radians(),
+            manual_loss_time: 0.5,
+            rtl_return_alt: 60.0,
+            rtl_descend_alt: 30.0,
+            rtl_land_delay: 0.0,
+            datalink_action: 0,
+            offboard_loss_time: 1.0,
+            low_battery_action: 3,
+            gravity: 9.80665,
         }
     }
 }
@@ -235,6 +277,21 @@ pub struct Commander {
     armed_idle_for: f64,
     /// Messages for STATUSTEXT, taken by the link.
     pub messages: Vec<String>,
+    /// Simulated time, s (the sum of the steps): offboard and manual inputs age on it.
+    pub time: f64,
+    /// Hold's moving reference (a reposition, a smooth stop) and the return's legs.
+    path: Option<Trajectory>,
+    /// DO_CHANGE_SPEED's ground speed (None: MPC_XY_CRUISE).
+    pub auto_speed: Option<f64>,
+    rtl: Option<Rtl>,
+    pub offboard: Offboard,
+    pub manual: Manual,
+    pub failsafe_state: failsafe::Failsafe,
+    pub battery_warning: BatteryWarning,
+    /// The hover thrust over the maximum, set by the autopilot each step.
+    pub hover_thrust: f64,
+    /// On the ground in a mode that flies from there (throttle up, offboard): not resting.
+    leaving_ground: bool,
 }
 
 impl Default for Commander {
@@ -262,6 +319,16 @@ impl Commander {
             landed_for: 0.0,
             armed_idle_for: 0.0,
             messages: Vec::new(),
+            time: 0.0,
+            path: None,
+            auto_speed: None,
+            rtl: None,
+            offboard: Offboard::default(),
+            manual: Manual::default(),
+            failsafe_state: failsafe::Failsafe::default(),
+            battery_warning: BatteryWarning::None,
+            hover_thrust: 0.5,
+            leaving_ground: false,
         }
     }
 
@@ -272,14 +339,28 @@ impl Commander {
     /// On the ground and not about to leave it (armed or not): the estimator may assume the
     /// vehicle does not move.
     pub fn resting(&self) -> bool {
-        self.landed() && self.climb.is_none()
+        self.landed() && self.climb.is_none() && !self.leaving_ground
     }
 
+    /// Descending to touch down: LAND, or the return's last phase.
+    pub fn landing(&self) -> bool {
+        self.mode == FlightMode::Land
+            || (self.mode == FlightMode::ReturnToLaunch
+                && self.rtl.is_some_and(|r| r.phase == RtlPhase::Land))
+    }
+
+    /// The return's phase, while in AUTO.RTL.
+    pub fn rtl_phase(&self) -> Option<RtlPhase> {
+        self.rtl.map(|r| r.phase)
+    }
+
+    /// EXTENDED_SYS_STATE's landed state, with PX4's meaning in every mode.
     pub fn landed_state(&self) -> LandedState {
+        let leaving = self.armed && (self.climb.is_some() || self.leaving_ground);
         match (self.landed(), self.mode) {
-            (true, _) if !(self.armed && self.climb.is_some()) => LandedState::OnGround,
+            (true, _) if !leaving => LandedState::OnGround,
             (_, FlightMode::Takeoff) => LandedState::Takeoff,
-            (false, FlightMode::Land) => LandedState::Landing,
+            (false, _) if self.landing() => LandedState::Landing,
             _ => LandedState::InAir,
         }
     }
@@ -317,6 +398,10 @@ impl Commander {
                         self.say(why.clone());
                         return Outcome::Denied(why);
                     }
+                    if self.battery_warning >= BatteryWarning::Critical {
+                        self.say("Arming denied: battery critical");
+                        return Outcome::Denied("battery critical".into());
+                    }
                 }
                 self.arm(state, origin);
                 Outcome::Accepted
@@ -336,6 +421,9 @@ impl Commander {
                 if altitude.is_some() && origin.is_none() {
                     return Outcome::TemporarilyRejected("no position yet".into());
                 }
+                let altitude = altitude
+                    .zip(origin)
+                    .map(|(a, o)| self.takeoff_meaning(a, state, o));
                 let target_z = self.takeoff_target_z(altitude, state, origin);
                 if let Some(alt) = altitude {
                     if target_z > state.position.z - 0.5 {
@@ -353,7 +441,7 @@ impl Commander {
                     self.say(why.clone());
                     return Outcome::Denied(why);
                 }
-                self.mode = FlightMode::Takeoff;
+                self.set_mode(FlightMode::Takeoff);
                 if !self.armed {
                     // replaces any takeoff already pending
                     self.pending_takeoff = Some(altitude);
@@ -370,25 +458,7 @@ impl Commander {
                 }
                 Outcome::Accepted
             }
-            Request::Land => {
-                let cancelled = self.cancel_takeoff();
-                self.mode = FlightMode::Land;
-                if !self.armed {
-                    return Outcome::Accepted;
-                }
-                self.landed_for = 0.0;
-                self.hold_position = state.position;
-                if self.landed() {
-                    // on the ground: stay down; the land detector disarms after COM_DISARM_LAND
-                    if !cancelled {
-                        self.say("Landing");
-                    }
-                } else {
-                    // in the air: descend from where it is
-                    self.say("Landing");
-                }
-                Outcome::Accepted
-            }
+            Request::Land => self.land(state),
             Request::Hold => {
                 let stop = match self.climb {
                     Some(c) if self.armed && !self.landed() => Some(c),
@@ -404,21 +474,117 @@ impl Commander {
                     self.climb = Some(c);
                     self.hold_position.z = c.target_z;
                     self.say("Takeoff stopped: holding");
+                    self.mode = FlightMode::Hold;
                 } else {
                     self.cancel_takeoff();
-                    self.hold_position = state.position;
-                    self.hold_yaw = crate::model::Euler::from_quaternion(&state.attitude).yaw;
+                    // in the air the reference brakes smoothly; on the ground it holds here
+                    self.brake_and_hold(state);
                 }
-                self.mode = FlightMode::Hold;
                 Outcome::Accepted
             }
-            // issue 9 fills these in
-            Request::SetMode(_)
-            | Request::ReturnToLaunch
-            | Request::Reposition(_)
-            | Request::ChangeSpeed { .. }
-            | Request::SetHome(_)
-            | Request::MissionStart { .. } => Outcome::Denied("not supported yet".into()),
+            Request::SetMode(mode) => self.set_mode_request(mode, state, status, origin),
+            Request::ReturnToLaunch => self.start_rtl(state),
+            Request::Reposition(r) => self.reposition(r, state, status, origin),
+            Request::ChangeSpeed { ground_speed } => self.change_speed(ground_speed),
+            Request::SetHome(h) => self.set_home(h, state, status, origin),
+            Request::MissionStart { .. } => {
+                self.say("Mission denied: no mission");
+                Outcome::Denied("Mission denied: no mission".into())
+            }
+        }
+    }
+
+    /// LAND: descend from where the vehicle is (on the ground: stay down and disarm).
+    fn land(&mut self, state: &VehicleState) -> Outcome {
+        let cancelled = self.cancel_takeoff();
+        self.set_mode(FlightMode::Land);
+        if !self.armed {
+            return Outcome::Accepted;
+        }
+        self.landed_for = 0.0;
+        self.hold_position = state.position;
+        // on the ground the land detector disarms after COM_DISARM_LAND
+        if !self.landed() || !cancelled {
+            self.say("Landing");
+        }
+        Outcome::Accepted
+    }
+
+    /// Changes the mode; leaving one drops its references (entering OFFBOARD starts its own).
+    fn set_mode(&mut self, mode: FlightMode) {
+        if mode != self.mode {
+            self.path = None;
+            self.rtl = None;
+            if mode == FlightMode::Offboard {
+                self.offboard.engage();
+            }
+        }
+        self.mode = mode;
+    }
+
+    /// Where the reference is and how fast it moves: the climb's, the path's, the hold's, or
+    /// the vehicle's (a mode that takes over goes on from there without a step).
+    fn reference(&self, state: &VehicleState) -> (Vector3<f64>, Vector3<f64>) {
+        if let Some(c) = self.climb {
+            return (
+                Vector3::new(self.hold_position.x, self.hold_position.y, c.z),
+                Vector3::new(0.0, 0.0, -c.speed),
+            );
+        }
+        if let Some(p) = &self.path {
+            let s = p.sample();
+            return (s.position, s.velocity);
+        }
+        if self.mode == FlightMode::Hold && self.armed && !self.landed() {
+            return (self.hold_position, Vector3::zeros());
+        }
+        (state.position, state.velocity)
+    }
+
+    /// Ends a climb without a word (a mode that takes over from the reference).
+    fn cancel_climb_quietly(&mut self) {
+        self.climb = None;
+    }
+
+    /// The auto modes' limits (MPC_XY_CRUISE or DO_CHANGE_SPEED's, MPC_ACC_HOR, MPC_Z_VEL_MAX_*).
+    fn auto_limits(&self) -> Limits {
+        let c = &self.config;
+        Limits {
+            horizontal_speed: self.auto_speed.unwrap_or(c.cruise_speed).max(0.1),
+            horizontal_acceleration: c.horizontal_acceleration.max(0.1),
+            up_speed: c.up_speed.max(0.1),
+            down_speed: c.descent_speed.max(0.1),
+            vertical_acceleration: c.takeoff_acceleration.max(0.1),
+        }
+    }
+
+    fn manual_limits(&self) -> ManualLimits {
+        let c = &self.config;
+        ManualLimits {
+            horizontal_speed: c.manual_speed,
+            horizontal_acceleration: c.horizontal_acceleration.max(0.1),
+            up_speed: c.up_speed,
+            down_speed: c.descent_speed,
+            vertical_acceleration: c.takeoff_acceleration.max(0.1),
+            yaw_rate: c.manual_yaw_rate,
+        }
+    }
+
+    /// NAV_TAKEOFF's param7: below home's AMSL altitude it means metres above home (MAVProxy's
+    /// `takeoff 10`), else AMSL as PX4 reads it; said either way. Returns the AMSL altitude.
+    fn takeoff_meaning(&mut self, altitude: f64, state: &VehicleState, origin: GeoPoint) -> f64 {
+        let home_amsl = origin.altitude - self.home_z(state);
+        if altitude < home_amsl {
+            self.say(format!(
+                "Takeoff to {altitude:.1} m above home (param7 read as height above home)"
+            ));
+            home_amsl + altitude
+        } else {
+            self.say(format!(
+                "Takeoff to {altitude:.1} m AMSL ({:.1} m above home)",
+                altitude - home_amsl
+            ));
+            altitude
         }
     }
 
@@ -457,7 +623,7 @@ impl Commander {
     pub fn take_over_in_air(&mut self, position: Vector3<f64>, yaw: f64) {
         self.armed = true;
         self.land_detector.set_landed(false);
-        self.mode = FlightMode::Hold;
+        self.set_mode(FlightMode::Hold);
         self.climb = None;
         self.hold_position = position;
         self.hold_yaw = yaw;
@@ -549,7 +715,8 @@ impl Commander {
         self.armed = false;
         self.climb = None;
         self.pending_takeoff = None;
-        self.mode = FlightMode::Hold;
+        self.leaving_ground = false;
+        self.set_mode(FlightMode::Hold);
         self.say(why);
     }
 
@@ -563,7 +730,7 @@ impl Commander {
         let above = self.home_z(state) - target_z;
         if let Err(e) = altitude_limit_check(above, self.config.max_altitude_above_home) {
             // checked when it was requested; the limit (or home) changed since
-            self.mode = FlightMode::Hold;
+            self.set_mode(FlightMode::Hold);
             self.say(format!("Takeoff cancelled: {e}"));
             return;
         }
@@ -574,13 +741,14 @@ impl Commander {
             speed: 0.0,
             stopping: false,
         });
-        self.mode = FlightMode::Takeoff;
+        self.set_mode(FlightMode::Takeoff);
         self.say(format!("Takeoff to {above:.1} m above home"));
     }
 
     /// One step: the setpoint for the controller, or None when the motors must stay off (or
     /// idle on the ground). `thrust_ratio` is the last collective over the hover thrust.
     pub fn step(&mut self, state: &VehicleState, thrust_ratio: f64, dt: f64) -> Option<Setpoint> {
+        self.time += dt;
         let was_landed = self.land_detector.landed;
         self.land_detector.config = self.config.land_detector;
         self.land_detector.hold_time = self.config.land_detector.hold_time;
@@ -590,7 +758,7 @@ impl Commander {
                 horizontal_speed: state.velocity.xy().norm(),
                 rotation: state.body_rates.norm(),
                 thrust_ratio,
-                descending: self.armed && self.mode == FlightMode::Land && self.climb.is_none(),
+                descending: self.armed && self.landing() && self.climb.is_none(),
             },
             dt,
         );
@@ -601,9 +769,10 @@ impl Commander {
             // liftoff: the first second must show the expected attitude response
             self.failure_detector.start_takeoff_check();
         }
-        if self.mode != FlightMode::Land || self.climb.is_some() {
+        if !self.landing() || self.climb.is_some() {
             self.contact_for = 0.0;
         }
+        self.watchdogs(state);
         if let Some(c) = &mut self.climb {
             // a trapezoid toward the target: accelerate, cruise, brake to stop on it
             let to_go = (c.z - c.target_z).max(0.0);
@@ -631,48 +800,96 @@ impl Commander {
             sp.acceleration.z = if done { 0.0 } else { -accel_up };
             return Some(sp);
         }
+        if !landed {
+            self.leaving_ground = false;
+        }
         match self.mode {
-            FlightMode::Land => {
-                if landed {
-                    self.landed_for += dt;
-                    if self.landed_for >= self.config.disarm_after_land {
-                        self.landed_for = 0.0;
-                        self.disarm("Landed: disarmed");
-                        return None;
-                    }
-                } else {
-                    self.landed_for = 0.0;
+            FlightMode::Land => self.land_step(state, landed, dt),
+            FlightMode::ReturnToLaunch => self.rtl_step(state, landed, dt),
+            FlightMode::Offboard => {
+                // from the ground too: a companion takes off by its setpoints
+                self.leaving_ground = landed;
+                self.armed_idle_for = 0.0;
+                let (hover, g) = (self.hover_thrust, self.config.gravity);
+                Some(self.offboard.setpoint(state, hover, g, dt))
+            }
+            FlightMode::Position | FlightMode::Altitude => {
+                if landed && self.manual.climb_demand() <= 0.0 {
+                    // on the ground until the throttle asks for a climb
+                    self.leaving_ground = false;
+                    self.manual
+                        .engage(state.position, Vector3::zeros(), heading(state));
+                    return self.idle_on_ground(dt);
                 }
-                // on the ground the collective winds down, whatever the controller asks
-                if self.land_detector.ground_contact {
-                    self.contact_for += dt;
+                self.leaving_ground = landed;
+                self.armed_idle_for = 0.0;
+                let limits = self.manual_limits();
+                Some(if self.mode == FlightMode::Position {
+                    self.manual.position_mode(state, &limits, dt)
                 } else {
-                    self.contact_for = 0.0;
-                }
-                let height = self.home.map(|h| h.z - state.position.z).unwrap_or(0.0);
-                let blend = ((height - 1.5) / 3.0).clamp(0.0, 1.0);
-                let speed = self.config.land_speed
-                    + (self.config.descent_speed - self.config.land_speed) * blend;
-                let mut sp = Setpoint::hold(self.hold_position, self.hold_yaw);
-                sp.vertical_velocity = Some(speed);
-                sp.max_thrust = self.thrust_ceiling();
-                Some(sp)
+                    self.manual
+                        .altitude_mode(state, &limits, self.config.gravity, dt)
+                })
             }
             _ => {
                 if landed {
-                    // armed on the ground without a takeoff: idle, and give up after a while
-                    self.armed_idle_for += dt;
-                    if self.armed_idle_for >= self.config.disarm_preflight
-                        && self.config.disarm_preflight > 0.0
-                    {
-                        self.disarm("Disarmed: no takeoff");
-                    }
-                    return None;
+                    return self.idle_on_ground(dt);
                 }
                 self.armed_idle_for = 0.0;
+                if let Some(path) = &mut self.path {
+                    let s = path.step(dt);
+                    if path.arrived() {
+                        self.hold_position = path.target();
+                        self.path = None;
+                    }
+                    return Some(Setpoint {
+                        velocity: s.velocity,
+                        acceleration: s.acceleration,
+                        ..Setpoint::hold(s.position, self.hold_yaw)
+                    });
+                }
                 Some(Setpoint::hold(self.hold_position, self.hold_yaw))
             }
         }
+    }
+
+    /// Armed on the ground without a takeoff: idle, and give up after COM_DISARM_PRFLT.
+    fn idle_on_ground(&mut self, dt: f64) -> Option<Setpoint> {
+        self.armed_idle_for += dt;
+        if self.armed_idle_for >= self.config.disarm_preflight && self.config.disarm_preflight > 0.0
+        {
+            self.disarm("Disarmed: no takeoff");
+        }
+        None
+    }
+
+    /// One step of a landing (LAND, or the return's last phase) over `hold_position`: slow
+    /// near the ground, the collective wound down on contact, disarmed once landed.
+    fn land_step(&mut self, state: &VehicleState, landed: bool, dt: f64) -> Option<Setpoint> {
+        if landed {
+            self.landed_for += dt;
+            if self.landed_for >= self.config.disarm_after_land {
+                self.landed_for = 0.0;
+                self.disarm("Landed: disarmed");
+                return None;
+            }
+        } else {
+            self.landed_for = 0.0;
+        }
+        // on the ground the collective winds down, whatever the controller asks
+        if self.land_detector.ground_contact {
+            self.contact_for += dt;
+        } else {
+            self.contact_for = 0.0;
+        }
+        let height = self.home.map(|h| h.z - state.position.z).unwrap_or(0.0);
+        let blend = ((height - 1.5) / 3.0).clamp(0.0, 1.0);
+        let speed =
+            self.config.land_speed + (self.config.descent_speed - self.config.land_speed) * blend;
+        let mut sp = Setpoint::hold(self.hold_position, self.hold_yaw);
+        sp.vertical_velocity = Some(speed);
+        sp.max_thrust = self.thrust_ceiling();
+        Some(sp)
     }
 }
 

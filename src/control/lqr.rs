@@ -22,6 +22,9 @@ pub const POSITION_ERROR_LIMIT: f64 = 1.0;
 /// The collective never drops below this fraction of the weight: torque authority needs thrust.
 pub const MIN_THRUST_RATIO: f64 = 0.3;
 
+/// The largest tilt an acceleration feed-forward asks for, rad.
+pub const MAX_FEED_FORWARD_TILT: f64 = 0.6;
+
 /// States of the LQ-servo: the thesis's 12 plus ∫e_x, ∫e_y, ∫e_z, ∫e_ψ.
 pub const SERVO_STATES: usize = STATES + 4;
 
@@ -218,9 +221,14 @@ impl LqrController {
         x[idx::VY] = vel_err.y;
         x[idx::Z] = pos_err.z;
         x[idx::VZ] = vel_err.z;
-        x[idx::ROLL] = e.roll;
+        // the acceleration feed-forward as the tilt that gives it on the hover model
+        // (ẍ = −gθ, ÿ = gφ in the heading frame), bounded where that model holds
+        let a = to_heading(sp.acceleration);
+        let pitch_ref = (-a.x / self.gravity).clamp(-MAX_FEED_FORWARD_TILT, MAX_FEED_FORWARD_TILT);
+        let roll_ref = (a.y / self.gravity).clamp(-MAX_FEED_FORWARD_TILT, MAX_FEED_FORWARD_TILT);
+        x[idx::ROLL] = e.roll - roll_ref;
         x[idx::ROLL_RATE] = eta_dot.x;
-        x[idx::PITCH] = e.pitch;
+        x[idx::PITCH] = e.pitch - pitch_ref;
         x[idx::PITCH_RATE] = eta_dot.y;
         x[idx::YAW] = wrap_pi(e.yaw - sp.yaw);
         x[idx::YAW_RATE] = eta_dot.z;
@@ -269,7 +277,9 @@ impl Controller for LqrController {
         let tilt = (e.roll.cos() * e.pitch.cos()).max(0.5);
         let weight = self.mass * self.gravity;
         let scale = self.hover_thrust / weight;
-        let thrust = scale * (weight + u[0]).max(MIN_THRUST_RATIO * weight) / tilt;
+        // the vertical acceleration feed-forward: m·(−a_z) more collective
+        let feed_forward = -self.mass * setpoint.acceleration.z;
+        let thrust = scale * (weight + u[0] + feed_forward).max(MIN_THRUST_RATIO * weight) / tilt;
         ThrustTorque {
             thrust,
             torque: Vector3::new(u[1], u[2], u[3]),

@@ -242,8 +242,10 @@ impl PidCascade {
         let p = Vector3::new(g.xy_vel_p, g.xy_vel_p, g.z_vel_p);
         let i = Vector3::new(g.xy_vel_i, g.xy_vel_i, g.z_vel_i);
         let d = Vector3::new(g.xy_vel_d, g.xy_vel_d, g.z_vel_d);
-        let accel_sp =
-            p.component_mul(&vel_err) + self.velocity_integral - d.component_mul(&accel_meas);
+        // plus the reference's acceleration feed-forward (trajectories, offboard, ALTCTL)
+        let accel_sp = p.component_mul(&vel_err) + self.velocity_integral
+            - d.component_mul(&accel_meas)
+            + sp.acceleration;
         // thrust vector F = m(a − g), at least 10 % of the weight upward, tilt-limited; in the
         // mixer's newtons the mass is the estimated hover thrust over g (PX4's normalisation by
         // MPC_THR_HOVER), so a thrust or mass error of the model leaves the loop gains as tuned
