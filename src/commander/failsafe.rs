@@ -173,8 +173,120 @@ impl Commander {
 
 #[cfg(test)]
 mod tests {
+    use super::super::toy::Toy;
+    use super::super::{CommanderConfig, Request};
     use super::*;
     use BatteryWarning::*;
+
+    fn battery(warning: BatteryWarning, remaining: f64) -> BatteryState {
+        BatteryState {
+            warning,
+            remaining,
+            ..BatteryState::default()
+        }
+    }
+
+    #[test]
+    fn data_link_loss_does_nav_dll_act_while_armed_and_says_so() {
+        for (act, mode, text) in [
+            (0, FlightMode::Hold, "Data link lost"),
+            (1, FlightMode::Hold, "Failsafe: data link lost: holding"),
+            (
+                2,
+                FlightMode::ReturnToLaunch,
+                "Failsafe: data link lost: returning",
+            ),
+            (3, FlightMode::Land, "Failsafe: data link lost: landing"),
+        ] {
+            let mut c = Commander::new(CommanderConfig {
+                datalink_action: act,
+                ..CommanderConfig::default()
+            });
+            let mut toy = Toy::flying_at(&mut c, 10.0);
+            c.set_datalink_lost(true, &toy.state);
+            assert_eq!(c.mode, mode, "NAV_DLL_ACT {act}");
+            assert!(c.messages.iter().any(|m| m == text), "{:?}", c.messages);
+            c.set_datalink_lost(true, &toy.state);
+            assert_eq!(
+                c.messages.iter().filter(|m| *m == text).count(),
+                1,
+                "said once"
+            );
+            toy.run(&mut c, 1.0, |_, _| false);
+            c.set_datalink_lost(false, &toy.state);
+            assert_eq!(c.messages.last().unwrap(), "Data link regained");
+            assert_eq!(c.mode, mode, "a regained link changes no mode");
+        }
+        // 6: disarm, in the air too (PX4's "terminate"-like choice)
+        let mut c = Commander::new(CommanderConfig {
+            datalink_action: 6,
+            ..CommanderConfig::default()
+        });
+        let toy = Toy::flying_at(&mut c, 10.0);
+        c.set_datalink_lost(true, &toy.state);
+        assert!(!c.armed);
+        // disarmed: announced, nothing done
+        let mut c = Commander::new(CommanderConfig {
+            datalink_action: 2,
+            ..CommanderConfig::default()
+        });
+        c.set_datalink_lost(true, &Toy::on_ground().state);
+        assert_eq!(c.messages, ["Data link lost"]);
+    }
+
+    #[test]
+    fn low_battery_warns_then_returns_then_lands_each_once() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        c.battery_check(&battery(None, 0.5), &toy.state);
+        assert!(c.messages.is_empty());
+        c.battery_check(&battery(Low, 0.149), &toy.state);
+        assert_eq!(c.messages, ["Battery low: 15% remaining"]);
+        assert_eq!(c.mode, FlightMode::Hold);
+        c.battery_check(&battery(Low, 0.14), &toy.state);
+        assert_eq!(c.messages.len(), 1, "once");
+        // COM_LOW_BAT_ACT 3: return at critical ...
+        c.battery_check(&battery(Critical, 0.069), &toy.state);
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m == "Failsafe: battery critical: returning"));
+        assert_eq!(c.mode, FlightMode::ReturnToLaunch);
+        toy.run(&mut c, 2.0, |_, _| false);
+        c.battery_check(&battery(Critical, 0.06), &toy.state);
+        assert_eq!(c.mode, FlightMode::ReturnToLaunch);
+        // ... and land at emergency
+        c.battery_check(&battery(Emergency, 0.049), &toy.state);
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m == "Failsafe: battery dying: landing"));
+        assert_eq!(c.mode, FlightMode::Land);
+        toy.run(&mut c, 60.0, |c, _| !c.armed);
+        assert!(!c.armed);
+        // and arming is refused at critical
+        let out = toy.handle(&mut c, Request::Arm { force: false });
+        assert_eq!(
+            out,
+            crate::commander::Outcome::Denied("battery critical".into())
+        );
+
+        // COM_LOW_BAT_ACT 2: land at critical
+        let mut c = Commander::new(CommanderConfig {
+            low_battery_action: 2,
+            ..CommanderConfig::default()
+        });
+        let toy = Toy::flying_at(&mut c, 10.0);
+        c.battery_check(&battery(Critical, 0.06), &toy.state);
+        assert_eq!(
+            c.messages[..2],
+            [
+                "Battery low: 6% remaining",
+                "Failsafe: battery critical: landing"
+            ]
+        );
+        assert_eq!(c.mode, FlightMode::Land);
+    }
 
     #[test]
     fn nav_dll_act_has_px4s_values() {

@@ -11,6 +11,8 @@ pub mod manual;
 mod modes;
 pub mod offboard;
 pub mod rtl;
+#[cfg(test)]
+mod toy;
 pub mod trajectory;
 
 use nalgebra::Vector3;

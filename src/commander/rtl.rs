@@ -104,11 +104,12 @@ impl Commander {
         if target.is_none() {
             rtl.next_phase();
         }
+        // (a new mode drops the old one's references: set it first)
+        self.set_mode(FlightMode::ReturnToLaunch);
         self.path = rtl
             .leg_target(&position)
             .map(|t| Trajectory::new(position, velocity, t, self.auto_limits()));
         self.rtl = Some(rtl);
-        self.set_mode(FlightMode::ReturnToLaunch);
         self.say(format!(
             "Returning to launch at {:.0} m above home",
             home.z - rtl.cruise_z
@@ -169,7 +170,145 @@ impl Commander {
 
 #[cfg(test)]
 mod tests {
+    use super::super::toy::Toy;
+    use super::super::{LandedState, Reposition, Request};
     use super::*;
+    use crate::model::geodesy::GeoPoint;
+
+    /// Flies to 10 m, then `distance` m north at that height, holding there.
+    fn away(c: &mut Commander, distance: f64) -> Toy {
+        let mut toy = Toy::flying_at(c, 10.0);
+        let there = GeoPoint::default().offset(&Vector3::new(distance, 0.0, -10.0));
+        let out = toy.handle(
+            c,
+            Request::Reposition(Reposition {
+                latitude: Some(there.latitude),
+                longitude: Some(there.longitude),
+                ..Reposition::default()
+            }),
+        );
+        assert_eq!(out, Outcome::Accepted);
+        toy.run(c, 60.0, |c, _| c.path.is_none());
+        assert!(
+            (toy.state.position.x - distance).abs() < 1e-3,
+            "{}",
+            toy.state.position
+        );
+        toy
+    }
+
+    #[test]
+    fn rtl_climbs_flies_home_descends_lands_and_disarms() {
+        let mut c = Commander::default();
+        let mut toy = away(&mut c, 100.0);
+        assert_eq!(
+            toy.handle(&mut c, Request::ReturnToLaunch),
+            Outcome::Accepted
+        );
+        assert_eq!(c.mode, FlightMode::ReturnToLaunch);
+        assert_eq!(c.mode.custom_mode(), 84_148_224);
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m == "Returning to launch at 60 m above home"));
+        let mut phases = vec![c.rtl_phase().unwrap()];
+        let mut peak: f64 = 0.0;
+        let mut landing_seen = false;
+        let mut last = toy.state.position;
+        let sps = toy.run(&mut c, 300.0, |c, toy| {
+            let p = toy.state.position;
+            assert!((p - last).norm() < 5.0 * 0.004 + 1e-6, "a jump at {p}");
+            last = p;
+            peak = peak.max(-p.z);
+            if let Some(ph) = c.rtl_phase() {
+                let kind = std::mem::discriminant(&ph);
+                if std::mem::discriminant(phases.last().unwrap()) != kind {
+                    phases.push(ph);
+                }
+                match ph {
+                    // no horizontal motion until the return altitude
+                    RtlPhase::Climb => assert!((p.x - 100.0).abs() < 1e-9),
+                    RtlPhase::Land => {
+                        assert!(p.xy().norm() < 1e-9, "landing away from home: {p}");
+                        if p.z < -0.5 {
+                            assert_eq!(c.landed_state(), LandedState::Landing);
+                            landing_seen = true;
+                        }
+                    }
+                    _ => assert_eq!(c.landed_state(), LandedState::InAir),
+                }
+            }
+            !c.armed
+        });
+        assert!(
+            !c.armed,
+            "not disarmed after {} s",
+            sps.len() as f64 * 0.004
+        );
+        assert!(landing_seen);
+        assert!((peak - 60.0).abs() < 1e-6, "climbed to {peak} m");
+        assert!(
+            toy.state.position.norm() < 1e-6,
+            "ended at {}",
+            toy.state.position
+        );
+        let names: Vec<_> = phases.iter().map(|p| format!("{p:?}")).collect();
+        assert_eq!(
+            names,
+            ["Climb", "Return", "Descend", "Loiter(0.0)", "Land"],
+            "{names:?}"
+        );
+        assert!(c.messages.iter().any(|m| m == "RTL: landing"));
+        assert!(c.messages.iter().any(|m| m == "Landed: disarmed"));
+        assert_eq!(c.mode, FlightMode::Hold);
+        assert_eq!(c.landed_state(), LandedState::OnGround);
+    }
+
+    #[test]
+    fn rtl_from_above_the_return_altitude_returns_at_its_height_and_can_stay_over_home() {
+        let mut c = Commander::new(super::super::CommanderConfig {
+            rtl_return_alt: 5.0,
+            rtl_descend_alt: 8.0,
+            rtl_land_delay: -1.0,
+            ..Default::default()
+        });
+        let mut toy = away(&mut c, 30.0);
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::ReturnToLaunch)),
+            Outcome::Accepted
+        );
+        assert_eq!(c.rtl_phase(), Some(RtlPhase::Return));
+        let mut lowest: f64 = f64::INFINITY;
+        toy.run(&mut c, 120.0, |_, t| {
+            lowest = lowest.min(-t.state.position.z);
+            false
+        });
+        assert!(c.armed && c.mode == FlightMode::ReturnToLaunch);
+        assert!(matches!(c.rtl_phase(), Some(RtlPhase::Loiter(_))));
+        // returned at 10 m, descended to 8 m over home and stays there
+        assert!((toy.state.position - Vector3::new(0.0, 0.0, -8.0)).norm() < 1e-6);
+        assert!(lowest > 8.0 - 1e-6);
+        assert!(c.messages.iter().any(|m| m.contains("RTL_LAND_DELAY -1")));
+    }
+
+    #[test]
+    fn rtl_is_refused_on_the_ground_and_without_home() {
+        let mut c = Commander::default();
+        let toy = Toy::on_ground();
+        let out = toy.handle(&mut c, Request::ReturnToLaunch);
+        assert_eq!(out, Outcome::Denied("no home position".into()));
+        c.home = Some(Vector3::zeros());
+        let out = toy.handle(&mut c, Request::SetMode(FlightMode::ReturnToLaunch));
+        assert_eq!(out, Outcome::Denied("landed".into()));
+        assert_eq!(c.messages.last().unwrap(), "RTL denied: landed");
+        assert_eq!(c.mode, FlightMode::Hold);
+        toy.handle(&mut c, Request::Arm { force: false });
+        assert!(matches!(
+            toy.handle(&mut c, Request::ReturnToLaunch),
+            Outcome::Denied(_)
+        ));
+        assert!(c.armed && c.mode == FlightMode::Hold);
+    }
 
     #[test]
     fn the_plan_climbs_only_when_lower_and_never_climbs_to_descend() {
