@@ -146,7 +146,7 @@ impl Battery {
     /// Draws the current for `dt` s; the charge stops at SIM_BAT_MIN_PCT.
     pub fn step(&mut self, armed: bool, thrust_ratio: f64, dt: f64) {
         self.current = self.current_at(armed, thrust_ratio);
-        if !self.config.enabled || !(dt > 0.0) {
+        if !self.config.enabled || dt.is_nan() || dt <= 0.0 {
             return;
         }
         let floor = (1.0 - self.config.min_remaining) * self.config.capacity_mah;

@@ -103,14 +103,14 @@ impl Commander {
             Action::Disarm => self.disarm("Failsafe: disarmed"),
             Action::Hold if flying => self.brake_and_hold(state),
             Action::Return if flying => {
-                if self.start_rtl(state) != Outcome::Accepted {
+                // no home: land where it is
+                let returning = self.start_rtl(state) == Outcome::Accepted;
+                if !returning {
                     self.land(state);
                 }
             }
-            Action::Land if flying => {
-                if self.mode != FlightMode::Land {
-                    self.land(state);
-                }
+            Action::Land if flying && self.mode != FlightMode::Land => {
+                self.land(state);
             }
             _ => {}
         }

@@ -9,6 +9,12 @@ use crate::control::VehicleState;
 use crate::estimation::EstimatorStatus;
 use crate::model::geodesy::GeoPoint;
 
+/// A position the modes can fly on: an origin and a GPS fix (the estimator's "converged" is the
+/// arming check's stricter bar; in flight its variance breathes above it).
+fn position_valid(status: &EstimatorStatus, origin: Option<GeoPoint>) -> bool {
+    origin.is_some() && (status.position_ok || status.gps_ok)
+}
+
 impl Commander {
     fn refuse(&mut self, prefix: &str, why: &str, temporarily: bool) -> Outcome {
         self.say(format!("{prefix} denied: {why}"));
@@ -46,7 +52,7 @@ impl Commander {
                 if self.mode == mode {
                     return Outcome::Accepted;
                 }
-                if mode == FlightMode::Position && !status.position_ok {
+                if mode == FlightMode::Position && !position_valid(status, origin) {
                     return self.refuse(name, "no position estimate", true);
                 }
                 if !status.attitude_ok {
@@ -69,7 +75,7 @@ impl Commander {
                 if !self.offboard.live(self.time) {
                     return self.refuse(name, "no setpoint stream over 2 Hz", true);
                 }
-                if self.offboard.needs_position() && !status.position_ok {
+                if self.offboard.needs_position() && !position_valid(status, origin) {
                     return self.refuse(name, "no position estimate", true);
                 }
                 self.cancel_climb_quietly();
@@ -89,7 +95,7 @@ impl Commander {
         status: &EstimatorStatus,
         origin: Option<GeoPoint>,
     ) -> Outcome {
-        let Some(o) = origin.filter(|_| status.position_ok) else {
+        let Some(o) = origin.filter(|_| position_valid(status, origin)) else {
             return self.refuse("Reposition", "no position estimate", true);
         };
         if !self.armed || self.landed() {
@@ -190,7 +196,7 @@ impl Commander {
         status: &EstimatorStatus,
         origin: Option<GeoPoint>,
     ) -> Outcome {
-        let Some(o) = origin.filter(|_| status.position_ok) else {
+        let Some(o) = origin.filter(|_| position_valid(status, origin)) else {
             return self.refuse("Set home", "no position estimate", true);
         };
         let (local, geo) = match request {
