@@ -723,6 +723,35 @@ mod tests {
     }
 
     #[test]
+    fn the_battery_follows_its_parameters_and_the_inputs_reach_the_commander() {
+        let mut ap = autopilot();
+        assert_eq!(ap.battery().remaining, 1.0);
+        assert_eq!(ap.set_param("BAT1_N_CELLS", 6.0), Ok(6.0));
+        assert_eq!(ap.battery().cells, 6);
+        assert_eq!(ap.set_param("SIM_BAT_MIN_PCT", 20.0), Ok(20.0));
+        assert!((ap.battery.config.min_remaining - 0.2).abs() < 1e-6);
+        assert_eq!(ap.set_param("NAV_DLL_ACT", 2.0), Ok(2.0));
+        assert_eq!(ap.commander.config.datalink_action, 2);
+        // the setpoints are stamped with the commander's (simulated) clock
+        ap.commander.time = 12.5;
+        ap.manual_input(&crate::commander::ManualInput::default());
+        assert_eq!(ap.commander.manual.age(13.0), 0.5);
+        ap.offboard_setpoint(&crate::commander::OffboardSetpoint::Attitude {
+            attitude: None,
+            body_rates: None,
+            thrust: 0.5,
+        });
+        assert_eq!(ap.commander.offboard.age(12.5), 0.0);
+        // the data link's loss reaches NAV_DLL_ACT (2: return) in flight
+        flying(&mut ap);
+        ap.set_datalink_lost(true);
+        assert_eq!(
+            ap.commander.mode,
+            crate::commander::FlightMode::ReturnToLaunch
+        );
+    }
+
+    #[test]
     fn commander_parameters_apply_in_flight() {
         let mut ap = autopilot();
         flying(&mut ap);

@@ -277,6 +277,9 @@ pub struct Commander {
     climb: Option<Climb>,
     landed_for: f64,
     armed_idle_for: f64,
+    /// Airborne since arming: a landing outside LAND (POSCTL, offboard) disarms after
+    /// COM_DISARM_LAND, as PX4 does in every mode.
+    flew: bool,
     /// Messages for STATUSTEXT, taken by the link.
     pub messages: Vec<String>,
     /// Simulated time, s (the sum of the steps): offboard and manual inputs age on it.
@@ -320,6 +323,7 @@ impl Commander {
             climb: None,
             landed_for: 0.0,
             armed_idle_for: 0.0,
+            flew: false,
             messages: Vec::new(),
             time: 0.0,
             path: None,
@@ -659,6 +663,7 @@ impl Commander {
         self.hold_position = state.position;
         self.hold_yaw = crate::model::Euler::from_quaternion(&state.attitude).yaw;
         self.armed_idle_for = 0.0;
+        self.flew = false;
         self.termination = None;
         self.say("Armed");
         if let Some(altitude) = self.pending_takeoff.take() {
@@ -804,6 +809,7 @@ impl Commander {
         }
         if !landed {
             self.leaving_ground = false;
+            self.flew = true;
         }
         match self.mode {
             FlightMode::Land => self.land_step(state, landed, dt),
@@ -855,12 +861,17 @@ impl Commander {
         }
     }
 
-    /// Armed on the ground without a takeoff: idle, and give up after COM_DISARM_PRFLT.
+    /// Armed on the ground: idle, and disarm after COM_DISARM_PRFLT without a takeoff, or
+    /// COM_DISARM_LAND after a landing.
     fn idle_on_ground(&mut self, dt: f64) -> Option<Setpoint> {
         self.armed_idle_for += dt;
-        if self.armed_idle_for >= self.config.disarm_preflight && self.config.disarm_preflight > 0.0
-        {
-            self.disarm("Disarmed: no takeoff");
+        let (limit, why) = if self.flew {
+            (self.config.disarm_after_land, "Landed: disarmed")
+        } else {
+            (self.config.disarm_preflight, "Disarmed: no takeoff")
+        };
+        if self.armed_idle_for >= limit && limit > 0.0 {
+            self.disarm(why);
         }
         None
     }

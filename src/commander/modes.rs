@@ -648,6 +648,32 @@ mod tests {
             -toy.state.position.z
         );
         assert!(!c.landed());
+        assert_eq!(c.landed_state(), LandedState::InAir);
+        // throttle down: descends at MPC_Z_VEL_MAX_DN, lands, disarms after COM_DISARM_LAND
+        let mut landed_at = None;
+        for _ in 0..500 {
+            c.manual.receive(
+                ManualInput {
+                    throttle: 0.0,
+                    ..Default::default()
+                },
+                c.time,
+            );
+            toy.run(&mut c, 0.04, |_, _| false);
+            if c.landed() && landed_at.is_none() {
+                landed_at = Some(c.time);
+            }
+            if !c.armed {
+                break;
+            }
+        }
+        assert!(!c.armed, "still armed");
+        let after = c.time - landed_at.unwrap();
+        assert!(
+            (after - 1.0).abs() < 0.05,
+            "disarmed {after} s after landing"
+        );
+        assert_eq!(c.messages.last().unwrap(), "Landed: disarmed");
         let _ = ready();
     }
 }
