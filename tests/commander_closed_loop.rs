@@ -163,7 +163,7 @@ impl Flight {
             .said
             .iter()
             .chain(&self.ap.commander.messages)
-            .any(|m| m.contains("param7 read as height above home")));
+            .any(|m| m.contains("read as height above home")));
         // on ground truth the estimator's sensor checks are not all met: arm forced
         assert_eq!(
             self.request(Request::Arm { force: true }),

@@ -582,7 +582,7 @@ impl Commander {
         let home_amsl = origin.altitude - self.home_z(state);
         if altitude < home_amsl {
             self.say(format!(
-                "Takeoff to {altitude:.1} m above home (param7 read as height above home)"
+                "Takeoff: {altitude:.1} m read as height above home"
             ));
             home_amsl + altitude
         } else {

@@ -320,7 +320,7 @@ mod tests {
         assert!(
             c.messages
                 .iter()
-                .any(|m| m == "Takeoff to 10.0 m above home (param7 read as height above home)"),
+                .any(|m| m == "Takeoff: 10.0 m read as height above home"),
             "{:?}",
             c.messages
         );
