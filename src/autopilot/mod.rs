@@ -45,6 +45,7 @@ fn commander_config(p: &Params, gravity: f64) -> CommanderConfig {
     CommanderConfig {
         cruise_speed: g("MPC_XY_CRUISE"),
         horizontal_acceleration: g("MPC_ACC_HOR"),
+        max_horizontal_speed: g("MPC_XY_VEL_MAX"),
         up_speed: g("MPC_Z_VEL_MAX_UP"),
         manual_speed: g("MPC_VEL_MANUAL"),
         manual_yaw_rate: g("MPC_MAN_Y_MAX").to_radians(),

@@ -185,6 +185,8 @@ pub struct CommanderConfig {
     /// MPC_XY_CRUISE, MPC_ACC_HOR, MPC_Z_VEL_MAX_UP: the auto modes' limits.
     pub cruise_speed: f64,
     pub horizontal_acceleration: f64,
+    /// MPC_XY_VEL_MAX: no reference runs faster than the controller will fly.
+    pub max_horizontal_speed: f64,
     pub up_speed: f64,
     /// MPC_VEL_MANUAL, MPC_MAN_Y_MAX (rad/s), COM_RC_LOSS_T.
     pub manual_speed: f64,
@@ -217,6 +219,7 @@ impl Default for CommanderConfig {
             failure: FailureConfig::default(),
             cruise_speed: 5.0,
             horizontal_acceleration: 3.0,
+            max_horizontal_speed: 12.0,
             up_speed: 3.0,
             manual_speed: 10.0,
             manual_yaw_rate: 150f64.to_radians(),
@@ -556,7 +559,10 @@ impl Commander {
     fn auto_limits(&self) -> Limits {
         let c = &self.config;
         Limits {
-            horizontal_speed: self.auto_speed.unwrap_or(c.cruise_speed).max(0.1),
+            horizontal_speed: self
+                .auto_speed
+                .unwrap_or(c.cruise_speed)
+                .clamp(0.1, c.max_horizontal_speed.max(0.1)),
             horizontal_acceleration: c.horizontal_acceleration.max(0.1),
             up_speed: c.up_speed.max(0.1),
             down_speed: c.descent_speed.max(0.1),
@@ -567,7 +573,7 @@ impl Commander {
     fn manual_limits(&self) -> ManualLimits {
         let c = &self.config;
         ManualLimits {
-            horizontal_speed: c.manual_speed,
+            horizontal_speed: c.manual_speed.min(c.max_horizontal_speed),
             horizontal_acceleration: c.horizontal_acceleration.max(0.1),
             up_speed: c.up_speed,
             down_speed: c.descent_speed,

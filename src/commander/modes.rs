@@ -137,9 +137,12 @@ impl Commander {
         {
             return self.refuse("Reposition", &e, false);
         }
+        if !target.iter().all(|x| x.is_finite()) {
+            return self.refuse("Reposition", "not a position", false);
+        }
         let mut limits = self.auto_limits();
         if let Some(v) = r.ground_speed.filter(|v| v.is_finite() && *v > 0.0) {
-            limits.horizontal_speed = v;
+            limits.horizontal_speed = v.min(self.config.max_horizontal_speed.max(0.1));
         }
         if let Some(yaw) = r.yaw {
             self.hold_yaw = yaw;
@@ -422,6 +425,15 @@ mod tests {
         assert!((toy.state.position.x + 100.0).abs() < 1e-3);
         toy.handle(&mut c, Request::ChangeSpeed { ground_speed: None });
         assert_eq!(c.auto_limits().horizontal_speed, 5.0);
+        // never faster than MPC_XY_VEL_MAX, or the reference would run away from the vehicle
+        toy.handle(
+            &mut c,
+            Request::ChangeSpeed {
+                ground_speed: Some(50.0),
+            },
+        );
+        assert_eq!(c.auto_limits().horizontal_speed, 12.0);
+        toy.handle(&mut c, Request::ChangeSpeed { ground_speed: None });
         // above GF_MAX_VER_DIST: denied, nothing changes
         let out = toy.handle(&mut c, goto(0.0, 0.0, 500.0, false));
         assert!(
