@@ -1,19 +1,33 @@
-//! The commander: arming and its checks, the auto modes (takeoff, hold, land) with PX4's
-//! custom-mode numbers, the land detector and automatic disarm. Pure: commands and state in,
-//! setpoints and messages out.
+//! The commander: arming and its checks, the modes with PX4's custom-mode numbers (takeoff,
+//! hold and reposition, land, return, offboard, position and altitude control), the failsafes,
+//! the land detector and automatic disarm. Pure: commands and state in, setpoints and messages
+//! out. Each concern has its own file; this one holds the state and the step.
 
+pub mod failsafe;
 pub mod failure_detector;
 pub mod inputs;
 pub mod land_detector;
+pub mod manual;
+mod modes;
+pub mod offboard;
+pub mod rtl;
+#[cfg(test)]
+mod toy;
+pub mod trajectory;
 
 use nalgebra::Vector3;
 
+use crate::autopilot::battery::BatteryWarning;
 use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
 use crate::model::geodesy::GeoPoint;
 pub use failure_detector::{Failure, FailureConfig, FailureDetector, FailureInput};
 pub use inputs::{HomeRequest, ManualInput, OffboardSetpoint, Reposition};
 pub use land_detector::{LandDetector, LandDetectorConfig, LandInput};
+use manual::{heading, Manual, ManualLimits};
+use offboard::Offboard;
+use rtl::{Rtl, RtlPhase};
+use trajectory::{Limits, Trajectory};
 
 /// On ground contact in LAND the collective's ceiling falls from the hover thrust to nothing
 /// over this long, s: whatever the controller's descent-rate gain, the thrust drops below the
@@ -168,6 +182,26 @@ pub struct CommanderConfig {
     pub land_detector: LandDetectorConfig,
     /// FD_* and the ESC check.
     pub failure: FailureConfig,
+    /// MPC_XY_CRUISE, MPC_ACC_HOR, MPC_Z_VEL_MAX_UP: the auto modes' limits.
+    pub cruise_speed: f64,
+    pub horizontal_acceleration: f64,
+    /// MPC_XY_VEL_MAX: no reference runs faster than the controller will fly.
+    pub max_horizontal_speed: f64,
+    pub up_speed: f64,
+    /// MPC_VEL_MANUAL, MPC_MAN_Y_MAX (rad/s), COM_RC_LOSS_T.
+    pub manual_speed: f64,
+    pub manual_yaw_rate: f64,
+    pub manual_loss_time: f64,
+    /// RTL_RETURN_ALT, RTL_DESCEND_ALT, RTL_LAND_DELAY.
+    pub rtl_return_alt: f64,
+    pub rtl_descend_alt: f64,
+    pub rtl_land_delay: f64,
+    /// NAV_DLL_ACT, COM_OF_LOSS_T, COM_LOW_BAT_ACT.
+    pub datalink_action: i32,
+    pub offboard_loss_time: f64,
+    pub low_battery_action: i32,
+    /// The model's gravity, m/s² (offboard attitude setpoints, ALTCTL tilt).
+    pub gravity: f64,
 }
 
 impl Default for CommanderConfig {
@@ -183,6 +217,20 @@ impl Default for CommanderConfig {
             max_altitude_above_home: 120.0,
             land_detector: LandDetectorConfig::default(),
             failure: FailureConfig::default(),
+            cruise_speed: 5.0,
+            horizontal_acceleration: 3.0,
+            max_horizontal_speed: 12.0,
+            up_speed: 3.0,
+            manual_speed: 10.0,
+            manual_yaw_rate: 150f64.to_radians(),
+            manual_loss_time: 0.5,
+            rtl_return_alt: 60.0,
+            rtl_descend_alt: 30.0,
+            rtl_land_delay: 0.0,
+            datalink_action: 0,
+            offboard_loss_time: 1.0,
+            low_battery_action: 3,
+            gravity: 9.80665,
         }
     }
 }
@@ -232,8 +280,26 @@ pub struct Commander {
     climb: Option<Climb>,
     landed_for: f64,
     armed_idle_for: f64,
+    /// Airborne since arming: a landing outside LAND (POSCTL, offboard) disarms after
+    /// COM_DISARM_LAND, as PX4 does in every mode.
+    flew: bool,
     /// Messages for STATUSTEXT, taken by the link.
     pub messages: Vec<String>,
+    /// Simulated time, s (the sum of the steps): offboard and manual inputs age on it.
+    pub time: f64,
+    /// Hold's moving reference (a reposition, a smooth stop) and the return's legs.
+    path: Option<Trajectory>,
+    /// DO_CHANGE_SPEED's ground speed (None: MPC_XY_CRUISE).
+    pub auto_speed: Option<f64>,
+    rtl: Option<Rtl>,
+    pub offboard: Offboard,
+    pub manual: Manual,
+    pub failsafe_state: failsafe::Failsafe,
+    pub battery_warning: BatteryWarning,
+    /// The hover thrust over the maximum, set by the autopilot each step.
+    pub hover_thrust: f64,
+    /// On the ground in a mode that flies from there (throttle up, offboard): not resting.
+    leaving_ground: bool,
 }
 
 impl Default for Commander {
@@ -260,7 +326,18 @@ impl Commander {
             climb: None,
             landed_for: 0.0,
             armed_idle_for: 0.0,
+            flew: false,
             messages: Vec::new(),
+            time: 0.0,
+            path: None,
+            auto_speed: None,
+            rtl: None,
+            offboard: Offboard::default(),
+            manual: Manual::default(),
+            failsafe_state: failsafe::Failsafe::default(),
+            battery_warning: BatteryWarning::None,
+            hover_thrust: 0.5,
+            leaving_ground: false,
         }
     }
 
@@ -271,14 +348,28 @@ impl Commander {
     /// On the ground and not about to leave it (armed or not): the estimator may assume the
     /// vehicle does not move.
     pub fn resting(&self) -> bool {
-        self.landed() && self.climb.is_none()
+        self.landed() && self.climb.is_none() && !self.leaving_ground
     }
 
+    /// Descending to touch down: LAND, or the return's last phase.
+    pub fn landing(&self) -> bool {
+        self.mode == FlightMode::Land
+            || (self.mode == FlightMode::ReturnToLaunch
+                && self.rtl.is_some_and(|r| r.phase == RtlPhase::Land))
+    }
+
+    /// The return's phase, while in AUTO.RTL.
+    pub fn rtl_phase(&self) -> Option<RtlPhase> {
+        self.rtl.map(|r| r.phase)
+    }
+
+    /// EXTENDED_SYS_STATE's landed state, with PX4's meaning in every mode.
     pub fn landed_state(&self) -> LandedState {
+        let leaving = self.armed && (self.climb.is_some() || self.leaving_ground);
         match (self.landed(), self.mode) {
-            (true, _) if !(self.armed && self.climb.is_some()) => LandedState::OnGround,
+            (true, _) if !leaving => LandedState::OnGround,
             (_, FlightMode::Takeoff) => LandedState::Takeoff,
-            (false, FlightMode::Land) => LandedState::Landing,
+            (false, _) if self.landing() => LandedState::Landing,
             _ => LandedState::InAir,
         }
     }
@@ -316,6 +407,10 @@ impl Commander {
                         self.say(why.clone());
                         return Outcome::Denied(why);
                     }
+                    if self.battery_warning >= BatteryWarning::Critical {
+                        self.say("Arming denied: battery critical");
+                        return Outcome::Denied("battery critical".into());
+                    }
                 }
                 self.arm(state, origin);
                 Outcome::Accepted
@@ -335,6 +430,9 @@ impl Commander {
                 if altitude.is_some() && origin.is_none() {
                     return Outcome::TemporarilyRejected("no position yet".into());
                 }
+                let altitude = altitude
+                    .zip(origin)
+                    .map(|(a, o)| self.takeoff_meaning(a, state, o));
                 let target_z = self.takeoff_target_z(altitude, state, origin);
                 if let Some(alt) = altitude {
                     if target_z > state.position.z - 0.5 {
@@ -352,7 +450,7 @@ impl Commander {
                     self.say(why.clone());
                     return Outcome::Denied(why);
                 }
-                self.mode = FlightMode::Takeoff;
+                self.set_mode(FlightMode::Takeoff);
                 if !self.armed {
                     // replaces any takeoff already pending
                     self.pending_takeoff = Some(altitude);
@@ -369,25 +467,7 @@ impl Commander {
                 }
                 Outcome::Accepted
             }
-            Request::Land => {
-                let cancelled = self.cancel_takeoff();
-                self.mode = FlightMode::Land;
-                if !self.armed {
-                    return Outcome::Accepted;
-                }
-                self.landed_for = 0.0;
-                self.hold_position = state.position;
-                if self.landed() {
-                    // on the ground: stay down; the land detector disarms after COM_DISARM_LAND
-                    if !cancelled {
-                        self.say("Landing");
-                    }
-                } else {
-                    // in the air: descend from where it is
-                    self.say("Landing");
-                }
-                Outcome::Accepted
-            }
+            Request::Land => self.land(state),
             Request::Hold => {
                 let stop = match self.climb {
                     Some(c) if self.armed && !self.landed() => Some(c),
@@ -403,21 +483,120 @@ impl Commander {
                     self.climb = Some(c);
                     self.hold_position.z = c.target_z;
                     self.say("Takeoff stopped: holding");
+                    self.mode = FlightMode::Hold;
                 } else {
                     self.cancel_takeoff();
-                    self.hold_position = state.position;
-                    self.hold_yaw = crate::model::Euler::from_quaternion(&state.attitude).yaw;
+                    // in the air the reference brakes smoothly; on the ground it holds here
+                    self.brake_and_hold(state);
                 }
-                self.mode = FlightMode::Hold;
                 Outcome::Accepted
             }
-            // issue 9 fills these in
-            Request::SetMode(_)
-            | Request::ReturnToLaunch
-            | Request::Reposition(_)
-            | Request::ChangeSpeed { .. }
-            | Request::SetHome(_)
-            | Request::MissionStart { .. } => Outcome::Denied("not supported yet".into()),
+            Request::SetMode(mode) => self.set_mode_request(mode, state, status, origin),
+            Request::ReturnToLaunch => self.start_rtl(state),
+            Request::Reposition(r) => self.reposition(r, state, status, origin),
+            Request::ChangeSpeed { ground_speed } => self.change_speed(ground_speed),
+            Request::SetHome(h) => self.set_home(h, state, status, origin),
+            Request::MissionStart { .. } => {
+                self.say("Mission denied: no mission");
+                Outcome::Denied("Mission denied: no mission".into())
+            }
+        }
+    }
+
+    /// LAND: descend from where the vehicle is (on the ground: stay down and disarm).
+    fn land(&mut self, state: &VehicleState) -> Outcome {
+        let cancelled = self.cancel_takeoff();
+        self.set_mode(FlightMode::Land);
+        if !self.armed {
+            return Outcome::Accepted;
+        }
+        self.landed_for = 0.0;
+        self.hold_position = state.position;
+        // on the ground the land detector disarms after COM_DISARM_LAND
+        if !self.landed() || !cancelled {
+            self.say("Landing");
+        }
+        Outcome::Accepted
+    }
+
+    /// Changes the mode; leaving one drops its references (entering OFFBOARD starts its own).
+    fn set_mode(&mut self, mode: FlightMode) {
+        if mode != self.mode {
+            self.path = None;
+            self.rtl = None;
+            if mode == FlightMode::Offboard {
+                self.offboard.engage();
+            }
+        }
+        self.mode = mode;
+    }
+
+    /// Where the reference is and how fast it moves: the climb's, the path's, the hold's, or
+    /// the vehicle's (a mode that takes over goes on from there without a step).
+    fn reference(&self, state: &VehicleState) -> (Vector3<f64>, Vector3<f64>) {
+        if let Some(c) = self.climb {
+            return (
+                Vector3::new(self.hold_position.x, self.hold_position.y, c.z),
+                Vector3::new(0.0, 0.0, -c.speed),
+            );
+        }
+        if let Some(p) = &self.path {
+            let s = p.sample();
+            return (s.position, s.velocity);
+        }
+        if self.mode == FlightMode::Hold && self.armed && !self.landed() {
+            return (self.hold_position, Vector3::zeros());
+        }
+        (state.position, state.velocity)
+    }
+
+    /// Ends a climb without a word (a mode that takes over from the reference).
+    fn cancel_climb_quietly(&mut self) {
+        self.climb = None;
+    }
+
+    /// The auto modes' limits (MPC_XY_CRUISE or DO_CHANGE_SPEED's, MPC_ACC_HOR, MPC_Z_VEL_MAX_*).
+    fn auto_limits(&self) -> Limits {
+        let c = &self.config;
+        Limits {
+            horizontal_speed: self
+                .auto_speed
+                .unwrap_or(c.cruise_speed)
+                .clamp(0.1, c.max_horizontal_speed.max(0.1)),
+            horizontal_acceleration: c.horizontal_acceleration.max(0.1),
+            up_speed: c.up_speed.max(0.1),
+            down_speed: c.descent_speed.max(0.1),
+            vertical_acceleration: c.takeoff_acceleration.max(0.1),
+        }
+    }
+
+    fn manual_limits(&self) -> ManualLimits {
+        let c = &self.config;
+        ManualLimits {
+            horizontal_speed: c.manual_speed.min(c.max_horizontal_speed),
+            horizontal_acceleration: c.horizontal_acceleration.max(0.1),
+            up_speed: c.up_speed,
+            down_speed: c.descent_speed,
+            vertical_acceleration: c.takeoff_acceleration.max(0.1),
+            yaw_rate: c.manual_yaw_rate,
+        }
+    }
+
+    /// NAV_TAKEOFF's param7: below home's AMSL altitude it means metres above home (MAVProxy's
+    /// `takeoff 10`), else AMSL as PX4 reads it; said either way. Returns the AMSL altitude.
+    fn takeoff_meaning(&mut self, altitude: f64, state: &VehicleState, origin: GeoPoint) -> f64 {
+        let home_amsl = origin.altitude - self.home_z(state);
+        if altitude < home_amsl {
+            self.say(format!(
+                "Takeoff: {altitude:.1} m read as height above home"
+            ));
+            home_amsl + altitude
+        } else {
+            self.say(format!(
+                "Takeoff to {altitude:.1} m AMSL ({:.1} m above home)",
+                altitude - home_amsl
+            ));
+            altitude
         }
     }
 
@@ -456,7 +635,7 @@ impl Commander {
     pub fn take_over_in_air(&mut self, position: Vector3<f64>, yaw: f64) {
         self.armed = true;
         self.land_detector.set_landed(false);
-        self.mode = FlightMode::Hold;
+        self.set_mode(FlightMode::Hold);
         self.climb = None;
         self.hold_position = position;
         self.hold_yaw = yaw;
@@ -490,6 +669,7 @@ impl Commander {
         self.hold_position = state.position;
         self.hold_yaw = crate::model::Euler::from_quaternion(&state.attitude).yaw;
         self.armed_idle_for = 0.0;
+        self.flew = false;
         self.termination = None;
         self.say("Armed");
         if let Some(altitude) = self.pending_takeoff.take() {
@@ -548,7 +728,8 @@ impl Commander {
         self.armed = false;
         self.climb = None;
         self.pending_takeoff = None;
-        self.mode = FlightMode::Hold;
+        self.leaving_ground = false;
+        self.set_mode(FlightMode::Hold);
         self.say(why);
     }
 
@@ -562,7 +743,7 @@ impl Commander {
         let above = self.home_z(state) - target_z;
         if let Err(e) = altitude_limit_check(above, self.config.max_altitude_above_home) {
             // checked when it was requested; the limit (or home) changed since
-            self.mode = FlightMode::Hold;
+            self.set_mode(FlightMode::Hold);
             self.say(format!("Takeoff cancelled: {e}"));
             return;
         }
@@ -573,13 +754,14 @@ impl Commander {
             speed: 0.0,
             stopping: false,
         });
-        self.mode = FlightMode::Takeoff;
+        self.set_mode(FlightMode::Takeoff);
         self.say(format!("Takeoff to {above:.1} m above home"));
     }
 
     /// One step: the setpoint for the controller, or None when the motors must stay off (or
     /// idle on the ground). `thrust_ratio` is the last collective over the hover thrust.
     pub fn step(&mut self, state: &VehicleState, thrust_ratio: f64, dt: f64) -> Option<Setpoint> {
+        self.time += dt;
         let was_landed = self.land_detector.landed;
         self.land_detector.config = self.config.land_detector;
         self.land_detector.hold_time = self.config.land_detector.hold_time;
@@ -589,7 +771,7 @@ impl Commander {
                 horizontal_speed: state.velocity.xy().norm(),
                 rotation: state.body_rates.norm(),
                 thrust_ratio,
-                descending: self.armed && self.mode == FlightMode::Land && self.climb.is_none(),
+                descending: self.armed && self.landing() && self.climb.is_none(),
             },
             dt,
         );
@@ -600,9 +782,10 @@ impl Commander {
             // liftoff: the first second must show the expected attitude response
             self.failure_detector.start_takeoff_check();
         }
-        if self.mode != FlightMode::Land || self.climb.is_some() {
+        if !self.landing() || self.climb.is_some() {
             self.contact_for = 0.0;
         }
+        self.watchdogs(state);
         if let Some(c) = &mut self.climb {
             // a trapezoid toward the target: accelerate, cruise, brake to stop on it
             let to_go = (c.z - c.target_z).max(0.0);
@@ -630,616 +813,104 @@ impl Commander {
             sp.acceleration.z = if done { 0.0 } else { -accel_up };
             return Some(sp);
         }
+        if !landed {
+            self.leaving_ground = false;
+            self.flew = true;
+        }
         match self.mode {
-            FlightMode::Land => {
-                if landed {
-                    self.landed_for += dt;
-                    if self.landed_for >= self.config.disarm_after_land {
-                        self.landed_for = 0.0;
-                        self.disarm("Landed: disarmed");
-                        return None;
-                    }
-                } else {
-                    self.landed_for = 0.0;
+            FlightMode::Land => self.land_step(state, landed, dt),
+            FlightMode::ReturnToLaunch => self.rtl_step(state, landed, dt),
+            FlightMode::Offboard => {
+                // from the ground too: a companion takes off by its setpoints
+                self.leaving_ground = landed;
+                self.armed_idle_for = 0.0;
+                let (hover, g) = (self.hover_thrust, self.config.gravity);
+                Some(self.offboard.setpoint(state, hover, g, dt))
+            }
+            FlightMode::Position | FlightMode::Altitude => {
+                if landed && self.manual.climb_demand() <= 0.0 {
+                    // on the ground until the throttle asks for a climb
+                    self.leaving_ground = false;
+                    self.manual
+                        .engage(state.position, Vector3::zeros(), heading(state));
+                    return self.idle_on_ground(dt);
                 }
-                // on the ground the collective winds down, whatever the controller asks
-                if self.land_detector.ground_contact {
-                    self.contact_for += dt;
+                self.leaving_ground = landed;
+                self.armed_idle_for = 0.0;
+                let limits = self.manual_limits();
+                Some(if self.mode == FlightMode::Position {
+                    self.manual.position_mode(state, &limits, dt)
                 } else {
-                    self.contact_for = 0.0;
-                }
-                let height = self.home.map(|h| h.z - state.position.z).unwrap_or(0.0);
-                let blend = ((height - 1.5) / 3.0).clamp(0.0, 1.0);
-                let speed = self.config.land_speed
-                    + (self.config.descent_speed - self.config.land_speed) * blend;
-                let mut sp = Setpoint::hold(self.hold_position, self.hold_yaw);
-                sp.vertical_velocity = Some(speed);
-                sp.max_thrust = self.thrust_ceiling();
-                Some(sp)
+                    self.manual
+                        .altitude_mode(state, &limits, self.config.gravity, dt)
+                })
             }
             _ => {
                 if landed {
-                    // armed on the ground without a takeoff: idle, and give up after a while
-                    self.armed_idle_for += dt;
-                    if self.armed_idle_for >= self.config.disarm_preflight
-                        && self.config.disarm_preflight > 0.0
-                    {
-                        self.disarm("Disarmed: no takeoff");
-                    }
-                    return None;
+                    return self.idle_on_ground(dt);
                 }
                 self.armed_idle_for = 0.0;
+                if let Some(path) = &mut self.path {
+                    let s = path.step(dt);
+                    if path.arrived() {
+                        self.hold_position = path.target();
+                        self.path = None;
+                    }
+                    return Some(Setpoint {
+                        velocity: s.velocity,
+                        acceleration: s.acceleration,
+                        ..Setpoint::hold(s.position, self.hold_yaw)
+                    });
+                }
                 Some(Setpoint::hold(self.hold_position, self.hold_yaw))
             }
         }
     }
+
+    /// Armed on the ground: idle, and disarm after COM_DISARM_PRFLT without a takeoff, or
+    /// COM_DISARM_LAND after a landing.
+    fn idle_on_ground(&mut self, dt: f64) -> Option<Setpoint> {
+        self.armed_idle_for += dt;
+        let (limit, why) = if self.flew {
+            (self.config.disarm_after_land, "Landed: disarmed")
+        } else {
+            (self.config.disarm_preflight, "Disarmed: no takeoff")
+        };
+        if self.armed_idle_for >= limit && limit > 0.0 {
+            self.disarm(why);
+        }
+        None
+    }
+
+    /// One step of a landing (LAND, or the return's last phase) over `hold_position`: slow
+    /// near the ground, the collective wound down on contact, disarmed once landed.
+    fn land_step(&mut self, state: &VehicleState, landed: bool, dt: f64) -> Option<Setpoint> {
+        if landed {
+            self.landed_for += dt;
+            if self.landed_for >= self.config.disarm_after_land {
+                self.landed_for = 0.0;
+                self.disarm("Landed: disarmed");
+                return None;
+            }
+        } else {
+            self.landed_for = 0.0;
+        }
+        // on the ground the collective winds down, whatever the controller asks
+        if self.land_detector.ground_contact {
+            self.contact_for += dt;
+        } else {
+            self.contact_for = 0.0;
+        }
+        let height = self.home.map(|h| h.z - state.position.z).unwrap_or(0.0);
+        let blend = ((height - 1.5) / 3.0).clamp(0.0, 1.0);
+        let speed =
+            self.config.land_speed + (self.config.descent_speed - self.config.land_speed) * blend;
+        let mut sp = Setpoint::hold(self.hold_position, self.hold_yaw);
+        sp.vertical_velocity = Some(speed);
+        sp.max_thrust = self.thrust_ceiling();
+        Some(sp)
+    }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn ready() -> EstimatorStatus {
-        EstimatorStatus {
-            imu_ok: true,
-            mag_ok: true,
-            baro_ok: true,
-            gps_ok: true,
-            attitude_ok: true,
-            position_ok: true,
-        }
-    }
-
-    #[test]
-    fn land_winds_the_thrust_down_on_ground_contact_whatever_the_controller_asks() {
-        // the issue's LQR: on the ground in LAND it asked for 0.72 of the hover thrust for ever
-        let mut c = Commander::default();
-        let s = VehicleState::default();
-        c.handle(Request::Arm { force: false }, &s, &ready(), None);
-        c.land_detector.set_landed(false);
-        c.handle(Request::Land, &s, &ready(), None);
-        let mut ratio = 0.72;
-        let mut t: f64 = 0.0;
-        while c.armed {
-            let sp = c.step(&s, ratio, 0.004);
-            // the autopilot applies the ceiling to the controller's demand
-            ratio = sp
-                .and_then(|sp| sp.max_thrust)
-                .map_or(0.72, |ceiling| ceiling.min(0.72));
-            t += 0.004;
-            assert!(t < 5.0, "still armed: ceiling {:?}", c.thrust_ceiling());
-        }
-        // contact after 0.25 s, below 0.7 at 0.28 s more, landed 0.5 s later, disarmed 1 s later
-        assert!((t - 2.03).abs() < 0.05, "{t}");
-        assert!(c.messages.iter().any(|m| m == "Landed: disarmed"));
-        assert_eq!(c.thrust_ceiling(), None);
-    }
-
-    #[test]
-    fn a_vehicle_on_its_back_is_not_armed_and_never_keeps_its_motors_running() {
-        let mut c = Commander::default();
-        let back = VehicleState {
-            attitude: nalgebra::UnitQuaternion::from_euler_angles(3.1, 0.0, 0.0),
-            ..VehicleState::default()
-        };
-        let out = c.handle(Request::Arm { force: false }, &back, &ready(), None);
-        assert!(
-            matches!(&out, Outcome::Denied(w) if w.contains("FD_FAIL_R")),
-            "{out:?}"
-        );
-        assert!(!c.armed);
-        // forced, or turned over once armed: the failure detector stops the motors
-        c.handle(Request::Arm { force: true }, &back, &ready(), None);
-        assert!(c.armed);
-        let input = FailureInput {
-            attitude: back.attitude,
-            body_rates: Vector3::zeros(),
-            commanded_angular_accel: Vector3::zeros(),
-        };
-        let mut t = 0.0;
-        while c.armed {
-            c.failure_check(&input, 0.02, 0.004);
-            assert!(c.step(&back, 0.0, 0.004).is_none() || c.armed);
-            t += 0.004;
-            assert!(t < 1.0, "still armed");
-        }
-        assert!(
-            c.messages
-                .last()
-                .is_some_and(|m| m.starts_with("Flight termination: roll")),
-            "{:?}",
-            c.messages
-        );
-        assert!(matches!(c.termination, Some(Failure::Roll(_))));
-    }
-
-    #[test]
-    fn home_is_set_once_the_position_is_valid_and_again_at_arming() {
-        let mut c = Commander::default();
-        let origin = GeoPoint::default();
-        let here = VehicleState {
-            position: Vector3::new(1.0, 2.0, 0.0),
-            ..VehicleState::default()
-        };
-        c.update_home(&here, Some(origin), false);
-        assert_eq!(c.home, None, "no valid position yet");
-        c.update_home(&here, Some(origin), true);
-        assert_eq!(c.home, Some(here.position));
-        assert!(c.home_geo.is_some());
-        assert_eq!(c.messages, ["Home set"]);
-        // once: moving on the ground does not move it, arming does
-        let there = VehicleState {
-            position: Vector3::new(3.0, 2.0, 0.0),
-            ..VehicleState::default()
-        };
-        c.update_home(&there, Some(origin), true);
-        assert_eq!(c.home, Some(here.position));
-        c.handle(
-            Request::Arm { force: false },
-            &there,
-            &ready(),
-            Some(origin),
-        );
-        assert_eq!(c.home, Some(there.position));
-    }
-
-    #[test]
-    fn custom_modes_are_px4s() {
-        assert_eq!(FlightMode::Takeoff.custom_mode(), 33_816_576);
-        assert_eq!(FlightMode::Hold.custom_mode(), 50_593_792);
-        assert_eq!(FlightMode::Land.custom_mode(), 100_925_440);
-    }
-
-    #[test]
-    fn arming_checks_name_what_is_missing_and_force_skips_them() {
-        let mut c = Commander::default();
-        let status = EstimatorStatus {
-            gps_ok: false,
-            ..ready()
-        };
-        let out = c.handle(
-            Request::Arm { force: false },
-            &VehicleState::default(),
-            &status,
-            None,
-        );
-        assert!(
-            matches!(out, Outcome::Denied(ref w) if w.contains("GPS")),
-            "{out:?}"
-        );
-        assert!(!c.armed);
-        assert_eq!(
-            c.handle(
-                Request::Arm { force: true },
-                &VehicleState::default(),
-                &status,
-                None
-            ),
-            Outcome::Accepted
-        );
-        assert!(c.armed);
-    }
-
-    #[test]
-    fn takeoff_before_arming_starts_on_arming_and_climbs_on_a_trapezoid() {
-        let mut c = Commander::default();
-        let origin = GeoPoint::default();
-        let s = VehicleState::default();
-        assert_eq!(
-            c.handle(
-                Request::Takeoff {
-                    altitude: Some(origin.altitude + 10.0)
-                },
-                &s,
-                &ready(),
-                Some(origin)
-            ),
-            Outcome::Accepted
-        );
-        assert_eq!(c.mode, FlightMode::Takeoff);
-        assert!(c.step(&s, 0.0, 0.004).is_none(), "disarmed: motors off");
-        c.handle(Request::Arm { force: false }, &s, &ready(), Some(origin));
-        let mut z = 0.0;
-        let mut t: f64 = 0.0;
-        let mut peak_speed: f64 = 0.0;
-        while c.mode == FlightMode::Takeoff {
-            let sp = c
-                .step(
-                    &VehicleState {
-                        position: Vector3::new(0.0, 0.0, z),
-                        velocity: Vector3::new(0.0, 0.0, -1.0),
-                        ..s
-                    },
-                    1.0,
-                    0.004,
-                )
-                .unwrap();
-            z = sp.position.z;
-            peak_speed = peak_speed.max(-sp.velocity.z);
-            t += 0.004;
-            assert!(t < 10.0);
-        }
-        assert!((z + 10.0).abs() < 1e-6);
-        // 10 m at 3 m/s with 3 m/s² ramps: 10/3 + 1 = 4.33 s
-        assert!((t - 4.333).abs() < 0.02, "{t}");
-        assert!((peak_speed - 3.0).abs() < 1e-9);
-        // a takeoff "below" the vehicle is refused, as PX4 does
-        let out = c.handle(
-            Request::Takeoff {
-                altitude: Some(origin.altitude + 5.0),
-            },
-            &VehicleState {
-                position: Vector3::new(0.0, 0.0, -10.0),
-                ..s
-            },
-            &ready(),
-            Some(origin),
-        );
-        assert!(matches!(out, Outcome::Denied(_)));
-    }
-
-    #[test]
-    fn land_descends_slowly_near_the_ground_and_disarms_after_touchdown() {
-        let mut c = Commander::default();
-        let s = VehicleState::default();
-        c.handle(Request::Arm { force: false }, &s, &ready(), None);
-        c.land_detector.set_landed(false);
-        let high = VehicleState {
-            position: Vector3::new(0.0, 0.0, -10.0),
-            velocity: Vector3::new(0.0, 0.0, 1.5),
-            ..s
-        };
-        c.handle(Request::Land, &high, &ready(), None);
-        let sp = c.step(&high, 0.9, 0.004).unwrap();
-        assert_eq!(sp.vertical_velocity, Some(1.5));
-        let low = VehicleState {
-            position: Vector3::new(0.0, 0.0, -0.5),
-            velocity: Vector3::new(0.0, 0.0, 0.5),
-            ..s
-        };
-        assert_eq!(
-            c.step(&low, 0.9, 0.004).unwrap().vertical_velocity,
-            Some(0.5)
-        );
-        // touchdown: still, low thrust → landed after 0.5 s, disarmed 1 s later
-        let mut t: f64 = 0.0;
-        while c.armed {
-            c.step(&s, 0.3, 0.004);
-            t += 0.004;
-            assert!(t < 3.0);
-        }
-        assert!((t - 1.5).abs() < 0.01, "{t}");
-        assert!(c.messages.iter().any(|m| m.contains("Landed")));
-    }
-
-    /// A vehicle that follows the setpoint exactly, on the ground below z = 0; returns the
-    /// setpoints (None: motors off or idle).
-    struct Toy {
-        state: VehicleState,
-        dt: f64,
-    }
-
-    impl Toy {
-        fn on_ground() -> Self {
-            Self {
-                state: VehicleState::default(),
-                dt: 0.004,
-            }
-        }
-
-        fn thrust_ratio(&self) -> f64 {
-            if self.state.position.z < -0.01 || self.state.velocity.z < -0.01 {
-                1.0
-            } else {
-                0.3
-            }
-        }
-
-        fn step(&mut self, c: &mut Commander) -> Option<Setpoint> {
-            let sp = c.step(&self.state, self.thrust_ratio(), self.dt);
-            match sp {
-                Some(sp) => match sp.vertical_velocity {
-                    Some(vz) => {
-                        self.state.position.z += vz * self.dt;
-                        self.state.velocity.z = vz;
-                    }
-                    None => {
-                        self.state.position = sp.position;
-                        self.state.velocity = sp.velocity;
-                    }
-                },
-                None => self.state.velocity = Vector3::zeros(),
-            }
-            if self.state.position.z >= 0.0 {
-                self.state.position.z = 0.0;
-                self.state.velocity.z = self.state.velocity.z.min(0.0);
-            }
-            sp
-        }
-
-        /// Steps for `seconds`, or until `until` holds; returns the setpoints.
-        fn run(
-            &mut self,
-            c: &mut Commander,
-            seconds: f64,
-            until: impl Fn(&Commander) -> bool,
-        ) -> Vec<Option<Setpoint>> {
-            let mut out = Vec::new();
-            for _ in 0..(seconds / self.dt).round() as usize {
-                out.push(self.step(c));
-                if until(c) {
-                    break;
-                }
-            }
-            out
-        }
-    }
-
-    fn handle(c: &mut Commander, r: Request, toy: &Toy) -> Outcome {
-        c.handle(r, &toy.state, &ready(), Some(GeoPoint::default()))
-    }
-
-    fn takeoff_to(height: f64) -> Request {
-        Request::Takeoff {
-            altitude: Some(GeoPoint::default().altitude + height),
-        }
-    }
-
-    #[test]
-    fn land_right_after_arming_with_a_takeoff_stays_down_and_disarms() {
-        // the README's sequence: TAKEOFF (pending), ARM (the climb starts), LAND at once
-        let mut c = Commander::default();
-        let mut toy = Toy::on_ground();
-        assert_eq!(handle(&mut c, takeoff_to(10.0), &toy), Outcome::Accepted);
-        assert_eq!(
-            handle(&mut c, Request::Arm { force: false }, &toy),
-            Outcome::Accepted
-        );
-        assert_eq!(c.landed_state(), LandedState::Takeoff);
-        toy.run(&mut c, 0.02, |_| false); // the climb has begun, the detector still says landed
-        assert!(c.landed());
-        assert_eq!(handle(&mut c, Request::Land, &toy), Outcome::Accepted);
-        assert_eq!(c.mode, FlightMode::Land);
-        assert_eq!(c.landed_state(), LandedState::OnGround);
-        assert!(c.resting());
-        let sps = toy.run(&mut c, 5.0, |c| !c.armed);
-        assert!(!c.armed, "still armed after 5 s on the ground");
-        // COM_DISARM_LAND = 1 s after the LAND (the detector never saw a liftoff)
-        let t = sps.len() as f64 * toy.dt;
-        assert!((t - 1.0).abs() < 0.05, "disarmed after {t} s");
-        assert!(
-            toy.state.position.z > -0.01,
-            "left the ground: {}",
-            toy.state.position.z
-        );
-        for sp in sps.iter().flatten() {
-            assert!(sp.vertical_velocity.is_some_and(|v| v > 0.0), "{sp:?}");
-        }
-        assert!(
-            c.messages.iter().any(|m| m == "Takeoff cancelled"),
-            "{:?}",
-            c.messages
-        );
-        assert!(
-            c.messages.iter().any(|m| m == "Landed: disarmed"),
-            "{:?}",
-            c.messages
-        );
-    }
-
-    #[test]
-    fn land_or_hold_before_arming_cancels_the_pending_takeoff() {
-        for (request, mode) in [
-            (Request::Land, FlightMode::Land),
-            (Request::Hold, FlightMode::Hold),
-        ] {
-            let mut c = Commander::default();
-            let mut toy = Toy::on_ground();
-            handle(&mut c, Request::Takeoff { altitude: None }, &toy);
-            assert_eq!(handle(&mut c, request, &toy), Outcome::Accepted);
-            assert_eq!(c.mode, mode);
-            assert!(c.messages.iter().any(|m| m == "Takeoff cancelled"));
-            handle(&mut c, Request::Arm { force: false }, &toy);
-            assert!(c.armed);
-            assert_eq!(c.mode, mode, "arming must not start the cancelled takeoff");
-            assert_eq!(c.landed_state(), LandedState::OnGround);
-            let sps = toy.run(&mut c, 15.0, |c| !c.armed);
-            assert!(toy.state.position.z > -0.01, "{request:?}: climbed");
-            assert!(!c.armed, "{request:?}: still armed");
-            let t = sps.len() as f64 * toy.dt;
-            // LAND: disarmed as landed (COM_DISARM_LAND); HOLD: idle until COM_DISARM_PRFLT
-            let expected = if mode == FlightMode::Land { 1.0 } else { 10.0 };
-            assert!(
-                (t - expected).abs() < 0.05,
-                "{request:?}: disarmed after {t} s"
-            );
-        }
-    }
-
-    #[test]
-    fn hold_on_the_ground_with_the_climb_starting_cancels_it() {
-        let mut c = Commander::default();
-        let mut toy = Toy::on_ground();
-        handle(&mut c, Request::Arm { force: false }, &toy);
-        handle(&mut c, takeoff_to(10.0), &toy);
-        toy.run(&mut c, 0.02, |_| false);
-        assert!(c.landed());
-        handle(&mut c, Request::Hold, &toy);
-        assert_eq!(c.mode, FlightMode::Hold);
-        assert!(
-            toy.run(&mut c, 2.0, |_| false)
-                .iter()
-                .all(|sp| sp.is_none()),
-            "idle on the ground"
-        );
-        assert!(c.armed && c.resting());
-    }
-
-    #[test]
-    fn land_during_the_climb_descends_from_where_it_is() {
-        let mut c = Commander::default();
-        let mut toy = Toy::on_ground();
-        handle(&mut c, takeoff_to(10.0), &toy);
-        handle(&mut c, Request::Arm { force: false }, &toy);
-        toy.run(&mut c, 10.0, |_| false);
-        assert_eq!(
-            c.mode,
-            FlightMode::Hold,
-            "the takeoff completes when nothing interrupts it"
-        );
-        assert!((toy.state.position.z + 10.0).abs() < 1e-6);
-
-        // at 4 m on the way up
-        let mut c = Commander::default();
-        let mut toy = Toy::on_ground();
-        toy.state.position.x = 3.0;
-        handle(&mut c, takeoff_to(10.0), &toy);
-        handle(&mut c, Request::Arm { force: false }, &toy);
-        toy.run(&mut c, 10.0, |c: &Commander| {
-            c.climb.is_some_and(|k| k.z < -4.0)
-        });
-        assert_eq!(c.landed_state(), LandedState::Takeoff);
-        assert!(!c.landed());
-        let z0 = toy.state.position.z;
-        assert_eq!(handle(&mut c, Request::Land, &toy), Outcome::Accepted);
-        assert_eq!(c.mode, FlightMode::Land);
-        assert_eq!(c.landed_state(), LandedState::Landing);
-        let first = toy.step(&mut c).unwrap();
-        assert!(
-            first.vertical_velocity.is_some_and(|v| v > 0.0),
-            "{first:?}"
-        );
-        assert_eq!(first.position.x, 3.0);
-        assert!(toy.state.position.z > z0, "not descending");
-        let sps = toy.run(&mut c, 30.0, |c| !c.armed);
-        assert!(!c.armed, "did not land and disarm");
-        assert!(sps
-            .iter()
-            .flatten()
-            .all(|sp| sp.vertical_velocity.is_some()));
-        assert!(!c.messages.iter().any(|m| m == "Takeoff complete"));
-    }
-
-    #[test]
-    fn hold_during_the_climb_stops_smoothly_and_holds() {
-        let mut c = Commander::default();
-        let mut toy = Toy::on_ground();
-        handle(&mut c, takeoff_to(20.0), &toy);
-        handle(&mut c, Request::Arm { force: false }, &toy);
-        toy.run(&mut c, 10.0, |c: &Commander| {
-            c.climb.is_some_and(|k| k.z < -5.0)
-        });
-        let climb = c.climb.unwrap();
-        assert!((climb.speed - 3.0).abs() < 1e-9, "cruising: {climb:?}");
-        let before = toy.state.position;
-        assert_eq!(handle(&mut c, Request::Hold, &toy), Outcome::Accepted);
-        assert_eq!(c.mode, FlightMode::Hold);
-        assert_eq!(c.landed_state(), LandedState::InAir);
-        // the reference brakes at MPC's takeoff acceleration: v²/2a = 1.5 m further, no step
-        let stopping = 3.0 * 3.0 / (2.0 * c.config.takeoff_acceleration);
-        let mut last = before;
-        let mut max_step: f64 = 0.0;
-        for sp in toy.run(&mut c, 5.0, |_| false) {
-            let sp = sp.unwrap();
-            assert!(sp.vertical_velocity.is_none());
-            max_step = max_step.max((sp.position - last).norm());
-            last = sp.position;
-        }
-        assert!(
-            max_step <= 3.0 * toy.dt + 1e-9,
-            "position setpoint stepped {max_step} m"
-        );
-        let climbed = before.z - last.z;
-        assert!(
-            (climbed - stopping).abs() < 0.02,
-            "stopped {climbed} m above where HOLD came (stopping distance {stopping} m)"
-        );
-        assert_eq!((last.x, last.y), (before.x, before.y));
-        assert!(c.climb.is_none() && c.mode == FlightMode::Hold);
-        // and it holds there
-        let held = toy.run(&mut c, 2.0, |_| false);
-        assert!(held
-            .iter()
-            .flatten()
-            .all(|sp| sp.position == last && sp.velocity == Vector3::zeros()));
-        assert!(
-            !c.messages.iter().any(|m| m == "Takeoff complete"),
-            "{:?}",
-            c.messages
-        );
-    }
-
-    #[test]
-    fn a_new_takeoff_during_the_climb_retargets_it_without_a_jump() {
-        let mut c = Commander::default();
-        let mut toy = Toy::on_ground();
-        handle(&mut c, takeoff_to(5.0), &toy);
-        // a second one before arming replaces the first
-        handle(&mut c, takeoff_to(12.0), &toy);
-        handle(&mut c, Request::Arm { force: false }, &toy);
-        toy.run(&mut c, 10.0, |c: &Commander| {
-            c.climb.is_some_and(|k| k.z < -3.0)
-        });
-        assert_eq!(handle(&mut c, takeoff_to(8.0), &toy), Outcome::Accepted);
-        let mut last = toy.state.position;
-        for sp in toy.run(&mut c, 10.0, |_| false).into_iter().flatten() {
-            assert!((sp.position - last).norm() <= 3.0 * toy.dt + 1e-9);
-            last = sp.position;
-        }
-        assert!((last.z + 8.0).abs() < 1e-6, "ended at {}", -last.z);
-        assert_eq!(c.mode, FlightMode::Hold);
-        assert!(c.messages.iter().any(|m| m == "Takeoff complete"));
-    }
-
-    #[test]
-    fn the_altitude_limit_bounds_takeoff_targets() {
-        assert_eq!(altitude_limit_check(120.0, 120.0), Ok(()));
-        assert_eq!(altitude_limit_check(9_000.0, 0.0), Ok(()), "0 disables it");
-        let e = altitude_limit_check(120.5, 120.0).unwrap_err();
-        assert!(e.contains("GF_MAX_VER_DIST") && e.contains("120"), "{e}");
-        assert!(altitude_limit_check(f64::NAN, 120.0).is_err());
-
-        // in flight at 10 m, a takeoff to 10 000 m AMSL is denied and changes nothing
-        let mut c = Commander::default();
-        let mut toy = Toy::on_ground();
-        handle(&mut c, takeoff_to(10.0), &toy);
-        handle(&mut c, Request::Arm { force: false }, &toy);
-        toy.run(&mut c, 10.0, |_| false);
-        assert_eq!(c.mode, FlightMode::Hold);
-        let out = handle(
-            &mut c,
-            Request::Takeoff {
-                altitude: Some(10_000.0),
-            },
-            &toy,
-        );
-        assert!(
-            matches!(&out, Outcome::Denied(w) if w.contains("GF_MAX_VER_DIST 120 m exceeded")),
-            "{out:?}"
-        );
-        let text = c.messages.last().unwrap();
-        assert!(
-            text.starts_with("Takeoff denied: GF_MAX_VER_DIST 120 m"),
-            "{text}"
-        );
-        assert!(
-            text[..50].contains("GF_MAX_VER_DIST 120 m"),
-            "the limit is in the first chunk"
-        );
-        assert_eq!(c.mode, FlightMode::Hold);
-        assert!(c.climb.is_none());
-        // 110 m more is within it
-        assert_eq!(handle(&mut c, takeoff_to(120.0), &toy), Outcome::Accepted);
-        // on the ground, the default takeoff altitude is checked too
-        let mut c = Commander::new(CommanderConfig {
-            max_altitude_above_home: 2.0,
-            ..CommanderConfig::default()
-        });
-        let toy = Toy::on_ground();
-        let out = handle(&mut c, Request::Takeoff { altitude: None }, &toy);
-        assert!(matches!(out, Outcome::Denied(_)), "{out:?}");
-        assert_eq!(c.mode, FlightMode::Hold);
-        c.config.max_altitude_above_home = 0.0;
-        assert_eq!(handle(&mut c, takeoff_to(500.0), &toy), Outcome::Accepted);
-    }
-}
+mod tests;
