@@ -6,11 +6,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::sync_channel;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use clap::{Args, Parser, Subcommand};
 use kestrel::autopilot::Autopilot;
-use kestrel::link::gcs::{GcsLink, LinkConfig, Persist};
+use kestrel::link::gcs::net::{LinkTask, Socket};
+use kestrel::link::gcs::{identity, tlog::Tlog, GcsLink, LinkConfig, Persist};
 use kestrel::link::telemetry::Snapshot;
 use kestrel::link::transport::{TcpClientTransport, Transport, UdpTransport};
 use kestrel::model::Vehicle;
@@ -70,6 +71,13 @@ struct AutopilotArgs {
     /// Local address of the API link (default 127.0.0.1:14580+i).
     #[arg(long, value_name = "ADDR", global = true)]
     api_bind: Option<SocketAddr>,
+    /// The ground stations' TCP server (QGC, MAVProxy: tcp:127.0.0.1:5760); default
+    /// 127.0.0.1:5760+i, "none" for no TCP link.
+    #[arg(long, value_name = "ADDR|none", global = true)]
+    tcp_gcs: Option<String>,
+    /// Where each run's telemetry log of the ground-station links (.tlog) is written.
+    #[arg(long, default_value = "logs", value_name = "DIR", global = true)]
+    log_dir: PathBuf,
     /// Vehicle TOML file (default: the thesis's DraganFlyer); the plant gets the same one.
     #[arg(long, value_name = "FILE", global = true)]
     vehicle: Option<PathBuf>,
@@ -196,62 +204,111 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
     let system_id = autopilot.params.get("MAV_SYS_ID") as u8;
     let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
     let api = args.api.unwrap_or_else(|| offset("127.0.0.1:14540", i));
-    let links = [
+    let tcp = match args.tcp_gcs.as_deref() {
+        Some("none") => None,
+        Some(a) => Some((
+            a.parse::<SocketAddr>()
+                .map_err(|e| format!("--tcp-gcs {a}: {e}"))?,
+            true,
+        )),
+        None => Some((offset("127.0.0.1:5760", i), false)),
+    };
+    let mut links = vec![
         LinkConfig {
             name: "gcs",
             bind: args
                 .gcs_bind
                 .unwrap_or_else(|| offset("127.0.0.1:18570", i)),
-            default_peer: args.gcs,
+            default_peer: Some(args.gcs),
             system_id,
+            tcp: false,
         },
         LinkConfig {
             name: "api",
             bind: args
                 .api_bind
                 .unwrap_or_else(|| offset("127.0.0.1:14580", i)),
-            default_peer: api,
+            default_peer: Some(api),
             system_id,
+            tcp: false,
         },
     ];
+    if let Some((bind, _)) = tcp {
+        links.push(LinkConfig {
+            name: "tcp",
+            bind,
+            default_peer: None,
+            system_id,
+            tcp: true,
+        });
+    }
+    log::info!("{}", identity::startup_text());
+    // the ground-station links' telemetry log; without it the links still run
+    let tlog = match Tlog::create(&args.log_dir, i) {
+        Ok((log, path)) => {
+            log::info!("telemetry log {}", path.display());
+            Some(log)
+        }
+        Err(e) => {
+            log::error!(
+                "no telemetry log: cannot write in {}: {e}",
+                args.log_dir.display()
+            );
+            None
+        }
+    };
+    let persist = persist.take().map(|p| Arc::new(Mutex::new(p)));
     // requests: bounded (a full queue answers TEMPORARILY_REJECTED); replies: lossless;
     // telemetry: the latest snapshot, which each link takes when it can
     let (to_control, from_links) = sync_channel(64);
     let (telemetry, telemetry_rx) = tokio::sync::watch::channel(Snapshot::default());
     let mut to_links = Vec::new();
-    let mut handles = Vec::new();
-    for (index, config) in links.into_iter().enumerate() {
+    let mut tasks = Vec::new();
+    for config in links {
+        let name = config.name;
+        let socket = match Socket::bind(config.bind, config.tcp) {
+            Ok(s) => s,
+            // the default TCP port of a second instance on the same instance number: go on
+            // without it (the UDP links serve), but an explicit --tcp-gcs must work
+            Err(e) if config.tcp && tcp.is_some_and(|(_, explicit)| !explicit) => {
+                log::warn!(
+                    "no TCP link: cannot listen on {}: {e} (--tcp-gcs ADDR chooses another)",
+                    config.bind
+                );
+                continue;
+            }
+            Err(e) => return Err(format!("cannot open the {name} link on {}: {e}", config.bind)),
+        };
+        let index = to_links.len();
         let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         to_links.push(tx);
-        let name = config.name;
+        let local = socket.local_addr().map_err(|e| e.to_string())?;
         let mut link = GcsLink::new(
             config,
             index,
             autopilot.params.clone(),
             to_control.clone(),
-            rx,
-            telemetry_rx.clone(),
-        )
-        .map_err(|e| format!("cannot open the {name} link: {e}"))?;
-        if index == 0 {
-            link.persist = persist.take();
+            std::time::Instant::now(),
+        );
+        link.persist = persist.clone();
+        link.saves_params = index == 0;
+        if name != "api" {
+            link.tlog = tlog.clone();
         }
-        log::info!(
-            "{name} link on {} streaming to {}",
-            link.local_addr(),
-            link.config.default_peer
-        );
-        let s = stop.clone();
-        handles.push(
-            std::thread::Builder::new()
-                .name(format!("link-{name}"))
-                .spawn(move || {
-                    link.run(&s);
-                    link
-                })
-                .map_err(|e| e.to_string())?,
-        );
+        match link.config.default_peer {
+            Some(peer) => log::info!("{name} link on {local} streaming to {peer}"),
+            None => log::info!("{name} link: TCP server on {local}"),
+        }
+        tasks.push(LinkTask {
+            link,
+            socket,
+            replies: rx,
+            telemetry: telemetry_rx.clone(),
+        });
     }
+    drop(tlog);
+    let links_thread = kestrel::link::gcs::net::spawn(tasks, stop.clone())
+        .map_err(|e| format!("cannot start the links: {e}"))?;
     log::info!(
         "system {system_id}, controller {}, {}; simulator at {} {hil}",
         autopilot.controller_name(),
@@ -289,10 +346,8 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
     };
     stop.store(true, Ordering::Relaxed);
     eprintln!("kestrel summary\n{summary}");
-    for h in handles {
-        if let Ok(link) = h.join() {
-            eprintln!("  {} link           {}", link.config.name, link.counters);
-        }
+    for (name, counters) in links_thread.join().unwrap_or_default() {
+        eprintln!("  {name} link           {counters}");
     }
     Ok(())
 }

@@ -35,6 +35,39 @@ const RESTART_RUN: u32 = 3;
 /// Not ready to arm this long (simulated) before "Ready to arm" may be said again, µs.
 const READY_HYSTERESIS_US: u64 = 3_000_000;
 
+/// The data-link-loss clock: when a ground station's HEARTBEAT was last heard, in simulated
+/// and wall time. Lost when both clocks say it has been silent for the timeout (a GCS beats on
+/// the wall clock; at `--speed max` one second of wall time is many simulated seconds, and a
+/// stopped simulation must not lose its link either), and only after a first one. Pure: the
+/// clocks come in.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DataLinkClock {
+    heard: Option<(u64, Instant)>,
+    pub lost: bool,
+}
+
+impl DataLinkClock {
+    pub fn heard(&mut self, sim_us: u64, wall: Instant) {
+        self.heard = Some((sim_us, wall));
+    }
+
+    /// The new state when it changed: Some(true) lost, Some(false) regained.
+    pub fn check(&mut self, sim_us: u64, wall: Instant, timeout_s: f64) -> Option<bool> {
+        let lost = match self.heard {
+            None => false,
+            Some((sim, w)) => {
+                let sim_silent = sim_us.saturating_sub(sim) as f64 * 1e-6 >= timeout_s;
+                let wall_silent = wall.saturating_duration_since(w).as_secs_f64() >= timeout_s;
+                sim_silent && wall_silent
+            }
+        };
+        (lost != self.lost).then(|| {
+            self.lost = lost;
+            lost
+        })
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LoopCounters {
     pub sensor_messages: u64,
@@ -113,6 +146,7 @@ pub struct ControlLoop<T: Transport> {
     /// What the log last said of the vehicle: its mode and landed state (arming is the
     /// commander's own event).
     logged_state: Option<(FlightMode, LandedState)>,
+    datalink: DataLinkClock,
 }
 
 fn severity_of(text: &str) -> MavSeverity {
@@ -164,6 +198,7 @@ impl<T: Transport> ControlLoop<T> {
             last_ready_us: 0,
             backwards_run: 0,
             logged_state: None,
+            datalink: DataLinkClock::default(),
         }
     }
 
@@ -263,6 +298,22 @@ impl<T: Transport> ControlLoop<T> {
         self.ready_announced = false;
         self.last_ready_us = 0;
         self.backwards_run = 0;
+        // the fresh autopilot has its link; the clock starts again with the next heartbeat
+        self.datalink = DataLinkClock::default();
+    }
+
+    /// Tells the autopilot when the ground stations' heartbeats stop or come back.
+    fn check_datalink(&mut self) {
+        let timeout = self.autopilot.params.get("COM_DL_LOSS_T") as f64;
+        let sim_us = self.last_sensor_us.unwrap_or(0);
+        if let Some(lost) = self.datalink.check(sim_us, Instant::now(), timeout) {
+            log::info!(
+                "[{:9.3} s] ground-station data link {}",
+                self.sim_s(),
+                if lost { "lost" } else { "regained" }
+            );
+            self.autopilot.set_datalink_lost(lost);
+        }
     }
 
     /// Asks the plant for ground truth at the loop rate (as PX4 asks its simulator).
@@ -321,12 +372,37 @@ impl<T: Transport> ControlLoop<T> {
                         self.request_truth();
                     }
                 }
+                ToControl::SetParams { values, reply } => {
+                    let was_truth = self.autopilot.uses_truth();
+                    let mut result = MavResult::MAV_RESULT_ACCEPTED;
+                    for (name, value) in values {
+                        let Some(index) = crate::params::Params::index_of(&name) else {
+                            continue;
+                        };
+                        if let Err(e) = self.autopilot.set_param(&name, value) {
+                            result = MavResult::MAV_RESULT_FAILED;
+                            self.say(e.to_string());
+                        }
+                        let stored = self.autopilot.params.get_index(index).unwrap_or(0.0);
+                        self.send_to_links(ToLink::ParamValue {
+                            index,
+                            value: stored,
+                        });
+                    }
+                    self.send_to_links(ToLink::Ack { reply, result });
+                    if was_truth != self.autopilot.uses_truth() {
+                        self.request_truth();
+                    }
+                }
                 ToControl::Offboard(sp) => self.autopilot.offboard_setpoint(&sp),
                 ToControl::Manual(m) => self.autopilot.manual_input(&m),
-                // issue 9: the data-link-loss clock
-                ToControl::GcsHeartbeat { .. } => {}
+                ToControl::GcsHeartbeat { .. } => {
+                    let sim_us = self.last_sensor_us.unwrap_or(0);
+                    self.datalink.heard(sim_us, Instant::now());
+                }
             }
         }
+        self.check_datalink();
     }
 
     fn snapshot(&self, time_us: u64) -> Snapshot {
@@ -501,5 +577,30 @@ impl<T: Transport> ControlLoop<T> {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_data_link_is_lost_only_when_both_clocks_say_so_and_after_a_first_heartbeat() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs(1);
+        let mut c = DataLinkClock::default();
+        // never heard: never lost
+        assert_eq!(c.check(100_000_000, t0 + 100 * s, 10.0), None);
+        c.heard(0, t0);
+        // at --speed max: 60 simulated seconds in one wall second
+        assert_eq!(c.check(60_000_000, t0 + s, 10.0), None);
+        // a stopped simulation: 60 wall seconds, 5 simulated
+        assert_eq!(c.check(5_000_000, t0 + 60 * s, 10.0), None);
+        assert_eq!(c.check(15_000_000, t0 + 60 * s, 10.0), Some(true));
+        assert!(c.lost);
+        c.heard(15_000_000, t0 + 61 * s);
+        assert_eq!(c.check(15_000_000, t0 + 61 * s, 10.0), Some(false));
+        assert_eq!(c.check(24_000_000, t0 + 71 * s, 10.0), None);
+        assert_eq!(c.check(25_000_000, t0 + 71 * s, 10.0), Some(true));
     }
 }

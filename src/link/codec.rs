@@ -107,9 +107,19 @@ pub fn decode_raw(raw: &MAVLinkMessageRaw) -> Option<Decoded> {
 
 /// Decodes every MAVLink 1 or 2 frame in `bytes`.
 pub fn decode_datagram(bytes: &[u8]) -> DecodedDatagram {
+    decode_datagram_with(bytes, |_| {})
+}
+
+/// Decodes every frame in `bytes`, handing each CRC-checked frame's bytes to `frame` as well
+/// (the telemetry log keeps what arrived as it arrived).
+pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> DecodedDatagram {
     let mut out = DecodedDatagram::default();
     let mut reader = mavlink::MavlinkReader::new(bytes);
     while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+        frame(match &raw {
+            MAVLinkMessageRaw::V1(r) => r.raw_bytes(),
+            MAVLinkMessageRaw::V2(r) => r.raw_bytes(),
+        });
         match decode_raw(&raw) {
             Some(d) => out.messages.push(d),
             None => match unknown_command(&raw) {
@@ -123,6 +133,63 @@ pub fn decode_datagram(bytes: &[u8]) -> DecodedDatagram {
         && out.bad_frames == 0
         && out.unknown_commands.is_empty();
     out
+}
+
+/// Cuts a byte stream (TCP) into whole frames: bytes go in as they arrive, the complete frames
+/// come out, a partial one waits for the rest. Bytes before a magic byte are dropped, so the
+/// buffer never holds more than one frame's worth (at most 280 bytes).
+#[derive(Debug, Default)]
+pub struct StreamFramer {
+    pending: Vec<u8>,
+    /// Bytes dropped while looking for a frame start.
+    pub skipped: u64,
+}
+
+/// The whole length of the frame starting at `b[0]` (a magic byte), once its header is in.
+fn frame_len(b: &[u8]) -> Option<usize> {
+    match b.first()? {
+        0xFE => Some(8 + *b.get(1)? as usize),
+        0xFD => {
+            let signed = *b.get(2)? & 0x01 != 0;
+            Some(12 + *b.get(1)? as usize + if signed { 13 } else { 0 })
+        }
+        _ => None,
+    }
+}
+
+impl StreamFramer {
+    /// Adds `bytes`; returns the complete frames found, concatenated (for `decode_datagram`).
+    pub fn push(&mut self, bytes: &[u8]) -> Vec<u8> {
+        let mut out = Vec::new();
+        self.pending.extend_from_slice(bytes);
+        let mut start = 0;
+        loop {
+            let rest = &self.pending[start..];
+            match rest.iter().position(|&b| b == 0xFD || b == 0xFE) {
+                Some(0) => {}
+                Some(k) => {
+                    self.skipped += k as u64;
+                    start += k;
+                    continue;
+                }
+                None => {
+                    self.skipped += rest.len() as u64;
+                    start = self.pending.len();
+                    break;
+                }
+            }
+            let rest = &self.pending[start..];
+            match frame_len(rest) {
+                Some(n) if rest.len() >= n => {
+                    out.extend_from_slice(&rest[..n]);
+                    start += n;
+                }
+                _ => break,
+            }
+        }
+        self.pending.drain(..start);
+        out
+    }
 }
 
 /// A MAVLink 2 frame of `message` from `header`.
@@ -215,6 +282,27 @@ mod tests {
             let p = raw.payload();
             assert_eq!(u16::from_le_bytes([p[0], p[1]]), id);
             assert_eq!(p[2], MavResult::MAV_RESULT_UNSUPPORTED as u8);
+        }
+    }
+
+    #[test]
+    fn a_byte_stream_is_cut_into_whole_frames_whatever_the_pieces() {
+        let mut stream = b"junk".to_vec();
+        stream.extend(encode_v2(header(1, 1, 0), &heartbeat()));
+        stream.extend(encode_v1(header(2, 1, 1), &heartbeat()));
+        stream.extend(encode_v2(header(3, 1, 2), &heartbeat()));
+        for piece in [1, 3, 7, 64] {
+            let mut framer = StreamFramer::default();
+            let mut ids = Vec::new();
+            for chunk in stream.chunks(piece) {
+                let frames = framer.push(chunk);
+                for m in decode_datagram(&frames).messages {
+                    ids.push(m.header.system_id);
+                }
+            }
+            assert_eq!(ids, vec![1, 2, 3], "pieces of {piece}");
+            assert_eq!(framer.skipped, 4);
+            assert!(framer.pending.is_empty());
         }
     }
 

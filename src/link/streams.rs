@@ -17,6 +17,11 @@ pub fn default_intervals() -> BTreeMap<u32, u64> {
         (242, 2_000_000), // HOME_POSITION 0.5 Hz
         (74, 250_000),    // VFR_HUD 4 Hz
         (2, 1_000_000),   // SYSTEM_TIME 1 Hz
+        // PX4's "normal" mode adds these at its own rates; QGC asks for no stream
+        (147, 2_000_000), // BATTERY_STATUS 0.5 Hz
+        (42, 1_000_000),  // MISSION_CURRENT 1 Hz
+        (141, 1_000_000), // ALTITUDE 1 Hz
+        (49, 1_000_000),  // GPS_GLOBAL_ORIGIN 1 Hz
     ])
 }
 
@@ -228,5 +233,20 @@ mod tests {
         assert!(!s.due(0, 0.0).0.contains(&30));
         s.set_interval(30, 0.0);
         assert_eq!(s.interval(30), Some(50_000));
+    }
+
+    #[test]
+    fn an_interval_above_ten_seconds_is_kept_not_run_fast() {
+        let mut s = Streams::default();
+        s.set_interval(245, 20e6);
+        let mut sent = 0;
+        let mut t = 0u64;
+        while t < 60_000_000 {
+            if s.due(t, t as f64 * 1e-6).0.contains(&245) {
+                sent += 1;
+            }
+            t += 20_000;
+        }
+        assert_eq!(sent, 3);
     }
 }

@@ -3,6 +3,7 @@
 use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
+use crate::autopilot::battery::BatteryWarning;
 use crate::commander::LandedState;
 use crate::control::VehicleState;
 use crate::estimation::{EstimatorStatus, GpsInput};
@@ -204,7 +205,8 @@ pub fn extended_sys_state(s: &Snapshot) -> MavMessage {
 pub fn sys_status(s: &Snapshot) -> MavMessage {
     use MavSysStatusSensor as S;
     let st = &s.status;
-    let present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+    let present = S::MAV_SYS_STATUS_SENSOR_BATTERY
+        | S::MAV_SYS_STATUS_SENSOR_3D_GYRO
         | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
         | S::MAV_SYS_STATUS_SENSOR_3D_MAG
         | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
@@ -241,6 +243,10 @@ pub fn sys_status(s: &Snapshot) -> MavMessage {
             st.ready() && live && !s.armed,
             S::MAV_SYS_STATUS_PREARM_CHECK,
         ),
+        (
+            s.battery.warning < BatteryWarning::Critical,
+            S::MAV_SYS_STATUS_SENSOR_BATTERY,
+        ),
     ] {
         if ok {
             health |= bit;
@@ -251,9 +257,9 @@ pub fn sys_status(s: &Snapshot) -> MavMessage {
         onboard_control_sensors_enabled: present,
         onboard_control_sensors_health: health,
         load: 0,
-        voltage_battery: u16::MAX,
-        current_battery: -1,
-        battery_remaining: -1,
+        voltage_battery: (s.battery.voltage * 1000.0).round().clamp(0.0, 65534.0) as u16,
+        current_battery: (s.battery.current * 100.0).round().clamp(-1.0, 32767.0) as i16,
+        battery_remaining: (s.battery.remaining * 100.0).round().clamp(0.0, 100.0) as i8,
         drop_rate_comm: 0,
         errors_comm: 0,
         errors_count1: 0,
@@ -297,26 +303,62 @@ pub fn system_time(s: &Snapshot) -> MavMessage {
     })
 }
 
-// PARAM_FLOAT is deprecated in MAVLink but is the capability DESIGN.md and older clients name
-#[allow(deprecated)]
-pub fn autopilot_version(system_id: u8) -> MavMessage {
-    use MavProtocolCapability as C;
-    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
-        capabilities: C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | C::MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
-        uid: 0x4b45_5354_0000_0000 | system_id as u64,
-        flight_sw_version: 0x0001_0000,
-        middleware_sw_version: 0,
-        os_sw_version: 0,
-        board_version: 0,
-        vendor_id: 0,
-        product_id: 0,
-        flight_custom_version: *b"kestrel\0",
-        middleware_custom_version: [0; 8],
-        os_custom_version: [0; 8],
-        uid2: [0; 18],
+/// BATTERY_STATUS of the simulated pack (PX4 SITL's: one LiPo, cells reported in
+/// `voltages_ext` are unknown).
+pub fn battery_status(s: &Snapshot) -> MavMessage {
+    let b = &s.battery;
+    let mut voltages = [u16::MAX; 10];
+    // per cell where the cells are known, as PX4 reports a pack without cell monitoring:
+    // the pack voltage in the first field and the rest unknown
+    voltages[0] = (b.voltage * 1000.0).round().clamp(0.0, 65534.0) as u16;
+    let charge_state = match b.warning {
+        BatteryWarning::None => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+        BatteryWarning::Low => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_LOW,
+        BatteryWarning::Critical => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_CRITICAL,
+        BatteryWarning::Emergency => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_EMERGENCY,
+    };
+    MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+        current_consumed: b.consumed_mah.round().clamp(0.0, i32::MAX as f64) as i32,
+        energy_consumed: -1,
+        temperature: i16::MAX,
+        voltages,
+        current_battery: (b.current * 100.0).round().clamp(-1.0, 32767.0) as i16,
+        id: 0,
+        battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+        mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+        battery_remaining: (b.remaining * 100.0).round().clamp(0.0, 100.0) as i8,
+        time_remaining: 0,
+        charge_state,
+        voltages_ext: [0; 4],
+        mode: MavBatteryMode::MAV_BATTERY_MODE_UNKNOWN,
+        fault_bitmask: MavBatteryFault::empty(),
+    })
+}
+
+/// GPS_GLOBAL_ORIGIN: the local frame's origin, once set.
+pub fn gps_global_origin(s: &Snapshot) -> Option<MavMessage> {
+    let o = s.origin?;
+    Some(MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+        latitude: (o.latitude * 1e7).round() as i32,
+        longitude: (o.longitude * 1e7).round() as i32,
+        altitude: (o.altitude * 1000.0).round() as i32,
+        time_usec: s.time_us,
+    }))
+}
+
+/// ALTITUDE: AMSL and above home, from the estimate (NaN where not known yet).
+pub fn altitude(s: &Snapshot) -> MavMessage {
+    let amsl = s
+        .origin
+        .map_or(f64::NAN, |o| o.altitude - s.state.position.z);
+    let home = s.home.map_or(f64::NAN, |(_, g)| g.altitude);
+    MavMessage::ALTITUDE(ALTITUDE_DATA {
+        time_usec: s.time_us,
+        altitude_monotonic: amsl as f32,
+        altitude_amsl: amsl as f32,
+        altitude_local: -s.state.position.z as f32,
+        altitude_relative: (amsl - home) as f32,
+        altitude_terrain: f32::NAN,
+        bottom_clearance: f32::NAN,
     })
 }
