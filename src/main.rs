@@ -277,7 +277,12 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
                 );
                 continue;
             }
-            Err(e) => return Err(format!("cannot open the {name} link on {}: {e}", config.bind)),
+            Err(e) => {
+                return Err(format!(
+                    "cannot open the {name} link on {}: {e}",
+                    config.bind
+                ))
+            }
         };
         let index = to_links.len();
         let (tx, rx) = tokio::sync::mpsc::unbounded_channel();

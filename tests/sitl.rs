@@ -66,6 +66,10 @@ fn run_sitl(args: &[&str], limit: Duration) -> (std::process::ExitStatus, String
                 "127.0.0.1:0",
             ])
             .args(["--api", "127.0.0.1:9", "--api-bind", "127.0.0.1:0"])
+            .args(["--tcp-gcs", "127.0.0.1:0"])
+            // the telemetry log goes to cargo's scratch folder, not the repository's logs/
+            .arg("--log-dir")
+            .arg(std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("tlogs"))
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()

@@ -70,8 +70,17 @@ pub fn autopilot_command(hil_port: u16, gcs_port: u16) -> Command {
             &format!("127.0.0.1:{}", free_port()),
             "--api-bind",
             "127.0.0.1:0",
-        ]);
+        ])
+        .args(["--tcp-gcs", "127.0.0.1:0"])
+        .arg("--log-dir")
+        .arg(tlog_dir());
     cmd
+}
+
+/// Where the tests' processes write their telemetry logs: cargo's scratch folder for
+/// integration tests (under target/), never the repository's logs/.
+pub fn tlog_dir() -> std::path::PathBuf {
+    std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("tlogs")
 }
 
 /// A child whose stderr goes to a file, killed at drop.

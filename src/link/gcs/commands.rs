@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{MavCmd, MavFrame, MavResult};
 
-use crate::commander::{FlightMode, HomeRequest, Request, Reposition};
+use crate::commander::{FlightMode, HomeRequest, Reposition, Request};
 use crate::model::geodesy::GeoPoint;
 
 /// COMMAND_INT's own fields: the frame and x, y as integers (degE7 for positions).
@@ -45,7 +45,10 @@ pub enum Action {
     Forward(Request),
     /// A message sent by the link (ACK first).
     RequestMessage(u32),
-    SetMessageInterval { id: u32, interval_us: f64 },
+    SetMessageInterval {
+        id: u32,
+        interval_us: f64,
+    },
     GetHomePosition,
     RunPrearmChecks,
     Storage(Storage),
@@ -196,11 +199,13 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
                 return DENIED;
             };
             match altitude(c, ctx) {
-                Ok(Some(altitude)) => Action::Forward(Request::SetHome(HomeRequest::At(GeoPoint {
-                    latitude,
-                    longitude,
-                    altitude,
-                }))),
+                Ok(Some(altitude)) => {
+                    Action::Forward(Request::SetHome(HomeRequest::At(GeoPoint {
+                        latitude,
+                        longitude,
+                        altitude,
+                    })))
+                }
                 Ok(None) => DENIED,
                 Err(a) => a,
             }
@@ -373,93 +378,331 @@ mod tests {
         let ctx = Context::default();
         use MavCmd::*;
         assert_eq!(
-            parse(&long(MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 21196.0, NAN, NAN, NAN, NAN, NAN]), &ctx),
+            parse(
+                &long(
+                    MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 21196.0, NAN, NAN, NAN, NAN, NAN]
+                ),
+                &ctx
+            ),
             Action::Forward(Request::Arm { force: true })
         );
-        assert_eq!(parse(&long(MAV_CMD_COMPONENT_ARM_DISARM, [NAN; 7]), &ctx), DENIED);
+        assert_eq!(
+            parse(&long(MAV_CMD_COMPONENT_ARM_DISARM, [NAN; 7]), &ctx),
+            DENIED
+        );
         assert_eq!(
             parse(&long(MAV_CMD_NAV_TAKEOFF, [NAN; 7]), &ctx),
             Action::Forward(Request::Takeoff { altitude: None })
         );
         // MAVProxy's `takeoff 10`: passed raw, the commander reads it
         assert_eq!(
-            parse(&long(MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10.0]), &ctx),
-            Action::Forward(Request::Takeoff { altitude: Some(10.0) })
+            parse(
+                &long(MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10.0]),
+                &ctx
+            ),
+            Action::Forward(Request::Takeoff {
+                altitude: Some(10.0)
+            })
         );
         assert_eq!(
-            parse(&long(MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, f32::INFINITY]), &ctx),
+            parse(
+                &long(
+                    MAV_CMD_NAV_TAKEOFF,
+                    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, f32::INFINITY]
+                ),
+                &ctx
+            ),
             DENIED
         );
         // COMMAND_INT relative to home: needs home
-        let rel = int(MAV_CMD_NAV_TAKEOFF, [NAN, 0.0, 0.0, NAN, 0.0, 0.0, 10.0], MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0, 0);
+        let rel = int(
+            MAV_CMD_NAV_TAKEOFF,
+            [NAN, 0.0, 0.0, NAN, 0.0, 0.0, 10.0],
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            0,
+            0,
+        );
         assert_eq!(parse(&rel, &ctx), LATER);
-        let home = Context { home_altitude: Some(488.0) };
-        assert_eq!(parse(&rel, &home), Action::Forward(Request::Takeoff { altitude: Some(498.0) }));
-        let local = int(MAV_CMD_NAV_TAKEOFF, [0.0; 7], MavFrame::MAV_FRAME_LOCAL_NED, 0, 0);
+        let home = Context {
+            home_altitude: Some(488.0),
+        };
+        assert_eq!(
+            parse(&rel, &home),
+            Action::Forward(Request::Takeoff {
+                altitude: Some(498.0)
+            })
+        );
+        let local = int(
+            MAV_CMD_NAV_TAKEOFF,
+            [0.0; 7],
+            MavFrame::MAV_FRAME_LOCAL_NED,
+            0,
+            0,
+        );
         assert_eq!(parse(&local, &home), DENIED);
         assert_eq!(
-            parse(&long(MAV_CMD_DO_SET_MODE, [1.0, 4.0, 5.0, 0.0, 0.0, 0.0, 0.0]), &ctx),
+            parse(
+                &long(MAV_CMD_DO_SET_MODE, [1.0, 4.0, 5.0, 0.0, 0.0, 0.0, 0.0]),
+                &ctx
+            ),
             Action::Forward(Request::SetMode(FlightMode::ReturnToLaunch))
         );
         assert_eq!(
-            parse(&long(MAV_CMD_DO_SET_MODE, [1.0, 6.0, NAN, 0.0, 0.0, 0.0, 0.0]), &ctx),
+            parse(
+                &long(MAV_CMD_DO_SET_MODE, [1.0, 6.0, NAN, 0.0, 0.0, 0.0, 0.0]),
+                &ctx
+            ),
             Action::Forward(Request::SetMode(FlightMode::Offboard))
         );
         // no custom-mode flag; a mode PX4 has and Kestrel not (ACRO)
-        assert_eq!(parse(&long(MAV_CMD_DO_SET_MODE, [0.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_DO_SET_MODE, [1.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), UNSUPPORTED);
-        assert_eq!(parse(&long(MAV_CMD_DO_FLIGHTTERMINATION, [0.0; 7]), &ctx), UNSUPPORTED);
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_DO_SET_MODE, [0.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0]),
+                &ctx
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_DO_SET_MODE, [1.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                &ctx
+            ),
+            UNSUPPORTED
+        );
+        assert_eq!(
+            parse(&long(MAV_CMD_DO_FLIGHTTERMINATION, [0.0; 7]), &ctx),
+            UNSUPPORTED
+        );
     }
 
     #[test]
     fn reposition_as_qgc_and_mavsdk_send_it() {
         use MavCmd::MAV_CMD_DO_REPOSITION as R;
-        let home = Context { home_altitude: Some(488.0) };
+        let home = Context {
+            home_altitude: Some(488.0),
+        };
         // QGC's go-to: COMMAND_INT, frame GLOBAL, z AMSL
-        let goto = int(R, [-1.0, 1.0, 0.0, NAN, 0.0, 0.0, 500.0], MavFrame::MAV_FRAME_GLOBAL, 473_977_420, 85_455_940);
-        let Action::Forward(Request::Reposition(r)) = parse(&goto, &home) else { panic!() };
+        let goto = int(
+            R,
+            [-1.0, 1.0, 0.0, NAN, 0.0, 0.0, 500.0],
+            MavFrame::MAV_FRAME_GLOBAL,
+            473_977_420,
+            85_455_940,
+        );
+        let Action::Forward(Request::Reposition(r)) = parse(&goto, &home) else {
+            panic!()
+        };
         assert!((r.latitude.unwrap() - 47.397742).abs() < 1e-9);
-        assert_eq!((r.altitude, r.ground_speed, r.yaw, r.change_mode), (Some(500.0), None, None, true));
+        assert_eq!(
+            (r.altitude, r.ground_speed, r.yaw, r.change_mode),
+            (Some(500.0), None, None, true)
+        );
         // QGC's pause: all NaN
         let pause = long(R, [-1.0, 1.0, 0.0, NAN, NAN, NAN, NAN]);
-        let Action::Forward(Request::Reposition(r)) = parse(&pause, &home) else { panic!() };
+        let Action::Forward(Request::Reposition(r)) = parse(&pause, &home) else {
+            panic!()
+        };
         assert_eq!((r.latitude, r.longitude, r.altitude), (None, None, None));
         // change altitude, relative frame, with a speed and a yaw
-        let alt = int(R, [5.0, 0.0, 0.0, 90.0, 0.0, 0.0, 10.0], MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, i32::MAX, i32::MAX);
-        let Action::Forward(Request::Reposition(r)) = parse(&alt, &home) else { panic!() };
-        assert_eq!((r.latitude, r.altitude, r.ground_speed, r.change_mode), (None, Some(498.0), Some(5.0), false));
+        let alt = int(
+            R,
+            [5.0, 0.0, 0.0, 90.0, 0.0, 0.0, 10.0],
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            i32::MAX,
+            i32::MAX,
+        );
+        let Action::Forward(Request::Reposition(r)) = parse(&alt, &home) else {
+            panic!()
+        };
+        assert_eq!(
+            (r.latitude, r.altitude, r.ground_speed, r.change_mode),
+            (None, Some(498.0), Some(5.0), false)
+        );
         assert!((r.yaw.unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
         // out of range
-        assert_eq!(parse(&int(R, [NAN; 7], MavFrame::MAV_FRAME_GLOBAL, 950_000_000, 0), &home), DENIED);
-        assert_eq!(parse(&long(R, [NAN, 0.0, 0.0, NAN, 47.0, NAN, NAN]), &home), DENIED);
-        assert_eq!(parse(&long(R, [-5.0, 0.0, 0.0, NAN, NAN, NAN, NAN]), &home), DENIED);
+        assert_eq!(
+            parse(
+                &int(R, [NAN; 7], MavFrame::MAV_FRAME_GLOBAL, 950_000_000, 0),
+                &home
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(&long(R, [NAN, 0.0, 0.0, NAN, 47.0, NAN, NAN]), &home),
+            DENIED
+        );
+        assert_eq!(
+            parse(&long(R, [-5.0, 0.0, 0.0, NAN, NAN, NAN, NAN]), &home),
+            DENIED
+        );
     }
 
     #[test]
     fn speed_home_mission_and_the_link_s_own() {
         use MavCmd::*;
-        let ctx = Context { home_altitude: Some(488.0) };
-        assert_eq!(parse(&long(MAV_CMD_DO_CHANGE_SPEED, [1.0, 5.0, -1.0, 0.0, 0.0, 0.0, 0.0]), &ctx), Action::Forward(Request::ChangeSpeed { ground_speed: Some(5.0) }));
-        assert_eq!(parse(&long(MAV_CMD_DO_CHANGE_SPEED, [1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0]), &ctx), Action::Accept);
-        assert_eq!(parse(&long(MAV_CMD_DO_CHANGE_SPEED, [1.0, -2.0, -1.0, 0.0, 0.0, 0.0, 0.0]), &ctx), Action::Forward(Request::ChangeSpeed { ground_speed: None }));
-        assert_eq!(parse(&long(MAV_CMD_DO_CHANGE_SPEED, [1.0, 1e6, -1.0, 0.0, 0.0, 0.0, 0.0]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_DO_CHANGE_SPEED, [2.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0]), &ctx), UNSUPPORTED);
-        assert_eq!(parse(&long(MAV_CMD_DO_SET_HOME, [1.0, 0.0, 0.0, 0.0, NAN, NAN, NAN]), &ctx), Action::Forward(Request::SetHome(HomeRequest::Current)));
+        let ctx = Context {
+            home_altitude: Some(488.0),
+        };
         assert_eq!(
-            parse(&long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, 47.5, 8.5, 500.0]), &ctx),
-            Action::Forward(Request::SetHome(HomeRequest::At(GeoPoint { latitude: 47.5, longitude: 8.5, altitude: 500.0 })))
+            parse(
+                &long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, 5.0, -1.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            Action::Forward(Request::ChangeSpeed {
+                ground_speed: Some(5.0)
+            })
         );
-        assert_eq!(parse(&long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, NAN, NAN, NAN]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, 91.0, 8.5, 500.0]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_MISSION_START, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), Action::Forward(Request::MissionStart { first: Some(0) }));
-        assert_eq!(parse(&long(MAV_CMD_MISSION_START, [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_REQUEST_MESSAGE, [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), Action::RequestMessage(242));
-        assert_eq!(parse(&long(MAV_CMD_REQUEST_MESSAGE, [NAN; 7]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_SET_MESSAGE_INTERVAL, [30.0, 2e7, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), Action::SetMessageInterval { id: 30, interval_us: 2e7 });
-        assert_eq!(parse(&long(MAV_CMD_SET_MESSAGE_INTERVAL, [30.0, -5.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_PREFLIGHT_STORAGE, [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), Action::Storage(Storage::ResetToDefaults));
-        assert_eq!(parse(&long(MAV_CMD_PREFLIGHT_STORAGE, [7.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx), DENIED);
-        assert_eq!(parse(&long(MAV_CMD_GET_HOME_POSITION, [0.0; 7]), &ctx), Action::GetHomePosition);
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            Action::Accept
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, -2.0, -1.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            Action::Forward(Request::ChangeSpeed { ground_speed: None })
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, 1e6, -1.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [2.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            UNSUPPORTED
+        );
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_DO_SET_HOME, [1.0, 0.0, 0.0, 0.0, NAN, NAN, NAN]),
+                &ctx
+            ),
+            Action::Forward(Request::SetHome(HomeRequest::Current))
+        );
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, 47.5, 8.5, 500.0]),
+                &ctx
+            ),
+            Action::Forward(Request::SetHome(HomeRequest::At(GeoPoint {
+                latitude: 47.5,
+                longitude: 8.5,
+                altitude: 500.0
+            })))
+        );
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, NAN, NAN, NAN]),
+                &ctx
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, 91.0, 8.5, 500.0]),
+                &ctx
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_MISSION_START, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                &ctx
+            ),
+            Action::Forward(Request::MissionStart { first: Some(0) })
+        );
+        assert_eq!(
+            parse(
+                &long(MAV_CMD_MISSION_START, [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                &ctx
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_REQUEST_MESSAGE,
+                    [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            Action::RequestMessage(242)
+        );
+        assert_eq!(
+            parse(&long(MAV_CMD_REQUEST_MESSAGE, [NAN; 7]), &ctx),
+            DENIED
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    [30.0, 2e7, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            Action::SetMessageInterval {
+                id: 30,
+                interval_us: 2e7
+            }
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    [30.0, -5.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_PREFLIGHT_STORAGE,
+                    [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            Action::Storage(Storage::ResetToDefaults)
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_PREFLIGHT_STORAGE,
+                    [7.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &ctx
+            ),
+            DENIED
+        );
+        assert_eq!(
+            parse(&long(MAV_CMD_GET_HOME_POSITION, [0.0; 7]), &ctx),
+            Action::GetHomePosition
+        );
     }
 
     #[test]
@@ -473,10 +716,16 @@ mod tests {
         m.forwarded(k, t0);
         assert_eq!(m.seen(k, t0), Seen::Pending);
         m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0);
-        assert_eq!(m.seen(k, t0 + Duration::from_millis(900)), Seen::Answered(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            m.seen(k, t0 + Duration::from_millis(900)),
+            Seen::Answered(MavResult::MAV_RESULT_ACCEPTED)
+        );
         assert_eq!(m.seen(k, t0 + Duration::from_millis(1100)), Seen::New);
         // another sender, other params: another command
-        let other = long(MavCmd::MAV_CMD_NAV_LAND, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let other = long(
+            MavCmd::MAV_CMD_NAV_LAND,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
         assert_ne!(retry_key(from, &other), k);
         // refused: forgotten, the retry is judged again
         m.forwarded(k, t0);

@@ -140,7 +140,10 @@ mod tests {
         let Some(MavMessage::PING(r)) = ping_reply(&p, 255, 190) else {
             panic!("no answer")
         };
-        assert_eq!((r.time_usec, r.seq, r.target_system, r.target_component), (42, 7, 255, 190));
+        assert_eq!(
+            (r.time_usec, r.seq, r.target_system, r.target_component),
+            (42, 7, 255, 190)
+        );
         assert!(ping_reply(&r, 255, 190).is_none());
     }
 }

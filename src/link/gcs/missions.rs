@@ -17,22 +17,22 @@ pub fn answer(msg: &MavMessage, sender: (u8, u8)) -> Option<MavMessage> {
         })
     };
     match msg {
-        MavMessage::MISSION_REQUEST_LIST(r) => Some(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: 0,
-            target_system: system,
-            target_component: component,
-            mission_type: r.mission_type,
-            opaque_id: 0,
-        })),
-        MavMessage::MISSION_CLEAR_ALL(c) => Some(ack(
-            c.mission_type,
-            MavMissionResult::MAV_MISSION_ACCEPTED,
-        )),
+        MavMessage::MISSION_REQUEST_LIST(r) => {
+            Some(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                count: 0,
+                target_system: system,
+                target_component: component,
+                mission_type: r.mission_type,
+                opaque_id: 0,
+            }))
+        }
+        MavMessage::MISSION_CLEAR_ALL(c) => {
+            Some(ack(c.mission_type, MavMissionResult::MAV_MISSION_ACCEPTED))
+        }
         // an upload of nothing is a clear; of something, not served yet
-        MavMessage::MISSION_COUNT(c) if c.count == 0 => Some(ack(
-            c.mission_type,
-            MavMissionResult::MAV_MISSION_ACCEPTED,
-        )),
+        MavMessage::MISSION_COUNT(c) if c.count == 0 => {
+            Some(ack(c.mission_type, MavMissionResult::MAV_MISSION_ACCEPTED))
+        }
         MavMessage::MISSION_COUNT(c) => Some(ack(
             c.mission_type,
             MavMissionResult::MAV_MISSION_UNSUPPORTED,
@@ -97,7 +97,10 @@ mod tests {
             let Some(MavMessage::MISSION_COUNT(c)) = answer(&req, (255, 190)) else {
                 panic!("no MISSION_COUNT")
             };
-            assert_eq!((c.count, c.mission_type, c.target_system, c.target_component), (0, t, 255, 190));
+            assert_eq!(
+                (c.count, c.mission_type, c.target_system, c.target_component),
+                (0, t, 255, 190)
+            );
             let clear = MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
                 target_system: 1,
                 target_component: 1,

@@ -337,11 +337,8 @@ impl GcsLink {
         self.peers.heard(addr, now);
         let hb = telemetry::heartbeat(&self.snapshot);
         self.send_to(addr, &hb, now);
-        for m in statustext::messages(
-            MavSeverity::MAV_SEVERITY_INFO,
-            &identity::startup_text(),
-            0,
-        ) {
+        for m in statustext::messages(MavSeverity::MAV_SEVERITY_INFO, &identity::startup_text(), 0)
+        {
             self.send_to(addr, &m, now);
         }
     }
@@ -575,11 +572,7 @@ impl GcsLink {
         }
     }
 
-    fn offboard(
-        &mut self,
-        sp: Result<crate::commander::OffboardSetpoint, String>,
-        now: Instant,
-    ) {
+    fn offboard(&mut self, sp: Result<crate::commander::OffboardSetpoint, String>, now: Instant) {
         match sp {
             Ok(sp) => {
                 if self.forward(ToControl::Offboard(sp)).is_err() {
@@ -649,15 +642,15 @@ impl GcsLink {
                 }
             }
             Action::RequestMessage(id) => {
-                let (result, msg) = match heartbeat::message(id, &self.snapshot, self.config.system_id)
-                {
-                    Available::Now(m) => (MavResult::MAV_RESULT_ACCEPTED, Some(m)),
-                    Available::NotYet => (MavResult::MAV_RESULT_TEMPORARILY_REJECTED, None),
-                    Available::Unknown => {
-                        self.counters.unsupported_commands += 1;
-                        (MavResult::MAV_RESULT_UNSUPPORTED, None)
-                    }
-                };
+                let (result, msg) =
+                    match heartbeat::message(id, &self.snapshot, self.config.system_id) {
+                        Available::Now(m) => (MavResult::MAV_RESULT_ACCEPTED, Some(m)),
+                        Available::NotYet => (MavResult::MAV_RESULT_TEMPORARILY_REJECTED, None),
+                        Available::Unknown => {
+                            self.counters.unsupported_commands += 1;
+                            (MavResult::MAV_RESULT_UNSUPPORTED, None)
+                        }
+                    };
                 self.ack(from, command, result, sys, comp, now);
                 if let Some(m) = msg {
                     self.send_to(from, &m, now);
@@ -677,7 +670,14 @@ impl GcsLink {
             }
             Action::GetHomePosition => match telemetry::home_position(&self.snapshot) {
                 Some(h) => {
-                    self.ack(from, command, MavResult::MAV_RESULT_ACCEPTED, sys, comp, now);
+                    self.ack(
+                        from,
+                        command,
+                        MavResult::MAV_RESULT_ACCEPTED,
+                        sys,
+                        comp,
+                        now,
+                    );
                     self.send_to(from, &h, now);
                 }
                 None => self.ack(
@@ -690,7 +690,14 @@ impl GcsLink {
                 ),
             },
             Action::RunPrearmChecks => {
-                self.ack(from, command, MavResult::MAV_RESULT_ACCEPTED, sys, comp, now);
+                self.ack(
+                    from,
+                    command,
+                    MavResult::MAV_RESULT_ACCEPTED,
+                    sys,
+                    comp,
+                    now,
+                );
                 let status = telemetry::sys_status(&self.snapshot);
                 self.broadcast(&status, now);
                 let mut missing: Vec<&str> = self.snapshot.status.missing();
@@ -698,7 +705,10 @@ impl GcsLink {
                     missing.insert(0, "no sensor data");
                 }
                 let (severity, text) = if missing.is_empty() {
-                    (MavSeverity::MAV_SEVERITY_INFO, "Preflight checks passed".to_string())
+                    (
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "Preflight checks passed".to_string(),
+                    )
                 } else {
                     (
                         MavSeverity::MAV_SEVERITY_WARNING,
@@ -713,9 +723,14 @@ impl GcsLink {
                     self.ack(from, command, result, sys, comp, now);
                 }
             }
-            Action::Accept => {
-                self.ack(from, command, MavResult::MAV_RESULT_ACCEPTED, sys, comp, now)
-            }
+            Action::Accept => self.ack(
+                from,
+                command,
+                MavResult::MAV_RESULT_ACCEPTED,
+                sys,
+                comp,
+                now,
+            ),
             Action::Refuse(result) => {
                 if result == MavResult::MAV_RESULT_UNSUPPORTED {
                     self.counters.unsupported_commands += 1;
@@ -761,7 +776,12 @@ impl GcsLink {
                         let text = format!("Parameters not saved: {e}");
                         log::error!("{text} ({})", p.path.display());
                         drop(p);
-                        self.status_text(MavSeverity::MAV_SEVERITY_WARNING, &text, Cause::Link, now);
+                        self.status_text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &text,
+                            Cause::Link,
+                            now,
+                        );
                         MavResult::MAV_RESULT_FAILED
                     }
                 });
@@ -822,7 +842,12 @@ impl GcsLink {
             }
             Err(params::SetRefused::Refused { index, why }) => {
                 self.counters.refused_params += 1;
-                self.status_text(MavSeverity::MAV_SEVERITY_WARNING, &why, Cause::RefusedParam, now);
+                self.status_text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &why,
+                    Cause::RefusedParam,
+                    now,
+                );
                 if let Some(m) = params::param_value(&self.params, index) {
                     self.broadcast(&m, now);
                 }
@@ -1047,6 +1072,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(deprecated)]
     fn identity_protocol_version_and_the_empty_plan() {
         let (mut l, _rx) = link();
         let now = Instant::now();
@@ -1054,7 +1080,11 @@ mod tests {
         for id in [148.0, 300.0, 397.0, 242.0] {
             let mut p = [0.0; 7];
             p[0] = id;
-            l.on_bytes(&frame(&command(MavCmd::MAV_CMD_REQUEST_MESSAGE, p)), gcs, now);
+            l.on_bytes(
+                &frame(&command(MavCmd::MAV_CMD_REQUEST_MESSAGE, p)),
+                gcs,
+                now,
+            );
         }
         let req = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
             target_system: 1,
@@ -1080,13 +1110,15 @@ mod tests {
                 MAV_RESULT_TEMPORARILY_REJECTED
             ]
         );
-        assert!(out
-            .iter()
-            .any(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(v) if v.flight_sw_version == 0x0110_0000)));
+        assert!(out.iter().any(
+            |m| matches!(m, MavMessage::AUTOPILOT_VERSION(v) if v.flight_sw_version == 0x0110_0000)
+        ));
         assert!(out
             .iter()
             .any(|m| matches!(m, MavMessage::PROTOCOL_VERSION(v) if v.max_version == 200)));
-        assert!(out.iter().any(|m| matches!(m, MavMessage::MISSION_COUNT(c) if c.count == 0
+        assert!(out
+            .iter()
+            .any(|m| matches!(m, MavMessage::MISSION_COUNT(c) if c.count == 0
             && c.mission_type == MavMissionType::MAV_MISSION_TYPE_FENCE)));
     }
 
@@ -1134,7 +1166,10 @@ mod tests {
         for _ in 0..100 {
             l.on_bytes(&frame(&hb), "127.0.0.1:40000".parse().unwrap(), now);
         }
-        assert!(matches!(rx.try_recv(), Ok(ToControl::GcsHeartbeat { link: 0 })));
+        assert!(matches!(
+            rx.try_recv(),
+            Ok(ToControl::GcsHeartbeat { link: 0 })
+        ));
         assert!(rx.try_recv().is_err());
     }
 }

@@ -95,7 +95,11 @@ fn motion(
         a,
         "acceleration",
     )?;
-    let yaw = scalar(mask.contains(Mask::POSITION_TARGET_TYPEMASK_YAW_IGNORE), yaw, "yaw")?;
+    let yaw = scalar(
+        mask.contains(Mask::POSITION_TARGET_TYPEMASK_YAW_IGNORE),
+        yaw,
+        "yaw",
+    )?;
     let yaw_rate = scalar(
         mask.contains(Mask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE),
         yaw_rate,
@@ -357,7 +361,7 @@ mod tests {
             afz: 0.0,
             yaw: 0.0,
             yaw_rate: 0.0,
-            type_mask: Mask::from_bits_truncate(0b1111_1111_1000),
+            type_mask: Mask::from_bits_truncate(0b1101_1111_1000),
             target_system: 1,
             target_component: 1,
             coordinate_frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -391,7 +395,11 @@ mod tests {
         };
         assert!(matches!(
             attitude_target(&s),
-            Ok(OffboardSetpoint::Attitude { attitude: Some(_), body_rates: None, .. })
+            Ok(OffboardSetpoint::Attitude {
+                attitude: Some(_),
+                body_rates: None,
+                ..
+            })
         ));
         s.thrust = 1.5;
         assert!(attitude_target(&s).is_err());

@@ -138,7 +138,10 @@ mod tests {
             Err(SetRefused::Unknown(n)) if n == "NO_SUCH"
         ));
         assert!(matches!(
-            check_set(&params, &set("MPC_XY_P", 1.5, MavParamType::MAV_PARAM_TYPE_INT32)),
+            check_set(
+                &params,
+                &set("MPC_XY_P", 1.5, MavParamType::MAV_PARAM_TYPE_INT32)
+            ),
             Err(SetRefused::Refused { .. })
         ));
         assert!(matches!(

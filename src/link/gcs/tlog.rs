@@ -42,7 +42,11 @@ pub fn records(bytes: &[u8]) -> Result<Vec<(u64, &[u8])>, String> {
                 12 + frame[1] as usize + if signed { 13 } else { 0 }
             }
             0xFE => 8 + frame[1] as usize,
-            b => return Err(format!("byte {at}: no MAVLink magic after the timestamp ({b:#x})")),
+            b => {
+                return Err(format!(
+                    "byte {at}: no MAVLink magic after the timestamp ({b:#x})"
+                ))
+            }
         };
         if frame.len() < len {
             return Err(format!("truncated frame at byte {at}"));
@@ -109,7 +113,9 @@ impl Tlog {
         let shown = path.clone();
         std::thread::Builder::new()
             .name("tlog".into())
-            .spawn(move || write_log(std::io::BufWriter::with_capacity(1 << 16, file), rx, &shown))?;
+            .spawn(move || {
+                write_log(std::io::BufWriter::with_capacity(1 << 16, file), rx, &shown)
+            })?;
         Ok((
             Tlog {
                 tx,
@@ -195,7 +201,10 @@ mod tests {
     fn the_log_is_written_and_a_full_disk_stops_only_the_log() {
         let dir = std::env::temp_dir().join(format!("kestrel-tlog-{}", std::process::id()));
         let (log, path) = Tlog::create(&dir, 3).unwrap();
-        let frame = encode_v2(header(1, 1, 0), &crate::link::gcs::identity::protocol_version());
+        let frame = encode_v2(
+            header(1, 1, 0),
+            &crate::link::gcs::identity::protocol_version(),
+        );
         for _ in 0..10 {
             log.frame(&frame);
         }
