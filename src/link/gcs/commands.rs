@@ -131,8 +131,8 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
         MAV_CMD_COMPONENT_ARM_DISARM => {
             let force = p[1] == 21196.0;
             match p[0] {
-                x if x == 1.0 => Action::Forward(Request::Arm { force }),
-                x if x == 0.0 => Action::Forward(Request::Disarm { force }),
+                1.0 => Action::Forward(Request::Arm { force }),
+                0.0 => Action::Forward(Request::Disarm { force }),
                 _ => DENIED,
             }
         }
@@ -182,7 +182,7 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
             }
             match p[1] {
                 s if s == -1.0 || s.is_nan() => Action::Accept,
-                s if s == -2.0 => Action::Forward(Request::ChangeSpeed { ground_speed: None }),
+                -2.0 => Action::Forward(Request::ChangeSpeed { ground_speed: None }),
                 s if s.is_finite() && s > 0.0 && s <= 100.0 => {
                     Action::Forward(Request::ChangeSpeed {
                         ground_speed: Some(s as f64),

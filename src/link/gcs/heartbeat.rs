@@ -7,6 +7,8 @@ use super::{identity, missions};
 use crate::link::telemetry::{self, Snapshot};
 
 /// What a message id gives now.
+// made and sent at once, never stored: the size of its message is no cost
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Available {
     Now(MavMessage),

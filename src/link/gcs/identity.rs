@@ -92,14 +92,12 @@ pub fn protocol_version() -> MavMessage {
 /// PX4's PING: a request (target 0/0) is answered with the same time and sequence, addressed
 /// to its sender; a ping addressed to someone (an answer) is not answered.
 pub fn ping_reply(p: &PING_DATA, sender_system: u8, sender_component: u8) -> Option<MavMessage> {
-    (p.target_system == 0 && p.target_component == 0).then(|| {
-        MavMessage::PING(PING_DATA {
-            time_usec: p.time_usec,
-            seq: p.seq,
-            target_system: sender_system,
-            target_component: sender_component,
-        })
-    })
+    (p.target_system == 0 && p.target_component == 0).then_some(MavMessage::PING(PING_DATA {
+        time_usec: p.time_usec,
+        seq: p.seq,
+        target_system: sender_system,
+        target_component: sender_component,
+    }))
 }
 
 #[cfg(test)]

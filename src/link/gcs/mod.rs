@@ -715,7 +715,7 @@ impl GcsLink {
                         format!("Preflight checks failed: {}", missing.join(", ")),
                     )
                 };
-                self.status_text(severity, &text, Cause::Event, now);
+                self.status_text(severity, &text, statustext::event(&text), now);
             }
             Action::Storage(op) => {
                 let result = self.storage(op, reply(0), now);
@@ -906,7 +906,7 @@ impl GcsLink {
                 }
             }
             ToLink::StatusText { severity, text } => {
-                self.status_text(severity, &text, Cause::Event, now)
+                self.status_text(severity, &text, statustext::event(&text), now)
             }
             ToLink::ParamValue { index, value } => {
                 if let Some(def) = Params::def(index) {
@@ -948,7 +948,12 @@ impl GcsLink {
         let (ids, notice) = self.streams.due(self.snapshot.time_us, wall);
         if let Some(text) = notice {
             log::info!("{} link: {text}", self.config.name);
-            self.status_text(MavSeverity::MAV_SEVERITY_INFO, &text, Cause::Event, now);
+            self.status_text(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &text,
+                statustext::event(&text),
+                now,
+            );
         }
         for id in ids {
             if let Available::Now(m) = heartbeat::message(id, &self.snapshot, self.config.system_id)
@@ -971,10 +976,11 @@ impl GcsLink {
             self.broadcast(&hb, now);
         }
         if first {
+            let text = identity::startup_text();
             self.status_text(
                 MavSeverity::MAV_SEVERITY_INFO,
-                &identity::startup_text(),
-                Cause::Event,
+                &text,
+                statustext::event(&text),
                 now,
             );
         }
@@ -1146,7 +1152,7 @@ mod tests {
             let MavMessage::STATUSTEXT(t) = m else {
                 panic!("{m:?}")
             };
-            assert!(!t.text.iter().any(|&b| b == 0x1b));
+            assert!(!t.text.contains(&0x1b));
         }
         assert_eq!(l.counters().peers_evicted, 30_000 - MAX_PEERS as u64);
     }

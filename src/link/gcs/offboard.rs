@@ -25,6 +25,14 @@ pub struct Frame {
 
 type Mask = PositionTargetTypemask;
 
+/// Velocity, acceleration, yaw and yaw rate of a setpoint, each given or not.
+type Motion = (
+    Option<Vector3<f64>>,
+    Option<Vector3<f64>>,
+    Option<f64>,
+    Option<f64>,
+);
+
 /// A vector whose three components are all given (Some), all ignored (None), or a refusal.
 fn vector(
     mask: Mask,
@@ -56,22 +64,7 @@ fn scalar(ignore: bool, x: f32, what: &str) -> Result<Option<f64>, String> {
 }
 
 /// Velocity, acceleration, yaw and yaw rate: shared by the local and global setpoints.
-#[allow(clippy::type_complexity)]
-fn motion(
-    mask: Mask,
-    v: [f32; 3],
-    a: [f32; 3],
-    yaw: f32,
-    yaw_rate: f32,
-) -> Result<
-    (
-        Option<Vector3<f64>>,
-        Option<Vector3<f64>>,
-        Option<f64>,
-        Option<f64>,
-    ),
-    String,
-> {
+fn motion(mask: Mask, v: [f32; 3], a: [f32; 3], yaw: f32, yaw_rate: f32) -> Result<Motion, String> {
     if mask.contains(Mask::POSITION_TARGET_TYPEMASK_FORCE_SET) {
         return Err("force setpoints are not supported".into());
     }
@@ -116,15 +109,7 @@ fn position_bits() -> [Mask; 3] {
     ]
 }
 
-fn trajectory(
-    position: Option<Vector3<f64>>,
-    m: (
-        Option<Vector3<f64>>,
-        Option<Vector3<f64>>,
-        Option<f64>,
-        Option<f64>,
-    ),
-) -> Result<OffboardSetpoint, String> {
+fn trajectory(position: Option<Vector3<f64>>, m: Motion) -> Result<OffboardSetpoint, String> {
     let (velocity, acceleration, yaw, yaw_rate) = m;
     if position.is_none() && velocity.is_none() && acceleration.is_none() {
         return Err("no position, velocity or acceleration given".into());

@@ -45,7 +45,7 @@ pub fn messages(severity: MavSeverity, text: &str, chunk_id: u16) -> Vec<MavMess
 }
 
 /// Why a text is said: its own rate limit.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Cause {
     /// Caused by what a client sent (an unknown parameter, a refused value or mode): at most
     /// one a second per cause, the rest counted.
@@ -55,29 +55,37 @@ pub enum Cause {
     Link,
     /// An event of the control loop (arming, modes, failsafes): said once each by it, so only
     /// a burst beyond what a flight produces is cut (a client hammering a refused command).
-    Event,
+    /// One bucket per kind of event (`event`), so a hammered refusal cannot silence a failsafe.
+    Event(u64),
 }
 
+/// The cause of a control-loop text: its words before the first ':' or digit ("Arming
+/// denied", "Takeoff to", "Failsafe").
+pub fn event(text: &str) -> Cause {
+    use std::hash::{Hash, Hasher};
+    let kind = text
+        .split(|c: char| c == ':' || c.is_ascii_digit())
+        .next()
+        .unwrap_or("");
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    kind.hash(&mut h);
+    Cause::Event(h.finish())
+}
+
+/// Causes remembered at most (the oldest forgotten first).
+const MAX_CAUSES: usize = 32;
+
 /// One bucket per cause.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct TextLimiter {
     buckets: Vec<(Cause, TokenBucket)>,
     pub suppressed: u64,
 }
 
-impl Default for TextLimiter {
-    fn default() -> Self {
-        Self {
-            buckets: Vec::new(),
-            suppressed: 0,
-        }
-    }
-}
-
 impl TextLimiter {
     fn bucket(cause: Cause, now: Instant) -> TokenBucket {
         match cause {
-            Cause::Event => TokenBucket::new(20.0, 40.0, now),
+            Cause::Event(_) => TokenBucket::new(20.0, 40.0, now),
             _ => TokenBucket::new(1.0, 1.0, now),
         }
     }
@@ -87,6 +95,9 @@ impl TextLimiter {
         let i = match self.buckets.iter().position(|(c, _)| *c == cause) {
             Some(i) => i,
             None => {
+                if self.buckets.len() >= MAX_CAUSES {
+                    self.buckets.remove(0);
+                }
                 self.buckets.push((cause, Self::bucket(cause, now)));
                 self.buckets.len() - 1
             }
@@ -134,8 +145,12 @@ mod tests {
         assert_eq!(said, 1);
         assert!(l.allow(Cause::RefusedParam, t0));
         assert!(l.allow(Cause::UnknownParam, t0 + Duration::from_secs(1)));
-        let events = (0..1000).filter(|_| l.allow(Cause::Event, t0)).count();
+        let denied = event("Arming denied: no 3D GPS fix");
+        assert_eq!(denied, event("Arming denied: position not converged"));
+        let events = (0..1000).filter(|_| l.allow(denied, t0)).count();
         assert_eq!(events, 40);
         assert_eq!(l.suppressed, 999 + 960);
+        // a hammered refusal leaves the other events their own rate
+        assert!(l.allow(event("Failsafe: data link lost"), t0));
     }
 }
