@@ -273,13 +273,24 @@ impl GcsLink {
         self.send_frame(addr, encode_v2(header, msg), now);
     }
 
-    /// To the default peer and everyone heard recently (TCP: every client), logged once.
+    /// To the default peer and everyone heard recently (TCP: every client), logged once. For
+    /// what bounds itself (streams, heartbeats, rate-limited texts, state changes): no budget,
+    /// so a stream burst (before the decimation has measured the speed) cannot starve a text.
     fn broadcast(&mut self, msg: &MavMessage, now: Instant) {
+        self.broadcast_within(msg, now, false);
+    }
+
+    /// A broadcast a client's input causes (PARAM_VALUE after a set): within each budget.
+    fn broadcast_budgeted(&mut self, msg: &MavMessage, now: Instant) {
+        self.broadcast_within(msg, now, true);
+    }
+
+    fn broadcast_within(&mut self, msg: &MavMessage, now: Instant, budgeted: bool) {
         let header = self.next_header();
         let frame = encode_v2(header, msg);
         let mut logged = false;
         for t in self.peers.targets(now) {
-            if self.peers.spend(t, now) {
+            if !budgeted || self.peers.spend(t, now) {
                 if !logged {
                     self.log_frame(&frame);
                     logged = true;
@@ -699,7 +710,7 @@ impl GcsLink {
                     now,
                 );
                 let status = telemetry::sys_status(&self.snapshot);
-                self.broadcast(&status, now);
+                self.broadcast_budgeted(&status, now);
                 let mut missing: Vec<&str> = self.snapshot.status.missing();
                 if self.snapshot.sensor_timeout {
                     missing.insert(0, "no sensor data");
@@ -849,7 +860,7 @@ impl GcsLink {
                     now,
                 );
                 if let Some(m) = params::param_value(&self.params, index) {
-                    self.broadcast(&m, now);
+                    self.broadcast_budgeted(&m, now);
                 }
             }
         }
@@ -916,7 +927,7 @@ impl GcsLink {
                     }
                 }
                 if let Some(m) = params::param_value(&self.params, index) {
-                    self.broadcast(&m, now);
+                    self.broadcast_budgeted(&m, now);
                 }
             }
         }
@@ -1155,6 +1166,38 @@ mod tests {
             assert!(!t.text.contains(&0x1b));
         }
         assert_eq!(l.counters().peers_evicted, 30_000 - MAX_PEERS as u64);
+    }
+
+    #[test]
+    fn a_burst_of_streams_starves_neither_texts_nor_answers() {
+        let (mut l, _rx) = link();
+        let now = Instant::now();
+        // the simulation racing ahead before the decimation has measured its speed
+        for k in 1..2000u64 {
+            let s = Snapshot {
+                time_us: k * 20_000,
+                ..Snapshot::default()
+            };
+            l.on_snapshot(s, now);
+        }
+        l.out.clear();
+        l.on_reply(
+            ToLink::StatusText {
+                severity: MavSeverity::MAV_SEVERITY_INFO,
+                text: "Ready to arm".into(),
+            },
+            now,
+        );
+        let request = command(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        l.on_bytes(&frame(&request), "127.0.0.1:14550".parse().unwrap(), now);
+        let out = sent(&mut l);
+        assert!(out.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(_))));
+        assert!(out
+            .iter()
+            .any(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(_))));
     }
 
     #[test]
