@@ -65,6 +65,22 @@ pub enum EventKind {
     MotorFailure { motor: usize },
     /// Rotor `motor` produces `efficiency` (0..1) of its thrust and drag torque.
     MotorEfficiency { motor: usize, efficiency: f64 },
+    /// The vehicle is put in this state at once (rotors keep their speed): the thesis's
+    /// initial condition posed to an autopilot already hovering, for studies that start in the
+    /// air on the two-process SITL. No sensor sees the jump happen (the IMU measures the
+    /// motion before and after it), so an estimator in the loop starts from a wrong state.
+    SetState {
+        /// World NED position, m.
+        position: [f64; 3],
+        /// Roll, pitch, yaw, rad.
+        attitude: [f64; 3],
+        /// World NED velocity, m/s.
+        #[serde(default)]
+        velocity: [f64; 3],
+        /// Body rates p, q, r, rad/s.
+        #[serde(default)]
+        body_rates: [f64; 3],
+    },
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -242,6 +258,30 @@ impl Scenario {
                 }
                 EventKind::TorqueImpulse { torque, .. } if !finite(torque) => {
                     return Err(err(line, &field("torque"), "must be finite".into()))
+                }
+                EventKind::SetState {
+                    position,
+                    attitude,
+                    velocity,
+                    body_rates,
+                } => {
+                    for (name, v) in [
+                        ("position", position),
+                        ("attitude", attitude),
+                        ("velocity", velocity),
+                        ("body_rates", body_rates),
+                    ] {
+                        if !finite(v) {
+                            return Err(err(line, &field(name), "must be finite".into()));
+                        }
+                    }
+                    if attitude[1].abs() >= std::f64::consts::FRAC_PI_2 {
+                        return Err(err(
+                            line,
+                            &field("attitude"),
+                            "pitch must be within ±π/2".into(),
+                        ));
+                    }
                 }
                 _ => {}
             }
@@ -432,6 +472,24 @@ efficiency = 0.8
         let bad = GOOD.replace("motor = 2", "motor = 7");
         let e = Scenario::parse(&bad, "s.toml").unwrap_err();
         assert_eq!((e.line, e.field.as_str()), (17, "event[1].motor"));
+    }
+
+    #[test]
+    fn set_state_parses_and_is_checked() {
+        let text = "[[event]]\ntime = 40\nkind = \"set_state\"\nposition = [2.0, 3.0, -10.0]\nattitude = [0.2, 0.4, 0.8]\n";
+        let s = Scenario::parse(text, "s.toml").unwrap();
+        assert_eq!(
+            s.events[0].kind,
+            EventKind::SetState {
+                position: [2.0, 3.0, -10.0],
+                attitude: [0.2, 0.4, 0.8],
+                velocity: [0.0; 3],
+                body_rates: [0.0; 3],
+            }
+        );
+        let bad = text.replace("0.4, 0.8", "1.6, 0.8");
+        let e = Scenario::parse(&bad, "s.toml").unwrap_err();
+        assert_eq!((e.line, e.field.as_str()), (5, "event[0].attitude"), "{e}");
     }
 
     #[test]

@@ -257,6 +257,20 @@ impl Simulator {
                 EventKind::MotorEfficiency { motor, efficiency } => {
                     self.plant.rotor_efficiency[motor - 1] = efficiency
                 }
+                EventKind::SetState {
+                    position,
+                    attitude,
+                    velocity,
+                    body_rates,
+                } => {
+                    let q =
+                        UnitQuaternion::from_euler_angles(attitude[0], attitude[1], attitude[2]);
+                    body.position = Vector3::from(position);
+                    body.attitude = q;
+                    body.velocity = q.inverse() * Vector3::from(velocity);
+                    body.body_rates = Vector3::from(body_rates);
+                    self.plant.landed = position[2] >= 0.0 && self.plant.landed;
+                }
             }
         }
     }
@@ -346,5 +360,36 @@ impl Simulator {
             wind: self.environment.wind(self.time()),
             landed: self.plant.landed,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_state_poses_the_vehicle() {
+        let scenario = Scenario::parse(
+            "[initial]\nposition = [0.0, 0.0, -8.0]\n[[event]]\ntime = 0.1\nkind = \"set_state\"\nposition = [2.0, 3.0, -10.0]\nattitude = [0.2, 0.4, 0.8]\nvelocity = [1.0, 0.0, 0.0]\n",
+            "s.toml",
+        )
+        .unwrap();
+        let mut sim = Simulator::new(SimConfig {
+            scenario,
+            ..SimConfig::default()
+        })
+        .unwrap();
+        for _ in 0..25 {
+            sim.advance();
+        }
+        let before = sim.truth();
+        assert!((before.position - Vector3::new(0.0, 0.0, -8.0)).norm() < 0.01);
+        sim.advance();
+        let t = sim.truth();
+        let (r, p, y) = t.attitude.euler_angles();
+        assert!((t.position.x - 2.0).abs() < 0.01, "{}", t.position);
+        assert!((t.position.y - 3.0).abs() < 0.01 && (t.position.z + 10.0).abs() < 0.01);
+        assert!((r - 0.2).abs() < 0.01 && (p - 0.4).abs() < 0.01 && (y - 0.8).abs() < 0.01);
+        assert!((t.velocity.x - 1.0).abs() < 0.05);
     }
 }

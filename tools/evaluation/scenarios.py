@@ -1,0 +1,210 @@
+"""The scenarios S1-S7 and the plant vehicles of the model-mismatch study: pure data and text.
+
+Every scenario is flown the same way on the two-process SITL (`kestrel sitl --speed max`): the
+vehicle starts on the ground, a ground station arms it and takes off to the hover height
+(MAVLink, as tests/python/sitl.py does), and the scenario's event comes at a fixed simulated time
+(EVENT_TIME), well after the takeoff has settled. The thesis's studies start in the air; S1 poses
+its initial state to the hovering autopilot with the plant's `set_state` event, so the response
+is the thesis's initial-condition response about the hover point the autopilot holds.
+"""
+
+from dataclasses import dataclass, field
+import itertools
+import random
+
+# When the studied event happens, simulated s: ready to arm takes about 17 s (the estimator
+# converging on the ground), the takeoff to 8 m about 4 s, then 20 s of hover settle it.
+EVENT_TIME = 45.0
+# How long after the event the response is recorded, s: over twice the longest thesis time.
+RESPONSE_S = 30.0
+HOVER_Z = -8.0  # the thesis's equilibrium: 8 m up (NED)
+
+AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A disturbance drawn on the plots: from `time` for `duration` s (0: an instant)."""
+    time: float
+    label: str
+    duration: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    key: str
+    title: str
+    # "step": the response to an initial error (S1); "disturbance": the return after a push
+    # (S2, S3); "hold": position hold in wind (S4); "flight": takeoff, hover, land (S5)
+    kind: str
+    toml: str
+    takeoff_alt: float = -HOVER_Z
+    event_time: float = EVENT_TIME
+    duration: float = EVENT_TIME + RESPONSE_S
+    markers: tuple = ()
+    plant_args: tuple = ()
+    note: str = ""
+
+
+def _event(kind, time=EVENT_TIME, **fields):
+    lines = ["[[event]]", f"time = {time}", f'kind = "{kind}"']
+    for k, v in fields.items():
+        lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v):
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v))
+
+
+def s1_initial_condition(position=(2.0, 3.0, -10.0), attitude=(0.2, 0.4, 0.8)):
+    """The thesis's x0 (X 2, Y 3, 10 m up, φ 0.2, θ 0.4, ψ 0.8) posed to the autopilot hovering at
+    (0, 0, 8 m up), ψ 0."""
+    toml = (f'name = "S1 initial condition"\n\n'
+            + _event("set_state", position=list(position), attitude=list(attitude)))
+    return Scenario("S1", "initial condition X 2, Y 3, 10 m up, φ 0.2, θ 0.4, ψ 0.8 rad → hover at 8 m",
+                    "step", toml, markers=(Marker(EVENT_TIME, "x0 posed"),))
+
+
+def s2_wind_disturbance(velocity=(2.0, 3.0, 2.0), body_rates=(0.4, 0.6, 0.8)):
+    """The thesis's disturbance I: steps added to the velocity states while hovering."""
+    toml = ('name = "S2 velocity and rate steps"\n\n'
+            + _event("velocity_kick", velocity=list(velocity))
+            + "\n" + _event("rate_kick", body_rates=list(body_rates)))
+    return Scenario("S2", "velocity steps Ẋ +2, Ẏ +3, Ż +2 m/s and rate steps +0.4, +0.6, +0.8 rad/s",
+                    "disturbance", toml, markers=(Marker(EVENT_TIME, "kicks"),))
+
+
+SIDE_JERK_N = 5.0  # about 1 g on the 0.5 kg DraganFlyer
+SIDE_JERK_S = 0.2  # so 1 N·s: 2 m/s of velocity change
+
+
+def s3_side_jerk(axis):
+    """The thesis's disturbance II, a push on the acceleration: along −X, or down (+Z, NED)."""
+    force = {"x": [-SIDE_JERK_N, 0.0, 0.0], "z": [0.0, 0.0, SIDE_JERK_N]}[axis]
+    toml = (f'name = "S3 side jerk along {"−X" if axis == "x" else "+Z (down)"}"\n\n'
+            + _event("force_impulse", force=force, duration=SIDE_JERK_S))
+    what = "−X" if axis == "x" else "the vertical (down)"
+    return Scenario(f"S3{axis}", f"side jerk: {SIDE_JERK_N:g} N for {SIDE_JERK_S:g} s along {what}",
+                    "disturbance", toml, markers=(Marker(EVENT_TIME, "impulse", SIDE_JERK_S),))
+
+
+WIND = (5.0, 0.0, 0.0)
+TURBULENCE_SIGMA = 1.0  # m/s per axis (σ_u of light-to-moderate low-altitude turbulence at 5 m/s)
+TURBULENCE_TAU = 2.0  # s: L/V with L = 10 m at 5 m/s (Dryden's vertical scale at 10 m height)
+HOLD_S = 60.0
+
+
+def s4_wind():
+    """Steady 5 m/s wind from the start (the vehicle takes off into it) with seeded first-order
+    Gauss-Markov turbulence: position hold judged over HOLD_S from EVENT_TIME."""
+    toml = (f'name = "S4 5 m/s wind with turbulence"\nwind = {_toml_value(WIND)}\n'
+            f"turbulence = {TURBULENCE_SIGMA}\nturbulence_time_constant = {TURBULENCE_TAU}\n")
+    return Scenario("S4", f"steady {WIND[0]:g} m/s wind (north) with turbulence σ {TURBULENCE_SIGMA:g} m/s, "
+                    f"τ {TURBULENCE_TAU:g} s: position hold", "hold", toml,
+                    duration=EVENT_TIME + HOLD_S, markers=(Marker(EVENT_TIME, "hold window", HOLD_S),))
+
+
+def s5_flight():
+    """Take off to 10 m, hover 30 s, land (the flight compared with PX4)."""
+    return Scenario("S5", "take off to 10 m, hover 30 s, land", "flight", 'name = "S5 takeoff, hover, land"\n',
+                    takeoff_alt=10.0, duration=150.0)
+
+
+def all_scenarios():
+    """S1-S5 in order (S6 needs missions, issue 10; S7 is S1 on mismatched plants)."""
+    return [s1_initial_condition(), s2_wind_disturbance(), s3_side_jerk("x"), s3_side_jerk("z"), s4_wind(),
+            s5_flight()]
+
+
+def by_key(key):
+    for s in all_scenarios():
+        if s.key == key:
+            return s
+    raise KeyError(key)
+
+
+# --- S7: model mismatch ------------------------------------------------------------------------
+
+# The DraganFlyer IV (Vehicle::draganflyer, the autopilot's model).
+NOMINAL = {"mass": 0.5, "inertia": (0.0086, 0.0086, 0.0172), "thrust_coefficient": 3.13e-5}
+CORNER_SPREAD = {"mass": 0.20, "inertia": 0.20, "thrust_coefficient": 0.10}
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """Factors of the plant's mass, inertia and thrust coefficient over the autopilot's model."""
+    mass: float = 1.0
+    inertia: float = 1.0
+    thrust_coefficient: float = 1.0
+
+    @property
+    def label(self):
+        pct = lambda f: f"{(f - 1) * 100:+.0f}%"
+        return f"m {pct(self.mass)}, J {pct(self.inertia)}, b {pct(self.thrust_coefficient)}"
+
+    def is_nominal(self):
+        return self.mass == self.inertia == self.thrust_coefficient == 1.0
+
+
+def corners(spread=CORNER_SPREAD):
+    """The 8 corners of the mismatch box: mass ±20 %, inertia ±20 %, thrust coefficient ±10 %."""
+    return [Mismatch(1 + sm * spread["mass"], 1 + si * spread["inertia"], 1 + sb * spread["thrust_coefficient"])
+            for sm, si, sb in itertools.product((-1, 1), repeat=3)]
+
+
+def random_mismatch(rng: random.Random, spread=CORNER_SPREAD):
+    """A mismatch drawn uniformly inside the box (Monte-Carlo campaigns)."""
+    return Mismatch(*(1 + rng.uniform(-spread[k], spread[k]) for k in ("mass", "inertia", "thrust_coefficient")))
+
+
+def vehicle_toml(m: Mismatch):
+    """The plant's vehicle file for a mismatch: the DraganFlyer with scaled mass, inertia and b
+    (every other field keeps Vehicle::draganflyer's value)."""
+    j = [NOMINAL["inertia"][i] * m.inertia for i in range(3)]
+    return (f'name = "DraganFlyer IV, {m.label}"\n'
+            f"mass = {NOMINAL['mass'] * m.mass!r}\n"
+            f"inertia = [{j[0]!r}, {j[1]!r}, {j[2]!r}]\n"
+            f"thrust_coefficient = {NOMINAL['thrust_coefficient'] * m.thrust_coefficient!r}\n")
+
+
+@dataclass
+class Job:
+    """One flight: a scenario, a controller, a feedback source, a seed, a plant mismatch."""
+    scenario: Scenario
+    controller: str  # pid | lqr
+    source: str  # truth | estimator
+    seed: int = 1
+    mismatch: Mismatch = field(default_factory=Mismatch)
+    study: str = ""  # S7 for the mismatch corners, "campaign" for Monte-Carlo runs
+
+    @property
+    def name(self):
+        s = f"{self.scenario.key}_{self.controller}_{self.source}_seed{self.seed}"
+        if not self.mismatch.is_nominal():
+            m = self.mismatch
+            s += f"_m{m.mass:.3f}_J{m.inertia:.3f}_b{m.thrust_coefficient:.3f}"
+        return (self.study + "_" if self.study else "") + s
+
+
+def evaluation_jobs(keys, controllers=("pid", "lqr"), sources=("truth", "estimator"), seed=1, s7=True):
+    """The flights of one evaluation: each scenario for each controller and source, and S7 (S1
+    on each corner's plant) when asked."""
+    jobs = [Job(by_key(k), c, src, seed) for k in keys for c in controllers for src in sources]
+    if s7:
+        jobs += [Job(s1_initial_condition(), c, src, seed, m, "S7") for m in corners() for c in controllers
+                 for src in sources]
+    return jobs
+
+
+def campaign_jobs(keys, n, controllers=("pid", "lqr"), sources=("truth", "estimator"), seed=1):
+    """N seeds × random mismatch per scenario, controller and source; the same N draws for each
+    controller and source (paired comparisons)."""
+    rng = random.Random(seed)
+    draws = [(rng.randrange(1, 2**31), random_mismatch(rng)) for _ in range(n)]
+    return [Job(by_key(k), c, src, s, m, "campaign") for k in keys for (s, m) in draws for c in controllers
+            for src in sources]
