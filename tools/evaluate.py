@@ -50,6 +50,8 @@ def parse_args(argv=None):
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="LocalCluster workers (default: the cores)")
     p.add_argument("--keep-logs", action="store_true", help="campaigns: keep every truth log (evaluations always do)")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-failure-detector", action="store_true",
+                   help="diagnostic: FD_FAIL_R = FD_FAIL_P = 0 in every flight (would it recover?)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
@@ -154,7 +156,7 @@ def evaluation_markdown(results, keys, sources, header):
         for c in ("pid", "lqr"):
             rs = [r for r in s7 if r["controller"] == c]
             cells.append(f"{sum(report.stable(r) for r in rs)}/{len(rs)} stable")
-        md.append(f"| S7 8 corners × truth/estimator | stable at every corner | {cells[0]} | {cells[1]} |")
+        md.append(f"| S7 8 corners × (S1 truth, S2 truth, S2 estimator) | stable at every corner | {cells[0]} | {cells[1]} |")
     md.append("")
     for k in keys:
         sc = scenarios.by_key(k)
@@ -175,13 +177,15 @@ def evaluation_markdown(results, keys, sources, header):
             md.append(report.flight_table(results))
             md.append(f"![S5](plots/S5.png)\n")
     if s7:
-        md.append("## S7: S1 with the plant's mass ±20 %, inertia ±20 %, thrust coefficient ±10 % (the autopilot keeps the "
+        md.append("## S7: the plant's mass ±20 %, inertia ±20 %, thrust coefficient ±10 % (the autopilot keeps the "
                   "DraganFlyer's model)\n")
-        md.append("Each cell: stable or not, the worst axis's noise-aware settling time (its change from the nominal "
-                  "plant's S1), the peak tilt.\n")
+        md.append("At each corner S1 on ground truth and S2 on each source. Each cell: stable (back in every axis's "
+                  "noise-aware band, never on the ground) or not, the worst axis's noise-aware settling time (its "
+                  "change from the nominal plant's), the peak tilt.\n")
         md.append(report.mismatch_table(results))
-        for src in sources:
-            md.append(f"![S7 {src}](plots/S7_{src}.png)\n")
+        for sc, src in (("S1", "truth"), ("S2", "truth"), ("S2", "estimator")):
+            if src in sources:
+                md.append(f"![S7 {sc} {src}](plots/S7_{sc}_{src}.png)\n")
     failed = [r for r in results if not r.get("ok")]
     if failed:
         md.append("## Failed flights\n")
@@ -203,8 +207,9 @@ def plots(results, keys, sources, out):
         elif sc.kind == "flight":
             report.flight_plot(results, d / "S5.png")
     if any(r.get("study") == "S7" for r in results):
-        for src in sources:
-            report.mismatch_plot(results, src, d / f"S7_{src}.png")
+        for sc, src in (("S1", "truth"), ("S2", "truth"), ("S2", "estimator")):
+            if src in sources:
+                report.mismatch_plot(results, src, d / f"S7_{sc}_{src}.png", scenario=sc)
 
 
 def main(argv=None):
@@ -229,8 +234,11 @@ def main(argv=None):
     try:
         started = time.monotonic()
         if args.campaign:
-            jobs = scenarios.campaign_jobs(keys + (["S1"] if s7 and "S1" not in keys else []), args.campaign,
+            jobs = scenarios.campaign_jobs(keys, args.campaign,
                                            controllers, sources, args.seed)
+            if args.no_failure_detector:
+                for j in jobs:
+                    j.params = (("FD_FAIL_R", 0.0), ("FD_FAIL_P", 0.0))
             results = run_jobs(jobs, out, client, keep_logs=args.keep_logs, quiet=args.quiet)
             wall = time.monotonic() - started
             for r in results:
@@ -247,6 +255,9 @@ def main(argv=None):
             print(md)
         else:
             jobs = scenarios.evaluation_jobs(keys, controllers, sources, args.seed, s7=s7)
+            if args.no_failure_detector:
+                for j in jobs:
+                    j.params = (("FD_FAIL_R", 0.0), ("FD_FAIL_P", 0.0))
             results = run_jobs(jobs, out, client, quiet=args.quiet)
             wall = time.monotonic() - started
             header += f" {len(jobs)} flights in {wall:.0f} s of wall time."

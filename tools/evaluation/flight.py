@@ -76,7 +76,7 @@ def fly(job, run_dir, instance=0, keep_log=True, attempts=2):
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     result = {"name": job.name, "scenario": job.scenario.key, "kind": job.scenario.kind, "controller": job.controller,
-              "source": job.source, "seed": job.seed, "study": job.study,
+              "source": job.source, "seed": job.seed, "study": job.study, "gps": job.gps, "params": dict(job.params),
               "mismatch": [job.mismatch.mass, job.mismatch.inertia, job.mismatch.thrust_coefficient],
               "mismatch_label": job.mismatch.label, "ok": False}
     wall0 = time.monotonic()
@@ -106,7 +106,7 @@ def _fly_once(job, run_dir, instance):
             "--duration", f"{sc.duration:g}", "--instance", str(instance)]
     if job.source == "truth":
         args.append("--truth")
-    plant = list(sc.plant_args)
+    plant = list(sc.plant_args) + list(job.plant_args)
     if not job.mismatch.is_nominal():
         (run_dir / "vehicle.toml").write_text(vehicle_toml(job.mismatch))
         # only the plant gets it: the autopilot keeps its DraganFlyer model
@@ -121,6 +121,8 @@ def _fly_once(job, run_dir, instance):
             sitl.wait_ready(sim_limit_s=40)
             assert sitl.set_param("MIS_TAKEOFF_ALT", sc.takeoff_alt).param_value == sc.takeoff_alt
             assert sitl.set_param("COM_DISARM_PRFLT", 0.0).param_value == 0.0
+            for name, value in job.params:
+                assert sitl.set_param(name, float(value)).param_value == float(value), f"{name} refused"
             assert sitl.command(ARM, 1) == 0, "arming refused"
             assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == 0, "takeoff refused"
             t_ack = sitl.sim_ms / 1000.0

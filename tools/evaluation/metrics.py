@@ -5,8 +5,10 @@ of the last sample outside the band, 0 if none, inf if the response is still out
 within TAIL_S of the end of the record. Two bands are reported:
 
 - strict (the thesis's): max(2 % of the reference error, FLOOR[axis]);
-- noise-aware: max(2 % of the reference error, 3 σ of the hover, FLOOR[axis]), σ the larger of
-  the spread over the HOVER_S before t0 and over the last FINAL_S of the record.
+- noise-aware: max(2 % of the reference error, NOISE_MARGIN × the hover's own peak deviation,
+  FLOOR[axis]), the peak deviation the larger of the largest |error| over the HOVER_S before t0
+  and the largest excursion about its mean over the last FINAL_S of the record (a slow tail of
+  the response moves that mean, not the excursions about it).
 
 The reference error is the initial error for a step (S1: the state just after the initial
 condition is posed, minus the hover point) and the peak deviation for a disturbance (S2, S3:
@@ -27,8 +29,9 @@ import numpy as np
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 ANGLES = ("roll", "pitch", "yaw")
 FLOOR = {"x": 0.005, "y": 0.005, "z": 0.005, "roll": 5e-4, "pitch": 5e-4, "yaw": 5e-4}
-HOVER_S = 2.0
+HOVER_S = 5.0
 FINAL_S = 10.0
+NOISE_MARGIN = 1.2
 TAIL_S = 1.0
 SATURATION_FRACTION = 0.98  # a rotor at or above this fraction of its top speed is saturated
 IDLE_FRACTION = 0.02  # ... or below this fraction (the command clipped at zero)
@@ -123,17 +126,33 @@ def axis_response(t, y, t0, t_end, kind, axis):
     ref = reference_error(tw, ew, t0, kind)
     final = tw >= tw[-1] - FINAL_S if tw.size else win
     final_sigma = float(np.std(ew[final])) if tw.size else 0.0
+    pre = (t >= t0 - HOVER_S) & (t < t0)
+    hover_peak = float(np.max(np.abs(err[pre])))
+    final_peak = float(np.max(np.abs(ew[final] - ew[final].mean()))) if tw.size else 0.0
     strict = max(0.02 * abs(ref), FLOOR[axis])
-    band = max(strict, 3 * max(sigma, final_sigma))
+    band = max(strict, NOISE_MARGIN * max(hover_peak, final_peak))
     return {
         "target": target, "hover_sigma": sigma, "final_sigma": final_sigma, "reference": ref,
         "band_strict": strict, "band": band,
         "settling_strict_s": settling_time(tw, ew, strict, t0),
         "settling_s": settling_time(tw, ew, band, t0),
         "overshoot_pct": overshoot(ew[tw > t0], ref),
+        "final_max": float(np.max(np.abs(ew[final]))) if tw.size else math.nan,
         "rms": float(np.sqrt(np.mean(ew ** 2))) if ew.size else math.nan,
         "max": float(np.max(np.abs(ew))) if ew.size else math.nan,
     }
+
+
+# A flight is stable when over the last FINAL_S of its record every axis is within these of the
+# hover point it held before the event (and it never touched the ground or was terminated).
+STABLE_LIMIT = {"x": 0.5, "y": 0.5, "z": 0.5, "roll": 0.1, "pitch": 0.1, "yaw": 0.1}
+
+
+def is_stable(axes, run, statustexts=()):
+    """Bounded and back in hover (see STABLE_LIMIT)."""
+    if run["crashed"] or any("termination" in t.lower() for t in statustexts):
+        return False
+    return all(axes[a]["final_max"] <= STABLE_LIMIT[a] for a in AXES)
 
 
 def rotor_speeds(truth):

@@ -5,7 +5,7 @@ import statistics
 from pathlib import Path
 
 from . import thesis
-from .metrics import AXES
+from .metrics import AXES, is_stable
 
 AXIS_LABEL = {"x": "X (m)", "y": "Y (m)", "z": "Z (m, NED)", "roll": "φ (rad)", "pitch": "θ (rad)", "yaw": "ψ (rad)"}
 CONTROLLER = {"pid": "PID cascade", "lqr": "LQ-servo"}
@@ -117,29 +117,39 @@ def worst_settling(r, key="settling_s"):
 
 
 def stable(r):
-    """A flight that ended hovering: every axis back in its noise-aware band, never on the ground."""
-    return r.get("ok") and not r["run"]["crashed"] and all(math.isfinite(r["axes"][a]["settling_s"]) for a in AXES)
+    """A flight that ended hovering (metrics.is_stable: never on the ground nor terminated, every
+    axis over the last 10 s within 0.5 m / 0.1 rad of the hover point held before the event)."""
+    return bool(r.get("ok")) and is_stable(r["axes"], r["run"], r.get("statustexts", ()))
 
 
 def mismatch_table(results):
-    """S7: per corner, each controller and source: stable, the worst noise-aware settling time
-    and its change from the nominal plant's S1, the peak tilt."""
+    """S7: per corner, each flight (S1 on truth, S2 on each source, each controller): stable or
+    not, the worst axis's noise-aware settling time and its change from the nominal plant's,
+    the peak tilt."""
     s7 = [r for r in results if r.get("study") == "S7"]
-    labels = sorted({r["mismatch_label"] for r in s7}, key=lambda s: s)
-    cols = [(c, src) for src in ("truth", "estimator") for c in ("pid", "lqr")]
-    head = "| plant vs model | " + " | ".join(f"{CONTROLLER[c]}, {src}" for c, src in cols) + " |"
+    labels = sorted({r["mismatch_label"] for r in s7})
+    cols = sorted({(r["scenario"], r["source"], r["controller"]) for r in s7},
+                  key=lambda k: (k[0], k[1] != "truth", k[2]))
+    head = "| plant vs model | " + " | ".join(f"{sc} {CONTROLLER[c]}, {src}" for sc, src, c in cols) + " |"
     lines = [head, "|---|" + "---|" * len(cols)]
     for lab in labels:
         cells = []
-        for c, src in cols:
-            r = next((x for x in s7 if x["mismatch_label"] == lab and x["controller"] == c and x["source"] == src), None)
-            nominal = one(results, scenario="S1", controller=c, source=src, study="")
+        for sc, src, c in cols:
+            r = next((x for x in s7 if x["mismatch_label"] == lab and (x["scenario"], x["source"], x["controller"])
+                      == (sc, src, c)), None)
+            nominal = one(results, scenario=sc, controller=c, source=src, study="")
             if r is None or not r.get("ok"):
                 cells.append("flight failed")
                 continue
             w = worst_settling(r)
-            d = f" ({w - worst_settling(nominal):+.2f})" if nominal and math.isfinite(w) else ""
-            cells.append(f"{'stable' if stable(r) else 'NOT STABLE'}: {fmt_s(w)} s{d}, tilt {r['run']['max_tilt_deg']:.0f}°")
+            d = (f" ({w - worst_settling(nominal):+.2f})" if nominal and math.isfinite(w)
+                 and math.isfinite(worst_settling(nominal)) else "")
+            why = ""
+            if not stable(r):
+                term = [t for t in r.get("statustexts", []) if "termination" in t.lower()]
+                why = f" ({term[0]})" if term else ""
+            cells.append(f"{'stable' if stable(r) else '**not stable**'}{why}: {fmt_s(w)} s{d}, tilt "
+                         f"{r['run']['max_tilt_deg']:.0f}°")
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -239,11 +249,11 @@ def flight_plot(results, path):
     plt.close(fig)
 
 
-def mismatch_plot(results, source, path, span=(-2.0, 15.0)):
+def mismatch_plot(results, source, path, span=(-2.0, 15.0), scenario="S1"):
     plt = _mpl()
     fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
     for r in results:
-        if r.get("study") != "S7" or r.get("source") != source or not r.get("ok"):
+        if r.get("study") != "S7" or r.get("source") != source or r.get("scenario") != scenario or not r.get("ok"):
             continue
         s = r["series"]
         sel = [k for k, t in enumerate(s["t"]) if span[0] <= t <= span[1]]
@@ -257,8 +267,8 @@ def mismatch_plot(results, source, path, span=(-2.0, 15.0)):
     axes[0][0].plot([], [], color=COLOR["lqr"], label="LQ-servo")
     axes[0][0].legend(fontsize=7)
     for ax in axes[-1]:
-        ax.set_xlabel("time from x0 posed (s)")
-    fig.suptitle(f"S7: S1 at the 8 corners of mass ±20 %, inertia ±20 %, b ±10 %, on "
+        ax.set_xlabel("time from the event (s)")
+    fig.suptitle(f"S7: {scenario} at the 8 corners of mass ±20 %, inertia ±20 %, b ±10 %, on "
                  f"{'ground truth' if source == 'truth' else 'the estimator'}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

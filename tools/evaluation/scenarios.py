@@ -181,23 +181,56 @@ class Job:
     seed: int = 1
     mismatch: Mismatch = field(default_factory=Mismatch)
     study: str = ""  # S7 for the mismatch corners, "campaign" for Monte-Carlo runs
+    # the plant's GPS error: "receiver" (its default, a wandering bias) or "white"
+    gps: str = "receiver"
+    # parameters set (PARAM_SET) before arming, e.g. {"FD_FAIL_R": 0} for a diagnostic flight
+    params: tuple = ()
+
+    @property
+    def plant_args(self):
+        return ("--gps-error", "white") if self.gps == "white" else ()
 
     @property
     def name(self):
         s = f"{self.scenario.key}_{self.controller}_{self.source}_seed{self.seed}"
+        if self.gps != "receiver":
+            s += f"_{self.gps}gps"
+        for k, v in self.params:
+            s += f"_{k}{v:g}"
         if not self.mismatch.is_nominal():
             m = self.mismatch
             s += f"_m{m.mass:.3f}_J{m.inertia:.3f}_b{m.thrust_coefficient:.3f}"
         return (self.study + "_" if self.study else "") + s
 
 
+def gps_for(scenario, source):
+    """The responses (S1-S3) with the estimator fly with white GPS noise: the receiver's
+    wandering bias would move the hover point in truth by more than the 2 % bands over the
+    response (the README's hover figures say so); S4 and S5 keep the receiver's error."""
+    return "white" if source == "estimator" and scenario.kind in ("step", "disturbance") else "receiver"
+
+
+def s7_jobs(controllers=("pid", "lqr"), sources=("truth", "estimator"), seed=1):
+    """S7: at each of the 8 corners, S1 on ground truth (a posed state no estimator can follow:
+    see S1) and S2 on each source."""
+    jobs = []
+    for m in corners():
+        for c in controllers:
+            if "truth" in sources:
+                jobs.append(Job(s1_initial_condition(), c, "truth", seed, m, "S7"))
+            for src in sources:
+                sc = s2_wind_disturbance()
+                jobs.append(Job(sc, c, src, seed, m, "S7", gps_for(sc, src)))
+    return jobs
+
+
 def evaluation_jobs(keys, controllers=("pid", "lqr"), sources=("truth", "estimator"), seed=1, s7=True):
-    """The flights of one evaluation: each scenario for each controller and source, and S7 (S1
-    on each corner's plant) when asked."""
-    jobs = [Job(by_key(k), c, src, seed) for k in keys for c in controllers for src in sources]
+    """The flights of one evaluation: each scenario for each controller and source, and S7
+    when asked."""
+    jobs = [Job(by_key(k), c, src, seed, gps=gps_for(by_key(k), src)) for k in keys for c in controllers
+            for src in sources]
     if s7:
-        jobs += [Job(s1_initial_condition(), c, src, seed, m, "S7") for m in corners() for c in controllers
-                 for src in sources]
+        jobs += s7_jobs(controllers, sources, seed)
     return jobs
 
 
@@ -206,5 +239,5 @@ def campaign_jobs(keys, n, controllers=("pid", "lqr"), sources=("truth", "estima
     controller and source (paired comparisons)."""
     rng = random.Random(seed)
     draws = [(rng.randrange(1, 2**31), random_mismatch(rng)) for _ in range(n)]
-    return [Job(by_key(k), c, src, s, m, "campaign") for k in keys for (s, m) in draws for c in controllers
-            for src in sources]
+    return [Job(by_key(k), c, src, s, m, "campaign", gps_for(by_key(k), src)) for k in keys for (s, m) in draws
+            for c in controllers for src in sources]
