@@ -144,8 +144,10 @@ def axis_response(t, y, t0, t_end, kind, axis):
 
 
 # A flight is stable when over the last FINAL_S of its record every axis is within these of the
-# hover point it held before the event (and it never touched the ground or was terminated).
-STABLE_LIMIT = {"x": 0.5, "y": 0.5, "z": 0.5, "roll": 0.1, "pitch": 0.1, "yaw": 0.1}
+# hover point it held before the event (and it never touched the ground or was terminated); the
+# angles allow for the estimator-fed hover, whose roll and pitch wander by up to 0.1 rad (σ 0.03)
+# with white GPS noise.
+STABLE_LIMIT = {"x": 0.5, "y": 0.5, "z": 0.5, "roll": 0.2, "pitch": 0.2, "yaw": 0.2}
 
 
 def is_stable(axes, run, statustexts=()):

@@ -118,7 +118,7 @@ def worst_settling(r, key="settling_s"):
 
 def stable(r):
     """A flight that ended hovering (metrics.is_stable: never on the ground nor terminated, every
-    axis over the last 10 s within 0.5 m / 0.1 rad of the hover point held before the event)."""
+    axis over the last 10 s within 0.5 m / 0.2 rad of the hover point held before the event)."""
     return bool(r.get("ok")) and is_stable(r["axes"], r["run"], r.get("statustexts", ()))
 
 

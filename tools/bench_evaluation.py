@@ -1,0 +1,116 @@
+#!/usr/bin/env python3
+"""Benchmarks behind docs/EVALUATION.md (figures, never asserted by a test):
+
+1. the plant alone: RK4 steps per second (`cargo bench -p firmware-sim --bench physics`);
+2. the whole SITL in lockstep, hovering, unpaced: real-time factor at 250 Hz and at 1 kHz
+   (sensor and control rate; RK4 at 1 kHz in both), the median of --repeat runs;
+3. campaigns: flights per minute (S1 on ground truth, 75 s simulated each, process start to
+   truth-log metrics) on a LocalCluster of 1 worker and of every core.
+
+  .venv/bin/python tools/bench_evaluation.py [--repeat 3] [--hover 40] [--flights 8] [--skip-physics]
+
+Prints the machine and its load average with the figures: on a shared machine they vary with
+what else runs (the README says what the two processes' placement does to the lockstep).
+"""
+
+import argparse
+import contextlib
+import io
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from evaluation import flight, scenarios  # noqa: E402
+from evaluation.flight import Sitl, Spawner  # noqa: E402
+import evaluate  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+NAN = float("nan")
+
+
+def physics():
+    out = subprocess.run(["cargo", "bench", "-q", "-p", "firmware-sim", "--bench", "physics"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
+    return (out.stdout + out.stderr).strip().splitlines()[-3:]
+
+
+def hover_rtf(rate_hz, hover_s):
+    """Real-time factor of `hover_s` simulated seconds of hover at `rate_hz` (estimator in the
+    loop, the default receiver GPS), measured on the autopilot's telemetry clock."""
+    with tempfile.TemporaryDirectory() as d:
+        spawner = Spawner(d)
+        args = ["--rate", f"{rate_hz:g}", "--", "--sensor-rate", f"{rate_hz:g}", "--physics-rate", "1000"]
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                s = Sitl(spawner, Path(d), *args)
+                s.wait_ready(sim_limit_s=40)
+                s.set_param("MIS_TAKEOFF_ALT", 10.0)
+                s.set_param("COM_DISARM_PRFLT", 0.0)
+                assert s.command(400, 1) == 0 and s.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
+                s.wait_for(8.0)
+                # few messages: Python's parsing must not take the CPU the SITL is measured on
+                for msg_id, us in [(30, 1e6), (31, 1e6), (32, 200_000), (33, 1e6), (24, 1e6), (74, 1e6), (2, 1e6),
+                                   (1, 1e6), (245, 1e6), (242, 1e6), (2, 1e6)]:
+                    s.m.mav.command_long_send(s.target_system, s.target_component, 511, 0, msg_id, us, 0, 0, 0, 0, 0)
+                s.wait_for(1.0)
+                t0, w0 = s.sim_ms, time.monotonic()
+                s.wait_for(hover_s)
+                t1, w1 = s.sim_ms, time.monotonic()
+        finally:
+            with contextlib.redirect_stdout(io.StringIO()):
+                spawner.close()
+    return (t1 - t0) / 1000.0 / (w1 - w0)
+
+
+def campaign_rate(workers, flights):
+    """Flights per minute of `flights` S1 flights on a LocalCluster of `workers`."""
+    from dask.distributed import Client, LocalCluster
+
+    jobs = [scenarios.Job(scenarios.s1_initial_condition(), "lqr" if i % 2 else "pid", "truth", seed=1 + i)
+            for i in range(flights)]
+    with tempfile.TemporaryDirectory() as d:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+        try:
+            client.submit(lambda: 0).result()  # workers up before the clock starts
+            w0 = time.monotonic()
+            results = evaluate.run_jobs(jobs, d, client, keep_logs=False, quiet=True)
+            wall = time.monotonic() - w0
+        finally:
+            client.close()
+            cluster.close()
+    bad = [r["name"] for r in results if not r.get("ok")]
+    return flights / wall * 60.0, bad
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--hover", type=float, default=40.0, help="simulated seconds of hover per run")
+    p.add_argument("--flights", type=int, default=8, help="flights per campaign measurement")
+    p.add_argument("--skip-physics", action="store_true")
+    a = p.parse_args()
+    print(evaluate.machine())
+    if not a.skip_physics:
+        print("plant alone:", *physics(), sep="\n  ")
+    for rate in (250, 1000):
+        rtfs = [hover_rtf(rate, a.hover) for _ in range(a.repeat)]
+        print(f"lockstep hover at {rate} Hz, --speed max: median {statistics.median(rtfs):.0f}x real time "
+              f"(runs: {', '.join(f'{r:.0f}' for r in rtfs)})")
+    cores = os.cpu_count() or 1
+    for w in sorted({1, cores}):
+        rate, bad = campaign_rate(w, a.flights)
+        print(f"campaign on {w} worker(s): {rate:.1f} flights per minute ({a.flights} flights"
+              f"{', failed: ' + ', '.join(bad) if bad else ''})")
+    load = os.getloadavg()
+    print(f"load average at the end {load[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
