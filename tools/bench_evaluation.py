@@ -4,7 +4,10 @@
 1. the plant alone: RK4 steps per second (`cargo bench -p firmware-sim --bench physics`);
 2. the whole SITL in lockstep, hovering, unpaced: real-time factor at 250 Hz and at 1 kHz
    (sensor and control rate; RK4 at 1 kHz in both), the median of --repeat runs;
-3. campaigns: flights per minute (S1 on ground truth, 75 s simulated each, process start to
+3. at real time (--speed 1), hovering: the autopilot's loop period as the plant sees it (between
+   answers: p50, p99, max), the sensor-to-actuator latency (a sample sent to its answer), CPU %
+   of one core and peak RSS of each process;
+4. campaigns: flights per minute (S1 on ground truth, 75 s simulated each, process start to
    truth-log metrics) on a LocalCluster of 1 worker and of every core.
 
   .venv/bin/python tools/bench_evaluation.py [--repeat 3] [--hover 40] [--flights 8] [--skip-physics]
@@ -68,6 +71,47 @@ def hover_rtf(rate_hz, hover_s):
     return (t1 - t0) / 1000.0 / (w1 - w0)
 
 
+def _cpu_s(pid):
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _hwm_mib(pid):
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def realtime(wall_s):
+    """Hovering at real time for `wall_s`: the plant's answer period and latency (from its exit
+    summary), CPU % of one core and peak RSS of the autopilot and of the plant."""
+    with tempfile.TemporaryDirectory() as d:
+        spawner = Spawner(d)
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):
+                s = Sitl(spawner, Path(d), speed="1")
+                s.wait_ready(sim_limit_s=40)
+                s.set_param("MIS_TAKEOFF_ALT", 10.0)
+                s.set_param("COM_DISARM_PRFLT", 0.0)
+                assert s.command(400, 1) == 0 and s.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
+                s.wait_for(8.0)
+                ap = s.proc.proc.pid
+                plant = int(Path(f"/proc/{ap}/task/{ap}/children").read_text().split()[0])
+                c0 = {k: _cpu_s(p) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
+                w0 = time.monotonic()
+                s.wait_for(wall_s)
+                w1 = time.monotonic()
+                cpu = {k: 100 * (_cpu_s(p) - c0[k]) / (w1 - w0) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
+                rss = {k: _hwm_mib(p) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
+        finally:
+            with contextlib.redirect_stdout(io.StringIO()):
+                spawner.close()
+        log = (Path(d) / "sitl.log").read_text(errors="replace")
+    lines = [l.strip() for l in log.splitlines() if l.strip().startswith(("answer latency", "answer period"))]
+    return cpu, rss, lines
+
+
 def campaign_rate(workers, flights):
     """Flights per minute of `flights` S1 flights on a LocalCluster of `workers`."""
     from dask.distributed import Client, LocalCluster
@@ -95,6 +139,7 @@ def main():
     p.add_argument("--hover", type=float, default=40.0, help="simulated seconds of hover per run")
     p.add_argument("--flights", type=int, default=8, help="flights per campaign measurement")
     p.add_argument("--skip-physics", action="store_true")
+    p.add_argument("--realtime", type=float, default=30.0, help="wall seconds of hover at real time (0: skip)")
     a = p.parse_args()
     print(evaluate.machine())
     if not a.skip_physics:
@@ -103,6 +148,13 @@ def main():
         rtfs = [hover_rtf(rate, a.hover) for _ in range(a.repeat)]
         print(f"lockstep hover at {rate} Hz, --speed max: median {statistics.median(rtfs):.0f}x real time "
               f"(runs: {', '.join(f'{r:.0f}' for r in rtfs)})")
+    if a.realtime > 0:
+        cpu, rss, lines = realtime(a.realtime)
+        print(f"at real time, hovering {a.realtime:g} s (whole run, boot included, in the plant's figures):")
+        for k in cpu:
+            print(f"  {k}: {cpu[k]:.1f} % of one core, peak RSS {rss[k]:.1f} MiB")
+        for line in lines:
+            print(f"  plant: {line}")
     cores = os.cpu_count() or 1
     for w in sorted({1, cores}):
         rate, bad = campaign_rate(w, a.flights)

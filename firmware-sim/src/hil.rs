@@ -312,6 +312,75 @@ struct Received {
 }
 
 /// The running link: simulator, transport, peer, pacing and counters.
+/// A histogram of wall-clock durations in 1 µs bins up to [`Timing::BINS`] µs (longer ones in
+/// the last bin; the maximum is kept exactly): quantiles without keeping every sample.
+#[derive(Clone, Debug)]
+pub struct Timing {
+    bins: Vec<u32>,
+    count: u64,
+    max_us: u64,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Self {
+            bins: vec![0; Self::BINS],
+            count: 0,
+            max_us: 0,
+        }
+    }
+}
+
+impl Timing {
+    pub const BINS: usize = 100_000;
+
+    pub fn record(&mut self, d: Duration) {
+        let us = d.as_micros().min(u64::MAX as u128) as u64;
+        self.bins[(us as usize).min(Self::BINS - 1)] += 1;
+        self.count += 1;
+        self.max_us = self.max_us.max(us);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    pub fn max_us(&self) -> u64 {
+        self.max_us
+    }
+
+    /// The `q` quantile (0..=1), µs; None without samples.
+    pub fn quantile_us(&self, q: f64) -> Option<u64> {
+        if self.count == 0 {
+            return None;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
+        let mut seen = 0u64;
+        for (us, &n) in self.bins.iter().enumerate() {
+            seen += n as u64;
+            if seen >= rank {
+                return Some(if us == Self::BINS - 1 {
+                    self.max_us
+                } else {
+                    us as u64
+                });
+            }
+        }
+        Some(self.max_us)
+    }
+
+    /// "p50 X µs, p99 Y µs, max Z µs (n N)", or "-" without samples.
+    pub fn describe(&self) -> String {
+        match (self.quantile_us(0.5), self.quantile_us(0.99)) {
+            (Some(p50), Some(p99)) => format!(
+                "p50 {p50} µs, p99 {p99} µs, max {} µs (n {})",
+                self.max_us, self.count
+            ),
+            _ => "-".into(),
+        }
+    }
+}
+
 pub struct HilSession<T: Transport> {
     pub sim: Simulator,
     pub transport: T,
@@ -335,6 +404,11 @@ pub struct HilSession<T: Transport> {
     pub lockstep_started: bool,
     /// Simulated time at which lockstep started, µs.
     pub lockstep_from_us: Option<u64>,
+    /// Lockstep, wall clock: from sending a sample to its answer (the autopilot's
+    /// sensor-to-actuator latency with both transports), and between successive answers (its
+    /// loop period as the plant sees it: at real time the sensor period plus jitter).
+    pub answer_latency: Timing,
+    pub answer_period: Timing,
 }
 
 impl<T: Transport> HilSession<T> {
@@ -368,6 +442,8 @@ impl<T: Transport> HilSession<T> {
             pace_origin: None,
             lockstep_started: false,
             lockstep_from_us: None,
+            answer_latency: Timing::default(),
+            answer_period: Timing::default(),
             config,
         }
     }
@@ -660,8 +736,17 @@ impl<T: Transport> HilSession<T> {
 
     fn run_lockstep(&mut self, first: ControlsVerdict, stop: &AtomicBool) {
         let mut answer = Some(first);
+        let mut sent_at: Option<Instant> = None;
+        let mut last_answer: Option<Instant> = None;
         while !self.finished(stop) {
             if let Some(verdict) = answer.take() {
+                let now = Instant::now();
+                if let Some(t) = sent_at.take() {
+                    self.answer_latency.record(now - t);
+                }
+                if let Some(t) = last_answer.replace(now) {
+                    self.answer_period.record(now - t);
+                }
                 self.counters.lockstep_answers += 1;
                 self.step(verdict);
                 if let Some(due) = self.due_at(self.sim.time_us()) {
@@ -670,6 +755,8 @@ impl<T: Transport> HilSession<T> {
                         std::thread::sleep(due - now);
                     }
                 }
+                // before the send: the answer may come before the sample's last frame is out
+                sent_at = Some(Instant::now());
                 self.send_pending();
             }
             let pending_t = self.sim.time_us();
@@ -774,6 +861,16 @@ impl<T: Transport> HilSession<T> {
             c.resent_samples
         );
         let _ = writeln!(s, "  refused            garbage {}, bad frames {}, MAVLink 1 {}, foreign {}, unhandled {}, NaN controls {}, clamped controls {}, connections {}", c.garbage_datagrams, c.bad_frames, c.mavlink1_refused, c.foreign_messages, c.unhandled_messages, c.refused_controls, c.clamped_controls, self.transport.refused_connections());
+        let _ = writeln!(
+            s,
+            "  answer latency     {} (wall, sample sent to its answer)",
+            self.answer_latency.describe()
+        );
+        let _ = writeln!(
+            s,
+            "  answer period      {} (wall, between answers)",
+            self.answer_period.describe()
+        );
         let p = &self.sim.plant;
         let _ = writeln!(
             s,
@@ -791,6 +888,22 @@ impl<T: Transport> HilSession<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn timing_quantiles() {
+        let mut t = Timing::default();
+        assert_eq!(t.quantile_us(0.5), None);
+        assert_eq!(t.describe(), "-");
+        for us in 1..=100u64 {
+            t.record(Duration::from_micros(us));
+        }
+        t.record(Duration::from_secs(1));
+        assert_eq!(t.quantile_us(0.5), Some(51));
+        assert_eq!(t.quantile_us(0.99), Some(100));
+        assert_eq!(t.quantile_us(1.0), Some(1_000_000));
+        assert_eq!(t.max_us(), 1_000_000);
+        assert_eq!(t.count(), 101);
+    }
 
     fn actuators(controls: [f32; 4], armed: bool) -> HIL_ACTUATOR_CONTROLS_DATA {
         let mut c = [0.0; 16];

@@ -135,18 +135,24 @@ def _fly_once(job, run_dir, instance):
             else:
                 if t_ack + SETTLE_BEFORE_EVENT_S > sc.event_time:
                     raise EventTooEarly(f"takeoff ACK at {t_ack:.2f} s: too late for the event at {sc.event_time:g} s")
-                sitl.wait_until(sc.duration - 3.0)
-                # the plant's --duration ends both processes
-                deadline = time.monotonic() + sitl.wall_bound(5.0)
-                while sitl.proc.proc.poll() is None and time.monotonic() < deadline:
+                # the plant's --duration ends both processes: wait for that, bounded in wall
+                # time (the truth log then says whether the whole record was flown)
+                deadline = time.monotonic() + sitl.wall_bound(sc.duration - sitl.sim_ms / 1000.0 + 5.0)
+                while sitl.proc.proc.poll() is None:
+                    if time.monotonic() > deadline:
+                        sitl.fail("the end of the record", 0, deadline, f"not at {sc.duration:g} s of simulated time")
                     sitl.m.select(0.05)
-                    sitl.m.recv_msg()
+                    while (msg := sitl.m.recv_msg()) is not None:
+                        sitl._note(msg)
             texts = list(sitl.texts)
     finally:
         with contextlib.redirect_stdout(console):
             spawner.close()
         (run_dir / "console.txt").write_text(console.getvalue())
     truth = metrics.load_truth(run_dir / "truth.csv")
+    if sc.kind != "flight" and truth["time_s"][-1] < sc.duration - 0.01:
+        raise RuntimeError(f"the truth log ends at {truth['time_s'][-1]:.3f} s, before {sc.duration:g} s: "
+                           f"the SITL stopped early\n{sitl.proc.tail(20)}")
     mass = NOMINAL["mass"] * job.mismatch.mass
     b = NOMINAL["thrust_coefficient"] * job.mismatch.thrust_coefficient
     out = {"t_ack": t_ack, "t_land": t_land, "statustexts": texts[-20:],
