@@ -18,6 +18,21 @@ pub enum InitialRotors {
     Off,
 }
 
+/// How the turbulence is drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TurbulenceModel {
+    /// First-order Gauss-Markov per world axis: σ `turbulence`, correlation time
+    /// `turbulence_time_constant`.
+    #[default]
+    GaussMarkov,
+    /// MIL-F-8785C's Dryden model at low altitude (below 1000 ft), frozen turbulence carried by
+    /// the steady wind: `turbulence` is σ_w (the vertical intensity, 0.1 × the wind at 20 ft),
+    /// `turbulence_altitude` the height its length scales and σ_u/σ_w are taken at; u along
+    /// the steady wind (north without wind), v across it, w vertical.
+    Dryden,
+}
+
 /// The state at t = 0.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -104,6 +119,10 @@ struct RawScenario {
     #[serde(default)]
     turbulence_time_constant: Option<f64>,
     #[serde(default)]
+    turbulence_model: Option<TurbulenceModel>,
+    #[serde(default)]
+    turbulence_altitude: Option<f64>,
+    #[serde(default)]
     event: Vec<toml::Spanned<toml::Value>>,
 }
 
@@ -116,8 +135,11 @@ pub struct Scenario {
     pub wind: [f64; 3],
     /// σ of the seeded turbulence added to the wind on each axis, m/s (0: none).
     pub turbulence: f64,
-    /// Correlation time of the turbulence, s.
+    /// Correlation time of the turbulence, s (Gauss-Markov).
     pub turbulence_time_constant: f64,
+    pub turbulence_model: TurbulenceModel,
+    /// Height for Dryden's length scales, m.
+    pub turbulence_altitude: f64,
     pub events: Vec<Event>,
 }
 
@@ -336,6 +358,14 @@ impl Scenario {
                 "must be positive".into(),
             ));
         }
+        let turbulence_altitude = raw.turbulence_altitude.unwrap_or(10.0);
+        if !(turbulence_altitude.is_finite() && (1.0..=300.0).contains(&turbulence_altitude)) {
+            return Err(err(
+                0,
+                "turbulence_altitude",
+                "must be in [1, 300] m (Dryden's low-altitude model)".into(),
+            ));
+        }
         // stable: events at the same time keep the file's order
         events.sort_by(|a, b| a.time.total_cmp(&b.time));
         Ok(Self {
@@ -344,6 +374,8 @@ impl Scenario {
             wind: raw.wind.unwrap_or([0.0; 3]),
             turbulence,
             turbulence_time_constant,
+            turbulence_model: raw.turbulence_model.unwrap_or_default(),
+            turbulence_altitude,
             events,
         })
     }
@@ -370,6 +402,11 @@ impl Environment {
 
     pub fn set_wind(&mut self, wind: Vector3<f64>) {
         self.steady_wind = wind;
+    }
+
+    /// The steady wind now (without turbulence and gusts), world NED, m/s.
+    pub fn steady_wind(&self) -> Vector3<f64> {
+        self.steady_wind
     }
 
     pub fn add_gust(&mut self, start: f64, duration: f64, peak: Vector3<f64>) {

@@ -14,7 +14,7 @@ use kestrel::model::Vehicle;
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 
 use crate::dynamics::{Disturbance, Plant, PlantState, StepIntegrals};
-use crate::scenario::{Environment, Event, EventKind, InitialRotors, Scenario};
+use crate::scenario::{Environment, Event, EventKind, InitialRotors, Scenario, TurbulenceModel};
 use crate::sensors::{GpsSample, ImuSample, SensorConfig, SensorSuite, Truth};
 
 /// Everything a run is made of.
@@ -89,34 +89,89 @@ pub struct Simulator {
     turbulence: Turbulence,
 }
 
-/// First-order Gauss-Markov turbulence per axis, from its own stream of the seed.
+/// Dryden's low-altitude scales (MIL-F-8785C, MIL-HDBK-1797) at height `h_m`: (σ_u/σ_w,
+/// L_u = L_v, L_w) with the lengths in metres.
+pub fn dryden_scales(h_m: f64) -> (f64, f64, f64) {
+    let h_ft = h_m / 0.3048;
+    let k = 0.177 + 0.000823 * h_ft;
+    (1.0 / k.powf(0.4), h_ft / k.powf(1.2) * 0.3048, h_m)
+}
+
+/// Seeded turbulence, from its own stream of the seed.
 struct Turbulence {
+    model: TurbulenceModel,
     sigma: f64,
     time_constant: f64,
+    altitude: f64,
     rng: rand_chacha::ChaCha8Rng,
+    /// Dryden: u, and (z, ż) of the second-order v and w filters, in the wind frame.
+    u: f64,
+    v: [f64; 2],
+    w: [f64; 2],
 }
 
 impl Turbulence {
-    fn new(sigma: f64, time_constant: f64, seed: u64) -> Self {
+    fn new(scenario: &Scenario, seed: u64) -> Self {
         use rand::SeedableRng;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(6);
         Self {
-            sigma,
-            time_constant,
+            model: scenario.turbulence_model,
+            sigma: scenario.turbulence,
+            time_constant: scenario.turbulence_time_constant,
+            altitude: scenario.turbulence_altitude,
             rng,
+            u: 0.0,
+            v: [0.0; 2],
+            w: [0.0; 2],
         }
     }
 
-    fn step(&mut self, current: Vector3<f64>, dt: f64) -> Vector3<f64> {
+    /// The turbulence velocity (world NED, m/s) one step of `dt` after `current`, with the
+    /// steady wind `steady` carrying it (Dryden).
+    fn step(&mut self, current: Vector3<f64>, steady: Vector3<f64>, dt: f64) -> Vector3<f64> {
         use rand_distr::{Distribution, StandardNormal};
         if self.sigma == 0.0 {
             return Vector3::zeros();
         }
-        let a = (-dt / self.time_constant).exp();
         let mut n = || -> f64 { StandardNormal.sample(&mut self.rng) };
-        let noise = Vector3::new(n(), n(), n());
-        current * a + noise * (self.sigma * (1.0 - a * a).sqrt())
+        match self.model {
+            TurbulenceModel::GaussMarkov => {
+                let a = (-dt / self.time_constant).exp();
+                let noise = Vector3::new(n(), n(), n());
+                current * a + noise * (self.sigma * (1.0 - a * a).sqrt())
+            }
+            TurbulenceModel::Dryden => {
+                let (ratio, l_uv, l_w) = dryden_scales(self.altitude);
+                let (sigma_w, sigma_uv) = (self.sigma, self.sigma * ratio);
+                // frozen turbulence passing at the wind speed (at least 1 m/s)
+                let horizontal = Vector3::new(steady.x, steady.y, 0.0);
+                let speed = steady.norm().max(1.0);
+                // u: first order, exact (a Gauss-Markov process of σ_u and τ = L_u / V)
+                let a = (-dt * speed / l_uv).exp();
+                self.u = self.u * a + sigma_uv * (1.0 - a * a).sqrt() * n();
+                // v, w: σ √(L/(πV)) (1 + √3 τ s) / (1 + τ s)² on white noise of unit
+                // intensity (×√π: Dryden's spectra are one-sided in ω)
+                let second = |state: &mut [f64; 2], sigma: f64, l: f64, noise: f64| -> f64 {
+                    let tau = l / speed;
+                    let eta = noise / dt.sqrt();
+                    let [z, zd] = *state;
+                    let zdd = (eta - z - 2.0 * tau * zd) / (tau * tau);
+                    *state = [z + dt * zd, zd + dt * zdd];
+                    sigma * (l / speed).sqrt() * (z + 3f64.sqrt() * tau * zd)
+                };
+                let (nv, nw) = (n(), n());
+                let v = second(&mut self.v, sigma_uv, l_uv, nv);
+                let w = second(&mut self.w, sigma_w, l_w, nw);
+                let along = if horizontal.norm() > 1e-9 {
+                    horizontal.normalize()
+                } else {
+                    Vector3::x()
+                };
+                let across = Vector3::z().cross(&along);
+                along * self.u + across * v + Vector3::z() * w
+            }
+        }
     }
 }
 
@@ -180,11 +235,7 @@ impl Simulator {
             mean_specific_force: Vector3::zeros(),
             mean_body_rates: Vector3::zeros(),
             held: false,
-            turbulence: Turbulence::new(
-                config.scenario.turbulence,
-                config.scenario.turbulence_time_constant,
-                config.seed,
-            ),
+            turbulence: Turbulence::new(&config.scenario, config.seed),
         };
         sim.last_specific_force = sim.plant.specific_force(&sim.disturbance(0.0));
         sim.last_acceleration = sim.acceleration();
@@ -278,7 +329,11 @@ impl Simulator {
     /// Steps the physics through one sensor period.
     pub fn advance(&mut self) {
         let period = self.period_us as f64 * 1e-6;
-        self.environment.turbulence = self.turbulence.step(self.environment.turbulence, period);
+        self.environment.turbulence = self.turbulence.step(
+            self.environment.turbulence,
+            self.environment.steady_wind(),
+            period,
+        );
         let h_us = self.period_us as f64 / self.substeps as f64;
         let h = h_us * 1e-6;
         let mut integrals = StepIntegrals::default();
@@ -366,6 +421,46 @@ impl Simulator {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn turbulence_stats(text: &str, seconds: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let scenario = Scenario::parse(text, "s.toml").unwrap();
+        let mut t = Turbulence::new(&scenario, 3);
+        let steady = Vector3::from(scenario.wind);
+        let dt = 0.004;
+        let n = (seconds / dt) as usize;
+        let mut x = Vector3::zeros();
+        let (mut sum, mut sq) = (Vector3::zeros(), Vector3::zeros());
+        for _ in 0..n {
+            x = t.step(x, steady, dt);
+            sum += x;
+            sq += x.component_mul(&x);
+        }
+        let mean = sum / n as f64;
+        (
+            mean,
+            (sq / n as f64 - mean.component_mul(&mean)).map(f64::sqrt),
+        )
+    }
+
+    #[test]
+    fn dryden_intensities_and_scales() {
+        // 10 m: σ_u/σ_w = 1.89, L_u = 67 m, L_w = 10 m
+        let (ratio, l_uv, l_w) = dryden_scales(10.0);
+        assert!((ratio - 1.889).abs() < 0.01, "{ratio}");
+        assert!((l_uv - 67.1).abs() < 0.5 && l_w == 10.0, "{l_uv}");
+        // wind along east: u along east, v along north; σ over a long run (L_u/V = 13 s)
+        let text = "wind = [0.0, 5.0, 0.0]\nturbulence_model = \"dryden\"\nturbulence = 0.5\nturbulence_altitude = 10\n";
+        let (_, sd) = turbulence_stats(text, 40_000.0);
+        let sigma_uv = 0.5 * ratio;
+        assert!((sd.y / sigma_uv - 1.0).abs() < 0.1, "u {sd}");
+        assert!((sd.x / sigma_uv - 1.0).abs() < 0.1, "v {sd}");
+        assert!((sd.z / 0.5 - 1.0).abs() < 0.1, "w {sd}");
+        // the older model keeps its σ
+        let (_, sd) = turbulence_stats("turbulence = 0.5\n", 5_000.0);
+        assert!((sd.x / 0.5 - 1.0).abs() < 0.1, "{sd}");
+        let bad = "turbulence_model = \"von_karman\"\n";
+        assert!(Scenario::parse(bad, "s.toml").is_err());
+    }
 
     #[test]
     fn set_state_poses_the_vehicle() {

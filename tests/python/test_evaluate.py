@@ -88,7 +88,8 @@ def test_scenarios_and_vehicles_are_valid_toml():
             assert e["time"] == scenarios.EVENT_TIME
     s1 = tomllib.loads(scenarios.s1_initial_condition().toml)["event"][0]
     assert s1 == {"time": 45.0, "kind": "set_state", "position": [2.0, 3.0, -10.0], "attitude": [0.2, 0.4, 0.8]}
-    assert tomllib.loads(scenarios.s4_wind().toml)["wind"] == [5.0, 0.0, 0.0]
+    s4 = tomllib.loads(scenarios.s4_wind().toml)
+    assert s4["wind"] == [5.0, 0.0, 0.0] and s4["turbulence_model"] == "dryden" and s4["turbulence"] == 0.5
     corners = scenarios.corners()
     assert len(corners) == 8 == len(set(corners))
     assert {c.mass for c in corners} == {0.8, 1.2} and {c.thrust_coefficient for c in corners} == {0.9, 1.1}

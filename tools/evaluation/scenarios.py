@@ -94,18 +94,19 @@ def s3_side_jerk(axis):
 
 
 WIND = (5.0, 0.0, 0.0)
-TURBULENCE_SIGMA = 1.0  # m/s per axis (σ_u of light-to-moderate low-altitude turbulence at 5 m/s)
-TURBULENCE_TAU = 2.0  # s: L/V with L = 10 m at 5 m/s (Dryden's vertical scale at 10 m height)
+# Dryden (MIL-F-8785C, low altitude) with the wind at 20 ft of 5 m/s: σ_w = 0.1 W20 = 0.5 m/s; at
+# the hover height of 8 m σ_u = σ_v = 1.91 σ_w = 0.95 m/s, L_u = L_v = 56 m, L_w = 8 m
+DRYDEN_SIGMA_W = 0.1 * WIND[0]
 HOLD_S = 60.0
 
 
 def s4_wind():
-    """Steady 5 m/s wind from the start (the vehicle takes off into it) with seeded first-order
-    Gauss-Markov turbulence: position hold judged over HOLD_S from EVENT_TIME."""
-    toml = (f'name = "S4 5 m/s wind with turbulence"\nwind = {_toml_value(WIND)}\n'
-            f"turbulence = {TURBULENCE_SIGMA}\nturbulence_time_constant = {TURBULENCE_TAU}\n")
-    return Scenario("S4", f"steady {WIND[0]:g} m/s wind (north) with turbulence σ {TURBULENCE_SIGMA:g} m/s, "
-                    f"τ {TURBULENCE_TAU:g} s: position hold", "hold", toml,
+    """Steady 5 m/s wind from the start (the vehicle takes off into it) with Dryden turbulence
+    carried by it: position hold judged over HOLD_S from EVENT_TIME."""
+    toml = (f'name = "S4 5 m/s wind with Dryden turbulence"\nwind = {_toml_value(WIND)}\n'
+            f'turbulence_model = "dryden"\nturbulence = {DRYDEN_SIGMA_W!r}\nturbulence_altitude = {-HOVER_Z!r}\n')
+    return Scenario("S4", f"steady {WIND[0]:g} m/s wind (north) with Dryden turbulence (σ_w {DRYDEN_SIGMA_W:g} m/s, "
+                    f"σ_u = σ_v 0.95 m/s at 8 m): position hold", "hold", toml,
                     duration=EVENT_TIME + HOLD_S, markers=(Marker(EVENT_TIME, "hold window", HOLD_S),))
 
 
