@@ -133,8 +133,12 @@ def evaluation_markdown(results, keys, sources, header):
                         v = r["axes"][a][key] / ref[a]
                         if worst is None or v > worst[0]:
                             worst = (v, a)
-                    cells.append(f"worst {worst[1]} {worst[0]:.2f}× the thesis's {'✓' if worst[0] < 0.5 else '✗'}"
-                                 if worst else "–")
+                    if worst is None:
+                        cells.append("–")
+                    elif math.isinf(worst[0]):
+                        cells.append(f"worst {worst[1]}: never inside the band ✗")
+                    else:
+                        cells.append(f"worst {worst[1]} {worst[0]:.2f}× the thesis's {'✓' if worst[0] < 0.5 else '✗'}")
                 md.append(f"| {k} ground truth, t_s {what} | every axis < 0.5× the thesis's | {cells[0]} | {cells[1]} |")
         elif sc.kind == "hold":
             cells = []
@@ -179,9 +183,9 @@ def evaluation_markdown(results, keys, sources, header):
     if s7:
         md.append("## S7: the plant's mass ±20 %, inertia ±20 %, thrust coefficient ±10 % (the autopilot keeps the "
                   "DraganFlyer's model)\n")
-        md.append("At each corner S1 on ground truth and S2 on each source. Each cell: stable (back in every axis's "
-                  "noise-aware band, never on the ground) or not, the worst axis's noise-aware settling time (its "
-                  "change from the nominal plant's), the peak tilt.\n")
+        md.append("At each corner S1 on ground truth and S2 on each source. Each cell: stable (never on the ground nor "
+                  "terminated, and over the last 10 s every axis within 0.5 m / 0.2 rad of the hover point) or not, the "
+                  "worst axis's noise-aware settling time (its change from the nominal plant's), the peak tilt.\n")
         md.append(report.mismatch_table(results))
         for sc, src in (("S1", "truth"), ("S2", "truth"), ("S2", "estimator")):
             if src in sources:

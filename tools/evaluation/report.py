@@ -148,8 +148,8 @@ def mismatch_table(results):
             if not stable(r):
                 term = [t for t in r.get("statustexts", []) if "termination" in t.lower()]
                 why = f" ({term[0]})" if term else ""
-            cells.append(f"{'stable' if stable(r) else '**not stable**'}{why}: {fmt_s(w)} s{d}, tilt "
-                         f"{r['run']['max_tilt_deg']:.0f}°")
+            ts = f"t_s {fmt_s(w)} s{d}" if math.isfinite(w) else "t_s not settled"
+            cells.append(f"{'stable' if stable(r) else '**not stable**'}{why}: {ts}, tilt {r['run']['max_tilt_deg']:.0f}°")
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
