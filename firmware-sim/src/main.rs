@@ -17,8 +17,11 @@ use kestrel::model::Vehicle;
 
 /// The Kestrel plant: the seeds' 6-DoF quadrotor with noisy sensors, served over PX4's
 /// simulator MAVLink API (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION out; HIL_ACTUATOR_CONTROLS in).
+///
+/// A flag given twice takes its last value, so `kestrel sitl --vehicle A -- --vehicle B` flies
+/// the autopilot's model A on a plant B (model-mismatch studies).
 #[derive(Parser, Debug)]
-#[command(name = "firmware-sim", version)]
+#[command(name = "firmware-sim", version, args_override_self = true)]
 struct Cli {
     /// Vehicle TOML file (default: the thesis's DraganFlyer).
     #[arg(long, value_name = "FILE")]
@@ -250,5 +253,26 @@ fn main() -> ExitCode {
             eprintln!("firmware-sim: {e}");
             ExitCode::from(1)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_repeated_flag_takes_its_last_value() {
+        let cli = Cli::try_parse_from([
+            "firmware-sim",
+            "--vehicle",
+            "a.toml",
+            "--seed",
+            "3",
+            "--vehicle",
+            "b.toml",
+        ])
+        .unwrap();
+        assert_eq!(cli.vehicle, Some(PathBuf::from("b.toml")));
+        assert_eq!(cli.seed, 3);
     }
 }
