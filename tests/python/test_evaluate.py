@@ -151,3 +151,13 @@ def test_short_evaluation_and_campaign_on_a_local_dask_cluster(tmp_path):
     assert not (out / "runs" / runs[0]["name"] / "truth.csv").exists(), "campaigns keep no truth logs by default"
     table = (out / "campaign.md").read_text()
     assert "| S1 | PID cascade | truth | 2/2 ok, 2 stable |" in table, table
+
+
+def test_the_committed_scenario_files_are_the_generated_ones():
+    d = ROOT / "tools" / "scenarios"
+    for sc in scenarios.all_scenarios():
+        text = (d / f"{sc.key}.toml").read_text()
+        assert text.endswith(sc.toml), f"{sc.key}.toml differs from scenarios.py: regenerate it"
+    for m in scenarios.corners():
+        name = f"S7_m{m.mass:.1f}_J{m.inertia:.1f}_b{m.thrust_coefficient:.1f}.toml"
+        assert (d / name).read_text().endswith(scenarios.vehicle_toml(m)), name
