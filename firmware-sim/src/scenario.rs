@@ -18,6 +18,21 @@ pub enum InitialRotors {
     Off,
 }
 
+/// How the turbulence is drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TurbulenceModel {
+    /// First-order Gauss-Markov per world axis: σ `turbulence`, correlation time
+    /// `turbulence_time_constant`.
+    #[default]
+    GaussMarkov,
+    /// MIL-F-8785C's Dryden model at low altitude (below 1000 ft), frozen turbulence carried by
+    /// the steady wind: `turbulence` is σ_w (the vertical intensity, 0.1 × the wind at 20 ft),
+    /// `turbulence_altitude` the height its length scales and σ_u/σ_w are taken at; u along
+    /// the steady wind (north without wind), v across it, w vertical.
+    Dryden,
+}
+
 /// The state at t = 0.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -65,6 +80,22 @@ pub enum EventKind {
     MotorFailure { motor: usize },
     /// Rotor `motor` produces `efficiency` (0..1) of its thrust and drag torque.
     MotorEfficiency { motor: usize, efficiency: f64 },
+    /// The vehicle is put in this state at once (rotors keep their speed): the thesis's
+    /// initial condition posed to an autopilot already hovering, for studies that start in the
+    /// air on the two-process SITL. No sensor sees the jump happen (the IMU measures the
+    /// motion before and after it), so an estimator in the loop starts from a wrong state.
+    SetState {
+        /// World NED position, m.
+        position: [f64; 3],
+        /// Roll, pitch, yaw, rad.
+        attitude: [f64; 3],
+        /// World NED velocity, m/s.
+        #[serde(default)]
+        velocity: [f64; 3],
+        /// Body rates p, q, r, rad/s.
+        #[serde(default)]
+        body_rates: [f64; 3],
+    },
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -88,6 +119,10 @@ struct RawScenario {
     #[serde(default)]
     turbulence_time_constant: Option<f64>,
     #[serde(default)]
+    turbulence_model: Option<TurbulenceModel>,
+    #[serde(default)]
+    turbulence_altitude: Option<f64>,
+    #[serde(default)]
     event: Vec<toml::Spanned<toml::Value>>,
 }
 
@@ -100,8 +135,11 @@ pub struct Scenario {
     pub wind: [f64; 3],
     /// σ of the seeded turbulence added to the wind on each axis, m/s (0: none).
     pub turbulence: f64,
-    /// Correlation time of the turbulence, s.
+    /// Correlation time of the turbulence, s (Gauss-Markov).
     pub turbulence_time_constant: f64,
+    pub turbulence_model: TurbulenceModel,
+    /// Height for Dryden's length scales, m.
+    pub turbulence_altitude: f64,
     pub events: Vec<Event>,
 }
 
@@ -243,6 +281,30 @@ impl Scenario {
                 EventKind::TorqueImpulse { torque, .. } if !finite(torque) => {
                     return Err(err(line, &field("torque"), "must be finite".into()))
                 }
+                EventKind::SetState {
+                    position,
+                    attitude,
+                    velocity,
+                    body_rates,
+                } => {
+                    for (name, v) in [
+                        ("position", position),
+                        ("attitude", attitude),
+                        ("velocity", velocity),
+                        ("body_rates", body_rates),
+                    ] {
+                        if !finite(v) {
+                            return Err(err(line, &field(name), "must be finite".into()));
+                        }
+                    }
+                    if attitude[1].abs() >= std::f64::consts::FRAC_PI_2 {
+                        return Err(err(
+                            line,
+                            &field("attitude"),
+                            "pitch must be within ±π/2".into(),
+                        ));
+                    }
+                }
                 _ => {}
             }
             match &e.kind {
@@ -296,6 +358,14 @@ impl Scenario {
                 "must be positive".into(),
             ));
         }
+        let turbulence_altitude = raw.turbulence_altitude.unwrap_or(10.0);
+        if !(turbulence_altitude.is_finite() && (1.0..=300.0).contains(&turbulence_altitude)) {
+            return Err(err(
+                0,
+                "turbulence_altitude",
+                "must be in [1, 300] m (Dryden's low-altitude model)".into(),
+            ));
+        }
         // stable: events at the same time keep the file's order
         events.sort_by(|a, b| a.time.total_cmp(&b.time));
         Ok(Self {
@@ -304,6 +374,8 @@ impl Scenario {
             wind: raw.wind.unwrap_or([0.0; 3]),
             turbulence,
             turbulence_time_constant,
+            turbulence_model: raw.turbulence_model.unwrap_or_default(),
+            turbulence_altitude,
             events,
         })
     }
@@ -330,6 +402,11 @@ impl Environment {
 
     pub fn set_wind(&mut self, wind: Vector3<f64>) {
         self.steady_wind = wind;
+    }
+
+    /// The steady wind now (without turbulence and gusts), world NED, m/s.
+    pub fn steady_wind(&self) -> Vector3<f64> {
+        self.steady_wind
     }
 
     pub fn add_gust(&mut self, start: f64, duration: f64, peak: Vector3<f64>) {
@@ -432,6 +509,24 @@ efficiency = 0.8
         let bad = GOOD.replace("motor = 2", "motor = 7");
         let e = Scenario::parse(&bad, "s.toml").unwrap_err();
         assert_eq!((e.line, e.field.as_str()), (17, "event[1].motor"));
+    }
+
+    #[test]
+    fn set_state_parses_and_is_checked() {
+        let text = "[[event]]\ntime = 40\nkind = \"set_state\"\nposition = [2.0, 3.0, -10.0]\nattitude = [0.2, 0.4, 0.8]\n";
+        let s = Scenario::parse(text, "s.toml").unwrap();
+        assert_eq!(
+            s.events[0].kind,
+            EventKind::SetState {
+                position: [2.0, 3.0, -10.0],
+                attitude: [0.2, 0.4, 0.8],
+                velocity: [0.0; 3],
+                body_rates: [0.0; 3],
+            }
+        );
+        let bad = text.replace("0.4, 0.8", "1.6, 0.8");
+        let e = Scenario::parse(&bad, "s.toml").unwrap_err();
+        assert_eq!((e.line, e.field.as_str()), (5, "event[0].attitude"), "{e}");
     }
 
     #[test]
