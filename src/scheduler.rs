@@ -20,6 +20,7 @@ use crate::link::codec::encode_v2;
 use crate::link::gcs::{ToControl, ToLink};
 use crate::link::hil::{
     actuator_message, gps_from_hil_gps, imu_from_hil_sensor, truth_from_hil_state,
+    truth_from_odometry,
 };
 use crate::link::telemetry::Snapshot;
 use crate::link::transport::Transport;
@@ -77,6 +78,7 @@ pub struct LoopCounters {
     pub refused_samples: u64,
     pub gps_messages: u64,
     pub truth_messages: u64,
+    pub odometry_messages: u64,
     pub garbage: u64,
     pub mavlink1_refused: u64,
     pub foreign_plant: u64,
@@ -96,8 +98,8 @@ impl std::fmt::Display for LoopCounters {
             self.iterations, self.sensor_messages, self.duplicate_samples, self.out_of_order_samples, self.refused_samples, self.overruns)?;
         writeln!(
             f,
-            "  also received      HIL_GPS {}, HIL_STATE_QUATERNION {}",
-            self.gps_messages, self.truth_messages
+            "  also received      HIL_GPS {}, HIL_STATE_QUATERNION {}, ODOMETRY {}",
+            self.gps_messages, self.truth_messages, self.odometry_messages
         )?;
         writeln!(
             f,
@@ -316,27 +318,30 @@ impl<T: Transport> ControlLoop<T> {
         }
     }
 
-    /// Asks the plant for ground truth at the loop rate (as PX4 asks its simulator).
+    /// Asks the plant for ground truth at the loop rate (as PX4 asks its simulator): the
+    /// HIL_STATE_QUATERNION it anchors on (and falls back to), and the float ODOMETRY it flies on.
     fn request_truth(&mut self) {
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            target_system: 0,
-            target_component: 0,
-            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            confirmation: 0,
-            param1: 115.0,
-            // -1 stops the stream (0 would mean "the default rate")
-            param2: if self.autopilot.uses_truth() {
-                4000.0
-            } else {
-                -1.0
-            },
-            param3: 0.0,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-        });
-        self.send(&msg);
+        for id in [115.0, 331.0] {
+            let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                target_system: 0,
+                target_component: 0,
+                command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                confirmation: 0,
+                param1: id,
+                // -1 stops the stream (0 would mean "the default rate")
+                param2: if self.autopilot.uses_truth() {
+                    4000.0
+                } else {
+                    -1.0
+                },
+                param3: 0.0,
+                param4: 0.0,
+                param5: 0.0,
+                param6: 0.0,
+                param7: 0.0,
+            });
+            self.send(&msg);
+        }
     }
 
     fn handle_link_requests(&mut self) {
@@ -505,7 +510,9 @@ impl<T: Transport> ControlLoop<T> {
                 });
                 self.send(&hb);
                 if !self.truth_requested
-                    || self.autopilot.uses_truth() && self.counters.truth_messages == 0
+                    || self.autopilot.uses_truth()
+                        && (self.counters.truth_messages == 0
+                            || self.counters.odometry_messages == 0)
                 {
                     self.truth_requested = true;
                     self.request_truth();
@@ -570,7 +577,13 @@ impl<T: Transport> ControlLoop<T> {
                     MavMessage::HIL_STATE_QUATERNION(s) => {
                         self.counters.truth_messages += 1;
                         if let Some(t) = truth_from_hil_state(&s) {
-                            self.autopilot.on_truth(&t);
+                            self.autopilot.on_hil_state(s.time_usec, &t);
+                        }
+                    }
+                    MavMessage::ODOMETRY(o) => {
+                        self.counters.odometry_messages += 1;
+                        if let Some(t) = truth_from_odometry(&o) {
+                            self.autopilot.on_odometry(&t);
                         }
                     }
                     _ => {}

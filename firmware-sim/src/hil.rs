@@ -136,6 +136,7 @@ pub struct Counters {
     pub sensor_messages: u64,
     pub gps_messages: u64,
     pub truth_messages: u64,
+    pub odometry_messages: u64,
     pub actuator_messages: u64,
     /// Actuator messages that answered the pending sample and stepped the plant.
     pub lockstep_answers: u64,
@@ -299,6 +300,53 @@ pub fn hil_state_quaternion(truth: &TruthRecord, home: &GeoPoint, gravity: f64) 
     })
 }
 
+/// ODOMETRY (331) of the true state, in float: position in the plant's local NED (origin at
+/// home, on the ground; `frame_id` MAV_FRAME_LOCAL_NED), attitude, velocity and body rates in
+/// body FRD (`child_frame_id` MAV_FRAME_BODY_FRD, as the message defines its twist). No
+/// covariance (the first element NaN: unknown). What HIL_STATE_QUATERNION carries in lat/lon
+/// degE7 (1.1 cm) and cm/s, without the quantisation; only sent to a peer that asks for it.
+pub fn odometry(truth: &TruthRecord) -> MavMessage {
+    let q = truth.attitude.quaternion();
+    let v = truth.attitude.inverse() * truth.velocity;
+    let mut unknown = [0.0f32; 21];
+    unknown[0] = f32::NAN;
+    MavMessage::ODOMETRY(ODOMETRY_DATA {
+        time_usec: truth.time_us,
+        x: truth.position.x as f32,
+        y: truth.position.y as f32,
+        z: truth.position.z as f32,
+        q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+        vx: v.x as f32,
+        vy: v.y as f32,
+        vz: v.z as f32,
+        rollspeed: truth.body_rates.x as f32,
+        pitchspeed: truth.body_rates.y as f32,
+        yawspeed: truth.body_rates.z as f32,
+        pose_covariance: unknown,
+        velocity_covariance: unknown,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+        reset_counter: 0,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_UNKNOWN,
+        quality: 100,
+    })
+}
+
+/// A SET_MESSAGE_INTERVAL's param2 as an interval in µs: −1 off (0), 0 `default`, else
+/// 1 ms to 100 s; None when it is not a valid interval.
+fn message_interval(param2: f32, default: u64) -> Option<u64> {
+    if !(param2.is_finite() && param2 >= -1.0) {
+        return None;
+    }
+    Some(if param2 < 0.0 {
+        0
+    } else if param2 == 0.0 {
+        default
+    } else {
+        (param2 as u64).clamp(1000, 100_000_000)
+    })
+}
+
 struct Peer {
     addr: SocketAddr,
     last_heard: Instant,
@@ -394,6 +442,9 @@ pub struct HilSession<T: Transport> {
     truth_interval_us: u64,
     next_peer_truth_us: u64,
     next_truth_us: u64,
+    /// Interval the peer asked for ODOMETRY, µs (0: off, until it asks).
+    peer_odometry_interval_us: u64,
+    next_peer_odometry_us: u64,
     sequence: u8,
     /// The frames of the sample now pending an answer.
     pending: Vec<Vec<u8>>,
@@ -436,6 +487,8 @@ impl<T: Transport> HilSession<T> {
             truth_interval_us,
             next_peer_truth_us: 0,
             next_truth_us: 0,
+            peer_odometry_interval_us: 0,
+            next_peer_odometry_us: 0,
             sequence: 0,
             pending: Vec::new(),
             wall_started: None,
@@ -475,7 +528,18 @@ impl<T: Transport> HilSession<T> {
     fn prepare_sample(&mut self) {
         let t_us = self.sim.time_us();
         let out = self.sim.sample();
-        let mut frames = Vec::with_capacity(3);
+        let mut frames = Vec::with_capacity(4);
+        let truth = self.sim.truth();
+        // on the grid of the interval, so that the rate is kept when the interval is not a
+        // whole number of sensor periods (PX4 asks 5000 µs of a 4000 µs sample clock: 200 Hz)
+        let next_on_grid = |t: u64, interval: u64| (t / interval + 1) * interval;
+        // ODOMETRY before the sample's HIL_SENSOR: an autopilot that iterates on HIL_SENSOR
+        // flies on the state of that very instant (HIL_STATE_QUATERNION, PX4's, comes after)
+        if self.peer_odometry_interval_us > 0 && t_us >= self.next_peer_odometry_us {
+            self.next_peer_odometry_us = next_on_grid(t_us, self.peer_odometry_interval_us);
+            frames.push(self.encode(&odometry(&truth)));
+            self.counters.odometry_messages += 1;
+        }
         let sensor = hil_sensor(&out.imu, t_us, self.config.send_mag, self.config.send_baro);
         frames.push(self.encode(&sensor));
         self.counters.sensor_messages += 1;
@@ -484,11 +548,7 @@ impl<T: Transport> HilSession<T> {
             frames.push(self.encode(&m));
             self.counters.gps_messages += 1;
         }
-        let truth = self.sim.truth();
         let state = hil_state_quaternion(&truth, &self.config.home, self.sim.plant.vehicle.gravity);
-        // on the grid of the interval, so that the rate is kept when the interval is not a
-        // whole number of sensor periods (PX4 asks 5000 µs of a 4000 µs sample clock: 200 Hz)
-        let next_on_grid = |t: u64, interval: u64| (t / interval + 1) * interval;
         if self.peer_truth_interval_us > 0 && t_us >= self.next_peer_truth_us {
             self.next_peer_truth_us = next_on_grid(t_us, self.peer_truth_interval_us);
             frames.push(self.encode(&state));
@@ -580,26 +640,29 @@ impl<T: Transport> HilSession<T> {
         received
     }
 
-    /// PX4 asks its simulator for HIL_STATE_QUATERNION with SET_MESSAGE_INTERVAL.
+    /// PX4 asks its simulator for HIL_STATE_QUATERNION with SET_MESSAGE_INTERVAL; Kestrel's
+    /// autopilot on ground truth also for ODOMETRY (331).
     fn handle_command(&mut self, from: SocketAddr, h: MavHeader, c: &COMMAND_LONG_DATA) {
         let result = match c.command {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL if c.param1 == 115.0 => {
-                let interval = c.param2;
-                if interval.is_finite() && interval >= -1.0 {
-                    self.peer_truth_interval_us = if interval <= 0.0 {
-                        if interval == 0.0 {
-                            self.truth_interval_us
-                        } else {
-                            0
-                        }
-                    } else {
-                        (interval as u64).clamp(1000, 100_000_000)
-                    };
-                    // the new rate from the next sample on
-                    self.next_peer_truth_us = 0;
-                    MavResult::MAV_RESULT_ACCEPTED
-                } else {
-                    MavResult::MAV_RESULT_DENIED
+                match message_interval(c.param2, self.truth_interval_us) {
+                    Some(interval) => {
+                        self.peer_truth_interval_us = interval;
+                        // the new rate from the next sample on
+                        self.next_peer_truth_us = 0;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    None => MavResult::MAV_RESULT_DENIED,
+                }
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL if c.param1 == 331.0 => {
+                match message_interval(c.param2, self.truth_interval_us) {
+                    Some(interval) => {
+                        self.peer_odometry_interval_us = interval;
+                        self.next_peer_odometry_us = 0;
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    None => MavResult::MAV_RESULT_DENIED,
                 }
             }
             _ => MavResult::MAV_RESULT_UNSUPPORTED,
@@ -848,8 +911,8 @@ impl<T: Transport> HilSession<T> {
         );
         let _ = writeln!(
             s,
-            "  sent               HIL_SENSOR {}, HIL_GPS {}, HIL_STATE_QUATERNION {}",
-            c.sensor_messages, c.gps_messages, c.truth_messages
+            "  sent               HIL_SENSOR {}, HIL_GPS {}, HIL_STATE_QUATERNION {}, ODOMETRY {}",
+            c.sensor_messages, c.gps_messages, c.truth_messages, c.odometry_messages
         );
         let _ = writeln!(
             s,

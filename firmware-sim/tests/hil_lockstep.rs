@@ -137,3 +137,90 @@ fn sensor_groups_and_gps_rate_in_simulated_time() {
     assert!(groups.get(&0x1BFF).is_some_and(|&n| n > 90));
     assert_eq!(groups.len(), 2);
 }
+
+/// SET_MESSAGE_INTERVAL for ODOMETRY (331), as Kestrel's autopilot on ground truth asks.
+fn ask_odometry(ap: &mut FakeAutopilot, interval_us: f32) {
+    use kestrel::mavlink::dialects::common::*;
+    ap.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        target_system: 0,
+        target_component: 0,
+        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        confirmation: 0,
+        param1: 331.0,
+        param2: interval_us,
+        param3: 0.0,
+        param4: 0.0,
+        param5: 0.0,
+        param6: 0.0,
+        param7: 0.0,
+    }));
+}
+
+#[test]
+fn odometry_only_when_asked_and_before_its_sample_in_float() {
+    use kestrel::mavlink::dialects::common::{MavFrame, MavMessage, MavResult};
+    let plant = start_plant(
+        ideal("[initial]\nposition = [0.123456, -2.5, -8.0]\nvelocity = [0.3, 0.0, 0.0]\n"),
+        |_| {},
+    );
+    let mut ap = FakeAutopilot::new(plant.addr);
+    ap.heartbeat();
+    let hover = 197.94 / 350.0;
+    // PX4 never asks for it: none comes unasked
+    let mut s = answer_first(&mut ap, [hover; 4], true);
+    for _ in 0..20 {
+        ap.actuators(s.time_usec, [hover; 4], true);
+        let (next, others) = ap.sensor_after(s.time_usec);
+        assert!(!others.iter().any(|m| matches!(m, MavMessage::ODOMETRY(_))));
+        s = next;
+    }
+    ask_odometry(&mut ap, 4000.0);
+    let mut acked = false;
+    let mut with_odometry = 0;
+    for _ in 0..40 {
+        ap.actuators(s.time_usec, [hover; 4], true);
+        let (next, others) = ap.sensor_after(s.time_usec);
+        acked |= others.iter().any(|m| {
+            matches!(m, MavMessage::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_ACCEPTED)
+        });
+        // one ODOMETRY per sample, stamped as the HIL_SENSOR it comes before
+        let odometry: Vec<_> = others
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::ODOMETRY(o) => Some(o.clone()),
+                _ => None,
+            })
+            .collect();
+        if let Some(o) = odometry.last() {
+            assert_eq!(o.time_usec, next.time_usec);
+            assert_eq!(o.frame_id, MavFrame::MAV_FRAME_LOCAL_NED);
+            assert_eq!(o.child_frame_id, MavFrame::MAV_FRAME_BODY_FRD);
+            // float: not HIL_STATE_QUATERNION's centimetres
+            assert!(o.x > 0.1234 && o.x < 0.25, "{}", o.x);
+            assert!(
+                (o.y + 2.5).abs() < 1e-3 && (o.z + 8.0).abs() < 1e-3,
+                "{} {}",
+                o.y,
+                o.z
+            );
+            assert!(o.vx > 0.2 && o.vx < 0.31, "{}", o.vx);
+            assert!(o.pose_covariance[0].is_nan());
+            with_odometry += 1;
+        }
+        s = next;
+    }
+    assert!(acked, "no COMMAND_ACK for SET_MESSAGE_INTERVAL(331)");
+    assert!(
+        with_odometry >= 35,
+        "{with_odometry} of 40 samples had ODOMETRY"
+    );
+    // -1 stops it
+    ask_odometry(&mut ap, -1.0);
+    for _ in 0..10 {
+        ap.actuators(s.time_usec, [hover; 4], true);
+        s = ap.sensor_after(s.time_usec).0;
+    }
+    let session = plant.finish();
+    let sent = session.counters.odometry_messages;
+    assert!(sent >= 35 && sent <= 45, "{sent} ODOMETRY sent");
+}

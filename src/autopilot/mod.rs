@@ -2,13 +2,14 @@
 //! IMU sample, on the samples' clock. The link shells feed it and send what it returns.
 
 pub mod battery;
+pub mod truth;
 
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::commander::{
     Commander, CommanderConfig, FailureConfig, FailureInput, LandDetectorConfig, Outcome, Request,
 };
-use crate::control::lqr::{LqrController, LqrDesign, LqrWeights};
+use crate::control::lqr::{LqrController, LqrDesign, LqrLimits, LqrWeights};
 use crate::control::mixer::Mixer;
 use crate::control::pid::{PidCascade, PidGains};
 use crate::control::{Controller, ThrustTorque, VehicleState};
@@ -19,6 +20,7 @@ use crate::estimation::{
 use crate::model::geodesy::GeoPoint;
 use crate::model::Vehicle;
 use crate::params::{ParamError, Params};
+pub use truth::{OdometrySample, TruthAnchor};
 
 /// Rotor command fraction while armed on the ground (spinning, not lifting).
 pub const IDLE_CONTROL: f64 = 0.15;
@@ -132,8 +134,9 @@ enum ActiveController {
 impl ActiveController {
     fn build(vehicle: &Vehicle, params: &Params, dt: f64) -> Result<Self, String> {
         if params.get("KES_CTRL") as i32 == 1 {
-            let c = LqrController::new(vehicle, &LqrWeights::from_params(params), dt)
+            let mut c = LqrController::new(vehicle, &LqrWeights::from_params(params), dt)
                 .map_err(|e| e.to_string())?;
+            c.limits = LqrLimits::from_params(params);
             Ok(Self::Lqr(Box::new(c)))
         } else {
             Ok(Self::Pid(Box::new(PidCascade::new(
@@ -165,7 +168,8 @@ impl ActiveController {
             Self::Pid(c) => c.gains = PidGains::from_params(params),
             Self::Lqr(c) => {
                 c.design = LqrDesign::new(vehicle, &LqrWeights::from_params(params), dt)
-                    .map_err(|e| e.to_string())?
+                    .map_err(|e| e.to_string())?;
+                c.limits = LqrLimits::from_params(params);
             }
         }
         Ok(())
@@ -195,6 +199,8 @@ pub struct Autopilot {
     pub battery: battery::Battery,
     truth: Option<TruthSample>,
     truth_origin: Option<GeoPoint>,
+    /// Where the plant's float ODOMETRY frame sits (ground truth without quantisation).
+    truth_anchor: TruthAnchor,
     last_imu_us: Option<u64>,
     last_gyro: Vector3<f64>,
     /// The hover-thrust estimator (normalised by [`max_thrust`]).
@@ -241,6 +247,7 @@ impl Autopilot {
             params,
             truth: None,
             truth_origin: None,
+            truth_anchor: TruthAnchor::default(),
             last_imu_us: None,
             last_gyro: Vector3::zeros(),
             last_demand: ThrustTorque::default(),
@@ -359,11 +366,37 @@ impl Autopilot {
         self.estimator.update_gps(gps);
     }
 
+    /// Ground truth (its position also anchors local NED at the first one); once ODOMETRY
+    /// is anchored, that is the truth flown on and this only keeps the origin.
     pub fn on_truth(&mut self, truth: &TruthSample) {
         if self.truth_origin.is_none() {
             self.truth_origin = Some(truth.position);
         }
-        self.truth = Some(*truth);
+        if !self.truth_anchor.anchored() {
+            self.truth = Some(*truth);
+        }
+    }
+
+    /// A HIL_STATE_QUATERNION stamped `time_us`: ground truth, and the fix that anchors the
+    /// plant's ODOMETRY frame ([`TruthAnchor`]).
+    pub fn on_hil_state(&mut self, time_us: u64, truth: &TruthSample) {
+        self.truth_anchor.fix(time_us, truth.position);
+        self.on_truth(truth);
+    }
+
+    /// ODOMETRY: ground truth in float, once anchored (until then HIL_STATE_QUATERNION's).
+    pub fn on_odometry(&mut self, odometry: &OdometrySample) {
+        if let Some(position) = self
+            .truth_anchor
+            .locate(odometry.time_us, &odometry.position)
+        {
+            self.truth = Some(TruthSample {
+                position,
+                velocity: odometry.velocity,
+                attitude: odometry.attitude,
+                body_rates: odometry.body_rates,
+            });
+        }
     }
 
     /// The collective (N, as the mixer counts it) that carries the weight: the hover-thrust

@@ -25,6 +25,125 @@ pub const MIN_THRUST_RATIO: f64 = 0.3;
 /// The largest tilt an acceleration feed-forward asks for, rad.
 pub const MAX_FEED_FORWARD_TILT: f64 = 0.6;
 
+/// The bounds of what the LQ-servo commands, as the PID cascade's (PX4's parameters).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LqrLimits {
+    /// The largest tilt (roll, pitch) the servo commands, rad: MPC_TILTMAX_AIR.
+    pub tilt_max: f64,
+    /// The largest roll and pitch rate it commands, rad/s: MC_ROLLRATE_MAX.
+    pub roll_rate_max: f64,
+    /// The largest yaw rate it commands, rad/s: MC_YAWRATE_MAX.
+    pub yaw_rate_max: f64,
+}
+
+impl LqrLimits {
+    pub fn from_params(p: &Params) -> Self {
+        let deg = |n: &str| (p.get(n) as f64).to_radians();
+        Self {
+            tilt_max: deg("MPC_TILTMAX_AIR"),
+            roll_rate_max: deg("MC_ROLLRATE_MAX"),
+            yaw_rate_max: deg("MC_YAWRATE_MAX"),
+        }
+    }
+}
+
+impl Default for LqrLimits {
+    /// The parameter table's defaults (42°, 220°/s, 200°/s).
+    fn default() -> Self {
+        Self::from_params(&Params::default())
+    }
+}
+
+/// The attitude rows of u = −K·x as the cascade they are, with its demands bounded.
+///
+/// Each torque row splits into the part on its own angle and rate and the rest (position,
+/// velocity, integrals, any cross-coupling): u = −k_a·(x_a − d) − k_r·x_r with d = −rest/k_a.
+/// So d is the angle error the outer states ask for, and the attitude the row steers to is
+/// the current angle minus x_a plus d: the *tilt demand*. Bounding it (the (roll, pitch) demand
+/// as a vector, to `tilt_max`, which also bounds the true tilt acos(cos φ cos θ)) and then the
+/// rate demand −k_a·(angle error)/k_r the angle part implies (to the rate limits), gives the
+/// linear law exactly while nothing is limited (small-signal behaviour unchanged) and a
+/// commanded tilt and rate within PX4's limits beyond.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoundedTorques {
+    /// Roll, pitch, yaw torque (the rows 1..4 of u).
+    pub torque: Vector3<f64>,
+    /// The (roll, pitch) attitude demand, after the bound, rad.
+    pub tilt_demand: [f64; 2],
+    /// The tilt demand was bounded.
+    pub tilt_limited: bool,
+    /// A rate demand was bounded (roll or pitch, yaw).
+    pub rate_limited: [bool; 2],
+}
+
+/// [`BoundedTorques`] of `k`·`x` at the attitude `angles` (roll, pitch: where the vehicle is,
+/// so that x_a = angle − reference).
+pub fn bounded_torques(
+    k: &SMatrix<f64, INPUTS, SERVO_STATES>,
+    x: &SVector<f64, SERVO_STATES>,
+    angles: [f64; 2],
+    limits: &LqrLimits,
+) -> BoundedTorques {
+    let linear = -k * x;
+    let mut out = BoundedTorques {
+        torque: Vector3::new(linear[1], linear[2], linear[3]),
+        tilt_demand: angles,
+        tilt_limited: false,
+        rate_limited: [false; 2],
+    };
+    let rows = [
+        (1, idx::ROLL, idx::ROLL_RATE),
+        (2, idx::PITCH, idx::PITCH_RATE),
+        (3, idx::YAW, idx::YAW_RATE),
+    ];
+    // the split of each row: (k_a, k_r, rest); a row without its own angle and rate gains
+    // (a degenerate design) stays linear
+    let split = rows.map(|(r, a, v)| {
+        let (ka, kr) = (k[(r, a)], k[(r, v)]);
+        let rest = (k.row(r) * x)[0] - ka * x[a] - kr * x[v];
+        (ka > 1e-9 && kr > 1e-9).then_some((ka, kr, rest))
+    });
+    // the tilt demand, bounded as a vector
+    let (Some((ka0, _, rest0)), Some((ka1, _, rest1))) = (split[0], split[1]) else {
+        return out;
+    };
+    let demand = [
+        angles[0] - x[idx::ROLL] - rest0 / ka0,
+        angles[1] - x[idx::PITCH] - rest1 / ka1,
+    ];
+    let norm = demand[0].hypot(demand[1]);
+    let scale = if norm > limits.tilt_max {
+        limits.tilt_max / norm
+    } else {
+        1.0
+    };
+    out.tilt_limited = scale < 1.0;
+    out.tilt_demand = demand.map(|d| d * scale);
+    let angle_err = [
+        angles[0] - out.tilt_demand[0],
+        angles[1] - out.tilt_demand[1],
+    ];
+    // the rate demands, bounded per axis
+    for (axis, &(_, a, v)) in rows.iter().enumerate() {
+        let Some((ka, kr, rest)) = split[axis] else {
+            continue;
+        };
+        let (err, max) = if axis < 2 {
+            (angle_err[axis], limits.roll_rate_max)
+        } else {
+            // yaw: no tilt, the whole rest is the outer demand
+            (x[a] + rest / ka, limits.yaw_rate_max)
+        };
+        let rate_demand = -ka * err / kr;
+        let bounded = rate_demand.clamp(-max, max);
+        if bounded != rate_demand {
+            out.rate_limited[usize::from(axis == 2)] = true;
+        }
+        out.torque[axis] = -kr * (x[v] - bounded);
+    }
+    out
+}
+
 /// States of the LQ-servo: the thesis's 12 plus ∫e_x, ∫e_y, ∫e_z, ∫e_ψ.
 pub const SERVO_STATES: usize = STATES + 4;
 
@@ -185,6 +304,10 @@ pub struct LqrController {
     hover_thrust: f64,
     integral: SVector<f64, 4>,
     saturation: Saturation,
+    /// The tilt and rate bounds ([`bounded_torques`]).
+    pub limits: LqrLimits,
+    /// The last step's bounds were active: (tilt or roll/pitch rate, yaw rate).
+    limited: (bool, bool),
 }
 
 impl LqrController {
@@ -196,6 +319,8 @@ impl LqrController {
             hover_thrust: vehicle.mass * vehicle.gravity,
             integral: SVector::zeros(),
             saturation: Saturation::default(),
+            limits: LqrLimits::default(),
+            limited: (false, false),
         })
     }
 
@@ -255,10 +380,14 @@ impl Controller for LqrController {
                 self.integral[k] = (self.integral[k] - e * dt).clamp(-limits[k], limits[k]);
                 continue;
             }
+            // and not while the tilt or rate demand is bounded: the bound, not the error,
+            // decides the response then (conditional integration as anti-windup)
             let freeze = far
                 || (k == 2 && (blocked || setpoint.vertical_velocity.is_some()))
+                || (k == 3 && (self.limited.0 || self.limited.1))
                 || (k < 2
-                    && (self.saturation.positive[0]
+                    && (self.limited.0
+                        || self.saturation.positive[0]
                         || self.saturation.negative[0]
                         || self.saturation.positive[1]
                         || self.saturation.negative[1]));
@@ -270,10 +399,15 @@ impl Controller for LqrController {
         full.fixed_rows_mut::<STATES>(0).copy_from(&x);
         full.fixed_rows_mut::<4>(STATES).copy_from(&self.integral);
         let u = -self.design.k * full;
+        let e = Euler::from_quaternion(&state.attitude);
+        let bounded = bounded_torques(&self.design.k, &full, [e.roll, e.pitch], &self.limits);
+        self.limited = (
+            bounded.tilt_limited || bounded.rate_limited[0],
+            bounded.rate_limited[1],
+        );
         // gravity feed-forward with tilt compensation: the linear model's δu1 is about mg.
         // Everything in the model's newtons is scaled by the estimated hover thrust over the
         // model's weight, so a thrust or mass error of the model changes no closed-loop pole
-        let e = Euler::from_quaternion(&state.attitude);
         let tilt = (e.roll.cos() * e.pitch.cos()).max(0.5);
         let weight = self.mass * self.gravity;
         let scale = self.hover_thrust / weight;
@@ -282,7 +416,7 @@ impl Controller for LqrController {
         let thrust = scale * (weight + u[0] + feed_forward).max(MIN_THRUST_RATIO * weight) / tilt;
         ThrustTorque {
             thrust,
-            torque: Vector3::new(u[1], u[2], u[3]),
+            torque: bounded.torque,
         }
     }
 
@@ -293,6 +427,7 @@ impl Controller for LqrController {
     fn reset(&mut self) {
         self.integral = SVector::zeros();
         self.saturation = Saturation::default();
+        self.limited = (false, false);
     }
 
     fn set_hover_thrust(&mut self, thrust: f64) {

@@ -5,7 +5,7 @@
 use mavlink::dialects::common::*;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
-use crate::autopilot::{ActuatorOutput, TruthSample};
+use crate::autopilot::{ActuatorOutput, OdometrySample, TruthSample};
 use crate::estimation::{GpsInput, ImuInput};
 use crate::model::geodesy::GeoPoint;
 
@@ -98,6 +98,38 @@ pub fn truth_from_hil_state(s: &HIL_STATE_QUATERNION_DATA) -> Option<TruthSample
     })
 }
 
+/// Ground truth in float from the plant's ODOMETRY: the pose in MAV_FRAME_LOCAL_NED, the twist
+/// in MAV_FRAME_BODY_FRD (turned into NED here) or in MAV_FRAME_LOCAL_NED; None for other
+/// frames or values that do not make sense.
+pub fn truth_from_odometry(o: &ODOMETRY_DATA) -> Option<OdometrySample> {
+    if o.frame_id != MavFrame::MAV_FRAME_LOCAL_NED {
+        return None;
+    }
+    let v = |x: f32, y: f32, z: f32| Vector3::new(x as f64, y as f64, z as f64);
+    let [w, x, y, z] = o.q.map(|c| c as f64);
+    let q = Quaternion::new(w, x, y, z);
+    let position = v(o.x, o.y, o.z);
+    let twist = v(o.vx, o.vy, o.vz);
+    let rates = v(o.rollspeed, o.pitchspeed, o.yawspeed);
+    let finite = q.coords.iter().chain(&position).chain(&twist).chain(&rates);
+    if !(q.norm() > 0.5 && finite.into_iter().all(|c| c.is_finite())) {
+        return None;
+    }
+    let attitude = UnitQuaternion::from_quaternion(q);
+    let velocity = match o.child_frame_id {
+        MavFrame::MAV_FRAME_BODY_FRD => attitude * twist,
+        MavFrame::MAV_FRAME_LOCAL_NED => twist,
+        _ => return None,
+    };
+    Some(OdometrySample {
+        time_us: o.time_usec,
+        position,
+        velocity,
+        attitude,
+        body_rates: rates,
+    })
+}
+
 /// HIL_ACTUATOR_CONTROLS answering the sample of `time_usec`: motors in controls[0..4], the
 /// lockstep flag, and the armed flag in `mode` only while armed (flags built explicitly: the
 /// generated `Default` would set them).
@@ -144,6 +176,48 @@ mod tests {
         s.fields_updated = HilSensorUpdatedFlags::from_bits_truncate(0x3F);
         s.xgyro = f32::NAN;
         assert!(imu_from_hil_sensor(&s).is_none());
+    }
+
+    #[test]
+    fn odometry_is_float_truth_in_ned() {
+        // pitched 30° nose up at yaw 90°: body forward is world east, tilted up
+        let attitude = UnitQuaternion::from_euler_angles(0.0, 0.5236, std::f64::consts::FRAC_PI_2);
+        let q = attitude.quaternion();
+        let mut o = ODOMETRY_DATA {
+            time_usec: 12_000,
+            x: 0.123_456,
+            y: -2.5,
+            z: -8.0,
+            q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+            vx: 1.0,
+            rollspeed: 0.1,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            ..ODOMETRY_DATA::default()
+        };
+        let t = truth_from_odometry(&o).unwrap();
+        assert_eq!(t.time_us, 12_000);
+        assert!((t.position - Vector3::new(0.123_456, -2.5, -8.0)).norm() < 1e-6);
+        // 1 m/s forward in the body is east and up in NED
+        assert!(
+            (t.velocity - Vector3::new(0.0, 0.866, -0.5)).norm() < 1e-3,
+            "{}",
+            t.velocity
+        );
+        assert!((t.body_rates.x - 0.1).abs() < 1e-7);
+        o.child_frame_id = MavFrame::MAV_FRAME_LOCAL_NED;
+        assert!((truth_from_odometry(&o).unwrap().velocity - Vector3::x()).norm() < 1e-7);
+        o.child_frame_id = MavFrame::MAV_FRAME_GLOBAL;
+        assert!(truth_from_odometry(&o).is_none());
+        o.child_frame_id = MavFrame::MAV_FRAME_BODY_FRD;
+        o.frame_id = MavFrame::MAV_FRAME_LOCAL_FRD;
+        assert!(truth_from_odometry(&o).is_none());
+        o.frame_id = MavFrame::MAV_FRAME_LOCAL_NED;
+        o.x = f32::NAN;
+        assert!(truth_from_odometry(&o).is_none());
+        o.x = 0.0;
+        o.q = [0.0; 4];
+        assert!(truth_from_odometry(&o).is_none());
     }
 
     #[test]
