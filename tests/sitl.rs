@@ -150,3 +150,62 @@ fn sitl_runs_both_processes_and_stops_them() {
         .expect("the plant's pid is printed");
     assert!(!alive(plant_pid), "firmware-sim outlived kestrel sitl");
 }
+
+#[test]
+fn on_ground_truth_the_autopilot_flies_on_odometry_and_a_seed_logs_the_same_truth() {
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("truth-odometry");
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |name: &str| {
+        let log = dir.join(name);
+        let log_arg = log.to_string_lossy().into_owned();
+        let (status, err) = run_sitl(
+            &[
+                "sitl",
+                "--speed",
+                "max",
+                "--duration",
+                "4",
+                "--truth",
+                "--seed",
+                "3",
+                "--truth-addr",
+                "none",
+                "--truth-log",
+                &log_arg,
+            ],
+            Duration::from_secs(60),
+        );
+        assert!(status.success(), "{err}");
+        (std::fs::read(&log).unwrap(), err)
+    };
+    let (a, err) = run("a.csv");
+    // the float truth came, and was asked for: HIL_STATE_QUATERNION too (its anchor)
+    let received = |what: &str| -> u64 {
+        err.split(&format!("{what} "))
+            .nth(1)
+            .and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("no {what} count in:\n{}", tail(&err)))
+    };
+    assert!(err.contains("ODOMETRY"), "{}", tail(&err));
+    let odometry = err
+        .lines()
+        .find(|l| l.contains("also received"))
+        .map(|l| {
+            l.split("ODOMETRY ")
+                .nth(1)
+                .unwrap_or("0")
+                .trim()
+                .to_string()
+        })
+        .unwrap_or_default();
+    assert!(
+        odometry.parse::<u64>().is_ok_and(|n| n > 500),
+        "ODOMETRY received: {odometry:?}\n{}",
+        tail(&err)
+    );
+    assert!(received("HIL_STATE_QUATERNION") > 0);
+    let (b, _) = run("b.csv");
+    assert!(a.len() > 10_000);
+    assert!(a == b, "the same seed gave two truth logs");
+}

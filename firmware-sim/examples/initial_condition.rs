@@ -2,6 +2,9 @@
 //! prints the 2 % settling time of each state for a controller and parameter overrides.
 //!
 //! cargo run --release -p firmware-sim --example initial_condition -- KES_CTRL=1 KES_LQR_Q_POS=60
+//!
+//! Environment: INITIAL (a scenario's text, instead of the thesis's x0), PLANT and MODEL (vehicle
+//! TOML files for the plant and for the autopilot's model; the DraganFlyer by default).
 
 use firmware_sim::scenario::Scenario;
 use firmware_sim::sensors::SensorConfig;
@@ -21,7 +24,14 @@ fn main() {
             std::process::exit(2);
         }
     }
+    let vehicle = |var: &str| {
+        std::env::var(var).map_or_else(
+            |_| Vehicle::draganflyer(),
+            |path| Vehicle::load(std::path::Path::new(&path)).unwrap_or_else(|e| panic!("{e}")),
+        )
+    };
     let mut sim = Simulator::new(SimConfig {
+        vehicle: vehicle("PLANT"),
         sensors: SensorConfig::default().noiseless(),
         scenario: Scenario::parse(
             &std::env::var("INITIAL").unwrap_or(
@@ -34,7 +44,7 @@ fn main() {
     })
     .unwrap();
     let home = SensorConfig::default().home;
-    let mut ap = Autopilot::new(Vehicle::draganflyer(), params, 0.004).unwrap();
+    let mut ap = Autopilot::new(vehicle("MODEL"), params, 0.004).unwrap();
     ap.set_truth_origin(home);
     ap.commander
         .take_over_in_air(Vector3::new(0.0, 0.0, -8.0), 0.0);

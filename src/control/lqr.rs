@@ -445,6 +445,136 @@ impl Controller for LqrController {
 mod tests {
     use super::*;
 
+    fn hover_state(position: Vector3<f64>, velocity: Vector3<f64>) -> VehicleState {
+        VehicleState {
+            position,
+            velocity,
+            attitude: nalgebra::UnitQuaternion::identity(),
+            body_rates: Vector3::zeros(),
+        }
+    }
+
+    fn design() -> LqrDesign {
+        LqrDesign::new(&Vehicle::draganflyer(), &LqrWeights::default(), 0.004).unwrap()
+    }
+
+    #[test]
+    fn the_bound_is_the_linear_law_while_nothing_is_limited() {
+        let d = design();
+        let limits = LqrLimits::default();
+        for k in 0..50 {
+            let f = k as f64 / 50.0;
+            let mut x = SVector::<f64, SERVO_STATES>::zeros();
+            x[idx::X] = 0.2 * (7.0 * f).sin();
+            x[idx::VX] = 0.3 * (3.0 * f).cos();
+            x[idx::Y] = -0.15 * (5.0 * f).cos();
+            x[idx::VY] = 0.2 * (11.0 * f).sin();
+            x[idx::ROLL] = 0.05 * (13.0 * f).sin();
+            x[idx::PITCH_RATE] = 0.2 * (2.0 * f).cos();
+            x[idx::YAW] = 0.1 * f;
+            x[STATES + 1] = 0.1 * f;
+            let angles = [x[idx::ROLL], x[idx::PITCH]];
+            let b = bounded_torques(&d.k, &x, angles, &limits);
+            let u = -d.k * x;
+            assert!(!b.tilt_limited && b.rate_limited == [false; 2], "{x}");
+            for i in 0..3 {
+                assert!((b.torque[i] - u[i + 1]).abs() < 1e-12, "{b:?} {u}");
+            }
+        }
+    }
+
+    #[test]
+    fn far_errors_ask_for_no_more_than_the_tilt_and_rate_limits() {
+        let d = design();
+        let limits = LqrLimits::default();
+        assert!((limits.tilt_max - 42f64.to_radians()).abs() < 1e-9);
+        // the thesis's S2 kick (Ẋ +2, Ẏ +3 m/s) and S1's far setpoint, level and tilted
+        for (pos, vel, roll, pitch) in [
+            (0.0, 0.0, 0.0, 0.0),
+            (1.0, 1.0, 0.0, 0.0),
+            (-1.0, 1.0, 0.2, 0.4),
+            (0.5, -1.0, -0.6, 0.3),
+        ] {
+            let mut x = SVector::<f64, SERVO_STATES>::zeros();
+            x[idx::X] = pos;
+            x[idx::Y] = 0.5 * pos.abs();
+            x[idx::VX] = 2.0 + vel;
+            x[idx::VY] = 3.0;
+            x[idx::ROLL] = roll;
+            x[idx::PITCH] = pitch;
+            let b = bounded_torques(&d.k, &x, [roll, pitch], &limits);
+            // the linear law would ask for far more than 42°
+            let (ka, kr) = (d.k[(1, idx::ROLL)], d.k[(1, idx::ROLL_RATE)]);
+            let rest = (d.k.row(1) * x)[0] - ka * x[idx::ROLL] - kr * x[idx::ROLL_RATE];
+            assert!((rest / ka).abs() > 1.0, "{}", rest / ka);
+            assert!(b.tilt_limited);
+            let [r, p] = b.tilt_demand;
+            assert!(r.hypot(p) <= limits.tilt_max + 1e-12, "{b:?}");
+            // the true tilt of the demand is within the limit too
+            assert!((r.cos() * p.cos()).acos() <= limits.tilt_max + 1e-12);
+            // toward the errors: a +y velocity error asks for negative roll (ÿ = gφ)
+            assert!(r < 0.0, "{b:?}");
+            // the torque is the bounded rate demand's, which is within MC_ROLLRATE_MAX
+            for (axis, (a, v)) in [(idx::ROLL, idx::ROLL_RATE), (idx::PITCH, idx::PITCH_RATE)]
+                .into_iter()
+                .enumerate()
+            {
+                let (ka, kr) = (d.k[(axis + 1, a)], d.k[(axis + 1, v)]);
+                let rate_demand = b.torque[axis] / kr + x[v];
+                assert!(rate_demand.abs() <= limits.roll_rate_max + 1e-9, "{b:?}");
+                let unbounded = -ka * ([roll, pitch][axis] - b.tilt_demand[axis]) / kr;
+                assert!(
+                    (rate_demand - unbounded.clamp(-limits.roll_rate_max, limits.roll_rate_max))
+                        .abs()
+                        < 1e-9
+                );
+            }
+        }
+        // a large yaw error asks for at most MC_YAWRATE_MAX
+        let mut x = SVector::<f64, SERVO_STATES>::zeros();
+        x[idx::YAW] = 3.0;
+        let b = bounded_torques(&d.k, &x, [0.0, 0.0], &limits);
+        let kr = d.k[(3, idx::YAW_RATE)];
+        assert!(b.rate_limited[1]);
+        assert!(
+            (b.torque[2] / kr - -limits.yaw_rate_max).abs() < 1e-9,
+            "{b:?}"
+        );
+    }
+
+    #[test]
+    fn the_servo_integrators_hold_while_the_bound_decides() {
+        let v = Vehicle::draganflyer();
+        let mut c = LqrController::new(&v, &LqrWeights::default(), 0.004).unwrap();
+        let sp = Setpoint::hold(Vector3::new(0.0, 0.0, -8.0), 0.0);
+        // near the setpoint (inside the integration band) but 4 m/s off: the tilt is bounded
+        let fast = hover_state(Vector3::new(0.3, 0.3, -8.0), Vector3::new(4.0, 4.0, 0.0));
+        // (the first step integrates: the bound is known from the step before)
+        c.update(&fast, &sp, 0.004);
+        let first = c.integral;
+        for _ in 0..100 {
+            let out = c.update(&fast, &sp, 0.004);
+            assert!(out.torque.iter().all(|t| t.is_finite()));
+        }
+        assert!(c.limited.0);
+        assert_eq!(c.integral, first);
+        // at rest there, nothing is bounded and they integrate
+        let slow = hover_state(Vector3::new(0.3, 0.3, -8.0), Vector3::zeros());
+        for _ in 0..100 {
+            c.update(&slow, &sp, 0.004);
+        }
+        assert!(!c.limited.0);
+        assert!(
+            c.integral[0] < -0.05 && c.integral[1] < -0.05,
+            "{}",
+            c.integral
+        );
+        // reset clears the bound's state with the integrators
+        c.update(&fast, &sp, 0.004);
+        c.reset();
+        assert_eq!(c.limited, (false, false));
+    }
+
     #[test]
     fn design_is_stable_with_margin() {
         let v = Vehicle::draganflyer();

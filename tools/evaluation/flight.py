@@ -38,8 +38,9 @@ class Spawner:
         self.directory = Path(directory)
         self.started, self.finalizers = [], []
 
-    def __call__(self, args, name="proc"):
-        p = Process(args, self.directory / f"{name}.log")
+    def __call__(self, args, name="proc", **kwargs):
+        """As the fixture: keywords (cwd, ...) go to the Process."""
+        p = Process(args, self.directory / f"{name}.log", **kwargs)
         self.started.append(p)
         return p
 
