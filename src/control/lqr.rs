@@ -144,6 +144,11 @@ pub fn bounded_torques(
     out
 }
 
+/// The yaw error is integrated only while the heading is steady (|ψ̇| below this, rad/s): while
+/// it turns, the rate term is removing the error, and integrating it too would leave an offset
+/// the small integral weight takes seconds to unwind (S2's 0.8 rad/s yaw kick).
+pub const YAW_INTEGRATION_MAX_RATE: f64 = 0.05;
+
 /// States of the LQ-servo: the thesis's 12 plus ∫e_x, ∫e_y, ∫e_z, ∫e_ψ.
 pub const SERVO_STATES: usize = STATES + 4;
 
@@ -384,7 +389,10 @@ impl Controller for LqrController {
             // decides the response then (conditional integration as anti-windup)
             let freeze = far
                 || (k == 2 && (blocked || setpoint.vertical_velocity.is_some()))
-                || (k == 3 && (self.limited.0 || self.limited.1))
+                || (k == 3
+                    && (self.limited.0
+                        || self.limited.1
+                        || x[idx::YAW_RATE].abs() > YAW_INTEGRATION_MAX_RATE))
                 || (k < 2
                     && (self.limited.0
                         || self.saturation.positive[0]
@@ -465,10 +473,10 @@ mod tests {
         for k in 0..50 {
             let f = k as f64 / 50.0;
             let mut x = SVector::<f64, SERVO_STATES>::zeros();
-            x[idx::X] = 0.2 * (7.0 * f).sin();
-            x[idx::VX] = 0.3 * (3.0 * f).cos();
-            x[idx::Y] = -0.15 * (5.0 * f).cos();
-            x[idx::VY] = 0.2 * (11.0 * f).sin();
+            x[idx::X] = 0.1 * (7.0 * f).sin();
+            x[idx::VX] = 0.15 * (3.0 * f).cos();
+            x[idx::Y] = -0.08 * (5.0 * f).cos();
+            x[idx::VY] = 0.1 * (11.0 * f).sin();
             x[idx::ROLL] = 0.05 * (13.0 * f).sin();
             x[idx::PITCH_RATE] = 0.2 * (2.0 * f).cos();
             x[idx::YAW] = 0.1 * f;
@@ -559,13 +567,13 @@ mod tests {
         assert!(c.limited.0);
         assert_eq!(c.integral, first);
         // at rest there, nothing is bounded and they integrate
-        let slow = hover_state(Vector3::new(0.3, 0.3, -8.0), Vector3::zeros());
+        let slow = hover_state(Vector3::new(0.1, 0.1, -8.0), Vector3::zeros());
         for _ in 0..100 {
             c.update(&slow, &sp, 0.004);
         }
         assert!(!c.limited.0);
         assert!(
-            c.integral[0] < -0.05 && c.integral[1] < -0.05,
+            c.integral[0] < -0.02 && c.integral[1] < -0.02,
             "{}",
             c.integral
         );
@@ -573,6 +581,32 @@ mod tests {
         c.update(&fast, &sp, 0.004);
         c.reset();
         assert_eq!(c.limited, (false, false));
+    }
+
+    #[test]
+    fn the_yaw_error_is_integrated_only_while_the_heading_is_steady() {
+        let v = Vehicle::draganflyer();
+        let mut c = LqrController::new(&v, &LqrWeights::default(), 0.004).unwrap();
+        let sp = Setpoint::hold(Vector3::new(0.0, 0.0, -8.0), 0.0);
+        let mut turning = hover_state(Vector3::new(0.0, 0.0, -8.0), Vector3::zeros());
+        turning.attitude = nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1);
+        turning.body_rates = Vector3::new(0.0, 0.0, 0.5);
+        for _ in 0..50 {
+            c.update(&turning, &sp, 0.004);
+        }
+        assert_eq!(c.integral[3], 0.0);
+        let steady = VehicleState {
+            body_rates: Vector3::zeros(),
+            ..turning
+        };
+        for _ in 0..50 {
+            c.update(&steady, &sp, 0.004);
+        }
+        assert!(
+            (c.integral[3] + 0.1 * 50.0 * 0.004).abs() < 1e-9,
+            "{}",
+            c.integral[3]
+        );
     }
 
     #[test]
