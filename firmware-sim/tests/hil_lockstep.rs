@@ -222,5 +222,5 @@ fn odometry_only_when_asked_and_before_its_sample_in_float() {
     }
     let session = plant.finish();
     let sent = session.counters.odometry_messages;
-    assert!(sent >= 35 && sent <= 45, "{sent} ODOMETRY sent");
+    assert!((35..=45).contains(&sent), "{sent} ODOMETRY sent");
 }

@@ -181,7 +181,11 @@ mod tests {
     #[test]
     fn odometry_is_float_truth_in_ned() {
         // pitched 30° nose up at yaw 90°: body forward is world east, tilted up
-        let attitude = UnitQuaternion::from_euler_angles(0.0, 0.5236, std::f64::consts::FRAC_PI_2);
+        let attitude = UnitQuaternion::from_euler_angles(
+            0.0,
+            std::f64::consts::FRAC_PI_6,
+            std::f64::consts::FRAC_PI_2,
+        );
         let q = attitude.quaternion();
         let mut o = ODOMETRY_DATA {
             time_usec: 12_000,

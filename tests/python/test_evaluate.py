@@ -125,11 +125,9 @@ def test_short_evaluation_and_campaign_on_a_local_dask_cluster(tmp_path):
     for r in results:
         ref, _ = thesis.reference("S1", r["controller"])
         for axis, m in r["axes"].items():
-            # under half the thesis's time: the strict 2 % band on position and yaw; roll and
-            # pitch in the noise-aware band (the quantised truth position dithers them by about
-            # ±10 mrad after the pose, beyond 2 % of 0.2 rad: docs/EVALUATION.md)
-            t = m["settling_s"] if axis in ("roll", "pitch") else m["settling_strict_s"]
-            assert t < 0.5 * ref[axis], (r["controller"], axis, m)
+            # under half the thesis's time in the strict 2 % band on every axis (on the plant's
+            # float ODOMETRY: the quantised HIL_STATE_QUATERNION dithered roll and pitch)
+            assert m["settling_strict_s"] < 0.5 * ref[axis], (r["controller"], axis, m)
         assert not r["run"]["crashed"]
         assert abs(r["axes"]["x"]["reference"] - 2.0) < 0.05 and abs(r["axes"]["yaw"]["reference"] - 0.8) < 0.01
     md = (out / "evaluation.md").read_text()
