@@ -16,10 +16,15 @@ fi
 [[ $status -eq 0 ]] || exit $status
 
 echo "== Python suite"
-if [[ ! -x .venv/bin/python ]] || ! cmp -s tests/python/requirements.txt .venv/requirements.txt; then
+# reinstalled when either requirements file changed (the venv keeps a copy of both); pip runs
+# as `python -m pip`, so a venv copied from another folder (whose pip script names the old
+# path) installs into this one
+requirements=$(cat tests/python/requirements.txt tests/python/requirements-nodeps.txt)
+if [[ ! -x .venv/bin/python ]] || [[ "$(cat .venv/requirements.txt 2>/dev/null)" != "$requirements" ]]; then
     python3 -m venv .venv
-    .venv/bin/pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
-    cp tests/python/requirements.txt .venv/requirements.txt
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps -r tests/python/requirements-nodeps.txt
+    printf '%s\n' "$requirements" > .venv/requirements.txt
 fi
 # each run in a temporary folder of its own (two runs side by side share no path), removed when
 # all passed; the failed tests' folders (logs, truth logs) are kept and named. Every test has a

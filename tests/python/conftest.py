@@ -104,12 +104,24 @@ class Process:
     """A child process (and its process group) stopped at teardown; its stdout and stderr go to
     one log file, kept for messages and assertions."""
 
-    def __init__(self, args, log_path: Path):
+    def __init__(self, args, log_path: Path, cwd=None, stdin=False, env=None):
+        """`stdin`: a pipe the test writes to (`write_line`), else /dev/null; `cwd`: where the
+        process runs (a default output folder such as the tlog's `logs/` lands there)."""
         self.args = [str(a) for a in args]
         self.log_path = log_path
         self.log = open(log_path, "wb")
-        self.proc = subprocess.Popen(self.args, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     preexec_fn=_die_with_us)
+        self.proc = subprocess.Popen(self.args, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                                     cwd=cwd, env=env, preexec_fn=_die_with_us)
+
+    def write_line(self, line: str):
+        """One line on the process's stdin (Process(..., stdin=True))."""
+        self.proc.stdin.write((line + "\n").encode())
+        self.proc.stdin.flush()
+
+    def text(self) -> str:
+        """The whole log so far."""
+        return self.log_path.read_text(errors="replace")
 
     def _signal_group(self, sig):
         try:
@@ -128,6 +140,11 @@ class Process:
                 self._signal_group(signal.SIGKILL)
                 self.proc.wait()
         self._signal_group(signal.SIGKILL)  # a straggler of the group (the plant)
+        if self.proc.stdin and not self.proc.stdin.closed:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
         if not self.log.closed:
             self.log.close()
         return self.log_path.read_text(errors="replace")
@@ -148,13 +165,14 @@ class Process:
 
 @pytest.fixture
 def spawn(tmp_path):
-    """spawn(args, name) starts a process logging to tmp_path/name.log; all are stopped at
-    teardown, after the callables added with spawn.on_teardown."""
+    """spawn(args, name, cwd=..., stdin=..., env=...) starts a process logging to
+    tmp_path/name.log; all are stopped at teardown, after the callables added with
+    spawn.on_teardown."""
     started = []
     finalizers = []
 
-    def _spawn(args, name="proc"):
-        p = Process(args, tmp_path / f"{name}.log")
+    def _spawn(args, name="proc", **kwargs):
+        p = Process(args, tmp_path / f"{name}.log", **kwargs)
         started.append(p)
         return p
 

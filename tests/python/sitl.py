@@ -13,8 +13,12 @@ KESTREL_WALL_FACTOR=N multiplies every wall-time bound (a very slow machine)."""
 
 import collections
 import csv
+import functools
 import math
 import os
+import random
+import re
+import subprocess
 import time
 
 from pymavlink import mavutil
@@ -39,6 +43,58 @@ CLIENT_DROPS = 0
 
 CLOCKED = {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "SYSTEM_TIME", "ATTITUDE_QUATERNION"}
 
+# PX4's custom modes: name -> (main, sub); custom_mode = main << 16 | sub << 24
+MODES = {
+    "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3),
+    "AUTO.MISSION": (4, 4), "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
+}
+# MAV_LANDED_STATE
+ON_GROUND, IN_AIR, TAKING_OFF, LANDING = 1, 2, 3, 4
+LANDED_NAMES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+MAV_TYPE_GCS = 6
+
+
+def custom_mode(name):
+    main, sub = MODES[name]
+    return main << 16 | sub << 24
+
+
+def mode_name(custom):
+    main, sub = custom >> 16 & 0xFF, custom >> 24 & 0xFF
+    for name, (m, s) in MODES.items():
+        if (m, s) == (main, sub) or (m, s) == (main, 0) and main != 4 and sub == 0:
+            return name
+    return f"{main}.{sub}"
+
+
+@functools.lru_cache(maxsize=None)
+def sitl_help() -> str:
+    """`kestrel sitl --help`: which flags this build has (features land one by one)."""
+    out = subprocess.run([str(binary("kestrel")), "sitl", "--help"], capture_output=True, timeout=30)
+    return out.stdout.decode(errors="replace")
+
+
+def has_flag(flag) -> bool:
+    return re.search(rf"^\s*(-\w, )?{re.escape(flag)}\b", sitl_help(), re.M) is not None
+
+
+def tcp_server_flag():
+    """The flag that places the ground-station TCP server (its help names 5760), and whether it
+    takes an address (else a port); None when this build has none."""
+    for line in sitl_help().splitlines():
+        found = re.match(r"^\s*(--[\w-]+)(?:\s+<(\w+)>)?\s+(.*)$", line)
+        if found and "5760" in found.group(3) and found.group(1) not in ("--instance", "--gcs", "--api"):
+            return found.group(1), (found.group(2) or "ADDR").upper() != "PORT"
+    return None
+
+
+def int32(value: float) -> int:
+    """An INT32 parameter's value from PARAM_VALUE's float (bytewise, as PX4 sends it)."""
+    import struct
+    return struct.unpack("<i", struct.pack("<f", value))[0]
+
 
 def cmd_name(cmd):
     entry = mavutil.mavlink.enums["MAV_CMD"].get(cmd)
@@ -57,32 +113,17 @@ def client():
     return m
 
 
-class Sitl:
-    """`kestrel sitl` on free ports, flown by a pymavlink client.
+class Client:
+    """One MAVLink connection to the autopilot (a UDP link's client, a TCP client), with the waits,
+    commands and parameter sets of a ground station. Keeps the autopilot's simulated clock from
+    that connection's telemetry, its STATUSTEXTs (chunks joined) and what it heard.
 
-    gcs_via(port) -> port: where the autopilot's GCS stream goes, given the client's port (a
-    proxy in between); the client answers whoever talks to it."""
+    While waiting it also does what a ground station does on its own: a GCS HEARTBEAT every
+    `heartbeat_wall_s` of wall time (None: none), and the senders added with every(), each on its
+    period of simulated time (offboard setpoints, a virtual joystick)."""
 
-    def __init__(self, spawn, tmp_path, *args, speed="max", truth_log=False, gcs_via=None):
-        self.speed = speed
-        # the client's socket first: the port the autopilot streams to is ours before it starts
-        self.m = client()
-        self.gcs_port = self.m.port.getsockname()[1]
-        # the API stream goes to a socket we hold and never read, so it can reach no one else
-        self.api_sink = bound_udp_socket()
-        set_rcvbuf(self.api_sink, 4096)
-        self.api_port = self.api_sink.getsockname()[1]
-        self.hil_port = free_port(tcp=True)
-        self.truth_log = tmp_path / "truth.csv" if truth_log else None
-        gcs_target = gcs_via(self.gcs_port) if gcs_via else self.gcs_port
-        self.proc = spawn(
-            [binary("kestrel"), "sitl", "--speed", speed, "--hil", f"127.0.0.1:{self.hil_port}",
-             "--gcs", f"127.0.0.1:{gcs_target}", "--gcs-bind", "127.0.0.1:0",
-             "--api", f"127.0.0.1:{self.api_port}", "--api-bind", "127.0.0.1:0",
-             "--truth-addr", "none", *(["--truth-log", self.truth_log] if truth_log else []), *args],
-            "sitl",
-        )
-        spawn.on_teardown(self.close)
+    def __init__(self, m, proc, speed, name="GCS"):
+        self.m, self.proc, self.speed, self.name = m, proc, speed, name
         self.sim_ms = 0  # the autopilot's clock, from its telemetry
         self.texts = []  # STATUSTEXTs, chunks joined
         self._text_ids = {}
@@ -90,17 +131,54 @@ class Sitl:
         self.target_system, self.target_component = 1, 1
         self._stale_acks = collections.Counter()  # answers still to come for resent commands
         self._stale_params = collections.Counter()
+        self.heartbeat_wall_s = None
+        self._last_heartbeat = -math.inf
+        self._senders = {}
+        self._next_sender = 0
+        self.last = {}  # the last message of each type
 
     def close(self):
-        """At teardown; what it prints shows with a failed test's report."""
         global CLIENT_DROPS
-        drops = udp_drops(self.m.port)
+        try:
+            drops = udp_drops(self.m.port)
+        except Exception:
+            drops = -1
         CLIENT_DROPS += max(drops, 0)
-        print(f"simulated time at the end {self.sim_ms / 1000:.3f} s; client socket drops {drops}; heard "
+        print(f"{self.name}: simulated time at the end {self.sim_ms / 1000:.3f} s; client socket drops {drops}; heard "
               + ", ".join(f"{k} {v}" for k, v in self.heard.most_common()))
-        print("STATUSTEXTs:" + "".join(f"\n  {t}" for t in self.texts))
+        print(f"{self.name} STATUSTEXTs:" + "".join(f"\n  {t}" for t in self.texts))
         self.m.close()
-        self.api_sink.close()
+
+    # --- what a ground station sends on its own --------------------------------------------------
+
+    def send_heartbeat(self):
+        self.m.mav.heartbeat_send(MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                  mavutil.mavlink.MAV_STATE_ACTIVE)
+
+    def every(self, period_s, send):
+        """Calls send() every `period_s` of simulated time while this client waits (catching up
+        at most 4 periods at once when the clock jumps); returns a handle for stop()."""
+        handle = self._next_sender
+        self._next_sender += 1
+        self._senders[handle] = [period_s * 1000.0, send, self.sim_ms]
+        send()
+        self._senders[handle][2] = self.sim_ms + period_s * 1000.0
+        return handle
+
+    def stop(self, handle):
+        self._senders.pop(handle, None)
+
+    def _tick(self, now):
+        if self.heartbeat_wall_s is not None and now - self._last_heartbeat >= self.heartbeat_wall_s:
+            self._last_heartbeat = now
+            self.send_heartbeat()
+        for entry in list(self._senders.values()):
+            period, send, due = entry
+            if self.sim_ms >= due:
+                n = min(4, int((self.sim_ms - due) // period) + 1)
+                for _ in range(n):
+                    send()
+                entry[2] = due + n * period if self.sim_ms < due + n * period else self.sim_ms + period
 
     # --- bounds and failures -------------------------------------------------------------------
 
@@ -116,7 +194,7 @@ class Sitl:
         texts = "\n".join(f"  {t}" for t in self.texts[-6:]) or "  none"
         raise AssertionError(
             f"waited for {what}: {why}\n"
-            f"simulated time {sim_start_ms / 1000:.3f} s -> {self.sim_ms / 1000:.3f} s "
+            f"({self.name} client) simulated time {sim_start_ms / 1000:.3f} s -> {self.sim_ms / 1000:.3f} s "
             f"({(self.sim_ms - sim_start_ms) / 1000:.3f} s), wall time {time.monotonic() - wall_start:.1f} s\n"
             f"heard: {heard}\nlast STATUSTEXTs:\n{texts}\n{self.proc.tail(40)}"
         )
@@ -128,6 +206,8 @@ class Sitl:
         late answer to a command or parameter already answered)."""
         t = msg.get_type()
         self.heard[t] += 1
+        if msg.get_srcComponent() == 1 or t != "HEARTBEAT":
+            self.last[t] = msg
         if t in CLOCKED:
             self.sim_ms = max(self.sim_ms, msg.time_boot_ms)
         elif t == "STATUSTEXT":
@@ -162,6 +242,7 @@ class Sitl:
         while True:
             msg = self.m.recv_msg()
             now = time.monotonic()
+            self._tick(now)
             if msg is not None and msg.get_type() != "BAD_DATA":
                 if self._note(msg) and match(msg):
                     return msg
@@ -191,6 +272,16 @@ class Sitl:
         """The next message of one of `types`."""
         types = set(types)
         return self.wait(what or f"a message of {sorted(types)}", lambda m: m.get_type() in types, sim_s=sim_s)
+
+    def expect_none(self, what, match, sim_s, wall_s=None):
+        """Fails if a message for which match(msg) is true arrives within `sim_s` of simulated
+        time (at least `wall_s`, default 1 s, of wall time: an answer takes wall time too)."""
+        wall_start = time.monotonic()
+        wall_min = (1.0 if wall_s is None else wall_s) * WALL_FACTOR
+        sim_start = self.sim_ms
+        msg = self.wait(what, lambda m: match(m), sim_s=sim_s, grace_wall_s=wall_min, fail=False)
+        if msg is not None:
+            self.fail(f"no {what}", sim_start, wall_start, f"got {msg}")
 
     def wait_heartbeat(self, wall_s=20.0):
         """The autopilot's HEARTBEAT (1 Hz of wall time); takes its system and component ids."""
@@ -231,37 +322,102 @@ class Sitl:
             self.wait(f"STATUSTEXT {what}", lambda m: found() is not None, sim_s=sim_s)
         return found()
 
+    def _autopilot_heartbeat(self, m):
+        return m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != MAV_TYPE_GCS
+
     def wait_disarmed(self, sim_limit_s):
         """A HEARTBEAT without the armed flag, within `sim_limit_s` of simulated time from now."""
-        self.wait("a HEARTBEAT without the armed flag (disarmed)",
-                  lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and not m.base_mode & ARMED,
-                  sim_s=sim_limit_s, grace_wall_s=2.5)
+        return self.wait("a HEARTBEAT without the armed flag (disarmed)",
+                         lambda m: self._autopilot_heartbeat(m) and not m.base_mode & ARMED,
+                         sim_s=sim_limit_s, grace_wall_s=2.5)
+
+    def wait_armed(self, sim_limit_s=5.0):
+        """A HEARTBEAT with the armed flag."""
+        return self.wait("a HEARTBEAT with the armed flag (armed)",
+                         lambda m: self._autopilot_heartbeat(m) and m.base_mode & ARMED,
+                         sim_s=sim_limit_s, grace_wall_s=2.5)
+
+    def wait_mode(self, name, sim_s=5.0):
+        """A HEARTBEAT whose custom_mode is PX4's `name` (MODES), with CUSTOM_MODE_ENABLED."""
+        want = custom_mode(name)
+        return self.wait(f"a HEARTBEAT in mode {name} (custom_mode {want})",
+                         lambda m: self._autopilot_heartbeat(m) and m.custom_mode == want and m.base_mode & 1,
+                         sim_s=sim_s, grace_wall_s=2.5)
+
+    def mode(self):
+        """The mode of the next HEARTBEAT."""
+        hb = self.wait("the autopilot's HEARTBEAT", self._autopilot_heartbeat, wall_s=5.0 * WALL_FACTOR)
+        return mode_name(hb.custom_mode)
+
+    def wait_landed_state(self, state, sim_s=10.0):
+        """An EXTENDED_SYS_STATE with `landed_state` = state."""
+        return self.wait(f"EXTENDED_SYS_STATE landed_state {LANDED_NAMES.get(state, state)}",
+                         lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == state, sim_s=sim_s)
+
+    def wait_position(self, what, pred, sim_s=30.0):
+        """A LOCAL_POSITION_NED for which pred(msg) holds."""
+        return self.wait(f"LOCAL_POSITION_NED {what}", lambda m: m.get_type() == "LOCAL_POSITION_NED" and pred(m),
+                         sim_s=sim_s)
+
+    def wait_global(self, what, pred, sim_s=30.0):
+        """A GLOBAL_POSITION_INT for which pred(msg) holds."""
+        return self.wait(f"GLOBAL_POSITION_INT {what}", lambda m: m.get_type() == "GLOBAL_POSITION_INT" and pred(m),
+                         sim_s=sim_s)
+
+    def latest(self, kind, sim_s=5.0):
+        """The next `kind` message (fresh: not the one kept in `last`)."""
+        return self.recv([kind], sim_s=sim_s)
 
     # --- commands and parameters ---------------------------------------------------------------
 
-    def command(self, cmd, *params, attempts=ATTEMPTS, resend_wall_s=RESEND_WALL_S):
-        """COMMAND_LONG to the autopilot; the result of its COMMAND_ACK. Resent with
-        `confirmation` 1, 2, ... after `resend_wall_s` of wall time without an answer, `attempts`
-        sends in all (MAV_RESULT_IN_PROGRESS waits without resending)."""
-        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    def _command(self, cmd, send, p, attempts, resend_wall_s, full):
         sim_start, wall_start = self.sim_ms, time.monotonic()
         match = lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd
         for confirmation in range(attempts):
             if confirmation:
-                RESENDS[f"COMMAND_LONG {cmd_name(cmd)}"] += 1
+                RESENDS[f"COMMAND {cmd_name(cmd)}"] += 1
                 print(f"no COMMAND_ACK of {cmd_name(cmd)} within {resend_wall_s:g} s of wall time: "
                       f"resent with confirmation {confirmation}")
-            self.m.mav.command_long_send(self.target_system, self.target_component, cmd, confirmation, *p)
+            send(confirmation)
             ack = self.wait("", match, wall_s=resend_wall_s * WALL_FACTOR, fail=False)
             while ack is not None and ack.result == MAV_RESULT_IN_PROGRESS:
                 ack = self.wait(f"the final COMMAND_ACK of {cmd_name(cmd)}", match, wall_s=self.wall_bound(30))
             if ack is not None:
                 self._stale_acks[cmd] += confirmation  # the other sends may be answered too
-                return ack.result
+                return ack if full else ack.result
         self._stale_acks[cmd] += attempts
         self.fail(f"COMMAND_ACK of {cmd_name(cmd)} params {p}", sim_start, wall_start,
                   f"no answer to {attempts} sends (confirmation 0..{attempts - 1}), "
                   f"{resend_wall_s * WALL_FACTOR:g} s of wall time apart")
+
+    def command(self, cmd, *params, attempts=ATTEMPTS, resend_wall_s=RESEND_WALL_S, full=False):
+        """COMMAND_LONG to the autopilot; the result of its COMMAND_ACK (the ACK itself if
+        `full`). Resent with `confirmation` 1, 2, ... after `resend_wall_s` of wall time without
+        an answer, `attempts` sends in all (MAV_RESULT_IN_PROGRESS waits without resending)."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        send = lambda c: self.m.mav.command_long_send(self.target_system, self.target_component, cmd, c, *p)
+        return self._command(cmd, send, p, attempts, resend_wall_s, full)
+
+    def command_int(self, cmd, frame, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0, y=0, z=0.0, attempts=ATTEMPTS,
+                    resend_wall_s=RESEND_WALL_S, full=False):
+        """COMMAND_INT (x, y as integers, degE7 for a global frame); resent as command()."""
+        p = [float(p1), float(p2), float(p3), float(p4), int(x), int(y), float(z)]
+        send = lambda c: self.m.mav.command_int_send(self.target_system, self.target_component, frame, cmd, 0, 0, *p)
+        return self._command(cmd, send, [frame] + p, attempts, resend_wall_s, full)
+
+    def set_mode(self, name, attempts=3, resend_wall_s=1.5):
+        """Legacy SET_MODE as QGroundControl sends it for PX4 (base_mode CUSTOM_MODE_ENABLED,
+        custom_mode), resent until a HEARTBEAT shows the mode; returns that HEARTBEAT or None."""
+        want = custom_mode(name)
+        match = lambda m: self._autopilot_heartbeat(m) and m.custom_mode == want
+        for n in range(attempts):
+            if n:
+                RESENDS[f"SET_MODE {name}"] += 1
+            self.m.mav.set_mode_send(self.target_system, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, want)
+            hb = self.wait("", match, wall_s=resend_wall_s * WALL_FACTOR, fail=False)
+            if hb is not None:
+                return hb
+        return None
 
     def set_param(self, name, value, kind=mavutil.mavlink.MAV_PARAM_TYPE_REAL32, attempts=ATTEMPTS,
                   resend_wall_s=RESEND_WALL_S):
@@ -281,6 +437,147 @@ class Sitl:
         self._stale_params[name] += attempts
         self.fail(f"PARAM_VALUE of {name} after PARAM_SET {value}", sim_start, wall_start,
                   f"no answer to {attempts} sends, {resend_wall_s * WALL_FACTOR:g} s of wall time apart")
+
+    def set_params(self, **values):
+        """Several PARAM_SETs (REAL32; an int value is sent as INT32, as a pymavlink script casts
+        it); each must be taken as given."""
+        for name, value in values.items():
+            kind = mavutil.mavlink.MAV_PARAM_TYPE_INT32 if isinstance(value, int) else mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+            got = self.set_param(name, float(value), kind)
+            held = int32(got.param_value) if kind == mavutil.mavlink.MAV_PARAM_TYPE_INT32 else got.param_value
+            assert held == value or math.isclose(held, value, rel_tol=1e-6), f"{name} refused: holds {held}, not {value}"
+
+    def get_param(self, name, attempts=ATTEMPTS):
+        """PARAM_REQUEST_READ by name; the PARAM_VALUE."""
+        sim_start, wall_start = self.sim_ms, time.monotonic()
+        match = lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name
+        for n in range(attempts):
+            self.m.mav.param_request_read_send(self.target_system, self.target_component, name.encode(), -1)
+            v = self.wait("", match, wall_s=RESEND_WALL_S * WALL_FACTOR, fail=False)
+            if v is not None:
+                self._stale_params[name] += n
+                return v
+        self.fail(f"PARAM_VALUE of {name} after PARAM_REQUEST_READ", sim_start, wall_start, f"no answer to {attempts} sends")
+
+    def request_message(self, msg_id, kind, wall_s=1.0):
+        """REQUEST_MESSAGE(msg_id): (the ACK's result, the message within `wall_s` of wall time
+        of an ACCEPTED, or None)."""
+        ack = self.command(512, msg_id, full=True)
+        if ack.result != ACCEPTED:
+            return ack.result, None
+        msg = self.wait(f"{kind} after REQUEST_MESSAGE({msg_id}) was ACCEPTED", lambda m: m.get_type() == kind,
+                        wall_s=wall_s * WALL_FACTOR, fail=False)
+        return ack.result, msg
+
+
+def tcp_client(port, wall_s=10.0):
+    """A pymavlink TCP client of 127.0.0.1:port, as MAVProxy or QGC connects (retried for
+    `wall_s` while the server comes up)."""
+    deadline = time.monotonic() + wall_s * WALL_FACTOR
+    while True:
+        try:
+            return mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190,
+                                              retries=0)
+        except Exception as e:  # ConnectionRefusedError, or pymavlink's wrapping of it
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no TCP server on 127.0.0.1:{port} within {wall_s * WALL_FACTOR:.0f} s of wall time: {e}")
+            time.sleep(0.2)  # the server's bind lives in wall time
+
+
+class Sitl(Client):
+    """`kestrel sitl` on free ports, flown by a pymavlink client on its GCS link.
+
+    gcs_via(port) -> port: where the autopilot's GCS stream goes, given the client's port (a
+    proxy in between); the client answers whoever talks to it.
+    gcs_to=PORT: the GCS link streams to another program listening there (MAVProxy), and this
+    client sits on the API link instead. api_to=PORT: the API link streams to another program
+    (MAVSDK's `udpin://0.0.0.0:PORT`). api_client=True: a second pymavlink client on the API link,
+    `self.api`. Otherwise the API stream goes to a socket nobody reads.
+    `self.tcp_port`: the ground-station TCP server's port (a free one when this build has a flag
+    for it, else 5760 + a random instance). `self.log_dir`: where the tlog goes (the process runs in
+    tmp_path, so the default `logs/` lands there too)."""
+
+    def __init__(self, spawn, tmp_path, *args, speed="max", truth_log=False, gcs_via=None, gcs_to=None, api_to=None,
+                 api_client=False, instance=None):
+        # the client's socket first: the port the autopilot streams to is ours before it starts
+        super().__init__(client(), None, speed, name="API" if gcs_to is not None else "GCS")
+        own_port = self.m.port.getsockname()[1]
+        self.api_sink = None
+        self.api = None
+        if gcs_to is not None:
+            self.gcs_port, self.api_port = gcs_to, own_port
+            gcs_target = gcs_to
+        else:
+            self.gcs_port = own_port
+            gcs_target = gcs_via(own_port) if gcs_via else own_port
+            if api_to is not None:
+                self.api_port = api_to
+            elif api_client:
+                self.api = Client(client(), None, speed, name="API")
+                self.api_port = self.api.m.port.getsockname()[1]
+            else:
+                # the API stream goes to a socket we hold and never read, so it can reach no one else
+                self.api_sink = bound_udp_socket()
+                set_rcvbuf(self.api_sink, 4096)
+                self.api_port = self.api_sink.getsockname()[1]
+        self.hil_port = free_port(tcp=True)
+        self.truth_log = tmp_path / "truth.csv" if truth_log else None
+        self.log_dir = tmp_path / "logs"
+        extra = []
+        if has_flag("--log-dir"):
+            extra += ["--log-dir", self.log_dir]
+        tcp = tcp_server_flag()
+        if tcp:
+            self.tcp_port = free_port(tcp=True)
+            extra += [tcp[0], f"127.0.0.1:{self.tcp_port}" if tcp[1] else str(self.tcp_port)]
+            self.instance = instance or 0
+        else:
+            # no flag for the TCP server: a random instance keeps suites side by side apart
+            self.instance = instance if instance is not None else random.SystemRandom().randrange(1, 200)
+            self.tcp_port = 5760 + self.instance
+        if self.instance:
+            extra += ["--instance", str(self.instance)]
+        plant_args = []
+        if "--" in args:
+            cut = list(args).index("--")
+            args, plant_args = args[:cut], args[cut:]
+        self.proc = spawn(
+            [binary("kestrel"), "sitl", "--speed", speed, "--hil", f"127.0.0.1:{self.hil_port}",
+             "--gcs", f"127.0.0.1:{gcs_target}", "--gcs-bind", "127.0.0.1:0",
+             "--api", f"127.0.0.1:{self.api_port}", "--api-bind", "127.0.0.1:0",
+             "--truth-addr", "none", *(["--truth-log", self.truth_log] if truth_log else []), *extra, *args,
+             *plant_args],
+            "sitl", cwd=tmp_path,
+        )
+        if self.api is not None:
+            self.api.proc = self.proc
+        self.extra_clients = []
+        spawn.on_teardown(self.close)
+
+    def connect(self, client_):
+        """Another client of this SITL (its failures show this SITL's log); closed at teardown."""
+        client_.proc = self.proc
+        self.extra_clients.append(client_)
+        return client_
+
+    def tcp(self, wall_s=10.0):
+        """A TCP client of the ground-station server (5760+i), waiting for its first HEARTBEAT."""
+        c = self.connect(Client(tcp_client(self.tcp_port, wall_s), self.proc, self.speed, name="TCP"))
+        c.send_heartbeat()  # a TCP peer is known from its connection; say who we are anyway
+        return c
+
+    def close(self):
+        """At teardown; what it prints shows with a failed test's report."""
+        for c in [self.api] + self.extra_clients:
+            if c is not None:
+                c.close()
+        super().close()
+        if self.api_sink is not None:
+            self.api_sink.close()
+
+    def tlogs(self):
+        """The tlog files the run wrote (in log_dir, or the default logs/ under the test's folder)."""
+        return sorted(self.log_dir.glob("**/*.tlog"))
 
     def truth(self):
         """The plant's truth log (after the processes stopped): a list of dicts of floats."""
