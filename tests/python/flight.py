@@ -36,15 +36,15 @@ def ne_between(lat0, lon0, lat1, lon1):
             math.radians(lon1 - lon0) * EARTH_R * math.cos(math.radians(lat0)))
 
 
-def home(c, sim_s=10.0):
-    """The next HOME_POSITION: (lat deg, lon deg, alt m AMSL)."""
-    h = c.recv(["HOME_POSITION"], sim_s=sim_s)
+def home(c):
+    """HOME_POSITION now (REQUEST_MESSAGE): (lat deg, lon deg, alt m AMSL)."""
+    h = c.fresh(242, "HOME_POSITION")
     return h.latitude * 1e-7, h.longitude * 1e-7, h.altitude * 1e-3
 
 
 def position(c):
-    """The next GLOBAL_POSITION_INT: (lat deg, lon deg, alt m AMSL, m above home)."""
-    g = c.recv(["GLOBAL_POSITION_INT"])
+    """GLOBAL_POSITION_INT now (REQUEST_MESSAGE): (lat deg, lon deg, alt m AMSL, m above home)."""
+    g = c.fresh(33, "GLOBAL_POSITION_INT")
     return g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3, g.relative_alt * 1e-3
 
 

@@ -101,12 +101,19 @@ def cmd_name(cmd):
     return f"{entry.name} ({cmd})" if entry else f"command {cmd}"
 
 
-def client():
-    """A pymavlink `udpin:` connection as a ground station's, on a loopback port the kernel
-    picks, bound before anything is started (so nothing can take it), without the SO_REUSEADDR
-    pymavlink sets (with which two sockets may share a port), with a receive buffer of RCVBUF."""
+def client(port=0):
+    """A pymavlink `udpin:` connection as a ground station's, on 127.0.0.1:`port` (0: a loopback
+    port the kernel picks, bound before anything is started, so nothing can take it), without the
+    SO_REUSEADDR pymavlink sets (with which two sockets may share a port), with a receive buffer
+    of RCVBUF."""
     m = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
-    sock = bound_udp_socket(RCVBUF)
+    if port:
+        import socket
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        set_rcvbuf(sock, RCVBUF)
+        sock.bind(("127.0.0.1", port))
+    else:
+        sock = bound_udp_socket(RCVBUF)
     sock.setblocking(False)
     m.port.close()
     m.port, m.fd = sock, sock.fileno()
@@ -364,9 +371,12 @@ class Client:
         return self.wait(f"GLOBAL_POSITION_INT {what}", lambda m: m.get_type() == "GLOBAL_POSITION_INT" and pred(m),
                          sim_s=sim_s)
 
-    def latest(self, kind, sim_s=5.0):
-        """The next `kind` message (fresh: not the one kept in `last`)."""
-        return self.recv([kind], sim_s=sim_s)
+    def fresh(self, msg_id, kind):
+        """`kind` now, by REQUEST_MESSAGE(msg_id) (at --speed max the streams are decimated to
+        one message in many seconds of simulated time); the stream's next one if the request is
+        refused."""
+        result, msg = self.request_message(msg_id, kind)
+        return msg if msg is not None else self.recv([kind], sim_s=120.0, what=f"{kind} (REQUEST_MESSAGE said {result})")
 
     # --- commands and parameters ---------------------------------------------------------------
 

@@ -93,7 +93,7 @@ def qgc_plan_sync(c, mission_type):
 
 @pytest.mark.timeout(240)
 def test_qgc_connects_without_popups_and_flies(spawn, tmp_path):
-    sitl = Sitl(spawn, tmp_path)
+    sitl = Sitl(spawn, tmp_path, speed="10")  # QGC keeps wall time; 10x keeps half of every stream
     sitl.heartbeat_wall_s = 1.0  # QGC beats at 1 Hz from the start
     hb = sitl.wait_heartbeat()
     assert hb.get_srcComponent() == 1, "QGC ignores HEARTBEATs from compids other than 1"
