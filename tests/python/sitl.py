@@ -505,10 +505,10 @@ class Sitl(Client):
     `self.api`. Otherwise the API stream goes to a socket nobody reads.
     `self.tcp_port`: the ground-station TCP server's port (a free one when this build has a flag
     for it, else 5760 + a random instance). `self.log_dir`: where the tlog goes (the process runs in
-    tmp_path, so the default `logs/` lands there too)."""
+    tmp_path, so the default `logs/` lands there too; log_dir=False passes no --log-dir)."""
 
     def __init__(self, spawn, tmp_path, *args, speed="max", truth_log=False, gcs_via=None, gcs_to=None, api_to=None,
-                 api_client=False, instance=None):
+                 api_client=False, instance=None, log_dir=True):
         # the client's socket first: the port the autopilot streams to is ours before it starts
         super().__init__(client(), None, speed, name="API" if gcs_to is not None else "GCS")
         own_port = self.m.port.getsockname()[1]
@@ -534,7 +534,7 @@ class Sitl(Client):
         self.truth_log = tmp_path / "truth.csv" if truth_log else None
         self.log_dir = tmp_path / "logs"
         extra = []
-        if has_flag("--log-dir"):
+        if log_dir and has_flag("--log-dir"):
             extra += ["--log-dir", self.log_dir]
         tcp = tcp_server_flag()
         if tcp:

@@ -101,14 +101,15 @@ def test_home_before_arming_get_home_and_set_home(spawn, tmp_path):
     lat1, lon1 = offset(lat0, lon0, 30.0, -20.0)
     assert sitl.command(SET_HOME, 0, 0, 0, NAN, lat1, lon1, alt0 + 2.0) == ACCEPTED
     moved = sitl.wait("HOME_POSITION at the point DO_SET_HOME gave",
-                      lambda m: m.get_type() == "HOME_POSITION" and abs(m.latitude * 1e-7 - lat1) < 2e-6, wall_s=2.0)
+                      lambda m: m.get_type() == "HOME_POSITION" and abs(m.latitude * 1e-7 - lat1) < 5e-6, wall_s=2.0)
     n, e = ne_between(lat0, lon0, moved.latitude * 1e-7, moved.longitude * 1e-7)
-    assert abs(n - 30.0) < 0.2 and abs(e + 20.0) < 0.2 and abs(moved.altitude * 1e-3 - alt0 - 2.0) < 0.05, (n, e, moved)
+    # COMMAND_LONG carries degrees as float32: 0.21 m of rounding at 47 deg
+    assert abs(n - 30.0) < 0.5 and abs(e + 20.0) < 0.5 and abs(moved.altitude * 1e-3 - alt0 - 2.0) < 0.05, (n, e, moved)
     # bad ones: DENIED, home unchanged
     for bad in [(0, 0, 0, NAN, 91.0, lon0, alt0), (0, 0, 0, NAN, lat0, 181.0, alt0), (0, 0, 0, NAN, NAN, NAN, NAN),
                 (0, 0, 0, NAN, lat0, lon0, math.inf)]:
         assert sitl.command(SET_HOME, *bad) == DENIED, f"DO_SET_HOME {bad} not DENIED"
-    assert abs(home(sitl)[0] - lat1) < 2e-6, "a refused DO_SET_HOME moved home"
+    assert abs(home(sitl)[0] - lat1) < 5e-6, "a refused DO_SET_HOME moved home"
     # param1 1: here
     assert sitl.command(SET_HOME, 1, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
     here = sitl.wait("HOME_POSITION back at the vehicle",
@@ -261,32 +262,35 @@ def test_bad_and_unknown_commands_are_refused_and_change_nothing(spawn, tmp_path
     assert sitl.command_int(TAKEOFF, 99, 0, 0, 0, NAN, 0, 0, 10.0) in (DENIED, UNSUPPORTED)
 
 
-def test_takeoff_altitude_meanings(spawn, tmp_path):
+@pytest.mark.parametrize("how", ["long-relative", "long-amsl", "int-relative", "int-global"])
+def test_takeoff_altitude_meanings(spawn, tmp_path, how):
     """COMMAND_LONG param7 below home's AMSL altitude means metres above home (MAVProxy's
-    `takeoff 10`), said in a STATUSTEXT; above it, AMSL; COMMAND_INT honours its frame."""
-    sitl = ready(spawn, tmp_path)
+    `takeoff 10`), said in a STATUSTEXT; above it, AMSL (PX4's); COMMAND_INT honours its frame."""
+    sitl = Sitl(spawn, tmp_path, speed=FLIGHT_SPEED)
+    sitl.wait_ready()
     sitl.set_params(COM_DISARM_PRFLT=0.0)
     _, _, alt = home(sitl)
     since = len(sitl.texts)
-    assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 6.0) == ACCEPTED
-    sitl.wait_text("naming the takeoff altitude's meaning (above home)", lambda t: "above home" in t.lower(), since=since)
+    height = 6.0
+    if how == "long-relative":
+        assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, height) == ACCEPTED
+        sitl.wait_text("naming the meaning used (above home)", lambda t: "above home" in t.lower(), since=since)
+    elif how == "long-amsl":
+        assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt + height) == ACCEPTED
+    elif how == "int-relative":
+        assert sitl.command_int(TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, 0, 0, 0, NAN, 0, 0, height) == ACCEPTED
+    else:
+        assert sitl.command_int(TAKEOFF, FRAME_GLOBAL, 0, 0, 0, NAN, 0, 0, alt + height) == ACCEPTED
     assert sitl.command(ARM, 1) == ACCEPTED
-    top = sitl.wait_global("at 5.8 m above home", lambda g: g.relative_alt >= 5800, sim_s=20.0)
+    sitl.wait_global(f"at {height - 0.2:.1f} m above home", lambda g: g.relative_alt >= (height - 0.2) * 1000, sim_s=20.0)
     sitl.wait_for(4.0)
     rel = position(sitl)[3]
-    assert abs(rel - 6.0) < 0.3, f"took off to {rel:.2f} m above home, not 6"
-    # AMSL: home + 9
-    assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt + 9.0) == ACCEPTED
-    sitl.wait_global("at 8.8 m above home (AMSL takeoff)", lambda g: g.relative_alt >= 8800, sim_s=20.0)
-    # COMMAND_INT, GLOBAL_RELATIVE_ALT: 12 m above home
-    assert sitl.command_int(TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, 0, 0, 0, NAN, 0, 0, 12.0) == ACCEPTED
-    sitl.wait_global("at 11.8 m above home (COMMAND_INT relative frame)", lambda g: g.relative_alt >= 11800, sim_s=20.0)
+    assert abs(rel - height) < 0.3, f"{how}: took off to {rel:.2f} m above home, not {height:g}"
     # disarming in flight: only forced
     since = len(sitl.texts)
     assert sitl.command(ARM, 0) == DENIED
     sitl.wait_text("why the disarm is refused", lambda t: "disarm" in t.lower(), since=since)
     assert hb(sitl).base_mode & ARMED
-    assert top is not None
 
 
 # --- go-to, change altitude, speed, pause -----------------------------------------------------------
@@ -484,11 +488,10 @@ def test_gcs_heartbeat_loss_does_nav_dll_act(spawn, tmp_path, action, mode):
     assert not any("lost" in t.lower() for t in sitl.texts[since:]), statustexts_since(sitl, since)
     sitl.heartbeat_wall_s = None
     t_last = sitl.sim_ms
-    if action == 1:
-        stick.stop()  # (the stick's own loss would hold too: keep it beating)
-        stick.start()
+    # lost after COM_DL_LOSS_T of silence in both clocks: 5 s of wall time is 50 s of simulated
+    # time here (the joystick of the Hold case keeps beating: its own loss would hold too)
     sitl.wait_text("saying the data link was lost", lambda t: "link" in t.lower() and "lost" in t.lower(), since=since,
-                   sim_s=30.0)
+                   sim_s=150.0)
     lost_after = (sitl.sim_ms - t_last) / 1000
     assert lost_after >= 4.5, f"data link lost {lost_after:.1f} s after the last heartbeat, before COM_DL_LOSS_T 5 s"
     sitl.wait_mode(mode, sim_s=5.0)
@@ -504,7 +507,7 @@ def test_no_failsafe_without_a_ground_station_heartbeat_ever(spawn, tmp_path):
     take_off(sitl, 3.0)
     sitl.set_params(COM_DL_LOSS_T=5.0, NAV_DLL_ACT=3)
     since = len(sitl.texts)
-    sitl.wait_for(12.0)
+    sitl.wait_for(80.0)  # 8 s of wall time: past COM_DL_LOSS_T in both clocks
     assert mode_name(hb(sitl).custom_mode) == "AUTO.LOITER", "a data-link failsafe without any GCS heartbeat heard"
     assert not any("lost" in t.lower() for t in sitl.texts[since:]), statustexts_since(sitl, since)
 
@@ -583,12 +586,11 @@ def test_mission_protocol_answers_empty(spawn, tmp_path):
     sitl = ready(spawn, tmp_path)
     for kind in (0, 1, 2):  # mission, fence, rally
         sitl.m.mav.mission_request_list_send(sitl.target_system, 1, kind)
-        count = sitl.wait(f"MISSION_COUNT for mission_type {kind}",
-                          lambda m, k=kind: m.get_type() == "MISSION_COUNT" and m.mission_type == k, sim_s=3.0,
-                          wall_s=1.5)
+        count = sitl.wait(f"MISSION_COUNT for mission_type {kind} (QGC waits 1.5 s)",
+                          lambda m, k=kind: m.get_type() == "MISSION_COUNT" and m.mission_type == k, wall_s=1.5)
         assert count.count == 0
     sitl.m.mav.mission_clear_all_send(sitl.target_system, 1, 0)
-    ack = sitl.wait("MISSION_ACK to MISSION_CLEAR_ALL", lambda m: m.get_type() == "MISSION_ACK", sim_s=3.0, wall_s=1.5)
+    ack = sitl.wait("MISSION_ACK to MISSION_CLEAR_ALL", lambda m: m.get_type() == "MISSION_ACK", wall_s=1.5)
     assert ack.type == 0, ack
     current = sitl.fresh(42, "MISSION_CURRENT")
     assert (current.seq, current.total, current.mission_state) == (0, 0, 1), current  # NO_MISSION
