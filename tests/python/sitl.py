@@ -83,6 +83,8 @@ def has_flag(flag) -> bool:
 def tcp_server_flag():
     """The flag that places the ground-station TCP server (its help names 5760), and whether it
     takes an address (else a port); None when this build has none."""
+    if has_flag("--tcp-gcs"):
+        return "--tcp-gcs", True
     for line in sitl_help().splitlines():
         found = re.match(r"^\s*(--[\w-]+)(?:\s+<(\w+)>)?\s+(.*)$", line)
         if found and "5760" in found.group(3) and found.group(1) not in ("--instance", "--gcs", "--api"):
