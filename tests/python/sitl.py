@@ -92,6 +92,17 @@ def tcp_server_flag():
     return None
 
 
+def protocol_version(msg):
+    """PROTOCOL_VERSION (300), which pymavlink 2.4.50's dialects lack (it arrives as
+    UNKNOWN_300): (version, min_version, max_version)."""
+    import struct
+    if hasattr(msg, "max_version"):
+        return msg.version, msg.min_version, msg.max_version
+    frame = bytes(msg.data)  # the whole MAVLink 2 frame: 10 bytes of header, the payload (zeros trimmed)
+    payload = frame[10:10 + frame[1]]
+    return struct.unpack("<HHH", (payload + bytes(22))[:6])
+
+
 def int32(value: float) -> int:
     """An INT32 parameter's value from PARAM_VALUE's float (bytewise, as PX4 sends it)."""
     import struct
@@ -477,8 +488,8 @@ class Client:
         ack = self.command(512, msg_id, full=True)
         if ack.result != ACCEPTED:
             return ack.result, None
-        msg = self.wait(f"{kind} after REQUEST_MESSAGE({msg_id}) was ACCEPTED", lambda m: m.get_type() == kind,
-                        wall_s=wall_s * WALL_FACTOR, fail=False)
+        msg = self.wait(f"{kind} after REQUEST_MESSAGE({msg_id}) was ACCEPTED",
+                        lambda m: m.get_type() in (kind, f"UNKNOWN_{msg_id}"), wall_s=wall_s * WALL_FACTOR, fail=False)
         return ack.result, msg
 
 

@@ -11,7 +11,7 @@ from pymavlink import mavutil
 
 from flight import ARM, NAN, REPOSITION, REQUEST_MESSAGE, TAKEOFF, FRAME_GLOBAL, ne_between, offset
 from sitl import (ACCEPTED, ARMED, IN_AIR, PREARM_CHECK, UNSUPPORTED, WALL_FACTOR, Sitl, custom_mode, int32,
-                  mode_name)
+                  mode_name, protocol_version)
 
 QGC_SYSTEM, QGC_COMPONENT = 255, 190  # QGC's own ids (MAV_COMP_ID_MISSIONPLANNER)
 GPS_HEALTH = 0x20
@@ -32,7 +32,8 @@ def qgc_request_message(c, msg_id, kind, tries=3, ack_wall_s=3.0, msg_wall_s=1.0
             continue
         if ack.result != ACCEPTED:
             return ack.result, None, time.monotonic() - start
-        msg = c.wait("", lambda m: m.get_type() == kind, wall_s=msg_wall_s * WALL_FACTOR, fail=False)
+        msg = c.wait("", lambda m: m.get_type() in (kind, f"UNKNOWN_{msg_id}"), wall_s=msg_wall_s * WALL_FACTOR,
+                     fail=False)
         return ack.result, msg, time.monotonic() - start
     return None, None, time.monotonic() - start
 
@@ -107,7 +108,7 @@ def test_qgc_connects_without_popups_and_flies(spawn, tmp_path):
     assert version.flight_sw_version & 0xFF != OFFICIAL, "version type OFFICIAL: QGC's 'newer version available' popup"
     # 2. PROTOCOL_VERSION: else QGC turns geofence and rally off
     result, protocol, took = qgc_request_message(sitl, 300, "PROTOCOL_VERSION")
-    if result != ACCEPTED or protocol is None or protocol.max_version < 200:
+    if result != ACCEPTED or protocol is None or protocol_version(protocol)[2] < 200:
         problems.append(f"PROTOCOL_VERSION: result {result}, message {protocol}: QGC disables fence and rally")
     # 3. COMPONENT_METADATA: UNSUPPORTED at once is the fast path (no ACK: 9 s lost)
     result, _, took = qgc_request_message(sitl, 397, "COMPONENT_METADATA")
