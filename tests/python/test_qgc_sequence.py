@@ -58,7 +58,8 @@ def qgc_parameters(c):
         # a list is done when every index came; a gap of 1 s of wall time ends the listening
         while count is None or len(by_index) < count:
             before = len(by_index)
-            c.wait("", lambda m: take(m), wall_s=(5.0 if not by_index else 1.0) * WALL_FACTOR, fail=False)
+            c.wait("", lambda m: take(m) or (count is not None and len(by_index) >= count),
+                   wall_s=(5.0 if not by_index else 1.0) * WALL_FACTOR, fail=False)
             if len(by_index) == before:
                 break
         if by_index:
@@ -121,7 +122,7 @@ def test_qgc_connects_without_popups_and_flies(spawn, tmp_path):
     params, count, rereads = qgc_parameters(sitl)
     took = time.monotonic() - start
     print(f"parameters: {count} in {took:.2f} s of wall time, {rereads} re-read batches")
-    assert took < 10.0, f"the parameter download took {took:.1f} s of wall time (QGC's connect blocks on it)"
+    assert took < 5.0 * WALL_FACTOR, f"the parameter download took {took:.1f} s of wall time (QGC retries after 5 s)"
     # setup complete: else "components require setup" and the Setup view
     need = {"SYS_AUTOSTART": "airframe", "CAL_GYRO0_ID": "gyroscope", "CAL_ACC0_ID": "accelerometer",
             "CAL_MAG0_ID": "compass", "COM_RC_IN_MODE": "radio"}
