@@ -496,6 +496,12 @@ def test_gcs_heartbeat_loss_does_nav_dll_act(spawn, tmp_path, action, mode):
     take_off(sitl, 5.0)
     # (COM_RC_LOSS_T 5 s: a client's hiccup of 50 ms of wall time is 0.5 s of simulated time here)
     sitl.set_params(COM_DL_LOSS_T=5.0, NAV_DLL_ACT=action, RTL_RETURN_ALT=8.0, COM_RC_LOSS_T=5.0)
+    # 30 m from home, so that a return is still under way when the link comes back
+    lat0, lon0, home_alt = home(sitl)
+    away = offset(lat0, lon0, 30.0, 0.0)
+    assert sitl.command(REPOSITION, -1, 1, 0, NAN, away[0], away[1], home_alt + 5.0) == ACCEPTED
+    sitl.wait_global("30 m north", lambda g: math.hypot(*ne_between(away[0], away[1], g.lat * 1e-7, g.lon * 1e-7)) < 1.0,
+                     sim_s=30.0)
     if action == 1:  # Hold is seen as a change only from another mode: fly POSCTL with the stick
         stick = Joystick(sitl)
         stick.start()
@@ -514,10 +520,10 @@ def test_gcs_heartbeat_loss_does_nav_dll_act(spawn, tmp_path, action, mode):
     lost_after = (sitl.sim_ms - t_last) / 1000
     assert lost_after >= 4.5, f"data link lost {lost_after:.1f} s after the last heartbeat, before COM_DL_LOSS_T 5 s"
     sitl.wait_mode(mode, sim_s=5.0)
-    # the link comes back: no new action, the mode stays
+    # the link comes back: the failsafe's mode stays (PX4 clears it on a mode change or disarm)
     sitl.heartbeat_wall_s = 1.0
-    sitl.wait_for(3.0)
-    assert mode_name(hb(sitl).custom_mode) == mode
+    sitl.wait_for(2.0)
+    assert mode_name(hb(sitl).custom_mode) == mode, "the failsafe's mode left when the link came back"
 
 
 @pytest.mark.timeout(120)

@@ -123,9 +123,9 @@ def test_a_message_that_never_comes_fails_on_the_simulated_bound(spawn, tmp_path
     sitl.wait_heartbeat()
     start = time.monotonic()
     with pytest.raises(AssertionError) as failure:
-        sitl.recv(["MISSION_CURRENT"], sim_s=2.0)
+        sitl.recv(["HIGH_LATENCY2"], sim_s=2.0)
     message = str(failure.value)
-    assert "waited for a message of ['MISSION_CURRENT']: not within 2 s of simulated time" in message, message
+    assert "waited for a message of ['HIGH_LATENCY2']: not within 2 s of simulated time" in message, message
     assert "plant pid" in message and "firmware-sim: " in message, message
     # at --speed max, 2 s of simulated time take milliseconds
     assert time.monotonic() - start < 5.0
