@@ -156,6 +156,7 @@ class Client:
         self._senders = {}
         self._next_sender = 0
         self.last = {}  # the last message of each type
+        self.watchers = []  # fn(msg) called on every message received (a track, a maximum)
 
     def close(self):
         global CLIENT_DROPS
@@ -226,6 +227,8 @@ class Client:
         late answer to a command or parameter already answered)."""
         t = msg.get_type()
         self.heard[t] += 1
+        for watch in self.watchers:
+            watch(msg)
         if msg.get_srcComponent() == 1 or t != "HEARTBEAT":
             self.last[t] = msg
         if t in CLOCKED:

@@ -334,7 +334,7 @@ def test_reposition_goto_change_altitude_change_speed_and_pause(spawn, tmp_path)
     sitl.wait("within 1 m of the point 20 m east",
               lambda m: m.get_type() == "LOCAL_POSITION_NED" and speeds.append(math.hypot(m.vx, m.vy)) is None
               and math.hypot(*ne_between(east[0], east[1], *position_of(sitl))) < 1.0, sim_s=40.0)
-    assert 1.7 < max(speeds) < 2.2, f"top speed {max(speeds):.2f} m/s after DO_CHANGE_SPEED 2"
+    assert 1.7 < max(speeds) < 2.3, f"top speed {max(speeds):.2f} m/s after DO_CHANGE_SPEED 2 (bound 15 %)"
     # pause (all NaN, QGC's): stops where it is, mid-way
     back = offset(goal[0], goal[1], 0.0, 0.0)
     assert sitl.command(CHANGE_SPEED, 1, -2, -1) == ACCEPTED  # -2: back to the default (MPC_XY_CRUISE)

@@ -69,7 +69,8 @@ class MavProxy:
 @pytest.mark.timeout(300)
 def test_mavproxy_headless_flies_kestrel(spawn, tmp_path):
     port = free_port(tcp=False)
-    sitl = Sitl(spawn, tmp_path, speed="10", gcs_to=port)
+    # 4x: MAVProxy prints and answers in wall time; a mode shows in the 1 Hz HEARTBEAT (4 s here)
+    sitl = Sitl(spawn, tmp_path, speed="4", gcs_to=port)
     mp = MavProxy(spawn, tmp_path, port, sitl)
     sitl.wait_ready()
     # connects and recognises a PX4 quadrotor (the prompt is PX4's mode name)
@@ -112,19 +113,22 @@ def test_mavproxy_headless_flies_kestrel(spawn, tmp_path):
     assert sitl.command(REPOSITION, -1, 1, 0, NAN, away[0], away[1], alt0 + 10.0) == ACCEPTED
     sitl.wait_global("20 m north", lambda g: math.hypot(*ne_between(away[0], away[1], g.lat * 1e-7, g.lon * 1e-7)) < 1.0,
                      sim_s=30.0)
-    # return, and hold mid-way with DO_SET_MODE AUTO.LOITER (4/3)
-    mp.send("long MAV_CMD_NAV_RETURN_TO_LAUNCH")
-    mp.ack("the return's ACK", "NAV_RETURN_TO_LAUNCH")
-    sitl.wait_mode("AUTO.RTL")
-    sitl.wait_global("14 m above home (RTL_RETURN_ALT set from MAVProxy)", lambda g: g.relative_alt >= 13700, sim_s=15.0)
-    mp.send("long MAV_CMD_DO_SET_MODE 1 4 3")
-    mp.ack("DO_SET_MODE's ACK", "DO_SET_MODE")
-    sitl.wait_mode("AUTO.LOITER")
+    # return by DO_SET_MODE AUTO.RTL (4/5), hold at once with AUTO.LOITER (4/3), away from home
     mp.send("long MAV_CMD_DO_SET_MODE 1 4 5")
     mp.ack("DO_SET_MODE's ACK (AUTO.RTL)", "DO_SET_MODE")
-    sitl.wait_mode("AUTO.RTL")
+    mp.send("long MAV_CMD_DO_SET_MODE 1 4 3")
+    mp.ack("DO_SET_MODE's ACK (AUTO.LOITER)", "DO_SET_MODE")
+    sitl.wait_mode("AUTO.LOITER")
+    g = sitl.recv(["GLOBAL_POSITION_INT"])
+    assert math.hypot(*ne_between(lat0, lon0, g.lat * 1e-7, g.lon * 1e-7)) > 10.0, "not holding away from home"
+    # the return: climbs to RTL_RETURN_ALT (set from MAVProxy), over home, landing
+    top = [0.0]
+    sitl.watchers.append(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and top.__setitem__(0, max(top[0], m.relative_alt * 1e-3)))
+    mp.send("long MAV_CMD_NAV_RETURN_TO_LAUNCH")
+    mp.ack("the return's ACK", "NAV_RETURN_TO_LAUNCH")
     sitl.wait_global("back over home", lambda g: math.hypot(*ne_between(lat0, lon0, g.lat * 1e-7, g.lon * 1e-7)) < 1.5,
                      sim_s=40.0)
+    assert top[0] >= 13.7, f"the return climbed to {top[0]:.2f} m, not RTL_RETURN_ALT 14 m"
     # land: MAVProxy sends MAV_CMD_DO_LAND_START
     mp.send("land")
     mp.ack("the landing's ACK", "DO_LAND_START")
