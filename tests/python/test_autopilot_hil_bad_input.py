@@ -12,7 +12,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink2
 
 from conftest import binary, bound_udp_socket
-from sitl import WALL_FACTOR, client
+from sitl import WALL_FACTOR, client, has_flag
 
 GYRO_ACCEL = 0x1 | 0x2
 FIELDS = 0x1FFF
@@ -71,12 +71,15 @@ class FakePlant:
         return seen
 
 
-def test_bad_hil_input_is_refused_and_a_timeout_reported(spawn):
+def test_bad_hil_input_is_refused_and_a_timeout_reported(spawn, tmp_path):
     # every socket bound before the autopilot starts; the API stream goes to one nobody reads
     plant, ground, api_sink = FakePlant(), client(), bound_udp_socket()
     gcs, api = ground.port.getsockname()[1], api_sink.getsockname()[1]
     ap = spawn([binary("kestrel"), "--hil", f"127.0.0.1:{plant.port}", "--gcs", f"127.0.0.1:{gcs}", "--gcs-bind", "127.0.0.1:0",
-                "--api", f"127.0.0.1:{api}", "--api-bind", "127.0.0.1:0"], "kestrel")
+                "--api", f"127.0.0.1:{api}", "--api-bind", "127.0.0.1:0",
+                # no TCP server on 5760 (a suite beside this one may hold it), no tlog in the tree
+                *(["--tcp-gcs", "none"] if has_flag("--tcp-gcs") else []),
+                *(["--log-dir", tmp_path / "logs"] if has_flag("--log-dir") else [])], "kestrel")
     spawn.on_teardown(lambda: [s.close() for s in (plant.sock, ground, api_sink)])
     plant.wait_for_autopilot(ap)
 

@@ -89,7 +89,7 @@ def test_readme_snippet_flies_a_circuit_verbatim(spawn, tmp_path):
                   "--gcs", f"127.0.0.1:{GCS_PORT}", "--gcs-bind", "127.0.0.1:0",
                   "--hil", f"127.0.0.1:{free_port()}",
                   "--api", f"127.0.0.1:{api_sink.getsockname()[1]}", "--api-bind", "127.0.0.1:0",
-                  "--truth-addr", "none", "--truth-log", truth_log], "sitl")
+                  "--truth-addr", "none", "--truth-log", truth_log], "sitl", cwd=tmp_path)  # its logs/ (tlog) here
     env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}  # the snippet must set it itself
     try:
         run = subprocess.run([sys.executable, script], cwd=tmp_path, env=env, capture_output=True, text=True,
