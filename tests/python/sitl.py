@@ -103,6 +103,17 @@ def protocol_version(msg):
     return struct.unpack("<HHH", (payload + bytes(22))[:6])
 
 
+def takes_keyword(f, name) -> bool:
+    """Whether f accepts the keyword `name` (tools/evaluation's Spawner stands in for the spawn
+    fixture, with fewer keywords)."""
+    import inspect
+    try:
+        params = inspect.signature(f).parameters
+    except (TypeError, ValueError):
+        return False
+    return name in params or any(p.kind == p.VAR_KEYWORD for p in params.values())
+
+
 def int32(value: float) -> int:
     """An INT32 parameter's value from PARAM_VALUE's float (bytewise, as PX4 sends it)."""
     import struct
@@ -573,7 +584,7 @@ class Sitl(Client):
              "--api", f"127.0.0.1:{self.api_port}", "--api-bind", "127.0.0.1:0",
              "--truth-addr", "none", *(["--truth-log", self.truth_log] if truth_log else []), *extra, *args,
              *plant_args],
-            "sitl", cwd=tmp_path,
+            "sitl", **({"cwd": tmp_path} if takes_keyword(spawn, "cwd") else {}),
         )
         if self.api is not None:
             self.api.proc = self.proc
