@@ -21,7 +21,7 @@ echo "== Python suite"
 # path) installs into this one
 requirements=$(cat tests/python/requirements.txt tests/python/requirements-nodeps.txt)
 if [[ ! -x .venv/bin/python ]] || [[ "$(cat .venv/requirements.txt 2>/dev/null)" != "$requirements" ]]; then
-    python3 -m venv .venv
+    python3 -m venv --clear .venv  # afresh: nothing left over from an older list
     .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
     .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps -r tests/python/requirements-nodeps.txt
     printf '%s\n' "$requirements" > .venv/requirements.txt

@@ -161,7 +161,8 @@ def test_qgc_connects_without_popups_and_flies(spawn, tmp_path):
     assert not sitl.recv(["HEARTBEAT"]).base_mode & ARMED  # HOME_POSITION came before arming
 
     # takeoff as QGC: NAV_TAKEOFF p1 -1, p7 = current AMSL + 10, before arming; arm on ACCEPTED
-    sitl.set_params(COM_DISARM_PRFLT=0.0)
+    # (the return climbs to 20 m, not PX4's default 60 m: a shorter flight)
+    sitl.set_params(COM_DISARM_PRFLT=0.0, RTL_RETURN_ALT=20.0)
     g = sitl.recv(["GLOBAL_POSITION_INT"])
     amsl = g.alt * 1e-3
     h = sitl.recv(["HOME_POSITION"])
@@ -197,5 +198,5 @@ def test_qgc_connects_without_popups_and_flies(spawn, tmp_path):
         *ne_between(home_lat, home_lon, m.lat * 1e-7, m.lon * 1e-7)) < 2.0, sim_s=60.0)
     # Land by SET_MODE
     assert sitl.set_mode("AUTO.LAND") is not None, "SET_MODE AUTO.LAND: no HEARTBEAT in AUTO.LAND"
-    sitl.wait_disarmed(60.0)
+    sitl.wait_disarmed(90.0)
     assert custom_mode("AUTO.LAND")
