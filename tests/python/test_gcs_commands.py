@@ -199,11 +199,11 @@ def test_every_mode_change(spawn, tmp_path, mechanism):
     pymav_names = {"AUTO.LOITER": "LOITER", "POSCTL": "POSCTL", "ALTCTL": "ALTCTL", "AUTO.RTL": "RTL",
                    "AUTO.LAND": "LAND", "OFFBOARD": "OFFBOARD", "AUTO.MISSION": "MISSION"}
 
-    def change(name):
+    def change(name, refused=False):
         if mechanism == "DO_SET_MODE":
             return do_set_mode(sitl, name)
-        if mechanism == "SET_MODE":
-            return ACCEPTED if sitl.set_mode(name) is not None else None
+        if mechanism == "SET_MODE":  # no ACK: the HEARTBEAT shows it (a refusal once is enough)
+            return ACCEPTED if sitl.set_mode(name, attempts=1 if refused else 3) is not None else None
         sitl.m.target_system, sitl.m.target_component = sitl.target_system, 1
         sitl.m.set_mode(pymav_names[name])
         ack = sitl.wait(f"COMMAND_ACK of pymavlink's set_mode('{pymav_names[name]}')",
@@ -215,7 +215,7 @@ def test_every_mode_change(spawn, tmp_path, mechanism):
         sitl.wait_mode(name)
     for name, why in [("OFFBOARD", "offboard"), ("AUTO.MISSION", "mission")]:
         since = len(sitl.texts)
-        result = change(name)
+        result = change(name, refused=True)
         if mechanism != "SET_MODE":
             assert result in (DENIED, TEMPORARILY_REJECTED), f"{mechanism} to {name}: result {result}, not refused"
         sitl.wait_text(f"why {name} is refused (naming {why})", lambda t: why in t.lower(), since=since, sim_s=3.0)
