@@ -365,7 +365,9 @@ impl Commander {
 
     /// EXTENDED_SYS_STATE's landed state, with PX4's meaning in every mode.
     pub fn landed_state(&self) -> LandedState {
-        let leaving = self.armed && (self.climb.is_some() || self.leaving_ground);
+        // a takeoff's climb leaves the ground at once; a throttle or offboard takeoff when the
+        // land detector says so (as PX4's)
+        let leaving = self.armed && self.climb.is_some();
         match (self.landed(), self.mode) {
             (true, _) if !leaving => LandedState::OnGround,
             (_, FlightMode::Takeoff) => LandedState::Takeoff,

@@ -7,11 +7,14 @@ use super::inputs::OffboardSetpoint;
 use crate::control::{wrap_pi, Setpoint, VehicleState};
 use crate::model::Euler;
 
-/// The stream is live when its last [`LIVE_COUNT`] setpoints came within this, s (over 2 Hz)...
-pub const LIVE_WINDOW: f64 = 1.0;
-pub const LIVE_COUNT: usize = 3;
-/// ... and the newest is younger than this, s.
+/// The stream is live (over 2 Hz) when its newest setpoint is younger than this and came this
+/// soon after the one before, s...
 pub const LIVE_MAX_AGE: f64 = 0.5;
+/// ... or is the first of a new stream, the one before older than this, s (MAVSDK sends one
+/// setpoint and asks for OFFBOARD at once, then streams at 20 Hz; PX4 accepts that).
+pub const NEW_STREAM_GAP: f64 = 2.0;
+/// Arrival times kept.
+const KEPT: usize = 3;
 /// A velocity-only setpoint's integrated position stays this close to the vehicle, m (a
 /// velocity it cannot reach must not wind the reference away).
 pub const MAX_REFERENCE_LEAD: f64 = 2.0;
@@ -30,7 +33,7 @@ impl Offboard {
     /// A setpoint arrived at `now` (simulated s).
     pub fn receive(&mut self, setpoint: OffboardSetpoint, now: f64) {
         self.last = Some(setpoint);
-        if self.arrivals.len() >= LIVE_COUNT {
+        if self.arrivals.len() >= KEPT {
             self.arrivals.remove(0);
         }
         self.arrivals.push(now);
@@ -43,9 +46,16 @@ impl Offboard {
 
     /// Whether the stream runs faster than 2 Hz now.
     pub fn live(&self, now: f64) -> bool {
-        self.arrivals.len() >= LIVE_COUNT
-            && self.age(now) < LIVE_MAX_AGE
-            && self.arrivals[self.arrivals.len() - 1] - self.arrivals[0] < LIVE_WINDOW
+        let n = self.arrivals.len();
+        if n == 0 || self.age(now) >= LIVE_MAX_AGE {
+            return false;
+        }
+        let gap = if n >= 2 {
+            self.arrivals[n - 1] - self.arrivals[n - 2]
+        } else {
+            f64::INFINITY
+        };
+        gap < LIVE_MAX_AGE || gap > NEW_STREAM_GAP
     }
 
     /// Whether the last setpoint needs a position estimate (every trajectory setpoint does).
@@ -194,6 +204,13 @@ mod tests {
         assert!(o.live(0.45));
         assert!(!o.live(1.0), "stopped");
         assert!((o.age(1.0) - 0.6).abs() < 1e-12);
+        // the first setpoint of a new stream counts while fresh (MAVSDK's offboard start)
+        o.receive(sp, 10.0);
+        assert!(o.live(10.1));
+        assert!(!o.live(10.6));
+        let mut fresh = Offboard::default();
+        fresh.receive(sp, 3.0);
+        assert!(fresh.live(3.05));
     }
 
     #[test]
