@@ -55,7 +55,7 @@ impl Offboard {
         } else {
             f64::INFINITY
         };
-        gap < LIVE_MAX_AGE || gap > NEW_STREAM_GAP
+        !(LIVE_MAX_AGE..=NEW_STREAM_GAP).contains(&gap)
     }
 
     /// Whether the last setpoint needs a position estimate (every trajectory setpoint does).
@@ -163,6 +163,7 @@ impl Offboard {
                 Setpoint {
                     velocity: state.velocity,
                     acceleration,
+                    feed_forward_only: true,
                     ..Setpoint::hold(state.position, yaw)
                 }
             }

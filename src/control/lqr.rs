@@ -249,6 +249,9 @@ impl Controller for LqrController {
         // band, so an offset the feed-forward leaves is always removed
         let near = [0.5, 0.5, 0.5, 0.3];
         for k in 0..4 {
+            if setpoint.feed_forward_only {
+                break;
+            }
             let far = errors[k].abs() > near[k];
             if k == 2 && far && !blocked && setpoint.vertical_velocity.is_none() {
                 let e = errors[k].clamp(-near[k], near[k]);
@@ -268,7 +271,10 @@ impl Controller for LqrController {
         }
         let mut full = SVector::<f64, SERVO_STATES>::zeros();
         full.fixed_rows_mut::<STATES>(0).copy_from(&x);
-        full.fixed_rows_mut::<4>(STATES).copy_from(&self.integral);
+        // the loops stepping aside: no integral acts (held for when they come back)
+        if !setpoint.feed_forward_only {
+            full.fixed_rows_mut::<4>(STATES).copy_from(&self.integral);
+        }
         let u = -self.design.k * full;
         // gravity feed-forward with tilt compensation: the linear model's δu1 is about mg.
         // Everything in the model's newtons is scaled by the estimated hover thrust over the

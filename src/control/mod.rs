@@ -49,6 +49,9 @@ pub struct Setpoint {
     /// A ceiling on the collective, as a fraction of the estimated hover thrust (the commander
     /// winds it down on ground contact; the autopilot applies it to any controller).
     pub max_thrust: Option<f64>,
+    /// The position and velocity loops step aside (their integrators held, not applied): the
+    /// acceleration feed-forward alone sets tilt and collective (offboard attitude setpoints).
+    pub feed_forward_only: bool,
 }
 
 impl Setpoint {
@@ -60,6 +63,7 @@ impl Setpoint {
             yaw,
             vertical_velocity: None,
             max_thrust: None,
+            feed_forward_only: false,
         }
     }
 }

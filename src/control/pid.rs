@@ -242,10 +242,14 @@ impl PidCascade {
         let p = Vector3::new(g.xy_vel_p, g.xy_vel_p, g.z_vel_p);
         let i = Vector3::new(g.xy_vel_i, g.xy_vel_i, g.z_vel_i);
         let d = Vector3::new(g.xy_vel_d, g.xy_vel_d, g.z_vel_d);
-        // plus the reference's acceleration feed-forward (trajectories, offboard, ALTCTL)
-        let accel_sp = p.component_mul(&vel_err) + self.velocity_integral
-            - d.component_mul(&accel_meas)
-            + sp.acceleration;
+        // plus the reference's acceleration feed-forward (trajectories, offboard, ALTCTL); alone
+        // when the loops step aside
+        let accel_sp = if sp.feed_forward_only {
+            sp.acceleration
+        } else {
+            p.component_mul(&vel_err) + self.velocity_integral - d.component_mul(&accel_meas)
+                + sp.acceleration
+        };
         // thrust vector F = m(a − g), at least 10 % of the weight upward, tilt-limited; in the
         // mixer's newtons the mass is the estimated hover thrust over g (PX4's normalisation by
         // MPC_THR_HOVER), so a thrust or mass error of the model leaves the loop gains as tuned
@@ -263,7 +267,7 @@ impl PidCascade {
         // anti-windup: integrate only where the output was not limited, and only near the
         // setpoint (a manoeuvre's large errors are the proportional term's to remove)
         let step = i.component_mul(&vel_err) * dt;
-        if !self.horizontal_limited && vel_err.xy().norm() < 0.5 {
+        if !self.horizontal_limited && vel_err.xy().norm() < 0.5 && !sp.feed_forward_only {
             self.velocity_integral.x = (self.velocity_integral.x + step.x).clamp(-3.0, 3.0);
             self.velocity_integral.y = (self.velocity_integral.y + step.y).clamp(-3.0, 3.0);
         }
@@ -275,7 +279,8 @@ impl PidCascade {
             || (step_z > 0.0 && self.saturation.thrust_lower)
             // a commanded climb or descent is the feed-forward's and P's: the drag it meets
             // must not wind into the hover integrator (it would overshoot at the top)
-            || sp.velocity.z.abs() > 0.1;
+            || sp.velocity.z.abs() > 0.1
+            || sp.feed_forward_only;
         if !z_blocked {
             self.velocity_integral.z =
                 (self.velocity_integral.z + step_z).clamp(-Z_INTEGRATOR_LIMIT, Z_INTEGRATOR_LIMIT);
@@ -391,6 +396,32 @@ mod tests {
         let q = attitude_from_thrust_direction(&Vector3::new(-0.3, 0.0, 1.0), 0.0);
         let (r, p, _) = q.euler_angles();
         assert!(p < -0.2 && r.abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_acceleration_feed_forward_tilts_and_alone_when_the_loops_step_aside() {
+        let v = Vehicle::draganflyer();
+        let mut c = PidCascade::new(&v, PidGains::default());
+        let state = VehicleState {
+            position: Vector3::new(0.0, 0.0, -10.0),
+            ..VehicleState::default()
+        };
+        // a wound velocity integrator (as after flying against drag)
+        c.velocity_integral = Vector3::new(1.0, 0.0, 0.0);
+        let a = Vector3::new(v.gravity * 0.1f64.tan(), 0.0, 0.0);
+        let mut sp = Setpoint::hold(state.position, 0.0);
+        sp.acceleration = a;
+        c.outer(&state, &sp, 0.02);
+        let with_loops = c.attitude_setpoint().euler_angles().1;
+        assert!(
+            with_loops < -0.1 - 0.05,
+            "the integrator adds: {with_loops}"
+        );
+        sp.feed_forward_only = true;
+        c.outer(&state, &sp, 0.02);
+        let alone = c.attitude_setpoint().euler_angles().1;
+        assert!((alone + 0.1).abs() < 1e-9, "pitch {alone}");
+        assert_eq!(c.velocity_integral, Vector3::new(1.0, 0.0, 0.0), "held");
     }
 
     #[test]
