@@ -15,6 +15,9 @@ pub const LIVE_MAX_AGE: f64 = 0.5;
 pub const NEW_STREAM_GAP: f64 = 2.0;
 /// Arrival times kept.
 const KEPT: usize = 3;
+/// A velocity-only setpoint's position reference is anchored once the vehicle flies within this
+/// of the commanded velocity, m/s.
+pub const ANCHOR_SPEED_ERROR: f64 = 0.2;
 /// A velocity-only setpoint's integrated position stays this close to the vehicle, m (a
 /// velocity it cannot reach must not wind the reference away).
 pub const MAX_REFERENCE_LEAD: f64 = 2.0;
@@ -27,6 +30,8 @@ pub struct Offboard {
     /// The position a velocity-only setpoint integrates.
     position_ref: Option<Vector3<f64>>,
     yaw_ref: Option<f64>,
+    /// The velocity a velocity-only stream's reference is anchored for.
+    velocity_cmd: Option<Vector3<f64>>,
 }
 
 impl Offboard {
@@ -66,6 +71,7 @@ impl Offboard {
     /// Entering OFFBOARD: the references start from the vehicle.
     pub fn engage(&mut self) {
         self.position_ref = None;
+        self.velocity_cmd = None;
         self.yaw_ref = None;
     }
 
@@ -103,15 +109,36 @@ impl Offboard {
                 let mut sp = match (position, velocity) {
                     (Some(p), v) => {
                         self.position_ref = None;
+                        self.velocity_cmd = None;
                         Setpoint {
                             velocity: v.unwrap_or_else(Vector3::zeros),
                             ..Setpoint::hold(p, yaw)
                         }
                     }
                     (None, Some(v)) => {
-                        // a position reference integrated from where the vehicle is, so that
-                        // the velocity loop's errors do not add up to a drift
-                        let mut p = self.position_ref.unwrap_or(state.position) + v * dt;
+                        // pure velocity control while the vehicle changes to the commanded
+                        // velocity (the reference follows it: nothing pulls it back to where
+                        // the change began); once it flies it, a position reference integrated
+                        // from there, so that the velocity loop's errors add up to no drift
+                        if self
+                            .velocity_cmd
+                            .is_none_or(|w| (w - v).norm() > ANCHOR_SPEED_ERROR)
+                        {
+                            self.position_ref = None;
+                            self.velocity_cmd = Some(v);
+                        }
+                        let settled = (state.velocity - v).norm() < ANCHOR_SPEED_ERROR;
+                        let mut p = match self.position_ref {
+                            Some(p) => p + v * dt,
+                            None if settled => state.position + v * dt,
+                            None => {
+                                return Setpoint {
+                                    velocity: v,
+                                    acceleration,
+                                    ..Setpoint::hold(state.position, yaw)
+                                }
+                            }
+                        };
                         let lead = p - state.position;
                         if lead.norm() > MAX_REFERENCE_LEAD {
                             p = state.position + lead * (MAX_REFERENCE_LEAD / lead.norm());
@@ -125,6 +152,7 @@ impl Offboard {
                     (None, None) if accelerating => {
                         // acceleration only: the feedback follows the vehicle
                         self.position_ref = None;
+                        self.velocity_cmd = None;
                         Setpoint {
                             velocity: state.velocity,
                             ..Setpoint::hold(state.position, yaw)
@@ -144,6 +172,7 @@ impl Offboard {
                 thrust,
             } => {
                 self.position_ref = None;
+                self.velocity_cmd = None;
                 let q = match (attitude, body_rates) {
                     (Some(q), _) => q,
                     // rates only: level, turning at the commanded yaw rate
@@ -227,20 +256,42 @@ mod tests {
             ..VehicleState::default()
         };
         let mut sp = o.setpoint(&state, 0.5, 9.81, 0.01);
-        assert!((sp.position - Vector3::new(1.02, 1.0, -5.0)).norm() < 1e-12);
+        // still at rest: pure velocity control, the reference on the vehicle
+        assert_eq!(sp.position, state.position);
         assert_eq!(sp.velocity, Vector3::new(2.0, 0.0, 0.0));
-        // a vehicle that follows it: the reference moves at the velocity, the yaw turns
-        for _ in 0..99 {
-            state.position = sp.position;
+        // flying the velocity: anchored there, the reference moves at it, the yaw turns
+        state.velocity = Vector3::new(2.0, 0.0, 0.0);
+        for _ in 0..100 {
             sp = o.setpoint(&state, 0.5, 9.81, 0.01);
+            state.position = sp.position;
         }
         assert!((sp.position.x - 3.0).abs() < 1e-9, "{}", sp.position.x);
-        assert!((sp.yaw - 0.5).abs() < 1e-9);
+        assert!((sp.yaw - 0.505).abs() < 1e-9, "{}", sp.yaw);
         // a vehicle that cannot follow: the reference stays within reach
         for _ in 0..1000 {
             sp = o.setpoint(&state, 0.5, 9.81, 0.01);
         }
         assert!(((sp.position - state.position).norm() - MAX_REFERENCE_LEAD).abs() < 1e-9);
+        // from a position setpoint to a velocity while still moving: nothing pulls the vehicle
+        // back to where the change came until it flies the new velocity
+        o.receive(traj(Some(Vector3::new(5.0, 0.0, -5.0)), None, None), 0.5);
+        o.setpoint(&state, 0.5, 9.81, 0.01);
+        o.receive(traj(None, Some(Vector3::new(0.0, 1.0, 0.0)), None), 0.6);
+        let mut moving = VehicleState {
+            position: Vector3::new(5.0, 0.0, -5.0),
+            velocity: Vector3::new(1.5, 0.0, 0.0),
+            ..VehicleState::default()
+        };
+        let sp = o.setpoint(&moving, 0.5, 9.81, 0.01);
+        assert_eq!(sp.position, moving.position);
+        moving.position.x = 5.3;
+        moving.velocity = Vector3::new(0.1, 0.95, 0.0);
+        let sp = o.setpoint(&moving, 0.5, 9.81, 0.01);
+        assert!(
+            (sp.position - Vector3::new(5.3, 0.01, -5.0)).norm() < 1e-12,
+            "{}",
+            sp.position
+        );
         // a position setpoint wins, with its velocity feed-forward
         o.receive(
             traj(
