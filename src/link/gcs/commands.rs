@@ -279,6 +279,8 @@ struct Entry {
     key: u64,
     at: Instant,
     result: Option<MavResult>,
+    /// Retries that came while it was pending: each gets its ACK when the answer comes.
+    owed: u32,
 }
 
 /// The commands forwarded recently, by key (sender, command, parameters).
@@ -316,12 +318,15 @@ impl RetryMemory {
 
     pub fn seen(&mut self, key: u64, now: Instant) -> Seen {
         self.prune(now);
-        match self.entries.iter().find(|e| e.key == key) {
+        match self.entries.iter_mut().find(|e| e.key == key) {
             None => Seen::New,
-            Some(Entry { result: None, .. }) => Seen::Pending,
-            Some(Entry {
-                result: Some(r), ..
-            }) => Seen::Answered(*r),
+            Some(e) => match e.result {
+                None => {
+                    e.owed = e.owed.saturating_add(1).min(8);
+                    Seen::Pending
+                }
+                Some(r) => Seen::Answered(r),
+            },
         }
     }
 
@@ -334,20 +339,30 @@ impl RetryMemory {
             key,
             at: now,
             result: None,
+            owed: 0,
         });
     }
 
-    /// The control loop answered. Only an accepted command is remembered: a refused one
-    /// changed nothing, so its retry is judged afresh (the vehicle may be ready by now).
-    pub fn answered(&mut self, key: u64, result: MavResult, now: Instant) {
+    /// The control loop answered; returns how many ACKs that answer owes (the send and the
+    /// retries that came while it was pending: at least 1). Only an accepted command is
+    /// remembered: a refused one changed nothing, so its retry is judged afresh (the vehicle
+    /// may be ready by now).
+    pub fn answered(&mut self, key: u64, result: MavResult, now: Instant) -> u32 {
+        let owed = self
+            .entries
+            .iter()
+            .find(|e| e.key == key)
+            .map_or(0, |e| e.owed);
         if result == MavResult::MAV_RESULT_ACCEPTED {
             if let Some(e) = self.entries.iter_mut().find(|e| e.key == key) {
                 e.result = Some(result);
                 e.at = now;
+                e.owed = 0;
             }
         } else {
             self.entries.retain(|e| e.key != key);
         }
+        1 + owed
     }
 }
 
@@ -715,7 +730,8 @@ mod tests {
         assert_eq!(m.seen(k, t0), Seen::New);
         m.forwarded(k, t0);
         assert_eq!(m.seen(k, t0), Seen::Pending);
-        m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0);
+        // the retry that came while pending is owed its own ACK
+        assert_eq!(m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0), 2);
         assert_eq!(
             m.seen(k, t0 + Duration::from_millis(900)),
             Seen::Answered(MavResult::MAV_RESULT_ACCEPTED)

@@ -627,7 +627,7 @@ impl GcsLink {
             Action::Forward(request) => {
                 let token = commands::retry_key((from, sys, comp), &c);
                 match self.retries.seen(token, now) {
-                    // its ACK, when it comes, answers the retry as well
+                    // answered when the answer comes, with an ACK of its own
                     Seen::Pending => self.counters.retries += 1,
                     Seen::Answered(result) => {
                         self.counters.retries += 1;
@@ -905,15 +905,22 @@ impl GcsLink {
         match m {
             ToLink::Ack { reply, result } => {
                 if reply.link == self.index {
-                    self.retries.answered(reply.token, result, now);
-                    self.ack(
-                        reply.addr,
-                        reply.command,
-                        result,
-                        reply.system_id,
-                        reply.component_id,
-                        now,
-                    );
+                    // one ACK for the send and one for each retry that came meanwhile
+                    let acks = if reply.token == 0 {
+                        1
+                    } else {
+                        self.retries.answered(reply.token, result, now)
+                    };
+                    for _ in 0..acks {
+                        self.ack(
+                            reply.addr,
+                            reply.command,
+                            result,
+                            reply.system_id,
+                            reply.component_id,
+                            now,
+                        );
+                    }
                 }
             }
             ToLink::StatusText { severity, text } => {
@@ -1062,7 +1069,7 @@ mod tests {
         let Ok(ToControl::Command { reply, .. }) = rx.try_recv() else {
             panic!("not forwarded")
         };
-        // a retry before the answer: nothing more forwarded
+        // a retry before the answer: nothing more forwarded, but its own ACK when it comes
         l.on_bytes(&land, gcs, now);
         assert!(rx.try_recv().is_err());
         l.on_reply(
@@ -1081,7 +1088,7 @@ mod tests {
                 _ => None,
             })
             .collect();
-        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED; 2]);
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED; 3]);
         // after the window: a new command
         l.on_bytes(&land, gcs, now + Duration::from_millis(1700));
         assert!(rx.try_recv().is_ok());
