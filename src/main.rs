@@ -492,10 +492,13 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     let plant = find_plant()?;
     let mut child = spawn_plant(&plant, args, sitl)?;
     log::info!(
-        "sitl: plant pid {} ({}); connect a ground station to UDP {} (QGroundControl listens there), MAVSDK to {}",
+        "sitl: plant pid {} ({}); ground stations: UDP {} (QGroundControl listens there) or TCP {}, MAVSDK UDP {}",
         child.id(),
         plant.display(),
         args.gcs,
+        args.tcp_gcs
+            .clone()
+            .unwrap_or_else(|| offset("127.0.0.1:5760", args.instance).to_string()),
         args.api.unwrap_or_else(|| offset("127.0.0.1:14540", args.instance))
     );
     // stop when the plant ends (a --duration ran out, or it failed)

@@ -151,6 +151,11 @@ pub const PEER_EXPIRY: Duration = Duration::from_secs(10);
 /// GCS heartbeats are passed to the control loop at most this often (a flood of them must not
 /// fill its queue).
 const GCS_HEARTBEAT_EVERY: Duration = Duration::from_millis(100);
+/// Offboard setpoints and joystick samples a link passes on per second of wall time, and the
+/// burst: a 50 Hz offboard stream and a 25 Hz joystick fit; a flood of them cannot fill the
+/// control loop's queue and crowd out commands.
+const STREAMED_INPUT_RATE: f64 = 200.0;
+const STREAMED_INPUT_BURST: f64 = 50.0;
 
 /// The link's configuration.
 #[derive(Clone, Debug)]
@@ -191,6 +196,7 @@ pub struct GcsLink {
     text_id: u16,
     texts: TextLimiter,
     retries: RetryMemory,
+    streamed_inputs: peers::TokenBucket,
     pub tlog: Option<Tlog>,
     /// Frames to send, and to whom: the shell (`net`) takes them after each event.
     pub out: Vec<(SocketAddr, Vec<u8>)>,
@@ -227,6 +233,11 @@ impl GcsLink {
             text_id: 0,
             texts: TextLimiter::default(),
             retries: RetryMemory::default(),
+            streamed_inputs: peers::TokenBucket::new(
+                STREAMED_INPUT_RATE,
+                STREAMED_INPUT_BURST,
+                now,
+            ),
             tlog: None,
             out: Vec::new(),
         }
@@ -543,9 +554,10 @@ impl GcsLink {
                     self.counters.not_for_us += 1;
                     return;
                 }
-                if self
-                    .forward(ToControl::Manual(offboard::manual(&m)))
-                    .is_err()
+                if !self.streamed_inputs.take(now)
+                    || self
+                        .forward(ToControl::Manual(offboard::manual(&m)))
+                        .is_err()
                 {
                     self.counters.busy += 1;
                 }
@@ -586,7 +598,8 @@ impl GcsLink {
     fn offboard(&mut self, sp: Result<crate::commander::OffboardSetpoint, String>, now: Instant) {
         match sp {
             Ok(sp) => {
-                if self.forward(ToControl::Offboard(sp)).is_err() {
+                if !self.streamed_inputs.take(now) || self.forward(ToControl::Offboard(sp)).is_err()
+                {
                     self.counters.busy += 1;
                 }
             }
@@ -1205,6 +1218,25 @@ mod tests {
         assert!(out
             .iter()
             .any(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(_))));
+    }
+
+    #[test]
+    fn a_flood_of_joystick_samples_cannot_fill_the_control_loop_s_queue() {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1000);
+        let (mut l, _) = link();
+        l.to_control = tx;
+        let now = Instant::now();
+        let m = MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            x: 100,
+            z: 500,
+            target: 1,
+            ..Default::default()
+        });
+        for _ in 0..1000 {
+            l.on_bytes(&frame(&m), "127.0.0.1:40000".parse().unwrap(), now);
+        }
+        assert_eq!(rx.try_iter().count(), STREAMED_INPUT_BURST as usize);
+        assert_eq!(l.counters.busy, 1000 - STREAMED_INPUT_BURST as u64);
     }
 
     #[test]
