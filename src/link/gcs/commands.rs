@@ -28,6 +28,17 @@ pub struct CommandIn {
     pub command: MavCmd,
     pub params: [f32; 7],
     pub int: Option<IntArgs>,
+    /// COMMAND_LONG's `confirmation`: 0 the first transmission, 1-255 retransmissions (QGC and
+    /// MAVSDK count it up on a resend); COMMAND_INT has none (None).
+    pub confirmation: Option<u8>,
+}
+
+impl CommandIn {
+    /// Could this be a retransmission? A COMMAND_LONG with confirmation 0 is a first one by
+    /// MAVLink's definition; a COMMAND_INT cannot say.
+    pub fn may_be_retry(&self) -> bool {
+        self.confirmation != Some(0)
+    }
 }
 
 /// The parameter file operations of PREFLIGHT_STORAGE.
@@ -277,6 +288,7 @@ pub enum Seen {
 #[derive(Clone, Copy, Debug)]
 struct Entry {
     key: u64,
+    sender: u64,
     at: Instant,
     result: Option<MavResult>,
     /// Retries that came while it was pending: each gets its ACK when the answer comes.
@@ -287,6 +299,14 @@ struct Entry {
 #[derive(Clone, Debug, Default)]
 pub struct RetryMemory {
     entries: Vec<Entry>,
+}
+
+/// Who sent a command (address, system, component), for the memory.
+pub fn sender_key(sender: (std::net::SocketAddr, u8, u8)) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    sender.hash(&mut h);
+    h.finish()
 }
 
 /// The identity of a command for retries: who sent it, what, with which parameters (the
@@ -316,8 +336,13 @@ impl RetryMemory {
         });
     }
 
-    pub fn seen(&mut self, key: u64, now: Instant) -> Seen {
+    /// What the memory says of command `key`; a first transmission (`retry` false) is always
+    /// new.
+    pub fn seen(&mut self, key: u64, retry: bool, now: Instant) -> Seen {
         self.prune(now);
+        if !retry {
+            return Seen::New;
+        }
         match self.entries.iter_mut().find(|e| e.key == key) {
             None => Seen::New,
             Some(e) => match e.result {
@@ -330,13 +355,17 @@ impl RetryMemory {
         }
     }
 
-    pub fn forwarded(&mut self, key: u64, now: Instant) {
+    /// Command `key` from `sender` went to the control loop. Only a sender's latest command
+    /// can be retried: a repetition after another command is a new command.
+    pub fn forwarded(&mut self, key: u64, sender: u64, now: Instant) {
         self.prune(now);
+        self.entries.retain(|e| e.sender != sender && e.key != key);
         if self.entries.len() >= RETRY_MEMORY {
             self.entries.remove(0);
         }
         self.entries.push(Entry {
             key,
+            sender,
             at: now,
             result: None,
             owed: 0,
@@ -377,6 +406,7 @@ mod tests {
             command,
             params,
             int: None,
+            confirmation: Some(0),
         }
     }
 
@@ -385,6 +415,7 @@ mod tests {
             command,
             params,
             int: Some(IntArgs { frame, x, y }),
+            confirmation: None,
         }
     }
 
@@ -724,32 +755,42 @@ mod tests {
     fn a_retry_is_answered_from_memory_within_a_second_and_only_when_accepted() {
         let t0 = Instant::now();
         let from = ("127.0.0.1:14550".parse().unwrap(), 255, 190);
+        let who = sender_key(from);
         let c = long(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
         let k = retry_key(from, &c);
         let mut m = RetryMemory::default();
-        assert_eq!(m.seen(k, t0), Seen::New);
-        m.forwarded(k, t0);
-        assert_eq!(m.seen(k, t0), Seen::Pending);
+        assert_eq!(m.seen(k, true, t0), Seen::New);
+        m.forwarded(k, who, t0);
+        assert_eq!(m.seen(k, true, t0), Seen::Pending);
         // the retry that came while pending is owed its own ACK
         assert_eq!(m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0), 2);
+        let later = t0 + Duration::from_millis(900);
         assert_eq!(
-            m.seen(k, t0 + Duration::from_millis(900)),
+            m.seen(k, true, later),
             Seen::Answered(MavResult::MAV_RESULT_ACCEPTED)
         );
-        assert_eq!(m.seen(k, t0 + Duration::from_millis(1100)), Seen::New);
+        // confirmation 0 is a first transmission: new whatever came before
+        assert_eq!(m.seen(k, false, later), Seen::New);
+        assert_eq!(m.seen(k, true, t0 + Duration::from_millis(1100)), Seen::New);
         // another sender, other params: another command
         let other = long(
             MavCmd::MAV_CMD_NAV_LAND,
             [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         );
         assert_ne!(retry_key(from, &other), k);
+        // a repetition after another command of the same sender is new
+        m.forwarded(k, who, t0);
+        m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0);
+        let k2 = retry_key(from, &other);
+        m.forwarded(k2, who, t0);
+        assert_eq!(m.seen(k, true, t0), Seen::New);
         // refused: forgotten, the retry is judged again
-        m.forwarded(k, t0);
+        m.forwarded(k, who, t0);
         m.answered(k, MavResult::MAV_RESULT_DENIED, t0);
-        assert_eq!(m.seen(k, t0), Seen::New);
+        assert_eq!(m.seen(k, true, t0), Seen::New);
         // bounded
         for i in 0..1000 {
-            m.forwarded(i, t0);
+            m.forwarded(i, i, t0);
         }
         assert!(m.entries.len() <= RETRY_MEMORY);
     }

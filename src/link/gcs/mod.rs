@@ -436,6 +436,7 @@ impl GcsLink {
                     command: c.command,
                     params,
                     int: None,
+                    confirmation: Some(c.confirmation),
                 };
                 self.handle_command(from, sender, c, now);
             }
@@ -456,6 +457,7 @@ impl GcsLink {
                     command: c.command,
                     params,
                     int,
+                    confirmation: None,
                 };
                 self.handle_command(from, sender, c, now);
             }
@@ -639,7 +641,8 @@ impl GcsLink {
         match commands::parse(&c, &ctx) {
             Action::Forward(request) => {
                 let token = commands::retry_key((from, sys, comp), &c);
-                match self.retries.seen(token, now) {
+                let sender = commands::sender_key((from, sys, comp));
+                match self.retries.seen(token, c.may_be_retry(), now) {
                     // answered when the answer comes, with an ACK of its own
                     Seen::Pending => self.counters.retries += 1,
                     Seen::Answered(result) => {
@@ -649,7 +652,7 @@ impl GcsLink {
                     Seen::New => {
                         let reply = reply(token);
                         match self.forward(ToControl::Command { request, reply }) {
-                            Ok(()) => self.retries.forwarded(token, now),
+                            Ok(()) => self.retries.forwarded(token, sender, now),
                             Err(()) => {
                                 self.counters.busy += 1;
                                 self.ack(
@@ -1078,12 +1081,18 @@ mod tests {
         let now = Instant::now();
         let gcs: SocketAddr = "127.0.0.1:40000".parse().unwrap();
         let land = frame(&command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]));
+        // the resend of a ground station: confirmation counted up
+        let mut again = command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
+        if let MavMessage::COMMAND_LONG(c) = &mut again {
+            c.confirmation = 1;
+        }
+        let again = frame(&again);
         l.on_bytes(&land, gcs, now);
         let Ok(ToControl::Command { reply, .. }) = rx.try_recv() else {
             panic!("not forwarded")
         };
         // a retry before the answer: nothing more forwarded, but its own ACK when it comes
-        l.on_bytes(&land, gcs, now);
+        l.on_bytes(&again, gcs, now);
         assert!(rx.try_recv().is_err());
         l.on_reply(
             ToLink::Ack {
@@ -1092,7 +1101,7 @@ mod tests {
             },
             now,
         );
-        l.on_bytes(&land, gcs, now + Duration::from_millis(500));
+        l.on_bytes(&again, gcs, now + Duration::from_millis(500));
         assert!(rx.try_recv().is_err(), "executed twice");
         let acks: Vec<_> = sent(&mut l)
             .into_iter()
@@ -1102,8 +1111,11 @@ mod tests {
             })
             .collect();
         assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED; 3]);
-        // after the window: a new command
-        l.on_bytes(&land, gcs, now + Duration::from_millis(1700));
+        // after the window: a new command; and a first transmission (confirmation 0) is new
+        // within it too
+        l.on_bytes(&again, gcs, now + Duration::from_millis(1700));
+        assert!(rx.try_recv().is_ok());
+        l.on_bytes(&land, gcs, now + Duration::from_millis(1800));
         assert!(rx.try_recv().is_ok());
         assert_eq!(l.counters.retries, 2);
     }
