@@ -152,6 +152,8 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
             Err(a) => a,
         },
         MAV_CMD_NAV_LAND => Action::Forward(Request::Land),
+        // MAVProxy's `land`: the mission's landing, and with no mission (issue 10) land here
+        MAV_CMD_DO_LAND_START => Action::Forward(Request::Land),
         MAV_CMD_NAV_RETURN_TO_LAUNCH => Action::Forward(Request::ReturnToLaunch),
         MAV_CMD_DO_REPOSITION => {
             let Ok(position) = horizontal(c) else {
@@ -192,7 +194,7 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
                 None => return DENIED,
             }
             match p[1] {
-                s if s == -1.0 || s.is_nan() => Action::Accept,
+                -1.0 => Action::Accept,
                 -2.0 => Action::Forward(Request::ChangeSpeed { ground_speed: None }),
                 s if s.is_finite() && s > 0.0 && s <= 100.0 => {
                     Action::Forward(Request::ChangeSpeed {
@@ -590,6 +592,15 @@ mod tests {
         let ctx = Context {
             home_altitude: Some(488.0),
         };
+        let nan_speed = long(
+            MAV_CMD_DO_CHANGE_SPEED,
+            [1.0, NAN, -1.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(parse(&nan_speed, &ctx), DENIED);
+        assert_eq!(
+            parse(&long(MAV_CMD_DO_LAND_START, [NAN; 7]), &ctx),
+            Action::Forward(Request::Land)
+        );
         assert_eq!(
             parse(
                 &long(
