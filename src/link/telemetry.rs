@@ -303,13 +303,12 @@ pub fn system_time(s: &Snapshot) -> MavMessage {
     })
 }
 
-/// BATTERY_STATUS of the simulated pack (PX4 SITL's: one LiPo, cells reported in
-/// `voltages_ext` are unknown).
+/// BATTERY_STATUS of the simulated pack (PX4 SITL's: one LiPo).
 pub fn battery_status(s: &Snapshot) -> MavMessage {
     let b = &s.battery;
+    // as PX4 reports a pack without cell monitoring: the pack's voltage in the first cell
+    // field, the other cells unknown
     let mut voltages = [u16::MAX; 10];
-    // per cell where the cells are known, as PX4 reports a pack without cell monitoring:
-    // the pack voltage in the first field and the rest unknown
     voltages[0] = (b.voltage * 1000.0).round().clamp(0.0, 65534.0) as u16;
     let charge_state = match b.warning {
         BatteryWarning::None => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
