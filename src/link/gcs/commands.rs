@@ -28,6 +28,17 @@ pub struct CommandIn {
     pub command: MavCmd,
     pub params: [f32; 7],
     pub int: Option<IntArgs>,
+    /// COMMAND_LONG's `confirmation`: 0 the first transmission, 1-255 retransmissions (QGC and
+    /// MAVSDK count it up on a resend); COMMAND_INT has none (None).
+    pub confirmation: Option<u8>,
+}
+
+impl CommandIn {
+    /// Could this be a retransmission? A COMMAND_LONG with confirmation 0 is a first one by
+    /// MAVLink's definition; a COMMAND_INT cannot say.
+    pub fn may_be_retry(&self) -> bool {
+        self.confirmation != Some(0)
+    }
 }
 
 /// The parameter file operations of PREFLIGHT_STORAGE.
@@ -141,6 +152,8 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
             Err(a) => a,
         },
         MAV_CMD_NAV_LAND => Action::Forward(Request::Land),
+        // MAVProxy's `land`: the mission's landing, and with no mission (issue 10) land here
+        MAV_CMD_DO_LAND_START => Action::Forward(Request::Land),
         MAV_CMD_NAV_RETURN_TO_LAUNCH => Action::Forward(Request::ReturnToLaunch),
         MAV_CMD_DO_REPOSITION => {
             let Ok(position) = horizontal(c) else {
@@ -181,7 +194,7 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
                 None => return DENIED,
             }
             match p[1] {
-                s if s == -1.0 || s.is_nan() => Action::Accept,
+                -1.0 => Action::Accept,
                 -2.0 => Action::Forward(Request::ChangeSpeed { ground_speed: None }),
                 s if s.is_finite() && s > 0.0 && s <= 100.0 => {
                     Action::Forward(Request::ChangeSpeed {
@@ -277,14 +290,25 @@ pub enum Seen {
 #[derive(Clone, Copy, Debug)]
 struct Entry {
     key: u64,
+    sender: u64,
     at: Instant,
     result: Option<MavResult>,
+    /// Retries that came while it was pending: each gets its ACK when the answer comes.
+    owed: u32,
 }
 
 /// The commands forwarded recently, by key (sender, command, parameters).
 #[derive(Clone, Debug, Default)]
 pub struct RetryMemory {
     entries: Vec<Entry>,
+}
+
+/// Who sent a command (address, system, component), for the memory.
+pub fn sender_key(sender: (std::net::SocketAddr, u8, u8)) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    sender.hash(&mut h);
+    h.finish()
 }
 
 /// The identity of a command for retries: who sent it, what, with which parameters (the
@@ -314,40 +338,62 @@ impl RetryMemory {
         });
     }
 
-    pub fn seen(&mut self, key: u64, now: Instant) -> Seen {
+    /// What the memory says of command `key`; a first transmission (`retry` false) is always
+    /// new.
+    pub fn seen(&mut self, key: u64, retry: bool, now: Instant) -> Seen {
         self.prune(now);
-        match self.entries.iter().find(|e| e.key == key) {
+        if !retry {
+            return Seen::New;
+        }
+        match self.entries.iter_mut().find(|e| e.key == key) {
             None => Seen::New,
-            Some(Entry { result: None, .. }) => Seen::Pending,
-            Some(Entry {
-                result: Some(r), ..
-            }) => Seen::Answered(*r),
+            Some(e) => match e.result {
+                None => {
+                    e.owed = e.owed.saturating_add(1).min(8);
+                    Seen::Pending
+                }
+                Some(r) => Seen::Answered(r),
+            },
         }
     }
 
-    pub fn forwarded(&mut self, key: u64, now: Instant) {
+    /// Command `key` from `sender` went to the control loop. Only a sender's latest command
+    /// can be retried: a repetition after another command is a new command.
+    pub fn forwarded(&mut self, key: u64, sender: u64, now: Instant) {
         self.prune(now);
+        self.entries.retain(|e| e.sender != sender && e.key != key);
         if self.entries.len() >= RETRY_MEMORY {
             self.entries.remove(0);
         }
         self.entries.push(Entry {
             key,
+            sender,
             at: now,
             result: None,
+            owed: 0,
         });
     }
 
-    /// The control loop answered. Only an accepted command is remembered: a refused one
-    /// changed nothing, so its retry is judged afresh (the vehicle may be ready by now).
-    pub fn answered(&mut self, key: u64, result: MavResult, now: Instant) {
+    /// The control loop answered; returns how many ACKs that answer owes (the send and the
+    /// retries that came while it was pending: at least 1). Only an accepted command is
+    /// remembered: a refused one changed nothing, so its retry is judged afresh (the vehicle
+    /// may be ready by now).
+    pub fn answered(&mut self, key: u64, result: MavResult, now: Instant) -> u32 {
+        let owed = self
+            .entries
+            .iter()
+            .find(|e| e.key == key)
+            .map_or(0, |e| e.owed);
         if result == MavResult::MAV_RESULT_ACCEPTED {
             if let Some(e) = self.entries.iter_mut().find(|e| e.key == key) {
                 e.result = Some(result);
                 e.at = now;
+                e.owed = 0;
             }
         } else {
             self.entries.retain(|e| e.key != key);
         }
+        1 + owed
     }
 }
 
@@ -362,6 +408,7 @@ mod tests {
             command,
             params,
             int: None,
+            confirmation: Some(0),
         }
     }
 
@@ -370,6 +417,7 @@ mod tests {
             command,
             params,
             int: Some(IntArgs { frame, x, y }),
+            confirmation: None,
         }
     }
 
@@ -544,6 +592,15 @@ mod tests {
         let ctx = Context {
             home_altitude: Some(488.0),
         };
+        let nan_speed = long(
+            MAV_CMD_DO_CHANGE_SPEED,
+            [1.0, NAN, -1.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        assert_eq!(parse(&nan_speed, &ctx), DENIED);
+        assert_eq!(
+            parse(&long(MAV_CMD_DO_LAND_START, [NAN; 7]), &ctx),
+            Action::Forward(Request::Land)
+        );
         assert_eq!(
             parse(
                 &long(
@@ -709,31 +766,42 @@ mod tests {
     fn a_retry_is_answered_from_memory_within_a_second_and_only_when_accepted() {
         let t0 = Instant::now();
         let from = ("127.0.0.1:14550".parse().unwrap(), 255, 190);
+        let who = sender_key(from);
         let c = long(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
         let k = retry_key(from, &c);
         let mut m = RetryMemory::default();
-        assert_eq!(m.seen(k, t0), Seen::New);
-        m.forwarded(k, t0);
-        assert_eq!(m.seen(k, t0), Seen::Pending);
-        m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0);
+        assert_eq!(m.seen(k, true, t0), Seen::New);
+        m.forwarded(k, who, t0);
+        assert_eq!(m.seen(k, true, t0), Seen::Pending);
+        // the retry that came while pending is owed its own ACK
+        assert_eq!(m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0), 2);
+        let later = t0 + Duration::from_millis(900);
         assert_eq!(
-            m.seen(k, t0 + Duration::from_millis(900)),
+            m.seen(k, true, later),
             Seen::Answered(MavResult::MAV_RESULT_ACCEPTED)
         );
-        assert_eq!(m.seen(k, t0 + Duration::from_millis(1100)), Seen::New);
+        // confirmation 0 is a first transmission: new whatever came before
+        assert_eq!(m.seen(k, false, later), Seen::New);
+        assert_eq!(m.seen(k, true, t0 + Duration::from_millis(1100)), Seen::New);
         // another sender, other params: another command
         let other = long(
             MavCmd::MAV_CMD_NAV_LAND,
             [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         );
         assert_ne!(retry_key(from, &other), k);
+        // a repetition after another command of the same sender is new
+        m.forwarded(k, who, t0);
+        m.answered(k, MavResult::MAV_RESULT_ACCEPTED, t0);
+        let k2 = retry_key(from, &other);
+        m.forwarded(k2, who, t0);
+        assert_eq!(m.seen(k, true, t0), Seen::New);
         // refused: forgotten, the retry is judged again
-        m.forwarded(k, t0);
+        m.forwarded(k, who, t0);
         m.answered(k, MavResult::MAV_RESULT_DENIED, t0);
-        assert_eq!(m.seen(k, t0), Seen::New);
+        assert_eq!(m.seen(k, true, t0), Seen::New);
         // bounded
         for i in 0..1000 {
-            m.forwarded(i, t0);
+            m.forwarded(i, i, t0);
         }
         assert!(m.entries.len() <= RETRY_MEMORY);
     }
