@@ -196,9 +196,11 @@ def test_mavsdk_offboard_position_and_velocity(spawn, tmp_path):
         await v.until("within 0.3 m of 5 m north", v.telemetry.subscribe_position_velocity_ned(),
                       lambda s: abs(s.position.north_m - n0 - 5.0) < 0.3 and abs(s.position.east_m - e0) < 0.3, sim_s=10.0)
         await v.bounded("set_velocity_ned 1 m/s east", v.offboard.set_velocity_ned(VelocityNedYaw(0.0, 1.0, 0.0, 0.0)))
-        s = await v.until("flying east at 1 m/s", v.telemetry.subscribe_position_velocity_ned(),
-                          lambda s: abs(s.velocity.east_m_s - 1.0) < 0.1, sim_s=6.0)
-        assert abs(s.velocity.north_m_s) < 0.2 and abs(s.velocity.down_m_s) < 0.2, s
+        # the vehicle may still be braking from the position step when it reaches 1 m/s east: one
+        # wait for the whole velocity, not its first sample near 1 m/s east
+        await v.until("flying east at 1 m/s, nothing north or down", v.telemetry.subscribe_position_velocity_ned(),
+                      lambda s: abs(s.velocity.east_m_s - 1.0) < 0.1 and abs(s.velocity.north_m_s) < 0.2
+                      and abs(s.velocity.down_m_s) < 0.2, sim_s=8.0)
         await v.bounded("offboard stop", v.offboard.stop())
         await v.until("flight_mode HOLD after offboard stop", v.telemetry.subscribe_flight_mode(),
                       lambda m: m == FlightMode.HOLD, sim_s=4.0)
