@@ -264,7 +264,7 @@ def test_bad_and_unknown_commands_are_refused_and_change_nothing(spawn, tmp_path
     after = hb(sitl)
     assert not after.base_mode & ARMED and after.custom_mode == before.custom_mode, after
     assert abs(home(sitl)[0] - lat) < 1e-7, "a refused command moved home"
-    sitl.wait_landed_state(ON_GROUND, sim_s=2.0)
+    sitl.wait_landed_state(ON_GROUND, sim_s=40.0)  # at --speed max a 1 Hz stream is decimated to one in ~17 s
     # another system's command: no answer, no effect (one send: a resend would be answered by nobody too)
     sitl.m.mav.command_long_send(sitl.target_system + 1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0)
     sitl.m.mav.command_long_send(sitl.target_system + 1, 1, TAKEOFF, 0, 0, 0, 0, NAN, NAN, NAN, NAN)
