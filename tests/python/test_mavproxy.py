@@ -86,7 +86,10 @@ def test_mavproxy_headless_flies_kestrel(spawn, tmp_path):
     shown = mp.expect("SYS_AUTOSTART's value", r"SYS_AUTOSTART\s+(-?\d+)")
     assert int(shown.group(1)) != 0
     assert int(shown.group(1)) == int32(sitl.get_param("SYS_AUTOSTART").param_value)
-    for name, value in [("MPC_XY_CRUISE", 4.0), ("COM_DISARM_PRFLT", 0.0), ("RTL_RETURN_ALT", 14.0)]:
+    # RTL_LAND_DELAY -1: the return waits over home at RTL_DESCEND_ALT, so that MAVProxy's `land` (not
+    # the return's own landing, which could come first) is what lands it
+    for name, value in [("MPC_XY_CRUISE", 4.0), ("COM_DISARM_PRFLT", 0.0), ("RTL_RETURN_ALT", 14.0),
+                        ("RTL_DESCEND_ALT", 8.0), ("RTL_LAND_DELAY", -1.0)]:
         mp.send(f"param set {name} {value:g}")
         sitl.wait(f"PARAM_VALUE {name} {value:g} after MAVProxy's `param set`",
                   lambda m, n=name, v=value: m.get_type() == "PARAM_VALUE" and m.param_id == n and m.param_value == v,
@@ -129,6 +132,7 @@ def test_mavproxy_headless_flies_kestrel(spawn, tmp_path):
     sitl.wait_global("back over home", lambda g: math.hypot(*ne_between(lat0, lon0, g.lat * 1e-7, g.lon * 1e-7)) < 1.5,
                      sim_s=40.0)
     assert top[0] >= 13.7, f"the return climbed to {top[0]:.2f} m, not RTL_RETURN_ALT 14 m"
+    sitl.wait_global("waiting over home at RTL_DESCEND_ALT 8 m", lambda g: abs(g.relative_alt - 8000) < 500, sim_s=30.0)
     # land: MAVProxy sends MAV_CMD_DO_LAND_START
     mp.send("land")
     mp.ack("the landing's ACK", "DO_LAND_START")
