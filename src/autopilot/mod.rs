@@ -212,6 +212,8 @@ pub struct Autopilot {
     pub last_output: ActuatorOutput,
     /// Iterations run.
     pub iterations: u64,
+    /// MANUAL_CONTROL samples ignored because COM_RC_IN_MODE takes none.
+    pub ignored_manual_inputs: u64,
 }
 
 impl Autopilot {
@@ -249,6 +251,7 @@ impl Autopilot {
                 armed: false,
             },
             iterations: 0,
+            ignored_manual_inputs: 0,
         })
     }
 
@@ -465,6 +468,12 @@ impl Autopilot {
 
     /// A MANUAL_CONTROL sample from a link (its arrival restarts COM_RC_LOSS_T).
     pub fn manual_input(&mut self, input: &crate::commander::ManualInput) {
+        // COM_RC_IN_MODE 0 (RC only: Kestrel has no RC receiver) and 4 (no manual input) take no
+        // MANUAL_CONTROL, so POSCTL and ALTCTL have no sticks and are refused
+        if matches!(self.params.get("COM_RC_IN_MODE") as i32, 0 | 4) {
+            self.ignored_manual_inputs += 1;
+            return;
+        }
         let now = self.commander.time;
         self.commander.manual.receive(*input, now);
     }
@@ -484,6 +493,15 @@ impl Autopilot {
     /// order, not finite) is answered with the last output.
     pub fn on_imu(&mut self, imu: &ImuInput) -> ActuatorOutput {
         self.estimator.at_rest = self.commander.resting();
+        // SYS_HAS_MAG 0: no magnetometer is fitted, whatever the simulator sends, so there is no
+        // heading source and the arming checks say "no magnetometer"
+        let without_mag;
+        let imu = if self.params.get("SYS_HAS_MAG") as i32 == 0 && imu.mag.is_some() {
+            without_mag = ImuInput { mag: None, ..*imu };
+            &without_mag
+        } else {
+            imu
+        };
         if !self.estimator.update_imu(imu) {
             return self.last_output;
         }
@@ -760,5 +778,48 @@ mod tests {
         assert_eq!(ap.commander.config.max_altitude_above_home, 50.0);
         assert_eq!(ap.set_param("COM_DISARM_LAND", 3.0), Ok(3.0));
         assert_eq!(ap.commander.config.disarm_after_land, 3.0);
+    }
+
+    #[test]
+    fn com_rc_in_mode_without_mavlink_takes_no_joystick_and_sys_has_mag_0_no_magnetometer() {
+        use crate::commander::{FlightMode, ManualInput};
+        let stick = ManualInput {
+            throttle: 0.5,
+            ..Default::default()
+        };
+        let mut ap = autopilot();
+        flying(&mut ap);
+        assert_eq!(ap.set_param("COM_RC_IN_MODE", 0.0), Ok(0.0));
+        ap.manual_input(&stick);
+        assert_eq!(ap.ignored_manual_inputs, 1);
+        assert!(matches!(
+            ap.request(Request::SetMode(FlightMode::Position)),
+            Outcome::Denied(_) | Outcome::TemporarilyRejected(_)
+        ));
+        // MAVLink's MANUAL_CONTROL is what 1 takes
+        assert_eq!(ap.set_param("COM_RC_IN_MODE", 1.0), Ok(1.0));
+        ap.manual_input(&stick);
+        assert_eq!(ap.ignored_manual_inputs, 1);
+
+        // samples with a field: used with SYS_HAS_MAG 1, ignored with 0
+        let sample = |t: u64| ImuInput {
+            time_us: t,
+            accel: Vector3::new(0.0, 0.0, -9.81),
+            gyro: Vector3::zeros(),
+            mag: Some(Vector3::new(0.2, 0.0, 0.43)),
+            baro_altitude: None,
+        };
+        let mut ap = autopilot();
+        for k in 1..=10 {
+            ap.on_imu(&sample(k * 4000));
+        }
+        assert!(ap.status().mag_ok);
+        let mut ap = autopilot();
+        assert_eq!(ap.set_param("SYS_HAS_MAG", 0.0), Ok(0.0));
+        for k in 1..=10 {
+            ap.on_imu(&sample(k * 4000));
+        }
+        assert!(!ap.status().mag_ok);
+        assert!(ap.status().missing().contains(&"no magnetometer"));
     }
 }
