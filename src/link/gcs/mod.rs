@@ -1005,7 +1005,14 @@ impl GcsLink {
             .last_heartbeat
             .is_none_or(|t| now.saturating_duration_since(t) >= Duration::from_secs(1))
         {
-            self.last_heartbeat = Some(now);
+            // on a 1 s grid (a late tick must not push every later beat back: 1.1 s periods),
+            // and back on it from now after a long stall
+            self.last_heartbeat = Some(match self.last_heartbeat {
+                Some(t) if now.saturating_duration_since(t) < Duration::from_secs(2) => {
+                    t + Duration::from_secs(1)
+                }
+                _ => now,
+            });
             let hb = telemetry::heartbeat(&self.snapshot);
             self.broadcast(&hb, now);
         }

@@ -2,7 +2,8 @@
 //! it and pymavlink's `mavlogdump.py` reads it: each MAVLink frame sent or received, after an
 //! 8-byte big-endian timestamp (µs since the Unix epoch). The links hand frames to a writer
 //! thread through a bounded queue (full: the frame is counted and dropped, the link never
-//! waits); a write error ends the log with one error line, never the link.
+//! waits); a write error ends the log with one error line, never the link, and so does the
+//! size limit (a client flooding the link at 10 000 messages/s writes 0.4 MB/s).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -15,6 +16,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 const QUEUE: usize = 8192;
 /// The writer flushes at least this often (a crash loses at most this much).
 const FLUSH_EVERY: Duration = Duration::from_millis(500);
+/// A log stops at this size, bytes (about a day of a ground station's ordinary traffic).
+pub const MAX_BYTES: u64 = 512 << 20;
 
 /// One record: the timestamp and the frame.
 pub fn record(time_us: u64, frame: &[u8]) -> Vec<u8> {
@@ -114,7 +117,12 @@ impl Tlog {
         std::thread::Builder::new()
             .name("tlog".into())
             .spawn(move || {
-                write_log(std::io::BufWriter::with_capacity(1 << 16, file), rx, &shown)
+                write_log(
+                    std::io::BufWriter::with_capacity(1 << 16, file),
+                    rx,
+                    &shown,
+                    MAX_BYTES,
+                )
             })?;
         Ok((
             Tlog {
@@ -141,13 +149,24 @@ impl Tlog {
     }
 }
 
-fn write_log(mut out: impl Write, rx: Receiver<Vec<u8>>, path: &Path) {
+fn write_log(mut out: impl Write, rx: Receiver<Vec<u8>>, path: &Path, limit: u64) {
     let fail = |e: std::io::Error| {
         log::error!("tlog {}: {e}; telemetry log stopped", path.display());
     };
+    let mut written = 0u64;
     loop {
         match rx.recv_timeout(FLUSH_EVERY) {
             Ok(r) => {
+                written += r.len() as u64;
+                if written > limit {
+                    let _ = out.flush();
+                    log::warn!(
+                        "tlog {}: {} MiB reached; telemetry log stopped",
+                        path.display(),
+                        limit >> 20
+                    );
+                    return;
+                }
                 if let Err(e) = out.write_all(&r) {
                     return fail(e);
                 }
@@ -235,12 +254,28 @@ mod tests {
             tx,
             dropped: Arc::new(AtomicU64::new(0)),
         };
-        let w = std::thread::spawn(move || write_log(Full, rx, Path::new("full")));
+        let w = std::thread::spawn(move || write_log(Full, rx, Path::new("full"), MAX_BYTES));
         t.frame(&frame);
         w.join().unwrap();
         for _ in 0..5 {
             t.frame(&frame);
         }
         assert_eq!(t.dropped(), 5);
+    }
+
+    #[test]
+    fn the_log_stops_at_its_size_limit_with_whole_records() {
+        let (tx, rx) = sync_channel(16);
+        let w = std::thread::spawn(move || {
+            let mut out = Vec::new();
+            write_log(&mut out, rx, Path::new("capped"), 25);
+            out
+        });
+        for k in 0..10u8 {
+            tx.send(vec![k; 10]).unwrap();
+        }
+        drop(tx);
+        // two 10-byte records fit in 25 bytes, the third would not: the log ends after two
+        assert_eq!(w.join().unwrap(), [vec![0u8; 10], vec![1u8; 10]].concat());
     }
 }
