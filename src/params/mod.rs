@@ -143,6 +143,7 @@ pub const PARAMS: &[ParamDef] = &[
     float("COM_DISARM_LAND", 1.0, 0.0, 20.0, "s", "Disarm this long after a landing is detected"),
     float("COM_DISARM_PRFLT", 10.0, 0.0, 60.0, "s", "Disarm when armed on the ground without taking off this long"),
     float("GF_MAX_VER_DIST", 120.0, 0.0, 10000.0, "m", "Maximum vertical distance the vehicle can be from home: a takeoff target above it is denied (0 disables)"),
+    int("GF_ACTION", 2.0, 0.0, 5.0, "Geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return, 4 terminate, 5 Land (PX4's values)"),
     // what a ground station reads to call the vehicle set up (QGroundControl's Setup view)
     int("SYS_AUTOSTART", 22100.0, 0.0, 9999999.0, "Airframe id: 22100 is Kestrel's SITL quadrotor (the vehicle itself comes from --vehicle)"),
     int("SYS_HAS_MAG", 1.0, 0.0, 1.0, "A magnetometer is fitted (1) and gives the heading; 0: its samples are ignored, there is no heading source and arming needs force"),
