@@ -523,7 +523,10 @@ def test_gcs_heartbeat_loss_does_nav_dll_act(spawn, tmp_path, action, mode):
     # the link comes back: the failsafe's mode stays (PX4 clears it on a mode change or disarm)
     sitl.heartbeat_wall_s = 1.0
     sitl.wait_for(2.0)
-    assert mode_name(hb(sitl).custom_mode) == mode, "the failsafe's mode left when the link came back"
+    beat = hb(sitl)
+    if mode == "AUTO.LAND" and not beat.base_mode & ARMED:
+        return  # the landing from 5 m was over (landed, disarmed) before the link came back
+    assert mode_name(beat.custom_mode) == mode, "the failsafe's mode left when the link came back"
 
 
 @pytest.mark.timeout(120)

@@ -139,7 +139,9 @@ def test_mavsdk_connects_healthy_armable_params_and_telemetry(spawn, tmp_path):
 def test_mavsdk_takeoff_goto_hold_return_and_land(spawn, tmp_path):
     async def body(v):
         await take_off(v, 6.0)
-        assert await v.latest("landed_state", v.telemetry.subscribe_landed_state()) == LandedState.IN_AIR
+        # near the top the climb may still be braking onto its target (TAKING_OFF): IN_AIR follows
+        await v.until("landed_state IN_AIR after the climb", v.telemetry.subscribe_landed_state(),
+                      lambda s: s == LandedState.IN_AIR, sim_s=5.0)
         home = await v.latest("home", v.telemetry.subscribe_home())
         lat, lon = offset(home.latitude_deg, home.longitude_deg, 20.0, 0.0)
         await v.bounded("goto_location 20 m north", v.action.goto_location(lat, lon, home.absolute_altitude_m + 8.0, 0.0))
