@@ -199,7 +199,32 @@ fn system_id(args: &AutopilotArgs, file: &Params) -> Result<u8, String> {
 
 /// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else).
 fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
-    let (autopilot, mut persist) = build_autopilot(args)?;
+    let (mut autopilot, mut persist) = build_autopilot(args)?;
+    // the mission, fence and rally points persist beside the parameter file
+    let mission_store = args
+        .params
+        .as_deref()
+        .map(kestrel::link::gcs::missions::Store::beside);
+    let lists = match &mission_store {
+        Some(store) => {
+            let (lists, errors) = store.load_all();
+            for e in errors {
+                log::warn!("stored list not read (starting without it): {e}");
+            }
+            lists
+        }
+        None => Default::default(),
+    };
+    for kind in kestrel::commander::mission_items::MissionKind::ALL {
+        let items = lists[kind.index()].clone();
+        if !items.is_empty() {
+            log::info!("{} of {} items read", kind.name(), items.len());
+            autopilot.set_mission(kind, items);
+        }
+    }
+    let missions = Arc::new(Mutex::new(
+        kestrel::link::gcs::mission_protocol::Protocol::with_lists(lists),
+    ));
     let i = args.instance;
     let system_id = autopilot.params.get("MAV_SYS_ID") as u8;
     let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
@@ -296,6 +321,8 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             std::time::Instant::now(),
         );
         link.persist = persist.clone();
+        link.missions = missions.clone();
+        link.mission_store = mission_store.clone();
         link.saves_params = index == 0;
         if name != "api" {
             link.tlog = tlog.clone();

@@ -287,8 +287,20 @@ impl<T: Transport> ControlLoop<T> {
             ));
         }
         let a = &self.autopilot;
+        let lists = a.commander.mission.clone();
         match Autopilot::new(a.vehicle.clone(), a.params.clone(), self.loop_dt) {
-            Ok(fresh) => self.autopilot = fresh,
+            Ok(fresh) => {
+                self.autopilot = fresh;
+                // the stored lists outlive the simulation (their progress does not)
+                use crate::commander::mission_items::MissionKind;
+                for (kind, items) in [
+                    (MissionKind::Mission, lists.items),
+                    (MissionKind::Fence, lists.fence),
+                    (MissionKind::Rally, lists.rally),
+                ] {
+                    self.autopilot.set_mission(kind, items);
+                }
+            }
             Err(e) => log::error!("cannot restart the autopilot: {e}"),
         }
         self.last_sensor_us = None;
@@ -396,6 +408,7 @@ impl<T: Transport> ControlLoop<T> {
                 }
                 ToControl::Offboard(sp) => self.autopilot.offboard_setpoint(&sp),
                 ToControl::Manual(m) => self.autopilot.manual_input(&m),
+                ToControl::Mission { kind, items } => self.autopilot.set_mission(kind, items),
                 ToControl::GcsHeartbeat { .. } => {
                     let sim_us = self.last_sensor_us.unwrap_or(0);
                     self.datalink.heard(sim_us, Instant::now());
@@ -422,6 +435,7 @@ impl<T: Transport> ControlLoop<T> {
             thrust_ratio: ap.thrust_ratio(),
             terminated: c.termination.is_some(),
             battery: ap.battery(),
+            mission: c.mission_status(),
         }
     }
 
@@ -476,6 +490,9 @@ impl<T: Transport> ControlLoop<T> {
         }
         for text in std::mem::take(&mut self.autopilot.commander.messages) {
             self.say(text);
+        }
+        for seq in std::mem::take(&mut self.autopilot.commander.mission.reached) {
+            self.send_to_links(ToLink::MissionReached { seq });
         }
         self.log_state_changes();
         self.announce_readiness(s.time_usec);

@@ -456,6 +456,16 @@ impl Autopilot {
         out
     }
 
+    /// A mission, fence or rally list a link received whole and checked.
+    pub fn set_mission(
+        &mut self,
+        kind: crate::commander::mission_items::MissionKind,
+        items: Vec<crate::commander::mission_items::MissionItem>,
+    ) {
+        let state = self.state();
+        self.commander.set_mission(kind, items, &state);
+    }
+
     /// An offboard setpoint from a link (its arrival restarts COM_OF_LOSS_T), stamped with
     /// the simulated time.
     pub fn offboard_setpoint(&mut self, setpoint: &crate::commander::OffboardSetpoint) {

@@ -8,6 +8,8 @@ pub mod failure_detector;
 pub mod inputs;
 pub mod land_detector;
 pub mod manual;
+pub mod mission;
+pub mod mission_items;
 mod modes;
 pub mod offboard;
 pub mod rtl;
@@ -156,6 +158,10 @@ pub enum Request {
     MissionStart {
         first: Option<u16>,
     },
+    /// MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: the mission item to fly next.
+    SetMissionCurrent {
+        seq: u16,
+    },
 }
 
 /// The answer, mapped onto MAV_RESULT by the link.
@@ -300,6 +306,8 @@ pub struct Commander {
     pub hover_thrust: f64,
     /// On the ground in a mode that flies from there (throttle up, offboard): not resting.
     leaving_ground: bool,
+    /// The stored mission, fence and rally points, and where AUTO.MISSION is in the mission.
+    pub mission: mission::Mission,
 }
 
 impl Default for Commander {
@@ -338,6 +346,7 @@ impl Commander {
             battery_warning: BatteryWarning::None,
             hover_thrust: 0.5,
             leaving_ground: false,
+            mission: mission::Mission::default(),
         }
     }
 
@@ -356,6 +365,7 @@ impl Commander {
         self.mode == FlightMode::Land
             || (self.mode == FlightMode::ReturnToLaunch
                 && self.rtl.is_some_and(|r| r.phase == RtlPhase::Land))
+            || (self.mode == FlightMode::Mission && self.mission.landing())
     }
 
     /// The return's phase, while in AUTO.RTL.
@@ -498,10 +508,8 @@ impl Commander {
             Request::Reposition(r) => self.reposition(r, state, status, origin),
             Request::ChangeSpeed { ground_speed } => self.change_speed(ground_speed),
             Request::SetHome(h) => self.set_home(h, state, status, origin),
-            Request::MissionStart { .. } => {
-                self.say("Mission denied: no mission");
-                Outcome::Denied("Mission denied: no mission".into())
-            }
+            Request::MissionStart { first } => self.mission_start(first, state, status, origin),
+            Request::SetMissionCurrent { seq } => self.set_mission_current(seq, state),
         }
     }
 
@@ -822,6 +830,7 @@ impl Commander {
         match self.mode {
             FlightMode::Land => self.land_step(state, landed, dt),
             FlightMode::ReturnToLaunch => self.rtl_step(state, landed, dt),
+            FlightMode::Mission => self.mission_step(state, landed, dt),
             FlightMode::Offboard => {
                 // from the ground too: a companion takes off by its setpoints
                 self.leaving_ground = landed;

@@ -16,7 +16,7 @@ fn position_valid(status: &EstimatorStatus, origin: Option<GeoPoint>) -> bool {
 }
 
 impl Commander {
-    fn refuse(&mut self, prefix: &str, why: &str, temporarily: bool) -> Outcome {
+    pub(super) fn refuse(&mut self, prefix: &str, why: &str, temporarily: bool) -> Outcome {
         self.say(format!("{prefix} denied: {why}"));
         if temporarily {
             Outcome::TemporarilyRejected(why.to_string())
@@ -47,7 +47,7 @@ impl Commander {
             FlightMode::Takeoff => {
                 self.handle(Request::Takeoff { altitude: None }, state, status, origin)
             }
-            FlightMode::Mission => self.refuse("Mission", "no mission", false),
+            FlightMode::Mission => self.mission_start(None, state, status, origin),
             FlightMode::Position | FlightMode::Altitude => {
                 if self.mode == mode {
                     return Outcome::Accepted;

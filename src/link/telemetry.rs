@@ -31,6 +31,8 @@ pub struct Snapshot {
     /// The failure detector stopped the motors (until the next arming).
     pub terminated: bool,
     pub battery: crate::autopilot::battery::BatteryState,
+    /// MISSION_CURRENT's numbers.
+    pub mission: crate::commander::mission::MissionStatus,
 }
 
 impl Default for Snapshot {
@@ -49,6 +51,7 @@ impl Default for Snapshot {
             thrust_ratio: 0.0,
             terminated: false,
             battery: Default::default(),
+            mission: Default::default(),
         }
     }
 }

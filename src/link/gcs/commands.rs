@@ -220,6 +220,10 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
                 None => DENIED,
             },
         },
+        MAV_CMD_DO_SET_MISSION_CURRENT => match whole(p[0], u16::MAX as f64) {
+            Some(seq) => Action::Forward(Request::SetMissionCurrent { seq: seq as u16 }),
+            None => DENIED,
+        },
         MAV_CMD_DO_SET_MODE => {
             // base mode: the custom-mode flag must be set (PX4 reads its own custom modes only)
             let custom = p[0].is_finite() && (p[0] as u32) & 1 == 1;

@@ -35,7 +35,7 @@ pub fn message(id: u32, s: &Snapshot, system_id: u8) -> Available {
         31 => Available::Now(telemetry::attitude_quaternion(s)),
         32 => some(s.origin.map(|_| telemetry::local_position(s))),
         33 => some(telemetry::global_position(s)),
-        42 => Available::Now(missions::mission_current()),
+        42 => Available::Now(missions::mission_current(&s.mission)),
         49 => some(telemetry::gps_global_origin(s)),
         74 => Available::Now(telemetry::vfr_hud(s)),
         141 => Available::Now(telemetry::altitude(s)),

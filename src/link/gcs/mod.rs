@@ -13,6 +13,7 @@
 pub mod commands;
 pub mod heartbeat;
 pub mod identity;
+pub mod mission_protocol;
 pub mod missions;
 pub mod net;
 pub mod offboard;
@@ -64,6 +65,11 @@ pub enum ToControl {
     GcsHeartbeat {
         link: usize,
     },
+    /// An uploaded (or cleared) mission, fence or rally list, checked whole: the commander's now.
+    Mission {
+        kind: crate::commander::mission_items::MissionKind,
+        items: Vec<crate::commander::mission_items::MissionItem>,
+    },
 }
 
 /// Who to answer, and for which command.
@@ -95,6 +101,10 @@ pub enum ToLink {
         index: usize,
         value: f32,
     },
+    /// The mission reached item `seq` (MISSION_ITEM_REACHED).
+    MissionReached {
+        seq: u16,
+    },
 }
 
 /// What the link refused or could not do; printed at exit.
@@ -119,6 +129,8 @@ pub struct LinkCounters {
     pub connections: u64,
     pub connections_refused: u64,
     pub tlog_dropped: u64,
+    /// Mission-protocol transfers refused or failed (each with its MISSION_ACK).
+    pub refused_missions: u64,
 }
 
 impl std::fmt::Display for LinkCounters {
@@ -133,6 +145,9 @@ impl std::fmt::Display for LinkCounters {
                 "; TCP connections {} (refused {})",
                 self.connections, self.connections_refused
             )?;
+        }
+        if self.refused_missions > 0 {
+            write!(f, "; mission transfers refused {}", self.refused_missions)?;
         }
         if self.tlog_dropped > 0 {
             write!(f, "; tlog frames dropped {}", self.tlog_dropped)?;
@@ -194,6 +209,10 @@ pub struct GcsLink {
     pub tlog: Option<Tlog>,
     /// Frames to send, and to whom: the shell (`net`) takes them after each event.
     pub out: Vec<(SocketAddr, Vec<u8>)>,
+    /// The mission protocol, shared by the links (one upload at a time, one set of lists).
+    pub missions: Arc<Mutex<mission_protocol::Protocol>>,
+    /// Where accepted lists are saved (beside the parameter file), if anywhere.
+    pub mission_store: Option<missions::Store>,
 }
 
 impl GcsLink {
@@ -229,6 +248,8 @@ impl GcsLink {
             retries: RetryMemory::default(),
             tlog: None,
             out: Vec::new(),
+            missions: Arc::default(),
+            mission_store: None,
         }
     }
 
@@ -556,10 +577,7 @@ impl GcsLink {
                     self.counters.not_for_us += 1;
                     return;
                 }
-                // a ground station's MISSION_ACK ends its download: nothing to answer
-                if let Some(answer) = missions::answer(&m, sender) {
-                    self.send_to(from, &answer, now);
-                }
+                self.on_mission(from, sender, &m, now);
             }
             _ => self.counters.unhandled += 1,
         }
@@ -875,7 +893,12 @@ impl GcsLink {
             s.armed != self.snapshot.armed || s.custom_mode != self.snapshot.custom_mode;
         let landed_changed = s.landed_state != self.snapshot.landed_state;
         let battery_changed = s.battery.warning != self.snapshot.battery.warning;
+        let mission_changed = s.mission != self.snapshot.mission;
         self.snapshot = s;
+        if mission_changed {
+            let m = missions::mission_current(&self.snapshot.mission);
+            self.broadcast(&m, now);
+        }
         if health_changed {
             // the simulated clock may have stopped: say it now, not when a stream is due
             let status = telemetry::sys_status(&self.snapshot);
@@ -918,6 +941,10 @@ impl GcsLink {
             }
             ToLink::StatusText { severity, text } => {
                 self.status_text(severity, &text, statustext::event(&text), now)
+            }
+            ToLink::MissionReached { seq } => {
+                let m = MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq });
+                self.broadcast(&m, now);
             }
             ToLink::ParamValue { index, value } => {
                 if let Some(def) = Params::def(index) {
@@ -977,6 +1004,7 @@ impl GcsLink {
     /// The wall clock's work: the heartbeat every second (a GCS measures link loss in its own
     /// time), and Kestrel's name with the first one.
     pub fn tick(&mut self, now: Instant) {
+        self.mission_tick(now);
         let first = self.last_heartbeat.is_none();
         if self
             .last_heartbeat

@@ -1,0 +1,724 @@
+//! AUTO.MISSION: the stored mission flown item by item on the trajectory generator (straight
+//! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR, braking onto each waypoint so
+//! the leg's line holds), each item reached when the reference is on it and the vehicle within
+//! its acceptance radius. Hold pauses; MISSION_START or AUTO.MISSION resumes the current item
+//! from where the vehicle is. Items' positions are turned into local NED when the mission
+//! starts (with the origin and home of that moment). Pure.
+
+use nalgebra::Vector3;
+
+use super::manual::heading;
+use super::mission_items::{cmd, frame, MissionItem, MissionKind};
+use super::trajectory::Trajectory;
+use super::{Commander, FlightMode, Outcome};
+use crate::control::{Setpoint, VehicleState};
+use crate::estimation::EstimatorStatus;
+use crate::model::geodesy::GeoPoint;
+
+/// A waypoint's acceptance radius when its param2 gives none (NaN or 0), m.
+pub const DEFAULT_ACCEPTANCE_RADIUS: f64 = 1.0;
+/// Instantaneous items (DO_*) handled in one step at most (a DO_JUMP loop without a
+/// position item between must not hang the loop).
+const MAX_ITEMS_PER_STEP: usize = 64;
+
+/// MISSION_CURRENT's numbers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MissionStatus {
+    pub seq: u16,
+    pub total: u16,
+    /// MISSION_STATE: 1 no mission, 2 not started, 3 active, 4 paused, 5 complete.
+    pub state: u8,
+    pub in_mission: bool,
+}
+
+impl Default for MissionStatus {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            total: 0,
+            state: 1,
+            in_mission: false,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Phase {
+    /// The current item is to begin.
+    Start,
+    /// Flying to the item's position.
+    Travel,
+    /// On it, for so long still, s (infinite: NAV_LOITER_UNLIM).
+    Wait(f64),
+    /// NAV_LAND's descent.
+    Landing,
+}
+
+#[derive(Clone, Debug)]
+pub struct Mission {
+    pub items: Vec<MissionItem>,
+    pub fence: Vec<MissionItem>,
+    pub rally: Vec<MissionItem>,
+    /// The item flown (items.len(): finished).
+    pub current: usize,
+    pub started: bool,
+    phase: Phase,
+    /// DO_JUMP repeats left, per item (set at the start).
+    jumps_left: Vec<i64>,
+    /// Local NED of each item with a position (at the start).
+    targets: Vec<Option<Vector3<f64>>>,
+    /// Items reached since the control loop last looked (MISSION_ITEM_REACHED).
+    pub reached: Vec<u16>,
+}
+
+impl Default for Mission {
+    fn default() -> Self {
+        Self {
+            items: vec![],
+            fence: vec![],
+            rally: vec![],
+            current: 0,
+            started: false,
+            phase: Phase::Start,
+            jumps_left: vec![],
+            targets: vec![],
+            reached: vec![],
+        }
+    }
+}
+
+impl Mission {
+    pub fn landing(&self) -> bool {
+        self.phase == Phase::Landing
+    }
+
+    fn reset_jumps(&mut self) {
+        self.jumps_left = self
+            .items
+            .iter()
+            .map(|i| {
+                if i.command == cmd::DO_JUMP {
+                    i.params[1] as i64
+                } else {
+                    0
+                }
+            })
+            .collect();
+    }
+}
+
+/// The local NED position of a global item: x, y degE7; z AMSL or above home by its frame.
+pub fn local_target(
+    item: &MissionItem,
+    origin: &GeoPoint,
+    home: Option<(Vector3<f64>, GeoPoint)>,
+) -> Option<Vector3<f64>> {
+    if !frame::global(item.frame) {
+        return None;
+    }
+    let amsl = if frame::relative(item.frame) {
+        home?.1.altitude + item.z as f64
+    } else {
+        item.z as f64
+    };
+    let p = origin.ned_to(&GeoPoint {
+        latitude: item.x as f64 * 1e-7,
+        longitude: item.y as f64 * 1e-7,
+        altitude: amsl,
+    });
+    p.iter().all(|v| v.is_finite()).then_some(p)
+}
+
+impl Commander {
+    /// A list from a link, checked there. A new mission while one is flown: brake and hold.
+    pub fn set_mission(
+        &mut self,
+        kind: MissionKind,
+        items: Vec<MissionItem>,
+        state: &VehicleState,
+    ) {
+        match kind {
+            MissionKind::Fence => self.mission.fence = items,
+            MissionKind::Rally => self.mission.rally = items,
+            MissionKind::Mission => {
+                let flying = self.mode == FlightMode::Mission;
+                self.mission.items = items;
+                self.mission.current = 0;
+                self.mission.started = false;
+                self.mission.phase = Phase::Start;
+                if flying {
+                    self.brake_and_hold(state);
+                    self.say("Mission changed: holding");
+                }
+            }
+        }
+    }
+
+    /// MISSION_CURRENT's numbers now.
+    pub fn mission_status(&self) -> MissionStatus {
+        let m = &self.mission;
+        let total = m.items.len();
+        let in_mission = self.mode == FlightMode::Mission;
+        let state = if total == 0 {
+            1
+        } else if m.current >= total {
+            5
+        } else if in_mission {
+            3
+        } else if m.started {
+            4
+        } else {
+            2
+        };
+        MissionStatus {
+            seq: m.current.min(total.saturating_sub(1)) as u16,
+            total: total as u16,
+            state,
+            in_mission,
+        }
+    }
+
+    /// MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: the item to fly next (in a mission: now).
+    pub(super) fn set_mission_current(&mut self, seq: u16, state: &VehicleState) -> Outcome {
+        if seq as usize >= self.mission.items.len() {
+            return self.refuse("Mission", &format!("no item {seq}"), false);
+        }
+        self.mission.current = seq as usize;
+        self.mission.phase = Phase::Start;
+        self.mission.reset_jumps();
+        if self.mode == FlightMode::Mission {
+            // the new leg starts from where the reference is
+            let (position, velocity) = self.reference(state);
+            self.path = Some(Trajectory::new(
+                position,
+                velocity,
+                position,
+                self.auto_limits(),
+            ));
+        }
+        self.say(format!("Mission: next item {seq}"));
+        Outcome::Accepted
+    }
+
+    /// AUTO.MISSION or MISSION_START (`first`: the item to start from): refused for an empty
+    /// or finished mission; on the ground it needs a NAV_TAKEOFF to fly from.
+    pub(super) fn mission_start(
+        &mut self,
+        first: Option<u16>,
+        state: &VehicleState,
+        status: &EstimatorStatus,
+        origin: Option<GeoPoint>,
+    ) -> Outcome {
+        if self.mission.items.is_empty() {
+            return self.refuse("Mission", "no mission", false);
+        }
+        if let Some(f) = first {
+            if f as usize >= self.mission.items.len() {
+                return self.refuse("Mission", &format!("no item {f}"), false);
+            }
+            self.mission.current = f as usize;
+            self.mission.reset_jumps();
+        }
+        if self.mission.current >= self.mission.items.len() {
+            return self.refuse("Mission", "mission finished", false);
+        }
+        if self.mode == FlightMode::Mission && first.is_none() {
+            return Outcome::Accepted;
+        }
+        let Some(o) = origin.filter(|_| origin.is_some() && (status.position_ok || status.gps_ok))
+        else {
+            return self.refuse("Mission", "no position estimate", true);
+        };
+        let home = self.home.zip(self.home_geo).or_else(|| {
+            // disarmed before home was set: home will be here
+            Some((state.position, o.offset(&state.position)))
+        });
+        let targets: Vec<_> = self
+            .mission
+            .items
+            .iter()
+            .map(|i| local_target(i, &o, home))
+            .collect();
+        let on_ground = !self.armed || self.landed();
+        let item = self.mission.items[self.mission.current];
+        if on_ground && self.armed && item.command != cmd::NAV_TAKEOFF {
+            return self.refuse("Mission", "landed, and the next item is no takeoff", false);
+        }
+        if !self.mission.started {
+            self.mission.reset_jumps();
+        }
+        self.mission.targets = targets;
+        let resumed = self.mission.started;
+        self.cancel_climb_quietly();
+        self.pending_takeoff = None;
+        self.set_mode(FlightMode::Mission);
+        if !on_ground {
+            let (position, velocity) = self.reference(state);
+            self.path = Some(Trajectory::new(
+                position,
+                velocity,
+                position,
+                self.auto_limits(),
+            ));
+        }
+        self.mission.phase = Phase::Start;
+        self.mission.started = true;
+        let n = self.mission.current;
+        self.say(if resumed {
+            format!("Mission resumed at item {n}")
+        } else {
+            format!("Mission started at item {n}")
+        });
+        Outcome::Accepted
+    }
+
+    fn item_reached(&mut self) {
+        let seq = self.mission.current as u16;
+        self.mission.reached.push(seq);
+        self.say(format!("Mission item {seq} reached"));
+    }
+
+    fn next_item(&mut self) {
+        self.mission.current += 1;
+        self.mission.phase = Phase::Start;
+    }
+
+    /// The leg's reference toward `target` from where the reference is now.
+    fn leg_to(&mut self, target: Vector3<f64>, state: &VehicleState) {
+        let limits = self.auto_limits();
+        match &mut self.path {
+            Some(p) => {
+                p.set_target(target);
+                p.limits = limits;
+            }
+            None => {
+                let (position, velocity) = self.reference(state);
+                self.path = Some(Trajectory::new(position, velocity, target, limits));
+            }
+        }
+    }
+
+    /// Begins the current item; true when it is done at once (DO items) and the next follows.
+    fn begin_item(&mut self, state: &VehicleState, landed: bool) -> bool {
+        let n = self.mission.current;
+        let item = self.mission.items[n];
+        let target = self.mission.targets.get(n).copied().flatten();
+        let here = self.reference(state).0;
+        let p = item.params;
+        match item.command {
+            cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME | cmd::NAV_LOITER_UNLIM => {
+                let Some(t) = target else {
+                    self.say(format!("Mission item {n} skipped: no position"));
+                    self.next_item();
+                    return true;
+                };
+                if item.command == cmd::NAV_WAYPOINT && p[3].is_finite() {
+                    self.hold_yaw = (p[3] as f64).to_radians();
+                }
+                self.leg_to(t, state);
+                self.mission.phase = Phase::Travel;
+            }
+            cmd::NAV_TAKEOFF => {
+                let z = target.map_or(here.z - self.config.takeoff_altitude, |t| t.z);
+                if landed {
+                    self.leaving_ground = true;
+                    self.hold_yaw = heading(state);
+                    self.path = Some(Trajectory::new(
+                        state.position,
+                        Vector3::zeros(),
+                        Vector3::new(state.position.x, state.position.y, z),
+                        self.auto_limits(),
+                    ));
+                } else {
+                    self.leg_to(Vector3::new(here.x, here.y, z.min(here.z)), state);
+                }
+                self.mission.phase = Phase::Travel;
+            }
+            cmd::NAV_LAND => match target.filter(|_| item.x != 0 || item.y != 0) {
+                Some(t) => {
+                    self.leg_to(Vector3::new(t.x, t.y, here.z), state);
+                    self.mission.phase = Phase::Travel;
+                }
+                None => self.begin_landing(state),
+            },
+            cmd::NAV_RETURN_TO_LAUNCH => {
+                self.item_reached();
+                self.next_item();
+                let _ = self.start_rtl(state);
+                return false;
+            }
+            cmd::NAV_DELAY => {
+                self.leg_to(here, state);
+                self.mission.phase = Phase::Wait(p[0] as f64);
+            }
+            cmd::DO_CHANGE_SPEED => {
+                let v = p[1] as f64;
+                if v > 0.0 {
+                    self.auto_speed = Some(v.min(self.config.max_horizontal_speed));
+                } else if v == -2.0 {
+                    self.auto_speed = None;
+                }
+                let limits = self.auto_limits();
+                if let Some(path) = &mut self.path {
+                    path.limits.horizontal_speed = limits.horizontal_speed;
+                }
+                self.next_item();
+                return true;
+            }
+            cmd::DO_JUMP => {
+                let left = self.mission.jumps_left.get(n).copied().unwrap_or(0);
+                let to = p[0] as usize;
+                if (left > 0 || left == -1) && to < self.mission.items.len() {
+                    if left > 0 {
+                        self.mission.jumps_left[n] = left - 1;
+                    }
+                    self.mission.current = to;
+                    self.mission.phase = Phase::Start;
+                } else {
+                    self.next_item();
+                }
+                return true;
+            }
+            cmd::DO_SET_HOME => {
+                let at = if p[0] == 1.0 {
+                    Some(state.position)
+                } else {
+                    target
+                };
+                if let (Some(local), Some(h)) = (at, self.home.zip(self.home_geo)) {
+                    // the home's geographic point moves with its local one
+                    let o = h.1.offset(&(local - h.0));
+                    self.home = Some(local);
+                    self.home_geo = Some(o);
+                    self.say("Home set");
+                }
+                self.next_item();
+                return true;
+            }
+            _ => {
+                self.say(format!("Mission item {n} skipped: not supported"));
+                self.next_item();
+                return true;
+            }
+        }
+        false
+    }
+
+    fn begin_landing(&mut self, state: &VehicleState) {
+        let (position, _) = self.reference(state);
+        self.path = None;
+        self.hold_position = position;
+        self.landed_for = 0.0;
+        self.mission.phase = Phase::Landing;
+        self.say("Mission: landing");
+    }
+
+    /// One step of AUTO.MISSION.
+    pub(super) fn mission_step(
+        &mut self,
+        state: &VehicleState,
+        landed: bool,
+        dt: f64,
+    ) -> Option<Setpoint> {
+        for _ in 0..MAX_ITEMS_PER_STEP {
+            if self.mission.current >= self.mission.items.len() {
+                self.say("Mission finished");
+                if landed {
+                    self.set_mode(FlightMode::Hold);
+                    return self.idle_on_ground(dt);
+                }
+                self.brake_and_hold(state);
+                return Some(Setpoint::hold(self.hold_position, self.hold_yaw));
+            }
+            if self.mission.phase != Phase::Start {
+                break;
+            }
+            if landed && self.mission.items[self.mission.current].command != cmd::NAV_TAKEOFF {
+                // on the ground (armed in AUTO.MISSION) with nothing to take off with
+                return self.idle_on_ground(dt);
+            }
+            if !self.begin_item(state, landed) {
+                if self.mode != FlightMode::Mission {
+                    // the mission handed over (NAV_RETURN_TO_LAUNCH)
+                    return self.rtl_step(state, landed, dt);
+                }
+                break;
+            }
+        }
+        if self.mission.phase == Phase::Start {
+            // a DO_JUMP loop with nothing to fly: hold where it is
+            self.say("Mission: jump loop without a position item, holding");
+            self.brake_and_hold(state);
+            return Some(Setpoint::hold(self.hold_position, self.hold_yaw));
+        }
+        if self.mission.phase == Phase::Landing {
+            if landed && self.landed_for == 0.0 {
+                self.item_reached();
+                self.mission.current = self.mission.items.len();
+            }
+            return self.land_step(state, landed, dt);
+        }
+        if !landed {
+            self.armed_idle_for = 0.0;
+        }
+        let Some(path) = &mut self.path else {
+            self.mission.phase = Phase::Start;
+            return Some(Setpoint::hold(self.hold_position, self.hold_yaw));
+        };
+        let s = path.step(dt);
+        let target = path.target();
+        let on_it = path.arrived();
+        let sp = Setpoint {
+            velocity: s.velocity,
+            acceleration: s.acceleration,
+            ..Setpoint::hold(s.position, self.hold_yaw)
+        };
+        self.hold_position = s.position;
+        match self.mission.phase {
+            Phase::Travel => {
+                let item = self.mission.items[self.mission.current];
+                let radius = match item.params[1] {
+                    r if item.command == cmd::NAV_WAYPOINT && r.is_finite() && r > 0.0 => r as f64,
+                    _ => DEFAULT_ACCEPTANCE_RADIUS,
+                };
+                if on_it && (state.position - target).norm() <= radius {
+                    match item.command {
+                        cmd::NAV_LAND => self.begin_landing(state),
+                        cmd::NAV_LOITER_UNLIM => {
+                            self.item_reached();
+                            self.mission.phase = Phase::Wait(f64::INFINITY);
+                        }
+                        cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME => {
+                            self.item_reached();
+                            self.mission.phase = Phase::Wait(item.params[0].max(0.0) as f64);
+                        }
+                        _ => {
+                            self.item_reached();
+                            self.next_item();
+                        }
+                    }
+                }
+            }
+            Phase::Wait(left) => {
+                let left = left - dt;
+                if left <= 0.0 {
+                    self.next_item();
+                } else {
+                    self.mission.phase = Phase::Wait(left);
+                }
+            }
+            _ => {}
+        }
+        Some(sp)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::toy::{ready, Toy};
+    use super::super::{LandedState, Request};
+    use super::*;
+
+    fn item(command: u16, north: f64, east: f64, up: f32, params: [f32; 4]) -> MissionItem {
+        let g = GeoPoint::default().offset(&Vector3::new(north, east, 0.0));
+        MissionItem {
+            command,
+            frame: frame::GLOBAL_RELATIVE_ALT_INT,
+            params,
+            x: (g.latitude * 1e7).round() as i32,
+            y: (g.longitude * 1e7).round() as i32,
+            z: up,
+            autocontinue: true,
+        }
+    }
+
+    fn wp(north: f64, east: f64) -> MissionItem {
+        item(
+            cmd::NAV_WAYPOINT,
+            north,
+            east,
+            10.0,
+            [0.0, 0.0, 0.0, f32::NAN],
+        )
+    }
+
+    fn do_item(command: u16, params: [f32; 4]) -> MissionItem {
+        MissionItem {
+            command,
+            frame: frame::MISSION,
+            params,
+            x: 0,
+            y: 0,
+            z: 0.0,
+            autocontinue: true,
+        }
+    }
+
+    fn reached(c: &mut Commander) -> Vec<u16> {
+        std::mem::take(&mut c.mission.reached)
+    }
+
+    #[test]
+    fn an_empty_or_finished_mission_is_refused() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let out = toy.handle(&mut c, Request::SetMode(FlightMode::Mission));
+        assert!(matches!(out, Outcome::Denied(_)));
+        assert_eq!(c.messages.last().unwrap(), "Mission denied: no mission");
+        c.set_mission(MissionKind::Mission, vec![wp(5.0, 0.0)], &toy.state);
+        assert_eq!(c.mission_status().state, 2);
+        assert_eq!(
+            toy.handle(&mut c, Request::MissionStart { first: None }),
+            Outcome::Accepted
+        );
+        toy.run(&mut c, 30.0, |c, _| c.mode != FlightMode::Mission);
+        assert_eq!(c.mode, FlightMode::Hold);
+        assert_eq!(reached(&mut c), vec![0]);
+        assert_eq!(c.mission_status().state, 5);
+        let out = toy.handle(&mut c, Request::SetMode(FlightMode::Mission));
+        assert!(matches!(out, Outcome::Denied(_)));
+        assert_eq!(
+            c.messages.last().unwrap(),
+            "Mission denied: mission finished"
+        );
+        // from item 0 again: accepted
+        assert_eq!(
+            toy.handle(&mut c, Request::MissionStart { first: Some(0) }),
+            Outcome::Accepted
+        );
+    }
+
+    #[test]
+    fn a_square_is_flown_on_its_legs_with_each_corner_reached() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let corners = [(20.0, 0.0), (20.0, 20.0), (0.0, 20.0), (0.0, 0.0)];
+        let items: Vec<_> = corners.iter().map(|&(n, e)| wp(n, e)).collect();
+        c.set_mission(MissionKind::Mission, items, &toy.state);
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Accepted
+        );
+        let mut worst: f64 = 0.0;
+        let mut top_speed: f64 = 0.0;
+        let mut from = Vector3::new(0.0, 0.0, -10.0);
+        let mut k = 0;
+        for _ in 0..(120.0 / super::super::toy::DT) as usize {
+            toy.step(&mut c);
+            let p = toy.state.position;
+            // distance from the leg's line (the square's sides)
+            let to = Vector3::new(corners[k].0, corners[k].1, -10.0);
+            let d = (to - from).normalize();
+            let off = (p - from) - d * (p - from).dot(&d);
+            worst = worst.max(off.norm());
+            top_speed = top_speed.max(toy.state.velocity.norm());
+            if let Some(&seq) = c.mission.reached.last() {
+                if seq as usize == k && k < 3 {
+                    from = to;
+                    k += 1;
+                }
+            }
+            if c.mode != FlightMode::Mission {
+                break;
+            }
+        }
+        assert_eq!(reached(&mut c), vec![0, 1, 2, 3]);
+        // degE7 holds 1.1 cm
+        assert!(worst < 0.02, "cross-track {worst}");
+        assert!(
+            (top_speed - c.config.cruise_speed).abs() < 0.01,
+            "{top_speed}"
+        );
+        assert!(toy.state.position.xy().norm() < 1e-3);
+    }
+
+    #[test]
+    fn hold_pauses_and_the_mission_resumes_where_it_paused() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        c.set_mission(
+            MissionKind::Mission,
+            vec![wp(30.0, 0.0), wp(30.0, 30.0)],
+            &toy.state,
+        );
+        toy.handle(&mut c, Request::SetMode(FlightMode::Mission));
+        toy.run(&mut c, 3.0, |_, _| false);
+        toy.handle(&mut c, Request::Hold);
+        assert_eq!(c.mission_status().state, 4);
+        toy.run(&mut c, 10.0, |_, _| false);
+        let paused = toy.state.position;
+        assert!(paused.x > 5.0 && paused.x < 25.0, "{paused}");
+        assert!(toy.state.velocity.norm() < 1e-6);
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Accepted
+        );
+        assert_eq!(c.messages.last().unwrap(), "Mission resumed at item 0");
+        toy.run(&mut c, 60.0, |c, _| c.mode != FlightMode::Mission);
+        assert_eq!(reached(&mut c), vec![0, 1]);
+        assert!((toy.state.position - Vector3::new(30.0, 30.0, -10.0)).norm() < 1.0);
+    }
+
+    #[test]
+    fn takeoff_jump_speed_delay_and_land_fly_as_their_items_say() {
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        c.update_home(&toy.state, Some(GeoPoint::default()), true);
+        let items = vec![
+            item(cmd::NAV_TAKEOFF, 0.0, 0.0, 5.0, [0.0, 0.0, 0.0, f32::NAN]),
+            do_item(cmd::DO_CHANGE_SPEED, [1.0, 2.0, -1.0, 0.0]),
+            wp(10.0, 0.0),
+            wp(0.0, 0.0),
+            do_item(cmd::DO_JUMP, [2.0, 1.0, 0.0, 0.0]),
+            do_item(cmd::NAV_DELAY, [2.0, -1.0, -1.0, -1.0]),
+            item(cmd::NAV_LAND, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, f32::NAN]),
+        ];
+        c.set_mission(MissionKind::Mission, items, &toy.state);
+        // disarmed: AUTO.MISSION waits for arming, then takes off
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Accepted
+        );
+        toy.handle(&mut c, Request::Arm { force: false });
+        let mut top: f64 = 0.0;
+        let mut height: f64 = 0.0;
+        toy.run(&mut c, 200.0, |c, t| {
+            top = top.max(t.state.velocity.xy().norm());
+            height = height.max(-t.state.position.z);
+            !c.armed
+        });
+        assert!(!c.armed, "{:?} {:?}", c.mode, c.mission.phase);
+        assert_eq!(reached(&mut c), vec![0, 2, 3, 2, 3, 6]);
+        assert!((top - 2.0).abs() < 0.01, "{top}");
+        // the takeoff to 5 m, then the waypoints at 10 m
+        assert!((height - 10.0).abs() < 1e-3, "{height}");
+        assert_eq!(c.landed_state(), LandedState::OnGround);
+        assert_eq!(c.mission_status().state, 5);
+        let _ = ready();
+    }
+
+    #[test]
+    fn set_current_and_a_new_mission_while_flying() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        c.set_mission(
+            MissionKind::Mission,
+            vec![wp(10.0, 0.0), wp(0.0, 10.0)],
+            &toy.state,
+        );
+        toy.handle(&mut c, Request::SetMode(FlightMode::Mission));
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMissionCurrent { seq: 1 }),
+            Outcome::Accepted
+        );
+        toy.run(&mut c, 30.0, |c, _| !c.mission.reached.is_empty());
+        assert_eq!(reached(&mut c), vec![1]);
+        assert!(matches!(
+            toy.handle(&mut c, Request::SetMissionCurrent { seq: 2 }),
+            Outcome::Denied(_)
+        ));
+        c.set_mission(MissionKind::Mission, vec![wp(0.0, 0.0)], &toy.state);
+        assert_eq!(c.mode, FlightMode::Hold);
+        assert_eq!(c.messages.last().unwrap(), "Mission changed: holding");
+    }
+}
