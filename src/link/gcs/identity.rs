@@ -42,7 +42,7 @@ pub fn startup_text() -> String {
     )
 }
 
-/// What Kestrel serves (MISSION_FENCE and MISSION_RALLY only once missions are served).
+/// What Kestrel serves (the mission protocol for mission, fence and rally lists too).
 pub fn capabilities() -> MavProtocolCapability {
     use MavProtocolCapability as C;
     C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -52,6 +52,8 @@ pub fn capabilities() -> MavProtocolCapability {
         | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
         | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
         | C::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+        | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+        | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 }
 
 /// A uid stable per instance: "KEST" and the system id.
@@ -121,7 +123,7 @@ mod tests {
         assert!(v
             .capabilities
             .contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE));
-        assert!(!v
+        assert!(v
             .capabilities
             .contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE));
         assert!(startup_text().starts_with("Kestrel 0."));

@@ -31,6 +31,8 @@ pub struct Peer {
 }
 
 /// What the protocol asks its shell to do.
+// a few of them per message received, consumed at once: boxing would buy nothing
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Out {
     Send(Peer, MavMessage),
