@@ -41,7 +41,8 @@ pub fn mission_current(s: &MissionStatus) -> MavMessage {
         total: s.total,
         mission_state: MissionState::from_u8(s.state)
             .unwrap_or(MissionState::MISSION_STATE_UNKNOWN),
-        mission_mode: s.in_mission as u8,
+        // 1: in AUTO.MISSION, 2: suspended (another mode)
+        mission_mode: if s.in_mission { 1 } else { 2 },
         mission_id: 0,
         fence_id: 0,
         rally_points_id: 0,
