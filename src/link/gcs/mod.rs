@@ -166,6 +166,11 @@ pub const PEER_EXPIRY: Duration = Duration::from_secs(10);
 /// GCS heartbeats are passed to the control loop at most this often (a flood of them must not
 /// fill its queue).
 const GCS_HEARTBEAT_EVERY: Duration = Duration::from_millis(100);
+/// Offboard setpoints and joystick samples a link passes on per second of wall time, and the
+/// burst: a 50 Hz offboard stream and a 25 Hz joystick fit; a flood of them cannot fill the
+/// control loop's queue and crowd out commands.
+const STREAMED_INPUT_RATE: f64 = 200.0;
+const STREAMED_INPUT_BURST: f64 = 50.0;
 
 /// The link's configuration.
 #[derive(Clone, Debug)]
@@ -206,6 +211,7 @@ pub struct GcsLink {
     text_id: u16,
     texts: TextLimiter,
     retries: RetryMemory,
+    streamed_inputs: peers::TokenBucket,
     pub tlog: Option<Tlog>,
     /// Frames to send, and to whom: the shell (`net`) takes them after each event.
     pub out: Vec<(SocketAddr, Vec<u8>)>,
@@ -246,6 +252,11 @@ impl GcsLink {
             text_id: 0,
             texts: TextLimiter::default(),
             retries: RetryMemory::default(),
+            streamed_inputs: peers::TokenBucket::new(
+                STREAMED_INPUT_RATE,
+                STREAMED_INPUT_BURST,
+                now,
+            ),
             tlog: None,
             out: Vec::new(),
             missions: Arc::default(),
@@ -446,6 +457,7 @@ impl GcsLink {
                     command: c.command,
                     params,
                     int: None,
+                    confirmation: Some(c.confirmation),
                 };
                 self.handle_command(from, sender, c, now);
             }
@@ -466,6 +478,7 @@ impl GcsLink {
                     command: c.command,
                     params,
                     int,
+                    confirmation: None,
                 };
                 self.handle_command(from, sender, c, now);
             }
@@ -564,9 +577,10 @@ impl GcsLink {
                     self.counters.not_for_us += 1;
                     return;
                 }
-                if self
-                    .forward(ToControl::Manual(offboard::manual(&m)))
-                    .is_err()
+                if !self.streamed_inputs.take(now)
+                    || self
+                        .forward(ToControl::Manual(offboard::manual(&m)))
+                        .is_err()
                 {
                     self.counters.busy += 1;
                 }
@@ -604,7 +618,8 @@ impl GcsLink {
     fn offboard(&mut self, sp: Result<crate::commander::OffboardSetpoint, String>, now: Instant) {
         match sp {
             Ok(sp) => {
-                if self.forward(ToControl::Offboard(sp)).is_err() {
+                if !self.streamed_inputs.take(now) || self.forward(ToControl::Offboard(sp)).is_err()
+                {
                     self.counters.busy += 1;
                 }
             }
@@ -644,8 +659,9 @@ impl GcsLink {
         match commands::parse(&c, &ctx) {
             Action::Forward(request) => {
                 let token = commands::retry_key((from, sys, comp), &c);
-                match self.retries.seen(token, now) {
-                    // its ACK, when it comes, answers the retry as well
+                let sender = commands::sender_key((from, sys, comp));
+                match self.retries.seen(token, c.may_be_retry(), now) {
+                    // answered when the answer comes, with an ACK of its own
                     Seen::Pending => self.counters.retries += 1,
                     Seen::Answered(result) => {
                         self.counters.retries += 1;
@@ -654,7 +670,7 @@ impl GcsLink {
                     Seen::New => {
                         let reply = reply(token);
                         match self.forward(ToControl::Command { request, reply }) {
-                            Ok(()) => self.retries.forwarded(token, now),
+                            Ok(()) => self.retries.forwarded(token, sender, now),
                             Err(()) => {
                                 self.counters.busy += 1;
                                 self.ack(
@@ -928,15 +944,22 @@ impl GcsLink {
         match m {
             ToLink::Ack { reply, result } => {
                 if reply.link == self.index {
-                    self.retries.answered(reply.token, result, now);
-                    self.ack(
-                        reply.addr,
-                        reply.command,
-                        result,
-                        reply.system_id,
-                        reply.component_id,
-                        now,
-                    );
+                    // one ACK for the send and one for each retry that came meanwhile
+                    let acks = if reply.token == 0 {
+                        1
+                    } else {
+                        self.retries.answered(reply.token, result, now)
+                    };
+                    for _ in 0..acks {
+                        self.ack(
+                            reply.addr,
+                            reply.command,
+                            result,
+                            reply.system_id,
+                            reply.component_id,
+                            now,
+                        );
+                    }
                 }
             }
             ToLink::StatusText { severity, text } => {
@@ -1086,12 +1109,18 @@ mod tests {
         let now = Instant::now();
         let gcs: SocketAddr = "127.0.0.1:40000".parse().unwrap();
         let land = frame(&command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]));
+        // the resend of a ground station: confirmation counted up
+        let mut again = command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
+        if let MavMessage::COMMAND_LONG(c) = &mut again {
+            c.confirmation = 1;
+        }
+        let again = frame(&again);
         l.on_bytes(&land, gcs, now);
         let Ok(ToControl::Command { reply, .. }) = rx.try_recv() else {
             panic!("not forwarded")
         };
-        // a retry before the answer: nothing more forwarded
-        l.on_bytes(&land, gcs, now);
+        // a retry before the answer: nothing more forwarded, but its own ACK when it comes
+        l.on_bytes(&again, gcs, now);
         assert!(rx.try_recv().is_err());
         l.on_reply(
             ToLink::Ack {
@@ -1100,7 +1129,7 @@ mod tests {
             },
             now,
         );
-        l.on_bytes(&land, gcs, now + Duration::from_millis(500));
+        l.on_bytes(&again, gcs, now + Duration::from_millis(500));
         assert!(rx.try_recv().is_err(), "executed twice");
         let acks: Vec<_> = sent(&mut l)
             .into_iter()
@@ -1109,9 +1138,12 @@ mod tests {
                 _ => None,
             })
             .collect();
-        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED; 2]);
-        // after the window: a new command
-        l.on_bytes(&land, gcs, now + Duration::from_millis(1700));
+        assert_eq!(acks, vec![MavResult::MAV_RESULT_ACCEPTED; 3]);
+        // after the window: a new command; and a first transmission (confirmation 0) is new
+        // within it too
+        l.on_bytes(&again, gcs, now + Duration::from_millis(1700));
+        assert!(rx.try_recv().is_ok());
+        l.on_bytes(&land, gcs, now + Duration::from_millis(1800));
         assert!(rx.try_recv().is_ok());
         assert_eq!(l.counters.retries, 2);
     }
@@ -1226,6 +1258,25 @@ mod tests {
         assert!(out
             .iter()
             .any(|m| matches!(m, MavMessage::AUTOPILOT_VERSION(_))));
+    }
+
+    #[test]
+    fn a_flood_of_joystick_samples_cannot_fill_the_control_loop_s_queue() {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1000);
+        let (mut l, _) = link();
+        l.to_control = tx;
+        let now = Instant::now();
+        let m = MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+            x: 100,
+            z: 500,
+            target: 1,
+            ..Default::default()
+        });
+        for _ in 0..1000 {
+            l.on_bytes(&frame(&m), "127.0.0.1:40000".parse().unwrap(), now);
+        }
+        assert_eq!(rx.try_iter().count(), STREAMED_INPUT_BURST as usize);
+        assert_eq!(l.counters.busy, 1000 - STREAMED_INPUT_BURST as u64);
     }
 
     #[test]
