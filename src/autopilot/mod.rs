@@ -545,6 +545,8 @@ impl Autopilot {
         // (the commander keeps it in `termination` and says it in a STATUSTEXT)
         self.commander
             .failure_check(&fd_input, self.vehicle.motor_time_constant, dt);
+        // rally points are global: the return converts them with the origin of the moment
+        self.commander.mission.origin = self.origin();
         if self.commander.home.is_none() {
             let (valid, origin) = (self.status().position_ok, self.origin());
             self.commander.update_home(&state, origin, valid);

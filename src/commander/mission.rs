@@ -69,6 +69,8 @@ pub struct Mission {
     targets: Vec<Option<Vector3<f64>>>,
     /// Items reached since the control loop last looked (MISSION_ITEM_REACHED).
     pub reached: Vec<u16>,
+    /// The local frame's origin (set by the autopilot each step), for the rally points.
+    pub origin: Option<GeoPoint>,
 }
 
 impl Default for Mission {
@@ -83,6 +85,7 @@ impl Default for Mission {
             jumps_left: vec![],
             targets: vec![],
             reached: vec![],
+            origin: None,
         }
     }
 }
@@ -130,6 +133,29 @@ pub fn local_target(
 }
 
 impl Commander {
+    /// Where a return goes from `position`: the nearest rally point when it is nearer than home
+    /// (horizontally; the ground taken at home's height), with its index; else home.
+    pub(super) fn return_destination(
+        &self,
+        home: Vector3<f64>,
+        position: Vector3<f64>,
+    ) -> (Vector3<f64>, Option<usize>) {
+        let Some(o) = self.mission.origin else {
+            return (home, None);
+        };
+        let home_geo = self.home_geo.map(|g| (home, g));
+        let mut best = (home, None, (home - position).xy().norm());
+        for (k, r) in self.mission.rally.iter().enumerate() {
+            if let Some(p) = local_target(r, &o, home_geo) {
+                let d = (p - position).xy().norm();
+                if d < best.2 {
+                    best = (Vector3::new(p.x, p.y, home.z), Some(k), d);
+                }
+            }
+        }
+        (best.0, best.1)
+    }
+
     /// A list from a link, checked there. A new mission while one is flown: brake and hold.
     pub fn set_mission(
         &mut self,
@@ -695,6 +721,47 @@ mod tests {
         assert_eq!(c.landed_state(), LandedState::OnGround);
         assert_eq!(c.mission_status().state, 5);
         let _ = ready();
+    }
+
+    #[test]
+    fn the_return_goes_to_the_nearest_rally_point_when_nearer_than_home() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        c.mission.origin = Some(GeoPoint::default());
+        let rally = vec![
+            item(cmd::NAV_RALLY_POINT, 30.0, 0.0, 15.0, [0.0; 4]),
+            item(cmd::NAV_RALLY_POINT, -40.0, 0.0, 15.0, [0.0; 4]),
+        ];
+        c.set_mission(MissionKind::Rally, rally, &toy.state);
+        c.set_mission(MissionKind::Mission, vec![wp(25.0, 0.0)], &toy.state);
+        toy.handle(&mut c, Request::SetMode(FlightMode::Mission));
+        toy.run(&mut c, 30.0, |c, _| c.mode != FlightMode::Mission);
+        assert_eq!(
+            toy.handle(&mut c, Request::ReturnToLaunch),
+            Outcome::Accepted
+        );
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m.starts_with("Returning to rally point 0")));
+        toy.run(&mut c, 200.0, |c, _| !c.armed);
+        assert!(!c.armed);
+        let p = toy.state.position;
+        assert!((p.x - 30.0).abs() < 0.05 && p.y.abs() < 0.05, "{p}");
+        // nearer home: home
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        c.mission.origin = Some(GeoPoint::default());
+        c.set_mission(
+            MissionKind::Rally,
+            vec![item(cmd::NAV_RALLY_POINT, 30.0, 0.0, 15.0, [0.0; 4])],
+            &toy.state,
+        );
+        toy.handle(&mut c, Request::ReturnToLaunch);
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m.starts_with("Returning to launch")));
     }
 
     #[test]

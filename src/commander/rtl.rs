@@ -94,8 +94,9 @@ impl Commander {
         }
         let (position, velocity) = self.reference(state);
         self.cancel_climb_quietly();
+        let (destination, rally) = self.return_destination(home, position);
         let mut rtl = Rtl::plan(
-            home,
+            destination,
             position,
             self.config.rtl_return_alt,
             self.config.rtl_descend_alt,
@@ -110,10 +111,16 @@ impl Commander {
             .leg_target(&position)
             .map(|t| Trajectory::new(position, velocity, t, self.auto_limits()));
         self.rtl = Some(rtl);
-        self.say(format!(
-            "Returning to launch at {:.0} m above home",
-            home.z - rtl.cruise_z
-        ));
+        match rally {
+            Some(k) => self.say(format!(
+                "Returning to rally point {k} at {:.0} m above home",
+                home.z - rtl.cruise_z
+            )),
+            None => self.say(format!(
+                "Returning to launch at {:.0} m above home",
+                home.z - rtl.cruise_z
+            )),
+        }
         Outcome::Accepted
     }
 
