@@ -750,7 +750,7 @@ mod tests {
         assert!((p.x - 30.0).abs() < 0.05 && p.y.abs() < 0.05, "{p}");
         // nearer home: home
         let mut c = Commander::default();
-        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let toy = Toy::flying_at(&mut c, 10.0);
         c.mission.origin = Some(GeoPoint::default());
         c.set_mission(
             MissionKind::Rally,
