@@ -553,6 +553,7 @@ impl Autopilot {
         }
         let battery = self.battery.state();
         self.commander.battery_check(&battery, &state);
+        self.commander.fence_check(&state);
         self.commander.hover_thrust = self.hover_thrust() / max_thrust(&self.vehicle);
         let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
         let hover_thrust = self.hover_thrust();

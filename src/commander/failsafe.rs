@@ -93,7 +93,7 @@ impl Failsafe {
 
 impl Commander {
     /// Carries out a failsafe's action (in the air; on the ground only a disarm acts).
-    fn failsafe(&mut self, action: Action, state: &VehicleState) {
+    pub(super) fn failsafe(&mut self, action: Action, state: &VehicleState) {
         if !self.armed {
             return;
         }

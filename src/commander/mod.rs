@@ -5,6 +5,7 @@
 
 pub mod failsafe;
 pub mod failure_detector;
+pub mod fence;
 pub mod inputs;
 pub mod land_detector;
 pub mod manual;
@@ -206,6 +207,8 @@ pub struct CommanderConfig {
     pub datalink_action: i32,
     pub offboard_loss_time: f64,
     pub low_battery_action: i32,
+    /// GF_ACTION (PX4's numbers; 2 hold, PX4's default): what a geofence breach does.
+    pub fence_action: i32,
     /// The model's gravity, m/s² (offboard attitude setpoints, ALTCTL tilt).
     pub gravity: f64,
 }
@@ -236,6 +239,7 @@ impl Default for CommanderConfig {
             datalink_action: 0,
             offboard_loss_time: 1.0,
             low_battery_action: 3,
+            fence_action: 2,
             gravity: 9.80665,
         }
     }
@@ -308,6 +312,8 @@ pub struct Commander {
     leaving_ground: bool,
     /// The stored mission, fence and rally points, and where AUTO.MISSION is in the mission.
     pub mission: mission::Mission,
+    /// A geofence breach was acted on (again only after being back inside).
+    fence_breached: bool,
 }
 
 impl Default for Commander {
@@ -347,6 +353,7 @@ impl Commander {
             hover_thrust: 0.5,
             leaving_ground: false,
             mission: mission::Mission::default(),
+            fence_breached: false,
         }
     }
 
