@@ -9,8 +9,8 @@ import math
 import pytest
 from pymavlink import mavutil
 
-from flight import ARM, MISSION_START, NAN, SET_MODE, TAKEOFF, home, offset, take_off
-from sitl import ACCEPTED, DENIED, IN_AIR, MODES, Sitl
+from flight import MISSION_START, NAN, REPOSITION, RTL, SET_MODE, offset, take_off
+from sitl import ACCEPTED, MODES, Sitl
 
 MISSION, FENCE, RALLY = 0, 1, 2
 # MAV_MISSION_RESULT
@@ -270,3 +270,29 @@ def test_the_lists_persist_beside_the_parameter_file(spawn, tmp_path):
     assert len(back) == 2 and all(same(a, b) for a, b in zip(SHORT, back)), back
     assert len(download(second, RALLY)) == 2
     mission_current(second, lambda m: m.total == 2 and m.mission_state == NOT_STARTED, "total 2 after the restart")
+
+
+@pytest.mark.timeout(180)
+def test_a_fence_breach_holds_and_a_return_goes_to_the_nearest_rally_point(spawn, tmp_path):
+    sitl = ready(spawn, tmp_path)
+    fence = [item(POLY_IN, GLOBAL, (4, 0, 0, 0), north=n, east=e, z=0.0) for n, e in [(-15, -15), (15, -15), (15, 15), (-15, 15)]]
+    assert upload(sitl, fence, FENCE).type == M_ACCEPTED
+    assert upload(sitl, [item(RALLY_POINT, REL, north=10.0, z=5.0)], RALLY).type == M_ACCEPTED
+    take_off(sitl, 5.0)
+    # a reposition 40 m north: stopped shortly past the fence, in Hold (GF_ACTION 2)
+    lat, lon = offset(LAT0, LON0, 40.0, 0.0)
+    since = len(sitl.texts)
+    assert sitl.command(REPOSITION, -1, 1, 0, NAN, lat, lon, NAN) == ACCEPTED
+    sitl.wait_text("'Geofence breached'", lambda t: "Geofence breached" in t, since=since, sim_s=20.0)
+    sitl.wait_for(8.0)
+    g = sitl.fresh(33, "GLOBAL_POSITION_INT")
+    north = (g.lat * 1e-7 - LAT0) * 111_200
+    assert 14.0 < north < 25.0, north
+    # the return: to the rally point 10 m north (nearer than home)
+    since = len(sitl.texts)
+    assert sitl.command(RTL) == ACCEPTED
+    sitl.wait_text("'Returning to rally point 0'", lambda t: "Returning to rally point 0" in t, since=since)
+    sitl.wait_disarmed(80.0)
+    g = sitl.fresh(33, "GLOBAL_POSITION_INT")
+    north = (g.lat * 1e-7 - LAT0) * 111_200
+    assert abs(north - 10.0) < 1.5, north
