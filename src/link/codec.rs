@@ -24,6 +24,45 @@ pub struct DecodedDatagram {
     /// COMMAND_LONG / COMMAND_INT frames whose command id the dialect does not define: they do
     /// not decode, but deserve their COMMAND_ACK (UNSUPPORTED) all the same.
     pub unknown_commands: Vec<UnknownCommand>,
+    /// MISSION_ITEM / MISSION_ITEM_INT frames with a command, frame or mission type the dialect
+    /// does not define: the upload they belong to is refused with the matching result.
+    pub unknown_mission_items: Vec<UnknownMissionItem>,
+}
+
+/// A mission item the dialect cannot hold, read from the raw frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UnknownMissionItem {
+    pub header: MavHeader,
+    pub seq: u16,
+    pub command: u16,
+    pub target_system: u8,
+    pub target_component: u8,
+    pub frame: u8,
+    pub mission_type: u8,
+}
+
+/// MISSION_ITEM (39) and MISSION_ITEM_INT (73) share their layout: seq at 28, command at 30,
+/// targets at 32 and 33, frame at 34, mission_type (an extension) at 37.
+fn unknown_mission_item(raw: &MAVLinkMessageRaw) -> Option<UnknownMissionItem> {
+    if !matches!(raw.message_id(), 39 | 73) {
+        return None;
+    }
+    let mut p = [0u8; 38];
+    let n = raw.payload().len().min(38);
+    p[..n].copy_from_slice(&raw.payload()[..n]);
+    Some(UnknownMissionItem {
+        header: MavHeader {
+            system_id: raw.system_id(),
+            component_id: raw.component_id(),
+            sequence: raw.sequence(),
+        },
+        seq: u16::from_le_bytes([p[28], p[29]]),
+        command: u16::from_le_bytes([p[30], p[31]]),
+        target_system: p[32],
+        target_component: p[33],
+        frame: p[34],
+        mission_type: p[37],
+    })
 }
 
 /// A command the dialect has no MAV_CMD for, read from the raw frame.
@@ -122,16 +161,18 @@ pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> Decod
         });
         match decode_raw(&raw) {
             Some(d) => out.messages.push(d),
-            None => match unknown_command(&raw) {
-                Some(c) => out.unknown_commands.push(c),
-                None => out.bad_frames += 1,
+            None => match (unknown_command(&raw), unknown_mission_item(&raw)) {
+                (Some(c), _) => out.unknown_commands.push(c),
+                (None, Some(i)) => out.unknown_mission_items.push(i),
+                (None, None) => out.bad_frames += 1,
             },
         }
     }
     out.garbage = !bytes.is_empty()
         && out.messages.is_empty()
         && out.bad_frames == 0
-        && out.unknown_commands.is_empty();
+        && out.unknown_commands.is_empty()
+        && out.unknown_mission_items.is_empty();
     out
 }
 

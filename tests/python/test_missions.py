@@ -164,7 +164,9 @@ def test_malformed_uploads_are_refused_and_the_old_mission_still_flies(spawn, tm
     bad_frame = [SHORT[0], dict(SHORT[1], frame=LOCAL_NED)]
     unknown = [SHORT[0], dict(SHORT[1], command=DO_SET_SERVO)]
     bad_param = [SHORT[0], dict(SHORT[1], p=(-5.0, 0, 0, NAN))]
+    undefined = [SHORT[0], dict(SHORT[1], command=65000)]  # no dialect defines it
     for what, items, result in [("bad frame", bad_frame, M_UNSUPPORTED_FRAME), ("unknown command", unknown, M_UNSUPPORTED),
+                                ("undefined command id", undefined, M_UNSUPPORTED),
                                 ("negative hold time", bad_param, M_INVALID_PARAM1)]:
         ack = upload(sitl, items)
         assert ack.type == result, (what, ack)

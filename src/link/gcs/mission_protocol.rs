@@ -583,6 +583,32 @@ impl Protocol {
         vec![request(peer, u.kind, u.items.len() as u16, u.float)]
     }
 
+    /// An item whose command, frame or mission type the dialect does not define (it did not
+    /// decode): the upload it belongs to ends with UNSUPPORTED, UNSUPPORTED_FRAME or INVALID.
+    pub fn on_undecodable_item(
+        &mut self,
+        peer: Peer,
+        command: u16,
+        frame: u8,
+        mission_type: u8,
+    ) -> Vec<Out> {
+        use MavMissionResult::*;
+        let result = if MavCmd::from_u16(command).is_none() {
+            MAV_MISSION_UNSUPPORTED
+        } else if MavFrame::from_u8(frame).is_none() {
+            MAV_MISSION_UNSUPPORTED_FRAME
+        } else {
+            MAV_MISSION_INVALID
+        };
+        if self.upload.as_ref().is_some_and(|u| u.peer == peer) {
+            return self.fail(result);
+        }
+        self.counters.refused += 1;
+        let t = MavMissionType::from_u8(mission_type)
+            .unwrap_or(MavMissionType::MAV_MISSION_TYPE_MISSION);
+        vec![ack(peer, t, result, 0)]
+    }
+
     /// The clock's work for the upload on link `link`: a request again after a silence, and
     /// after `RETRIES` of them the upload fails (the stored list unchanged).
     pub fn tick(&mut self, link: usize, now: Instant) -> Vec<Out> {
@@ -783,6 +809,34 @@ mod tests {
         let out = upload(&mut pr, p, &[waypoint(0, 2), waypoint(2, 3)]);
         assert_eq!(acks(&out), vec![MAV_MISSION_INVALID_SEQUENCE]);
         assert_eq!(text(&pr), before);
+    }
+
+    #[test]
+    fn an_item_the_dialect_cannot_decode_ends_the_upload_with_its_result() {
+        use crate::link::codec::{decode_datagram, encode_v2, patch_payload};
+        let mut pr = Protocol::default();
+        let p = peer(1);
+        let now = Instant::now();
+        pr.on_message(&count(MissionKind::Mission, 2), p, now);
+        // a command id no dialect defines, written into a real frame
+        let header = mavlink::MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        let mut frame = encode_v2(header, &MavMessage::MISSION_ITEM_INT(waypoint(0, 1)));
+        patch_payload(&mut frame, 30, &65000u16.to_le_bytes());
+        let d = decode_datagram(&frame);
+        assert!(d.messages.is_empty() && !d.garbage && d.bad_frames == 0);
+        let i = d.unknown_mission_items[0];
+        assert_eq!((i.seq, i.command, i.frame), (0, 65000, 3));
+        let out = pr.on_undecodable_item(p, i.command, i.frame, i.mission_type);
+        assert_eq!(acks(&out), vec![MAV_MISSION_UNSUPPORTED]);
+        assert!(!pr.uploading());
+        // an unknown frame
+        pr.on_message(&count(MissionKind::Mission, 2), p, now);
+        let out = pr.on_undecodable_item(p, 16, 200, 0);
+        assert_eq!(acks(&out), vec![MAV_MISSION_UNSUPPORTED_FRAME]);
     }
 
     #[test]

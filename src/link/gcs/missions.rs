@@ -133,6 +133,32 @@ impl GcsLink {
         self.mission_out(out, now);
     }
 
+    /// A mission item the dialect cannot decode (its command or frame unknown): its upload
+    /// refused with the matching result.
+    pub(super) fn on_unknown_mission_item(
+        &mut self,
+        from: SocketAddr,
+        i: &crate::link::codec::UnknownMissionItem,
+        now: Instant,
+    ) {
+        if !(i.target_system == 0 || i.target_system == self.config.system_id)
+            || !(i.target_component == 0 || i.target_component == 1)
+        {
+            self.counters.not_for_us += 1;
+            return;
+        }
+        let peer = Peer {
+            link: self.index,
+            addr: from,
+            system: i.header.system_id as u8,
+            component: i.header.component_id,
+        };
+        let out = self
+            .protocol()
+            .on_undecodable_item(peer, i.command, i.frame, i.mission_type);
+        self.mission_out(out, now);
+    }
+
     /// The wall clock's work: re-requests and timeouts of an upload on this link.
     pub(super) fn mission_tick(&mut self, now: Instant) {
         let out = self.protocol().tick(self.index, now);

@@ -406,6 +406,9 @@ impl GcsLink {
         if !d.messages.is_empty() || !d.unknown_commands.is_empty() {
             self.peers.heard(from, now);
         }
+        for i in &d.unknown_mission_items {
+            self.on_unknown_mission_item(from, i, now);
+        }
         // a command id the dialect does not define: UNSUPPORTED, as for any unknown one
         for c in &d.unknown_commands {
             if !self.for_us(c.target_system, c.target_component) {
