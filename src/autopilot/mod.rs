@@ -56,6 +56,7 @@ fn commander_config(p: &Params, gravity: f64) -> CommanderConfig {
         datalink_action: p.get("NAV_DLL_ACT") as i32,
         offboard_loss_time: g("COM_OF_LOSS_T"),
         low_battery_action: p.get("COM_LOW_BAT_ACT") as i32,
+        fence_action: p.get("GF_ACTION") as i32,
         gravity,
         takeoff_altitude: g("MIS_TAKEOFF_ALT"),
         takeoff_speed: g("MPC_TKO_SPEED").min(g("MPC_Z_VEL_MAX_UP")),
@@ -764,6 +765,9 @@ mod tests {
         assert!((ap.battery.config.min_remaining - 0.2).abs() < 1e-6);
         assert_eq!(ap.set_param("NAV_DLL_ACT", 2.0), Ok(2.0));
         assert_eq!(ap.commander.config.datalink_action, 2);
+        assert_eq!(ap.commander.config.fence_action, 2);
+        assert_eq!(ap.set_param("GF_ACTION", 3.0), Ok(3.0));
+        assert_eq!(ap.commander.config.fence_action, 3);
         // the setpoints are stamped with the commander's (simulated) clock
         ap.commander.time = 12.5;
         ap.manual_input(&crate::commander::ManualInput::default());
