@@ -58,6 +58,7 @@ fn commander_config(p: &Params, gravity: f64) -> CommanderConfig {
         datalink_action: p.get("NAV_DLL_ACT") as i32,
         offboard_loss_time: g("COM_OF_LOSS_T"),
         low_battery_action: p.get("COM_LOW_BAT_ACT") as i32,
+        fence_action: p.get("GF_ACTION") as i32,
         gravity,
         takeoff_altitude: g("MIS_TAKEOFF_ALT"),
         takeoff_speed: g("MPC_TKO_SPEED").min(g("MPC_Z_VEL_MAX_UP")),
@@ -492,6 +493,16 @@ impl Autopilot {
         out
     }
 
+    /// A mission, fence or rally list a link received whole and checked.
+    pub fn set_mission(
+        &mut self,
+        kind: crate::commander::mission_items::MissionKind,
+        items: Vec<crate::commander::mission_items::MissionItem>,
+    ) {
+        let state = self.state();
+        self.commander.set_mission(kind, items, &state);
+    }
+
     /// An offboard setpoint from a link (its arrival restarts COM_OF_LOSS_T), stamped with
     /// the simulated time.
     pub fn offboard_setpoint(&mut self, setpoint: &crate::commander::OffboardSetpoint) {
@@ -568,12 +579,15 @@ impl Autopilot {
         // (the commander keeps it in `termination` and says it in a STATUSTEXT)
         self.commander
             .failure_check(&fd_input, self.vehicle.motor_time_constant, dt);
+        // rally points are global: the return converts them with the origin of the moment
+        self.commander.mission.origin = self.origin();
         if self.commander.home.is_none() {
             let (valid, origin) = (self.status().position_ok, self.origin());
             self.commander.update_home(&state, origin, valid);
         }
         let battery = self.battery.state();
         self.commander.battery_check(&battery, &state);
+        self.commander.fence_check(&state);
         self.commander.hover_thrust = self.hover_thrust() / max_thrust(&self.vehicle);
         let setpoint = self.commander.step(&state, self.thrust_ratio(), dt);
         let hover_thrust = self.hover_thrust();
@@ -784,6 +798,9 @@ mod tests {
         assert!((ap.battery.config.min_remaining - 0.2).abs() < 1e-6);
         assert_eq!(ap.set_param("NAV_DLL_ACT", 2.0), Ok(2.0));
         assert_eq!(ap.commander.config.datalink_action, 2);
+        assert_eq!(ap.commander.config.fence_action, 2);
+        assert_eq!(ap.set_param("GF_ACTION", 3.0), Ok(3.0));
+        assert_eq!(ap.commander.config.fence_action, 3);
         // the setpoints are stamped with the commander's (simulated) clock
         ap.commander.time = 12.5;
         ap.manual_input(&crate::commander::ManualInput::default());
