@@ -407,6 +407,10 @@ def main(argv=None):
             report["statustexts"] = rep["texts"]
             if report["not_reached"]:
                 report["result"] = "incomplete"
+        if truth is not None:
+            import hashlib
+            # the same plan, seed and speed max give the same truth log (issue 10 item 5): compare this
+            report["truth_sha256"] = hashlib.sha256(truth_path.read_bytes()).hexdigest()
         if truth is not None and len(truth):
             report["legs"] = measure(plan, rep, truth) if "t0" in rep else {}
             plot(plan, rep, truth, out / "report.png")
