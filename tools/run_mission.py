@@ -342,9 +342,6 @@ def plot(plan, rep, truth, png):
         ax.plot([p[1] for _, p in pts], [p[0] for _, p in pts], "o--", color="C3", ms=5, lw=0.8, label="plan")
         for k, p in pts:
             ax.annotate(str(k), (p[1], p[0]), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    for it in plan["fence"]:
-        if it["command"] in (POLY_IN, POLY_OUT):
-            pass
     poly = [ne_between(PLANT_HOME[0], PLANT_HOME[1], i["lat"], i["lon"]) for i in plan["fence"] if i["command"] == POLY_IN]
     if poly:
         poly.append(poly[0])
