@@ -1,4 +1,4 @@
-"""The thesis's settling times (seeds/002, chapter 4; ../shared/SEEDS.md), per scenario,
+"""The thesis's settling times (chapter 4; docs/EVALUATION.md, "The thesis's figures"), per scenario,
 controller and axis, with where each comes from. None: the thesis gives no figure."""
 
 LQ_S1 = {"x": 4, "y": 4, "z": 9, "roll": 5, "pitch": 5, "yaw": 5}
