@@ -60,7 +60,6 @@ pub enum Action {
         id: u32,
         interval_us: f64,
     },
-    GetHomePosition,
     RunPrearmChecks,
     Storage(Storage),
     /// Accepted, nothing to do (DO_CHANGE_SPEED with "no change").
@@ -223,7 +222,8 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
                 Err(a) => a,
             }
         }
-        MAV_CMD_GET_HOME_POSITION => Action::GetHomePosition,
+        // the older form of REQUEST_MESSAGE(HOME_POSITION), answered the same way
+        MAV_CMD_GET_HOME_POSITION => Action::RequestMessage(242),
         MAV_CMD_MISSION_START => match p[0] {
             f if f.is_nan() => Action::Forward(Request::MissionStart { first: None }),
             f => match whole(f, u16::MAX as f64) {
@@ -762,7 +762,7 @@ mod tests {
         );
         assert_eq!(
             parse(&long(MAV_CMD_GET_HOME_POSITION, [0.0; 7]), &ctx),
-            Action::GetHomePosition
+            Action::RequestMessage(242)
         );
     }
 

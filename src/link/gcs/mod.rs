@@ -716,27 +716,6 @@ impl GcsLink {
                 };
                 self.ack(from, command, result, sys, comp, now);
             }
-            Action::GetHomePosition => match telemetry::home_position(&self.snapshot) {
-                Some(h) => {
-                    self.ack(
-                        from,
-                        command,
-                        MavResult::MAV_RESULT_ACCEPTED,
-                        sys,
-                        comp,
-                        now,
-                    );
-                    self.send_to(from, &h, now);
-                }
-                None => self.ack(
-                    from,
-                    command,
-                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                    sys,
-                    comp,
-                    now,
-                ),
-            },
             Action::RunPrearmChecks => {
                 self.ack(
                     from,
