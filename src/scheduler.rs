@@ -390,6 +390,14 @@ impl<T: Transport> ControlLoop<T> {
                     }
                 }
                 ToControl::SetParams { values, reply } => {
+                    // the link refuses storage while armed as its snapshot says; the snapshot may
+                    // lag an arming just acknowledged, so the loop, which knows, refuses too
+                    if self.autopilot.commander.armed {
+                        self.say("Parameter storage refused while armed".into());
+                        let result = MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                        self.send_to_links(ToLink::Ack { reply, result });
+                        continue;
+                    }
                     let was_truth = self.autopilot.uses_truth();
                     let mut result = MavResult::MAV_RESULT_ACCEPTED;
                     for (name, value) in values {
