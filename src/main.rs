@@ -93,6 +93,10 @@ struct AutopilotArgs {
     /// Loop rate the LQR is first designed for, Hz (redesigned for the plant's actual rate).
     #[arg(long, default_value_t = 250.0, value_name = "HZ", global = true)]
     rate: f64,
+    /// Hold the simulation after its first step until a ground station releases it with
+    /// KES_CMD_SIM_HOLD (deterministic scripted runs: nothing moves before the script is ready).
+    #[arg(long, global = true)]
+    start_held: bool,
     /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
@@ -366,6 +370,7 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             links,
             loop_dt,
         );
+        l.start_held = args.start_held;
         l.run(&stop);
         l.counters.to_string()
     } else {
@@ -373,6 +378,7 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
             .map_err(|e| e.to_string())?;
         let _ = transport.local_addr();
         let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
+        l.start_held = args.start_held;
         l.run(&stop);
         l.counters.to_string()
     };

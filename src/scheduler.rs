@@ -149,6 +149,8 @@ pub struct ControlLoop<T: Transport> {
     /// commander's own event).
     logged_state: Option<(FlightMode, LandedState)>,
     datalink: DataLinkClock,
+    /// Hold the simulation after the first answered sample until KES_CMD_SIM_HOLD releases it.
+    pub start_held: bool,
 }
 
 fn severity_of(text: &str) -> MavSeverity {
@@ -201,6 +203,7 @@ impl<T: Transport> ControlLoop<T> {
             backwards_run: 0,
             logged_state: None,
             datalink: DataLinkClock::default(),
+            start_held: false,
         }
     }
 
