@@ -2,8 +2,8 @@
 """Kestrel's evaluation: the thesis's chapter 4 flown on the two-process SITL.
 
 Each scenario (S1 initial condition, S2 velocity and rate steps, S3 side jerks along −X and the
-vertical, S4 5 m/s wind with turbulence, S5 takeoff-hover-land, S7 S1 at the 8 corners of
-model mismatch; S6 waits for missions) is flown with `kestrel sitl --speed max` in lockstep and
+vertical, S4 5 m/s wind with turbulence, S5 takeoff-hover-land, S6 the 20 m square mission at
+5 m/s, S7 S1 and S2 at the 8 corners of model mismatch) is flown with `kestrel sitl --speed max` in lockstep and
 a fixed seed, for the PID cascade and the LQ-servo, on ground truth (`--truth`) and on the
 estimator. Tables (Markdown, beside the thesis's settling times) and plots (PNG) land in --out.
 
@@ -34,13 +34,13 @@ from evaluation import report, scenarios  # noqa: E402
 from evaluation.flight import fly  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-ALL = ("S1", "S2", "S3x", "S3z", "S4", "S5")
+ALL = ("S1", "S2", "S3x", "S3z", "S4", "S5", "S6")
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=str(ROOT / "results"), help="results folder (default: results/)")
-    p.add_argument("--scenarios", default=",".join(ALL), help=f"comma-separated, of {', '.join(ALL)} (S6: missions, not yet)")
+    p.add_argument("--scenarios", default=",".join(ALL), help=f"comma-separated, of {', '.join(ALL)}, S7")
     p.add_argument("--controllers", default="pid,lqr")
     p.add_argument("--sources", default="truth,estimator", help="truth (--truth) and/or estimator")
     p.add_argument("--seed", type=int, default=1, help="the plant's seed (campaigns: the seed of the draws)")
@@ -154,6 +154,17 @@ def evaluation_markdown(results, keys, sources, header):
                 cells.append(f"9.5 m at {r['flight']['t95_s']:.2f} s, touchdown {r['flight']['touchdown_mps']:.2f} m/s"
                              if r else "flight failed")
             md.append(f"| S5 estimator | (PX4 v1.16: 9.5 m at 11–13 s) | {cells[0]} | {cells[1]} |")
+        elif sc.kind == "mission":
+            for src in sources:
+                cells = []
+                for c in ("pid", "lqr"):
+                    r = report.one(results, scenario=k, controller=c, source=src, study="")
+                    m = r["mission"] if r else None
+                    cells.append(f"{m['corners_reached']}/{m['corners']} corners, worst leg {m['worst_leg_max_m']:.2f} m "
+                                 f"max / {m['worst_leg_rms_m']:.2f} m RMS, {m['duration_s']:.1f} s, {m['mAh']:.0f} mAh"
+                                 if m else "flight failed")
+                md.append(f"| S6 {'ground truth' if src == 'truth' else 'estimator'} | (every corner; cross-track from "
+                          f"truth) | {cells[0]} | {cells[1]} |")
     s7 = [r for r in results if r.get("study") == "S7"]
     if s7:
         cells = []
@@ -180,6 +191,11 @@ def evaluation_markdown(results, keys, sources, header):
         elif sc.kind == "flight":
             md.append(report.flight_table(results))
             md.append(f"![S5](plots/S5.png)\n")
+        elif sc.kind == "mission":
+            md.append(f"`{sc.plan}` flown in AUTO.MISSION from the ground (takeoff, four corners, land); cross-track "
+                      "per leg from the plant's truth, between the MISSION_ITEM_REACHED of its two ends.\n")
+            md.append(report.mission_table(results, k))
+            md.append(f"![{k}](plots/{k}.png)\n")
     if s7:
         md.append("## S7: the plant's mass ±20 %, inertia ±20 %, thrust coefficient ±10 % (the autopilot keeps the "
                   "DraganFlyer's model)\n")
@@ -210,6 +226,8 @@ def plots(results, keys, sources, out):
             report.hold_plot(results, d / "S4.png")
         elif sc.kind == "flight":
             report.flight_plot(results, d / "S5.png")
+        elif sc.kind == "mission":
+            report.mission_plot(results, d / f"{k}.png", k)
     if any(r.get("study") == "S7" for r in results):
         for sc, src in (("S1", "truth"), ("S2", "truth"), ("S2", "estimator")):
             if src in sources:
@@ -222,9 +240,10 @@ def main(argv=None):
     s7 = "S7" in keys or (not args.no_s7 and args.scenarios == ",".join(ALL))
     keys = [k for k in keys if k != "S7"]
     for k in keys:
-        if k == "S6":
-            sys.exit("S6 (a 20 m square mission at 5 m/s) needs missions (issue 10): not yet")
-        scenarios.by_key(k)
+        try:
+            scenarios.by_key(k)
+        except KeyError:
+            sys.exit(f"unknown scenario {k}: of {', '.join(ALL)}, S7")
     controllers = tuple(args.controllers.split(","))
     sources = tuple(args.sources.split(","))
     out = Path(args.out)
@@ -254,7 +273,8 @@ def main(argv=None):
                   f"{len(jobs)} flights in {wall:.0f} s: {per_min:.1f} flights per minute on "
                   f"{'the cluster at ' + args.dask if args.dask else f'{args.workers} local workers'}.\n\n"
                   "Each cell: median [10th, 90th percentile] of the noise-aware settling time, s (S4: the horizontal RMS "
-                  "from the takeoff point).\n\n" + report.campaign_table(results))
+                  "from the takeoff point; S6: the worst leg's cross-track maximum, and \"stable\" counts the missions "
+                  "completed).\n\n" + report.campaign_table(results))
             (out / "campaign.md").write_text(md)
             print(md)
         else:

@@ -1,6 +1,7 @@
 """tools/evaluate.py: its pure parts (settling time, bands, overshoot, scenario and vehicle
 generation) on synthetic data, then a short evaluation (S1 on ground truth, both controllers)
-and a 4-flight Monte-Carlo campaign on a local Dask cluster, so the tool cannot rot."""
+and the S6 square mission (both controllers, ground truth), and a 4-flight Monte-Carlo campaign on a
+local Dask cluster, so the tool cannot rot."""
 
 import json
 import math
@@ -105,6 +106,37 @@ def test_scenarios_and_vehicles_are_valid_toml():
     assert jobs == scenarios.campaign_jobs(["S1"], 3, seed=7), "campaigns are reproducible"
 
 
+def test_mission_metrics_of_a_square_flown_off_by_a_known_amount():
+    import run_mission
+    plan, _ = run_mission.shifted(run_mission.load(ROOT / scenarios.SQUARE_PLAN), run_mission.PLANT_HOME)
+    corners = [(0, 0), (20, 0), (20, 20), (0, 20), (0, 0)]
+    # 5 m/s along each side, the north leg 0.3 m to the east of its segment, 10 m up
+    t, x, y, vn, ve, reached, now = [], [], [], [], [], [(0, 0.0)], 0.0
+    for k, ((n0, e0), (n1, e1)) in enumerate(zip(corners, corners[1:])):
+        for s in np.linspace(0, 1, 200, endpoint=False):
+            t.append(now + 4 * s)
+            x.append(n0 + s * (n1 - n0))
+            y.append(e0 + s * (e1 - e0) + (0.3 if k == 0 else 0.0))
+            vn.append((n1 - n0) / 4)
+            ve.append((e1 - e0) / 4)
+        now += 4.0
+        reached.append((k + 1, now))
+    t = np.array(t)
+    truth = {"time_s": t, "x_m": np.array(x), "y_m": np.array(y), "z_m": np.where(t > 0.0, -10.0, 0.0),
+             "vn_mps": np.array(vn), "ve_mps": np.array(ve)}
+    m = metrics.mission(truth, {"plan": plan, "reached": reached, "t0": 0.0, "t_end": 17.0, "mAh": 200.0,
+                                "volts": 16.0, "corners": [1, 2, 3, 4]})
+    assert m["completed"] and m["corners_reached"] == 4 and m["duration_s"] == 17.0
+    assert m["legs"]["0->1"]["max_m"] == pytest.approx(0.3, abs=0.01)
+    assert m["legs"]["0->1"]["rms_m"] == pytest.approx(0.3, abs=0.01)
+    assert m["legs"]["1->2"]["max_m"] < 0.31 and m["legs"]["2->3"]["max_m"] < 0.01
+    assert m["worst_leg_max_m"] == m["legs"]["0->1"]["max_m"]
+    assert m["peak_speed_mps"] == pytest.approx(5.0, rel=0.02) and m["Wh"] == pytest.approx(3.2)
+    m = metrics.mission(truth, {"plan": plan, "reached": reached[:3], "t0": 0.0, "t_end": 9.0, "mAh": 100.0,
+                                "volts": 16.0, "corners": [1, 2, 3, 4]})
+    assert not m["completed"] and m["corners_reached"] == 2
+
+
 def test_thesis_references():
     ref, source = thesis.reference("S1", "lqr")
     assert ref == {"x": 4, "y": 4, "z": 9, "roll": 5, "pitch": 5, "yaw": 5} and "LQ" in source
@@ -117,12 +149,23 @@ def test_thesis_references():
 @pytest.mark.timeout(170)
 def test_short_evaluation_and_campaign_on_a_local_dask_cluster(tmp_path):
     out = tmp_path / "eval"
-    code = evaluate.main(["--out", str(out), "--scenarios", "S1", "--sources", "truth", "--no-s7", "--workers", "2",
-                          "--quiet"])
+    code = evaluate.main(["--out", str(out), "--scenarios", "S1,S6", "--sources", "truth", "--no-s7", "--workers",
+                          "2", "--quiet"])
     results = json.loads((out / "results.json").read_text())
     assert code == 0, [r.get("error") for r in results]
-    assert len(results) == 2 and {r["controller"] for r in results} == {"pid", "lqr"}
+    assert len(results) == 4 and {(r["scenario"], r["controller"]) for r in results} == {
+        ("S1", "pid"), ("S1", "lqr"), ("S6", "pid"), ("S6", "lqr")}
     for r in results:
+        if r["scenario"] == "S6":
+            m = r["mission"]
+            # every corner reached, landed and disarmed; on ground truth each leg within 0.25 m
+            # of the planned segment (measured 0.07-0.10 m) at up to 5 m/s (MPC_XY_CRUISE)
+            assert m["completed"] and m["corners_reached"] == m["corners"] == 4, m
+            assert sorted(m["legs"]) == ["0->1", "1->2", "2->3", "3->4"], m["legs"]
+            assert m["worst_leg_max_m"] < 0.25, m["legs"]
+            assert 4.5 < m["peak_speed_mps"] < 5.8 and 20.0 < m["duration_s"] < 60.0, m
+            assert 50 < m["mAh"] < 1000, m
+            continue
         ref, _ = thesis.reference("S1", r["controller"])
         for axis, m in r["axes"].items():
             # under half the thesis's time in the strict 2 % band on every axis (on the plant's
@@ -131,10 +174,12 @@ def test_short_evaluation_and_campaign_on_a_local_dask_cluster(tmp_path):
         assert not r["run"]["crashed"]
         assert abs(r["axes"]["x"]["reference"] - 2.0) < 0.05 and abs(r["axes"]["yaw"]["reference"] - 0.8) < 0.01
     md = (out / "evaluation.md").read_text()
-    assert "| S1 ground truth, t_s noise-aware |" in md and "LQ-servo" in md
+    assert "| S1 ground truth, t_s noise-aware |" in md and "LQ-servo" in md and "| S6 ground truth |" in md
+    assert (out / "plots" / "S6.png").read_bytes().startswith(b"\x89PNG")
     png = (out / "plots" / "S1_truth.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 20_000
-    assert metrics.load_truth(out / "runs" / results[0]["name"] / "truth.csv")["time_s"][-1] == pytest.approx(75.0)
+    s1 = next(r for r in results if r["scenario"] == "S1")
+    assert metrics.load_truth(out / "runs" / s1["name"] / "truth.csv")["time_s"][-1] == pytest.approx(75.0)
 
     out = tmp_path / "campaign"
     code = evaluate.main(["--out", str(out), "--scenarios", "S1", "--sources", "truth", "--campaign", "2",

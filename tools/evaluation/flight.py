@@ -16,6 +16,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "python"))
+sys.path.insert(0, str(ROOT / "tools"))  # run_mission: the mission runner's plan reading, upload and legs
 os.environ.setdefault("MAVLINK20", "1")
 
 from conftest import Process  # noqa: E402
@@ -26,6 +27,7 @@ from .scenarios import NOMINAL, vehicle_toml  # noqa: E402
 
 NAN = float("nan")
 ARM, TAKEOFF, LAND = 400, 22, 21
+BATTERY_STATUS = 147
 SETTLE_BEFORE_EVENT_S = 15.0  # the takeoff must have this long to settle before the event
 PLOT_RATE_HZ = 50.0  # the time series kept in the result, for plots
 
@@ -124,34 +126,23 @@ def _fly_once(job, run_dir, instance):
             assert sitl.set_param("COM_DISARM_PRFLT", 0.0).param_value == 0.0
             for name, value in job.params:
                 assert sitl.set_param(name, float(value)).param_value == float(value), f"{name} refused"
-            assert sitl.command(ARM, 1) == 0, "arming refused"
-            assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == 0, "takeoff refused"
-            t_ack = sitl.sim_ms / 1000.0
-            t_land = math.nan
-            if sc.kind == "flight":
-                sitl.wait_until(t_ack + 36.0)
-                assert sitl.command(LAND) == 0, "land refused"
-                t_land = sitl.sim_ms / 1000.0
-                sitl.wait_disarmed(40.0)
+            if sc.kind == "mission":
+                mission = _fly_mission(sitl, sc)
             else:
-                if t_ack + SETTLE_BEFORE_EVENT_S > sc.event_time:
-                    raise EventTooEarly(f"takeoff ACK at {t_ack:.2f} s: too late for the event at {sc.event_time:g} s")
-                # the plant's --duration ends both processes: wait for that, bounded in wall
-                # time (the truth log then says whether the whole record was flown)
-                deadline = time.monotonic() + sitl.wall_bound(sc.duration - sitl.sim_ms / 1000.0 + 5.0)
-                while sitl.proc.proc.poll() is None:
-                    if time.monotonic() > deadline:
-                        sitl.fail("the end of the record", 0, deadline, f"not at {sc.duration:g} s of simulated time")
-                    sitl.m.select(0.05)
-                    while (msg := sitl.m.recv_msg()) is not None:
-                        sitl._note(msg)
+                t_ack, t_land = _fly_takeoff_and_event(sitl, sc)
             texts = list(sitl.texts)
     finally:
         with contextlib.redirect_stdout(console):
             spawner.close()
         (run_dir / "console.txt").write_text(console.getvalue())
     truth = metrics.load_truth(run_dir / "truth.csv")
-    if sc.kind != "flight" and truth["time_s"][-1] < sc.duration - 0.01:
+    if sc.kind == "mission":
+        out = {"t_ack": mission["t0"], "t_land": mission["t_end"], "statustexts": texts[-20:],
+               "sim_s": float(truth["time_s"][-1])}
+        out["mission"] = metrics.mission(truth, mission)
+        out["series"] = _series(truth, mission["t0"])
+        return out
+    if sc.kind not in ("flight", "mission") and truth["time_s"][-1] < sc.duration - 0.01:
         raise RuntimeError(f"the truth log ends at {truth['time_s'][-1]:.3f} s, before {sc.duration:g} s: "
                            f"the SITL stopped early\n{sitl.proc.tail(20)}")
     mass = NOMINAL["mass"] * job.mismatch.mass
@@ -169,3 +160,73 @@ def _fly_once(job, run_dir, instance):
         out["axes"], out["run"] = axes, run
         out["series"] = _series(truth, sc.event_time)
     return out
+
+
+def _fly_takeoff_and_event(sitl, sc):
+    """Arm, take off and fly the scenario to its end (S5: land and disarm; the others: until the
+    plant's --duration ends the SITL). Returns the takeoff ACK's and the LAND ACK's simulated
+    times (NaN: no landing)."""
+    assert sitl.command(ARM, 1) == 0, "arming refused"
+    assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == 0, "takeoff refused"
+    t_ack = sitl.sim_ms / 1000.0
+    t_land = math.nan
+    if sc.kind == "flight":
+        sitl.wait_until(t_ack + 36.0)
+        assert sitl.command(LAND) == 0, "land refused"
+        t_land = sitl.sim_ms / 1000.0
+        sitl.wait_disarmed(40.0)
+    else:
+        if t_ack + SETTLE_BEFORE_EVENT_S > sc.event_time:
+            raise EventTooEarly(f"takeoff ACK at {t_ack:.2f} s: too late for the event at {sc.event_time:g} s")
+        # the plant's --duration ends both processes: wait for that, bounded in wall
+        # time (the truth log then says whether the whole record was flown)
+        deadline = time.monotonic() + sitl.wall_bound(sc.duration - sitl.sim_ms / 1000.0 + 5.0)
+        while sitl.proc.proc.poll() is None:
+            if time.monotonic() > deadline:
+                sitl.fail("the end of the record", 0, deadline, f"not at {sc.duration:g} s of simulated time")
+            sitl.m.select(0.05)
+            while (msg := sitl.m.recv_msg()) is not None:
+                sitl._note(msg)
+    return t_ack, t_land
+
+
+def _fly_mission(sitl, sc):
+    """S6: upload the plan (the mission runner's upload), AUTO.MISSION, arm, wait until the last
+    positional item is reached and the vehicle disarmed (bounded by the runner's budget for the
+    plan). Returns the plan, the (seq, simulated s) of each MISSION_ITEM_REACHED, the arming and
+    end times and the battery's charge drawn."""
+    import run_mission as rm
+
+    plan, _ = rm.shifted(rm.load(ROOT / sc.plan), rm.PLANT_HOME)
+    for kind, name in ((rm.MISSION, "items"), (rm.FENCE, "fence"), (rm.RALLY, "rally")):
+        if plan[name] or kind == rm.MISSION:
+            result = rm.upload(sitl, plan[name], kind)
+            assert result == 0, f"upload of the {name} refused: MAV_MISSION_RESULT {result}"
+    reached, state = [], {"armed": False, "disarmed": False}
+
+    def watch(m):
+        t = m.get_type()
+        if t == "MISSION_ITEM_REACHED":
+            reached.append((int(m.seq), sitl.sim_ms / 1000.0))
+        elif t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != 6:
+            armed = bool(m.base_mode & 128)
+            state["disarmed"] = state["disarmed"] or (state["armed"] and not armed)
+            state["armed"] = state["armed"] or armed
+
+    sitl.watchers.append(watch)
+    b0 = sitl.fresh(BATTERY_STATUS, "BATTERY_STATUS")
+    assert sitl.set_mode("AUTO.MISSION") is not None, "AUTO.MISSION refused: " + "; ".join(sitl.texts[-3:])
+    assert sitl.command(ARM, 1) == 0, "arming refused: " + "; ".join(sitl.texts[-3:])
+    t0 = sitl.sim_ms / 1000.0
+    items = plan["items"]
+    last_nav = max(k for k, it in enumerate(items) if it["command"] in rm.POSITIONAL | {rm.RETURN})
+    budget = rm.sim_budget(plan, rm.legs_ne(plan, rm.PLANT_HOME))
+    sitl.wait("the end of the mission (the last item reached, disarmed)",
+              lambda _m: state["disarmed"] and any(s == last_nav for s, _ in reached), sim_s=budget)
+    t_end = sitl.sim_ms / 1000.0
+    b1 = sitl.fresh(BATTERY_STATUS, "BATTERY_STATUS")
+    volts = [v / 1000.0 for b in (b0, b1) for v in b.voltages[:1] if 0 < v < 65535]
+    mah = b1.current_consumed - max(b0.current_consumed, 0) if b1.current_consumed >= 0 else math.nan
+    return {"plan": plan, "reached": reached, "t0": t0, "t_end": t_end, "mAh": float(mah),
+            "volts": sum(volts) / len(volts) if volts else math.nan,
+            "corners": [k for k, it in enumerate(items) if it["command"] == rm.WAYPOINT]}

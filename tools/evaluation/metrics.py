@@ -262,3 +262,41 @@ def flight(truth, t_ack, t_land, altitude=10.0):
         out["touchdown_mps"] = float(truth["vd_mps"][near].max())
         out["landing_distance_m"] = float(math.hypot(truth["x_m"][-1] - x0, truth["y_m"][-1] - y0))
     return out
+
+
+def mission(truth, flown):
+    """A mission flown (S6; `flown` from flight._fly_mission: the plan, each item's
+    MISSION_ITEM_REACHED (seq, simulated s), the arming and end times, the charge drawn): per leg
+    the cross-track maximum and RMS of the truth from the planned segment (the mission runner's
+    measure, tools/run_mission.py), the corners reached, the duration from arming to the disarm,
+    the peak horizontal speed and the height error over the legs, the energy."""
+    import run_mission
+
+    plan, reached = flown["plan"], flown["reached"]
+    legs = run_mission.measure(plan, {"reached": reached}, truth)
+    t = truth["time_s"]
+    seen = {s for s, _ in reached}
+    corners = flown["corners"]
+    times = [ts for s, ts in reached if s in corners]
+    # the legs: from the takeoff item reached (the last item before the first corner) to the last corner
+    first_leg = max((ts for s, ts in reached if corners and s < corners[0]), default=flown["t0"])
+    legs_window = (t >= first_leg) & (t <= max(times, default=first_leg))
+    i0 = min(int(np.searchsorted(t, flown["t0"])), t.size - 1)
+    height = truth["z_m"][i0] - truth["z_m"]
+    alt = [it["z"] for it in plan["items"] if it["command"] == run_mission.WAYPOINT]
+    speed = np.hypot(truth["vn_mps"], truth["ve_mps"])
+    mah = flown["mAh"]
+    return {
+        "legs": legs,
+        "worst_leg_max_m": max((leg["max_m"] for leg in legs.values()), default=math.nan),
+        "worst_leg_rms_m": max((leg["rms_m"] for leg in legs.values()), default=math.nan),
+        "corners_reached": sum(1 for k in corners if k in seen), "corners": len(corners),
+        "completed": flown["t_end"] > flown["t0"] and bool(corners) and all(k in seen for k in corners),
+        "duration_s": float(flown["t_end"] - flown["t0"]),
+        "peak_speed_mps": float(speed[legs_window].max()) if legs_window.any() else math.nan,
+        "height_rms_m": (float(np.sqrt(np.mean((height[legs_window] - alt[0]) ** 2)))
+                         if legs_window.any() and alt else math.nan),
+        "mAh": mah,
+        # BATTERY_STATUS sends no energy_consumed: the charge at the mean of the pack's voltages
+        "Wh": mah / 1000.0 * flown["volts"] if math.isfinite(mah) else math.nan,
+    }

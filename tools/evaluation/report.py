@@ -112,6 +112,32 @@ def flight_table(results):
     return "\n".join(lines) + "\n"
 
 
+def mission_table(results, scenario="S6"):
+    """Per controller and source: corners reached, cross-track maximum / RMS of each leg (from
+    truth), the duration from arming to the disarm, the peak speed and height error over the
+    legs, the charge drawn."""
+    rows = [r for src in ("truth", "estimator") for c in ("pid", "lqr")
+            for r in [one(results, scenario=scenario, controller=c, source=src, study="")] if r]
+    legs = sorted({k for r in rows for k in r["mission"]["legs"]}, key=lambda k: int(k.split("->")[0]))
+    lines = ["| controller | source | corners reached | " + " | ".join(f"leg {k} max / RMS" for k in legs)
+             + " | duration (arm to disarm) | peak speed | height RMS on the legs | energy |",
+             "|---|---|---|" + "---|" * len(legs) + "---|---|---|---|"]
+    for src in ("truth", "estimator"):
+        for c in ("pid", "lqr"):
+            r = one(results, scenario=scenario, controller=c, source=src, study="")
+            if r is None:
+                lines.append(f"| {CONTROLLER[c]} | {src} | failed |" + " |" * (len(legs) + 4))
+                continue
+            m = r["mission"]
+            cells = [f"{m['legs'][k]['max_m']:.2f} / {m['legs'][k]['rms_m']:.2f} m" if k in m["legs"] else "–"
+                     for k in legs]
+            energy = f"{m['mAh']:.0f} mAh" + (f" ({m['Wh']:.2f} Wh)" if math.isfinite(m["Wh"]) else "")
+            lines.append(f"| {CONTROLLER[c]} | {src} | {m['corners_reached']}/{m['corners']} | " + " | ".join(cells)
+                         + f" | {m['duration_s']:.1f} s | {m['peak_speed_mps']:.2f} m/s | {m['height_rms_m']:.3f} m | "
+                         f"{energy} |")
+    return "\n".join(lines) + "\n"
+
+
 def worst_settling(r, key="settling_s"):
     return max(r["axes"][a][key] for a in AXES)
 
@@ -249,6 +275,41 @@ def flight_plot(results, path):
     plt.close(fig)
 
 
+def mission_plot(results, path, scenario="S6"):
+    """The square from above (north up, the plan's corners marked) and the height against time
+    from the arming, both controllers (colour) and both sources (line style)."""
+    plt = _mpl()
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5.5))
+    plan_drawn = False
+    for src, ls in (("truth", ":"), ("estimator", "-")):
+        for c in ("pid", "lqr"):
+            r = one(results, scenario=scenario, controller=c, source=src, study="")
+            if r is None:
+                continue
+            s, m = r["series"], r["mission"]
+            lab = f"{CONTROLLER[c]}, {src} (worst leg {m['worst_leg_max_m']:.2f} m)"
+            ax.plot(s["y"], s["x"], color=COLOR[c], ls=ls, lw=0.9, label=lab)
+            z0 = s["z"][min(range(len(s["t"])), key=lambda k: abs(s["t"][k]))]
+            bx.plot(s["t"], [z0 - z for z in s["z"]], color=COLOR[c], ls=ls, lw=0.9, label=lab)
+            if not plan_drawn:
+                pts = [leg["start"] for leg in m["legs"].values()] + [list(m["legs"].values())[-1]["end"]]
+                ax.plot([p[1] for p in pts], [p[0] for p in pts], "o--", color="0.4", ms=5, lw=0.8, label="plan")
+                plan_drawn = True
+    ax.plot([0], [0], "k^", label="home")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", "datalim")
+    ax.set_title("top view (truth)")
+    ax.legend(fontsize=7)
+    bx.set_xlabel("time from the arming (s)")
+    bx.set_ylabel("height above the takeoff point (m)")
+    bx.set_title("altitude")
+    fig.suptitle(f"{scenario}: a 20 m square mission at 5 m/s, 10 m up")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def mismatch_plot(results, source, path, span=(-2.0, 15.0), scenario="S1"):
     plt = _mpl()
     fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
@@ -304,6 +365,9 @@ def campaign_table(results):
         elif ok and "hold" in ok[0]:
             cells = [f"RMS {spread([r['hold']['horizontal_rms'] for r in ok])} m"] + [""] * (len(AXES) - 1)
             n_stable = sum(1 for r in ok if not r["hold"]["crashed"])
+        elif ok and "mission" in ok[0]:
+            cells = [f"worst leg max {spread([r['mission']['worst_leg_max_m'] for r in ok])} m"] + [""] * (len(AXES) - 1)
+            n_stable = sum(1 for r in ok if r["mission"]["completed"])
         else:
             cells, n_stable = [""] * len(AXES), 0
         lines.append(f"| {sc} | {CONTROLLER[c]} | {src} | {len(ok)}/{len(group)} ok, {n_stable} stable | " + " | ".join(cells) + " |")

@@ -35,7 +35,8 @@ class Scenario:
     key: str
     title: str
     # "step": the response to an initial error (S1); "disturbance": the return after a push
-    # (S2, S3); "hold": position hold in wind (S4); "flight": takeoff, hover, land (S5)
+    # (S2, S3); "hold": position hold in wind (S4); "flight": takeoff, hover, land (S5);
+    # "mission": a plan flown in AUTO.MISSION from the ground (S6)
     kind: str
     toml: str
     takeoff_alt: float = -HOVER_Z
@@ -44,6 +45,7 @@ class Scenario:
     markers: tuple = ()
     plant_args: tuple = ()
     note: str = ""
+    plan: str = ""  # S6: the QGroundControl .plan flown, relative to the repository
 
 
 def _event(kind, time=EVENT_TIME, **fields):
@@ -116,10 +118,24 @@ def s5_flight():
                     takeoff_alt=10.0, duration=150.0)
 
 
+SQUARE_PLAN = "tools/missions/square.plan"
+# the square's 20 m sides, its 10 m altitude and its 5 m/s (MPC_XY_CRUISE) legs
+SQUARE_SIDE_M = 20.0
+SQUARE_ALT_M = 10.0
+
+
+def s6_square():
+    """A 20 m square at 5 m/s and 10 m up (tools/missions/square.plan: takeoff, four corners,
+    land), flown in AUTO.MISSION from the ground to the disarm; no plant event."""
+    return Scenario("S6", f"a {SQUARE_SIDE_M:g} m square mission at 5 m/s, {SQUARE_ALT_M:g} m up", "mission",
+                    'name = "S6 20 m square mission at 5 m/s"\n', takeoff_alt=SQUARE_ALT_M, duration=200.0,
+                    plan=SQUARE_PLAN)
+
+
 def all_scenarios():
-    """S1-S5 in order (S6 needs missions, issue 10; S7 is S1 on mismatched plants)."""
+    """S1-S6 in order (S7 is S1 and S2 on mismatched plants)."""
     return [s1_initial_condition(), s2_wind_disturbance(), s3_side_jerk("x"), s3_side_jerk("z"), s4_wind(),
-            s5_flight()]
+            s5_flight(), s6_square()]
 
 
 def by_key(key):
