@@ -112,7 +112,7 @@ pub const PARAMS: &[ParamDef] = &[
     float("MC_PITCHRATE_I", 10.0, 0.0, 60.0, "1/s²", "Pitch rate I gain"),
     float("MC_PITCHRATE_D", 0.3, 0.0, 2.0, "", "Pitch rate D gain (on the measurement)"),
     float("MC_YAWRATE_P", 16.0, 0.0, 40.0, "1/s", "Yaw rate P gain"),
-    float("MC_YAWRATE_I", 8.0, 0.0, 40.0, "1/s²", "Yaw rate I gain"),
+    float("MC_YAWRATE_I", 20.0, 0.0, 40.0, "1/s²", "Yaw rate I gain"),
     float("MC_YAWRATE_D", 0.0, 0.0, 2.0, "", "Yaw rate D gain (on the measurement)"),
     float("MC_ROLLRATE_MAX", 220.0, 10.0, 1000.0, "deg/s", "Roll and pitch rate limit"),
     float("MC_YAWRATE_MAX", 200.0, 10.0, 1000.0, "deg/s", "Yaw rate limit"),

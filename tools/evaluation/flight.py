@@ -7,6 +7,7 @@ import contextlib
 import io
 import math
 import os
+import struct
 import sys
 import time
 import traceback
@@ -125,7 +126,9 @@ def _fly_once(job, run_dir, instance):
             assert sitl.set_param("MIS_TAKEOFF_ALT", sc.takeoff_alt).param_value == sc.takeoff_alt
             assert sitl.set_param("COM_DISARM_PRFLT", 0.0).param_value == 0.0
             for name, value in job.params:
-                assert sitl.set_param(name, float(value)).param_value == float(value), f"{name} refused"
+                # PARAM_VALUE carries a float32: compare with the value rounded to one
+                echo = sitl.set_param(name, float(value)).param_value
+                assert echo == struct.unpack("<f", struct.pack("<f", float(value)))[0], f"{name} refused: {echo}"
             if sc.kind == "mission":
                 mission = _fly_mission(sitl, sc)
             else:
