@@ -137,6 +137,24 @@ def test_mission_metrics_of_a_square_flown_off_by_a_known_amount():
     assert not m["completed"] and m["corners_reached"] == 2
 
 
+def test_s4_split_puts_a_drifting_estimate_on_the_estimate_not_the_controller():
+    from evaluation import gps_drift
+    t = np.arange(0.0, 105.0, 0.004)
+    landed = (t < 3.0).astype(float)
+    drift = 0.01 * np.clip(t - 3.0, 0, None)  # the estimate's frame walks north at 1 cm/s
+    # the controller holds the estimate exactly on the liftoff point: the truth walks south
+    truth = {"time_s": t, "x_m": -drift, "y_m": np.zeros_like(t), "z_m": np.where(landed > 0, 0.0, -8.0),
+             "landed": landed, "wind_n_mps": np.zeros_like(t), "wind_e_mps": np.zeros_like(t),
+             "wind_d_mps": np.zeros_like(t)}
+    te = np.arange(0.0, 105.0, 0.2)
+    estimate = [(tt, 0.0, 0.0) for tt in te]
+    r = gps_drift.split(truth, estimate, 45.0, 105.0)
+    expected = float(np.sqrt(np.mean((0.01 * (te[(te >= 45) & (te <= 105)] - 3.0)) ** 2)))
+    assert r["truth_rms_from_takeoff"] == pytest.approx(expected, abs=0.002)
+    assert r["est_drift_rms"] == pytest.approx(expected, abs=0.002)
+    assert r["est_vs_setpoint_rms"] == 0.0 and r["liftoff_s"] == pytest.approx(3.0, abs=0.01)
+
+
 def test_thesis_references():
     ref, source = thesis.reference("S1", "lqr")
     assert ref == {"x": 4, "y": 4, "z": 9, "roll": 5, "pitch": 5, "yaw": 5} and "LQ" in source
