@@ -17,7 +17,8 @@ use mavlink::{MavHeader, MavlinkVersion};
 use crate::autopilot::Autopilot;
 use crate::commander::{FlightMode, LandedState, Outcome};
 use crate::link::codec::encode_v2;
-use crate::link::gcs::{ToControl, ToLink};
+use crate::link::gcs::commands::{SimHoldRequest, HOLD_ON_DISARMED, HOLD_ON_MISSION_COMPLETE};
+use crate::link::gcs::{Reply, ToControl, ToLink};
 use crate::link::hil::{
     actuator_message, gps_from_hil_gps, imu_from_hil_sensor, truth_from_hil_state,
     truth_from_odometry,
@@ -69,6 +70,137 @@ impl DataLinkClock {
     }
 }
 
+/// KES_CMD_SIM_HOLD's hold of the simulation, decided per sample. The loop holds a sample by
+/// not answering it: a lockstep plant waits for the answer, so simulated time stops there, and
+/// whatever a ground station does meanwhile applies at exactly that sample. Pure: the samples'
+/// stamps and the vehicle's state come in; `W` is who waits for a hold to be reached.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimHold<W> {
+    /// Hold at the first sample stamped at or after this, µs.
+    target: Option<u64>,
+    /// Or at the first sample at which one of these (`HOLD_ON_*`) holds.
+    events: u32,
+    /// Held at the sample with this stamp (it is pending, unanswered).
+    held_at: Option<u64>,
+    /// The request last reached: a retransmission of it is answered, not held again.
+    reached: Option<SimHoldRequest>,
+    /// Who waits for the hold in progress (ACCEPTED when it is reached).
+    waiters: Vec<W>,
+    /// The first sample of a simulation is never held: the plant leaves its boot on its answer.
+    started: bool,
+}
+
+impl<W> Default for SimHold<W> {
+    fn default() -> Self {
+        Self {
+            target: None,
+            events: 0,
+            held_at: None,
+            reached: None,
+            waiters: Vec::new(),
+            started: false,
+        }
+    }
+}
+
+/// Waiters of one hold kept at most (each retry of a hold in progress is owed its ACK).
+const HOLD_WAITERS: usize = 8;
+
+/// What a KES_CMD_SIM_HOLD request was answered.
+#[derive(Debug, PartialEq)]
+pub struct HoldAnswer<W> {
+    /// The ACK now: ACCEPTED (released, or held already), IN_PROGRESS (ACCEPTED follows when the
+    /// hold is reached), DENIED (too many waiters).
+    pub result: MavResult,
+    /// Waiters of a hold this request replaced or released: answered CANCELLED.
+    pub cancelled: Vec<W>,
+    /// The held sample is to run now.
+    pub resume: bool,
+}
+
+impl<W> SimHold<W> {
+    /// The stamp of the held sample.
+    pub fn held_at(&self) -> Option<u64> {
+        self.held_at
+    }
+
+    /// --start-held: hold at the next sample (unless a request said otherwise already).
+    pub fn hold_next(&mut self) {
+        if self.target.is_none() && self.events == 0 {
+            self.target = Some(0);
+        }
+    }
+
+    pub fn request(&mut self, r: SimHoldRequest, retry: bool, who: W) -> HoldAnswer<W> {
+        let mut answer = HoldAnswer {
+            result: MavResult::MAV_RESULT_ACCEPTED,
+            cancelled: Vec::new(),
+            resume: false,
+        };
+        let SimHoldRequest::Hold { at_us, events } = r else {
+            answer.cancelled = std::mem::take(&mut self.waiters);
+            (self.target, self.events) = (None, 0);
+            answer.resume = self.held_at.take().is_some();
+            return answer;
+        };
+        if retry && self.reached == Some(r) {
+            // its hold was reached (and may have been released since): not a second one
+            return answer;
+        }
+        match self.held_at {
+            // held there already
+            Some(p) if at_us <= p => return answer,
+            Some(_) => {
+                self.held_at = None;
+                answer.resume = true;
+            }
+            None => {}
+        }
+        if retry && self.target == Some(at_us) && self.events == events {
+            // a retransmission while the hold is in progress
+            if self.waiters.len() >= HOLD_WAITERS {
+                answer.result = MavResult::MAV_RESULT_DENIED;
+                return answer;
+            }
+        } else {
+            answer.cancelled = std::mem::take(&mut self.waiters);
+            (self.target, self.events) = (Some(at_us), events);
+        }
+        self.waiters.push(who);
+        answer.result = MavResult::MAV_RESULT_IN_PROGRESS;
+        answer
+    }
+
+    /// A new sample stamped `t_us`, with the vehicle as the last step left it: Some(the waiters
+    /// to answer ACCEPTED) when the loop is to hold it.
+    pub fn hold_here(&mut self, t_us: u64, disarmed: bool, mission_complete: bool) -> Option<Vec<W>> {
+        if !std::mem::replace(&mut self.started, true) || self.held_at.is_some() {
+            return None;
+        }
+        let due = self.target.is_some_and(|t| t_us >= t)
+            || self.events & HOLD_ON_DISARMED != 0 && disarmed
+            || self.events & HOLD_ON_MISSION_COMPLETE != 0 && mission_complete;
+        if !due {
+            return None;
+        }
+        self.held_at = Some(t_us);
+        self.reached = self.target.map(|at_us| SimHoldRequest::Hold {
+            at_us,
+            events: self.events,
+        });
+        (self.target, self.events) = (None, 0);
+        Some(std::mem::take(&mut self.waiters))
+    }
+
+    /// A new simulation: the held sample is void, and a hold in progress is cancelled (its
+    /// time is the old simulation's); returns its waiters.
+    pub fn restarted(&mut self) -> Vec<W> {
+        let waiters = std::mem::take(&mut self.waiters);
+        *self = Self::default();
+        waiters
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LoopCounters {
     pub sensor_messages: u64,
@@ -90,6 +222,16 @@ pub struct LoopCounters {
     /// Iterations that took longer than one sensor period of wall time.
     pub overruns: u64,
     pub sensor_timeouts: u64,
+    /// KES_CMD_SIM_HOLD: holds reached; the plant's resends of a held sample (not answered);
+    /// its other messages kept for after the held sample (resent ones dropped, and beyond
+    /// the bound).
+    pub holds: u64,
+    pub held_resends: u64,
+    pub deferred: u64,
+    pub deferred_dropped: u64,
+    /// HIL_GPS, HIL_STATE_QUATERNION or ODOMETRY stamped as the last one of its kind: a resend
+    /// (the plant resends a sample's messages together), not handled twice.
+    pub resent_messages: u64,
 }
 
 impl std::fmt::Display for LoopCounters {
@@ -106,8 +248,10 @@ impl std::fmt::Display for LoopCounters {
             "  refused            garbage {}, MAVLink 1 {}, second plant {}, wrong system id {}",
             self.garbage, self.mavlink1_refused, self.foreign_plant, self.wrong_system
         )?;
-        write!(f, "  events             sensor timeouts {}, plant restarts {}; replies to stopped links {}",
-            self.sensor_timeouts, self.plant_restarts, self.links_gone)
+        writeln!(f, "  events             sensor timeouts {}, plant restarts {}; replies to stopped links {}",
+            self.sensor_timeouts, self.plant_restarts, self.links_gone)?;
+        write!(f, "  simulation holds   {} (resends of a held sample {}; messages kept for after it {}, dropped {}); resent messages not handled twice {}",
+            self.holds, self.held_resends, self.deferred, self.deferred_dropped, self.resent_messages)
     }
 }
 
@@ -151,7 +295,19 @@ pub struct ControlLoop<T: Transport> {
     datalink: DataLinkClock,
     /// Hold the simulation after the first answered sample until KES_CMD_SIM_HOLD releases it.
     pub start_held: bool,
+    hold: SimHold<Reply>,
+    /// The held sample, run on release.
+    held: Option<HIL_SENSOR_DATA>,
+    /// The plant's messages after the held sample, handled after it on release (in order).
+    deferred: Vec<MavMessage>,
+    /// The stamps of the last HIL_GPS, HIL_STATE_QUATERNION and ODOMETRY handled.
+    last_stamps: [Option<u64>; 3],
 }
+
+/// Plant messages kept while held at most (a lockstep plant sends one period's: 2-4).
+const DEFERRED_LIMIT: usize = 64;
+/// How often the loop looks at the links' requests while held.
+const HELD_POLL: Duration = Duration::from_millis(2);
 
 fn severity_of(text: &str) -> MavSeverity {
     if text.contains("denied")
@@ -204,6 +360,10 @@ impl<T: Transport> ControlLoop<T> {
             logged_state: None,
             datalink: DataLinkClock::default(),
             start_held: false,
+            hold: SimHold::default(),
+            held: None,
+            deferred: Vec::new(),
+            last_stamps: [None; 3],
         }
     }
 
@@ -317,6 +477,40 @@ impl<T: Transport> ControlLoop<T> {
         self.backwards_run = 0;
         // the fresh autopilot has its link; the clock starts again with the next heartbeat
         self.datalink = DataLinkClock::default();
+        self.last_stamps = [None; 3];
+        if self.held.take().is_some() {
+            log::info!("simulation hold ended: its sample belonged to the old simulation");
+        }
+        self.deferred.clear();
+        for reply in self.hold.restarted() {
+            self.hold_ack(reply, MavResult::MAV_RESULT_CANCELLED, None);
+        }
+    }
+
+    /// A KES_CMD_SIM_HOLD answer; `at_us` the held sample's stamp (result_param2, in ms).
+    fn hold_ack(&mut self, reply: Reply, result: MavResult, at_us: Option<u64>) {
+        let result_param2 = at_us.map_or(0, |t| (t / 1000).min(i32::MAX as u64) as i32);
+        self.send_to_links(ToLink::AckWith {
+            reply,
+            result,
+            result_param2,
+        });
+    }
+
+    fn on_sim_hold(&mut self, request: SimHoldRequest, retry: bool, reply: Reply) {
+        if request == SimHoldRequest::Release {
+            // a release before the first sample cancels --start-held too
+            self.start_held = false;
+        }
+        let answer = self.hold.request(request, retry, reply);
+        for r in answer.cancelled {
+            self.hold_ack(r, MavResult::MAV_RESULT_CANCELLED, None);
+        }
+        let at = self.hold.held_at();
+        self.hold_ack(reply, answer.result, at);
+        if answer.resume {
+            log::info!("[{:9.3} s] simulation released", self.sim_s());
+        }
     }
 
     /// Tells the autopilot when the ground stations' heartbeats stop or come back.
@@ -360,8 +554,22 @@ impl<T: Transport> ControlLoop<T> {
     }
 
     fn handle_link_requests(&mut self) {
+        let mut handled = false;
         while let Ok(m) = self.from_links.try_recv() {
+            handled = true;
             match m {
+                ToControl::SimHold {
+                    request,
+                    retry,
+                    reply,
+                } => {
+                    self.on_sim_hold(request, retry, reply);
+                    if self.held.is_some() && self.hold.held_at().is_none() {
+                        // released: the held sample runs now, and what came after the release
+                        // with it (the same step either way)
+                        break;
+                    }
+                }
                 ToControl::Command { request, reply } => {
                     let result = match self.autopilot.request(request) {
                         Outcome::Accepted => MavResult::MAV_RESULT_ACCEPTED,
@@ -431,7 +639,16 @@ impl<T: Transport> ControlLoop<T> {
                 }
             }
         }
-        self.check_datalink();
+        if self.hold.held_at().is_some() {
+            // the failsafes' clocks stand with the simulation's; what the requests changed is
+            // shown at once (no step will publish it)
+            if handled {
+                let snap = self.snapshot(self.last_sensor_us.unwrap_or(0));
+                self.telemetry.send_replace(snap);
+            }
+        } else {
+            self.check_datalink();
+        }
     }
 
     fn snapshot(&self, time_us: u64) -> Snapshot {
@@ -480,6 +697,11 @@ impl<T: Transport> ControlLoop<T> {
             // the plant resent the pending sample: answer it again, do not run twice
             Some(last) if s.time_usec == last => {
                 self.counters.duplicate_samples += 1;
+                if self.held.is_some() {
+                    // held: the plant is to wait for it
+                    self.counters.held_resends += 1;
+                    return;
+                }
                 let out = self.autopilot.last_output;
                 self.send(&actuator_message(s.time_usec, &out));
                 return;
@@ -496,9 +718,112 @@ impl<T: Transport> ControlLoop<T> {
             return;
         };
         self.last_sensor_us = Some(s.time_usec);
+        if std::mem::take(&mut self.start_held) {
+            self.hold.hold_next();
+        }
+        let c = &self.autopilot.commander;
+        let (disarmed, complete) = (!c.armed, c.mission_status().state == 5);
+        if let Some(waiters) = self.hold.hold_here(s.time_usec, disarmed, complete) {
+            self.held = Some(s.clone());
+            self.counters.holds += 1;
+            log::info!("[{:9.3} s] simulation held", self.sim_s());
+            let snap = self.snapshot(s.time_usec);
+            self.telemetry.send_replace(snap);
+            for w in waiters {
+                self.hold_ack(w, MavResult::MAV_RESULT_ACCEPTED, Some(s.time_usec));
+            }
+            return;
+        }
+        self.step(s, &imu);
+    }
+
+    /// Runs the held sample once the hold is released, then what the plant sent after it.
+    fn resume_if_released(&mut self) {
+        if self.hold.held_at().is_some() {
+            return;
+        }
+        let Some(s) = self.held.take() else {
+            return;
+        };
+        // the plant waited on us: its silence was ours
+        self.last_sensor_wall = Some(Instant::now());
+        if let Some(imu) = imu_from_hil_sensor(&s) {
+            self.step(&s, &imu);
+        }
+        for m in std::mem::take(&mut self.deferred) {
+            self.on_plant_message(m);
+        }
+    }
+
+    /// A message stamped as the last one of its kind: a resend, not to be handled again.
+    fn resent(&mut self, kind: usize, time_us: u64) -> bool {
+        if self.last_stamps[kind] == Some(time_us) {
+            self.counters.resent_messages += 1;
+            return true;
+        }
+        self.last_stamps[kind] = Some(time_us);
+        false
+    }
+
+    /// A message from our plant. While a sample is held, what follows it waits for it: kept in
+    /// order (each once: the plant resends a sample's messages together) and handled on release.
+    fn on_plant_message(&mut self, m: MavMessage) {
+        if let Some(p) = self.held.as_ref().map(|h| h.time_usec) {
+            match &m {
+                // its resend, an older sample (refused) or a new simulation
+                MavMessage::HIL_SENSOR(s) if s.time_usec <= p => {
+                    self.on_sensor(s);
+                    return;
+                }
+                _ if self.deferred.contains(&m) || self.deferred.len() >= DEFERRED_LIMIT => {
+                    self.counters.deferred_dropped += 1;
+                    return;
+                }
+                _ => {
+                    self.counters.deferred += 1;
+                    self.deferred.push(m);
+                    return;
+                }
+            }
+        }
+        match m {
+            MavMessage::HIL_SENSOR(s) => self.on_sensor(&s),
+            MavMessage::HIL_GPS(g) => {
+                self.counters.gps_messages += 1;
+                if self.resent(0, g.time_usec) {
+                    return;
+                }
+                let gps = gps_from_hil_gps(&g);
+                self.last_gps = Some(gps);
+                self.autopilot.on_gps(&gps);
+            }
+            MavMessage::HIL_STATE_QUATERNION(s) => {
+                self.counters.truth_messages += 1;
+                if self.resent(1, s.time_usec) {
+                    return;
+                }
+                if let Some(t) = truth_from_hil_state(&s) {
+                    self.autopilot.on_hil_state(s.time_usec, &t);
+                }
+            }
+            MavMessage::ODOMETRY(o) => {
+                self.counters.odometry_messages += 1;
+                if self.resent(2, o.time_usec) {
+                    return;
+                }
+                if let Some(t) = truth_from_odometry(&o) {
+                    self.autopilot.on_odometry(&t);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// One iteration on sample `s`: the links' requests, the autopilot, the answer, the events.
+    fn step(&mut self, s: &HIL_SENSOR_DATA, imu: &crate::estimation::ImuInput) {
         self.handle_link_requests();
         let started = Instant::now();
-        let out = self.autopilot.on_imu(&imu);
+        let out = self.autopilot.on_imu(imu);
         self.counters.iterations += 1;
         self.send(&actuator_message(s.time_usec, &out));
         if started.elapsed() > Duration::from_micros(4000) {
@@ -545,7 +870,7 @@ impl<T: Transport> ControlLoop<T> {
                     self.truth_requested = true;
                     self.request_truth();
                 }
-                if let Some(t) = self.last_sensor_wall {
+                if let Some(t) = self.last_sensor_wall.filter(|_| self.held.is_none()) {
                     if t.elapsed() > SENSOR_TIMEOUT && !self.sensor_timeout {
                         self.sensor_timeout = true;
                         self.counters.sensor_timeouts += 1;
@@ -555,8 +880,15 @@ impl<T: Transport> ControlLoop<T> {
                     }
                 }
             }
-            let Some((from, batch)) = self.transport.recv(Duration::from_millis(100)) else {
+            // held: the links' requests at once (they are what the hold waits for)
+            let wait = if self.held.is_some() {
+                HELD_POLL
+            } else {
+                Duration::from_millis(100)
+            };
+            let Some((from, batch)) = self.transport.recv(wait) else {
                 self.handle_link_requests();
+                self.resume_if_released();
                 continue;
             };
             if batch.garbage {
@@ -594,29 +926,12 @@ impl<T: Transport> ControlLoop<T> {
                     }
                     _ => {}
                 }
-                match d.message {
-                    MavMessage::HIL_SENSOR(s) => self.on_sensor(&s),
-                    MavMessage::HIL_GPS(g) => {
-                        self.counters.gps_messages += 1;
-                        let gps = gps_from_hil_gps(&g);
-                        self.last_gps = Some(gps);
-                        self.autopilot.on_gps(&gps);
-                    }
-                    MavMessage::HIL_STATE_QUATERNION(s) => {
-                        self.counters.truth_messages += 1;
-                        if let Some(t) = truth_from_hil_state(&s) {
-                            self.autopilot.on_hil_state(s.time_usec, &t);
-                        }
-                    }
-                    MavMessage::ODOMETRY(o) => {
-                        self.counters.odometry_messages += 1;
-                        if let Some(t) = truth_from_odometry(&o) {
-                            self.autopilot.on_odometry(&t);
-                        }
-                    }
-                    _ => {}
-                }
+                self.on_plant_message(d.message);
             }
+            if self.held.is_some() {
+                self.handle_link_requests();
+            }
+            self.resume_if_released();
         }
     }
 }
@@ -624,6 +939,108 @@ impl<T: Transport> ControlLoop<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const ACCEPTED: MavResult = MavResult::MAV_RESULT_ACCEPTED;
+    const IN_PROGRESS: MavResult = MavResult::MAV_RESULT_IN_PROGRESS;
+
+    fn at(ms: u64) -> SimHoldRequest {
+        SimHoldRequest::Hold {
+            at_us: ms * 1000,
+            events: 0,
+        }
+    }
+
+    #[test]
+    fn a_hold_is_reached_at_the_first_sample_at_or_after_its_time_and_released() {
+        let mut h = SimHold::<u32>::default();
+        // asked before the first sample, which is answered all the same (the plant's boot)
+        let a = h.request(at(0), false, 1);
+        assert_eq!((a.result, a.resume), (IN_PROGRESS, false));
+        assert_eq!(h.hold_here(4000, true, false), None);
+        assert_eq!(h.hold_here(8000, true, false), Some(vec![1]));
+        assert_eq!(h.held_at(), Some(8000));
+        // held there: a hold at an earlier time is held already
+        let a = h.request(at(5), false, 2);
+        assert_eq!((a.result, a.resume), (ACCEPTED, false));
+        // further: the held sample runs, the next hold is in progress
+        let a = h.request(at(20), false, 3);
+        assert_eq!((a.result, a.resume), (IN_PROGRESS, true));
+        assert_eq!(h.held_at(), None);
+        for t in [8000, 12000, 16000] {
+            assert_eq!(h.hold_here(t, true, false), None);
+        }
+        assert_eq!(h.hold_here(20000, true, false), Some(vec![3]));
+        // a time already past: the next sample
+        let a = h.request(SimHoldRequest::Release, false, 4);
+        assert_eq!((a.result, a.resume), (ACCEPTED, true));
+        assert_eq!(h.hold_here(20000, true, false), None);
+        assert_eq!(h.request(at(10), false, 5).result, IN_PROGRESS);
+        assert_eq!(h.hold_here(24000, true, false), Some(vec![5]));
+        // released, runs free
+        assert!(h.request(SimHoldRequest::Release, false, 6).resume);
+        for t in (28..1000).step_by(4) {
+            assert_eq!(h.hold_here(t * 1000, true, false), None);
+        }
+    }
+
+    #[test]
+    fn a_retry_joins_or_is_answered_and_never_holds_twice() {
+        let mut h = SimHold::<u32>::default();
+        assert_eq!(h.hold_here(4000, true, false), None);
+        assert_eq!(h.request(at(100), false, 1).result, IN_PROGRESS);
+        // a retransmission while in progress waits too; another request replaces it
+        assert_eq!(h.request(at(100), true, 2).result, IN_PROGRESS);
+        assert_eq!(h.hold_here(100_000, true, false), Some(vec![1, 2]));
+        let a = h.request(SimHoldRequest::Release, false, 3);
+        assert!(a.resume && a.cancelled.is_empty());
+        // a late retry of the hold reached and released: answered, not held again
+        let a = h.request(at(100), true, 4);
+        assert_eq!((a.result, a.resume), (ACCEPTED, false));
+        assert_eq!(h.hold_here(104_000, true, false), None);
+        // a first transmission of the same is a new hold (at the next sample)
+        assert_eq!(h.request(at(100), false, 5).result, IN_PROGRESS);
+        let a = h.request(at(200), false, 6);
+        assert_eq!((a.result, a.cancelled), (IN_PROGRESS, vec![5]));
+        let a = h.request(SimHoldRequest::Release, false, 7);
+        assert_eq!((a.cancelled, a.resume), (vec![6], false));
+        assert_eq!(h.hold_here(108_000, true, false), None);
+    }
+
+    #[test]
+    fn a_hold_on_disarming_or_the_mission_s_end_comes_at_the_next_sample() {
+        let mut h = SimHold::<u32>::default();
+        assert_eq!(h.hold_here(4000, true, false), None);
+        let on_disarm = SimHoldRequest::Hold {
+            at_us: u64::MAX,
+            events: HOLD_ON_DISARMED,
+        };
+        assert_eq!(h.request(on_disarm, false, 1).result, IN_PROGRESS);
+        assert_eq!(h.hold_here(8000, false, true), None);
+        assert_eq!(h.hold_here(12000, true, false), Some(vec![1]));
+        // its retry, held: answered; a time limit before the event holds at the time
+        assert_eq!(h.request(on_disarm, true, 2).result, ACCEPTED);
+        assert_eq!(h.held_at(), Some(12000));
+        let either = SimHoldRequest::Hold {
+            at_us: 40_000,
+            events: HOLD_ON_MISSION_COMPLETE,
+        };
+        assert!(h.request(either, false, 3).resume);
+        assert_eq!(h.hold_here(16000, true, false), None);
+        assert_eq!(h.hold_here(40000, true, false), Some(vec![3]));
+        // held at its time already; further on, the mission's end comes first
+        assert_eq!(h.request(either, false, 4).result, ACCEPTED);
+        let later = SimHoldRequest::Hold {
+            at_us: 80_000,
+            events: HOLD_ON_MISSION_COMPLETE,
+        };
+        assert!(h.request(later, false, 5).resume);
+        assert_eq!(h.hold_here(44000, true, true), Some(vec![5]));
+        // --start-held: the first sample of a new simulation runs, the next is held
+        assert_eq!(h.restarted(), Vec::<u32>::new());
+        h.hold_next();
+        assert_eq!(h.hold_here(4000, true, false), None);
+        assert_eq!(h.hold_here(8000, true, false), Some(vec![]));
+    }
 
     #[test]
     fn the_data_link_is_lost_only_when_both_clocks_say_so_and_after_a_first_heartbeat() {

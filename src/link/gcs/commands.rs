@@ -62,9 +62,54 @@ pub enum Action {
     },
     RunPrearmChecks,
     Storage(Storage),
+    /// KES_CMD_SIM_HOLD: the control loop holds or releases the simulation (it answers).
+    SimHold(SimHoldRequest),
     /// Accepted, nothing to do (DO_CHANGE_SPEED with "no change").
     Accept,
     Refuse(MavResult),
+}
+
+/// Kestrel's command that holds the simulation (MAV_CMD_USER_1): param1 the simulated time to
+/// hold at, s (negative or NaN: run free), param2 the events to hold on too (`HOLD_ON_*` bits).
+pub const KES_CMD_SIM_HOLD: MavCmd = MavCmd::MAV_CMD_USER_1;
+/// Hold also at the first sample at which the vehicle is disarmed.
+pub const HOLD_ON_DISARMED: u32 = 1;
+/// Hold also at the first sample at which the mission is complete (MISSION_STATE 5).
+pub const HOLD_ON_MISSION_COMPLETE: u32 = 2;
+
+/// What a KES_CMD_SIM_HOLD asks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SimHoldRequest {
+    /// Run free.
+    Release,
+    /// Hold at the first sample stamped at or after `at_us` (u64::MAX: at no time), or at the
+    /// first at which one of `events` holds.
+    Hold { at_us: u64, events: u32 },
+}
+
+/// KES_CMD_SIM_HOLD's parameters: the time to the millisecond (param1 is a float: whole
+/// milliseconds keep a hold asked twice on the same sample), +inf only with an event.
+fn sim_hold(p: &[f32; 7]) -> Action {
+    let events = match p[1] {
+        e if e.is_nan() => 0,
+        e => match whole(e, (HOLD_ON_DISARMED | HOLD_ON_MISSION_COMPLETE) as f64) {
+            Some(bits) => bits,
+            None => return DENIED,
+        },
+    };
+    let t = p[0];
+    if t.is_nan() || t < 0.0 {
+        return Action::SimHold(SimHoldRequest::Release);
+    }
+    let at_us = if t.is_infinite() {
+        if events == 0 {
+            return DENIED;
+        }
+        u64::MAX
+    } else {
+        (t as f64 * 1e3).round() as u64 * 1000
+    };
+    Action::SimHold(SimHoldRequest::Hold { at_us, events })
 }
 
 /// What parsing needs of the vehicle.
@@ -270,6 +315,7 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
             _ => DENIED,
         },
         MAV_CMD_RUN_PREARM_CHECKS => Action::RunPrearmChecks,
+        KES_CMD_SIM_HOLD => sim_hold(&p),
         _ => UNSUPPORTED,
     }
 }
@@ -763,6 +809,63 @@ mod tests {
         assert_eq!(
             parse(&long(MAV_CMD_GET_HOME_POSITION, [0.0; 7]), &ctx),
             Action::RequestMessage(242)
+        );
+    }
+
+    #[test]
+    fn sim_hold_times_events_and_release() {
+        let ctx = Context::default();
+        let hold = |p0: f32, p1: f32| parse(&long(KES_CMD_SIM_HOLD, [p0, p1, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx);
+        use SimHoldRequest::*;
+        assert_eq!(
+            hold(2.5, 0.0),
+            Action::SimHold(Hold {
+                at_us: 2_500_000,
+                events: 0
+            })
+        );
+        // a float's error stays below the millisecond
+        assert_eq!(
+            hold(10.3, NAN),
+            Action::SimHold(Hold {
+                at_us: 10_300_000,
+                events: 0
+            })
+        );
+        assert_eq!(
+            hold(f32::INFINITY, 1.0),
+            Action::SimHold(Hold {
+                at_us: u64::MAX,
+                events: HOLD_ON_DISARMED
+            })
+        );
+        assert_eq!(
+            hold(60.0, 3.0),
+            Action::SimHold(Hold {
+                at_us: 60_000_000,
+                events: HOLD_ON_DISARMED | HOLD_ON_MISSION_COMPLETE
+            })
+        );
+        assert_eq!(hold(-1.0, 0.0), Action::SimHold(Release));
+        assert_eq!(hold(NAN, 0.0), Action::SimHold(Release));
+        // a hold at no time and on nothing, unknown events
+        assert_eq!(hold(f32::INFINITY, 0.0), DENIED);
+        assert_eq!(hold(1.0, 4.0), DENIED);
+        assert_eq!(hold(1.0, 0.5), DENIED);
+        // COMMAND_INT reads the same params
+        let c = int(
+            KES_CMD_SIM_HOLD,
+            [1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            MavFrame::MAV_FRAME_GLOBAL,
+            0,
+            0,
+        );
+        assert_eq!(
+            parse(&c, &ctx),
+            Action::SimHold(Hold {
+                at_us: 1_000_000,
+                events: HOLD_ON_MISSION_COMPLETE
+            })
         );
     }
 

@@ -65,6 +65,14 @@ pub enum ToControl {
     GcsHeartbeat {
         link: usize,
     },
+    /// KES_CMD_SIM_HOLD, for the control loop itself (not the commander). `retry`: it may be a
+    /// retransmission (COMMAND_LONG's confirmation > 0, any COMMAND_INT), so a hold already
+    /// reached for it is not started again.
+    SimHold {
+        request: commands::SimHoldRequest,
+        retry: bool,
+        reply: Reply,
+    },
     /// An uploaded (or cleared) mission, fence or rally list, checked whole: the commander's now.
     Mission {
         kind: crate::commander::mission_items::MissionKind,
@@ -100,6 +108,12 @@ pub enum ToLink {
     ParamValue {
         index: usize,
         value: f32,
+    },
+    /// An ACK with `result_param2` (KES_CMD_SIM_HOLD's: the held sample's time, ms).
+    AckWith {
+        reply: Reply,
+        result: MavResult,
+        result_param2: i32,
     },
     /// The mission reached item `seq` (MISSION_ITEM_REACHED).
     MissionReached {
@@ -354,15 +368,27 @@ impl GcsLink {
         comp: u8,
         now: Instant,
     ) {
-        let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        let reply = Reply {
+            link: self.index,
+            addr,
             command,
+            system_id: sys,
+            component_id: comp,
+            token: 0,
+        };
+        self.ack_with(&reply, result, 0, now);
+    }
+
+    fn ack_with(&mut self, r: &Reply, result: MavResult, result_param2: i32, now: Instant) {
+        let msg = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: r.command,
             result,
             progress: 0,
-            result_param2: 0,
-            target_system: sys,
-            target_component: comp,
+            result_param2,
+            target_system: r.system_id,
+            target_component: r.component_id,
         });
-        self.send_to(addr, &msg, now);
+        self.send_to(r.addr, &msg, now);
     }
 
     fn for_us(&self, system: u8, component: u8) -> bool {
@@ -750,6 +776,24 @@ impl GcsLink {
                     self.ack(from, command, result, sys, comp, now);
                 }
             }
+            Action::SimHold(request) => {
+                // the loop answers each send: it tells a retry from a new hold by the hold's
+                // state, which the link's memory (one second of wall time) cannot know
+                let retry = c.may_be_retry();
+                let reply = reply(0);
+                if self
+                    .forward(ToControl::SimHold {
+                        request,
+                        retry,
+                        reply,
+                    })
+                    .is_err()
+                {
+                    self.counters.busy += 1;
+                    let result = MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                    self.ack(from, command, result, sys, comp, now);
+                }
+            }
             Action::Accept => self.ack(
                 from,
                 command,
@@ -942,6 +986,15 @@ impl GcsLink {
                             now,
                         );
                     }
+                }
+            }
+            ToLink::AckWith {
+                reply,
+                result,
+                result_param2,
+            } => {
+                if reply.link == self.index {
+                    self.ack_with(&reply, result, result_param2, now);
                 }
             }
             ToLink::StatusText { severity, text } => {
