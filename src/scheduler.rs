@@ -641,8 +641,11 @@ impl<T: Transport> ControlLoop<T> {
         }
         if self.hold.held_at().is_some() {
             // the failsafes' clocks stand with the simulation's; what the requests changed is
-            // shown at once (no step will publish it)
+            // shown and said at once (no step will)
             if handled {
+                for text in std::mem::take(&mut self.autopilot.commander.messages) {
+                    self.say(text);
+                }
                 let snap = self.snapshot(self.last_sensor_us.unwrap_or(0));
                 self.telemetry.send_replace(snap);
             }

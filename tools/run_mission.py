@@ -18,6 +18,15 @@ command-line flag for its home (only the sensor TOML), so when the plan's planne
 differs from the plant's home the plan's items, fence and rally points are shifted by that
 offset (plan home -> vehicle home, north/east metres kept); the report says so.
 
+Deterministic: the runner schedules everything in simulated time. It starts the SITL with
+--start-held and drives the control loop's hold, KES_CMD_SIM_HOLD (MAV_CMD_USER_1, see
+docs/PORTS-AND-MESSAGES.md): it sets the parameters and uploads the lists while the simulation
+stands at its second sample, then advances it in steps of HOLD_STEP_S, trying to arm at each hold
+(the control loop answers from its state at exactly that sample), arms and starts the mission at
+a hold, releases it with a hold on the end of the mission (disarmed, or the mission complete) or
+the time budget, and stops the SITL while it is held there. So a plan flown twice with the same
+seed gives the same truth log, byte for byte (the report's truth_sha256), at any --speed.
+
 Exit status 0 only if the mission completed.
 """
 
@@ -49,8 +58,13 @@ POSITIONAL = {WAYPOINT, LOITER_UNLIM, LOITER_TURNS, LOITER_TIME, LAND, TAKEOFF}
 # MAV_FRAME
 GLOBAL, FRAME_MISSION, REL, GLOBAL_INT, REL_INT = 0, 2, 3, 5, 6
 GLOBAL_FRAMES = {GLOBAL, REL, GLOBAL_INT, REL_INT, 10, 11}
-ARM = 400
+ARM, DO_SET_MODE = 400, 176
 COMPLETE = 5  # MISSION_STATE
+KES_CMD_SIM_HOLD = 31010  # MAV_CMD_USER_1: param1 hold at this simulated time (s; < 0 run free), param2 events
+HOLD_ON_DISARMED, HOLD_ON_MISSION_COMPLETE = 1, 2
+HOLD_STEP_S = 0.5  # the steps in which the runner advances the held simulation until it arms
+READY_LIMIT_S = 60.0  # ready to arm within this much simulated time, or fail
+ACCEPTED, IN_PROGRESS, CANCELLED = 0, 5, 6  # MAV_RESULT
 
 
 # --- reading plans (pure functions) ----------------------------------------------------------------
@@ -195,6 +209,35 @@ def upload(c, items, kind):
                                       int(i["autocontinue"]), *i["p"], x, y, z, kind)
 
 
+def sim_hold(c, at_s, events=0, sim_s=30.0):
+    """KES_CMD_SIM_HOLD(at_s, events) and its final COMMAND_ACK (IN_PROGRESS first while the
+    simulation runs there): the simulated time the loop holds at, s. Resent as a ground station
+    resends (confirmation counting up); the loop never holds twice for one request."""
+    match = lambda m: m.get_type() == "COMMAND_ACK" and m.command == KES_CMD_SIM_HOLD
+    for confirmation in range(5):
+        c.m.mav.command_long_send(c.target_system, c.target_component, KES_CMD_SIM_HOLD, confirmation,
+                                  float(at_s), float(events), 0, 0, 0, 0, 0)
+        ack = c.wait("", match, wall_s=1.0, fail=False)
+        if ack is not None:
+            break
+    else:
+        raise RuntimeError(f"no answer to KES_CMD_SIM_HOLD({at_s}, {events})")
+    if ack.result == IN_PROGRESS:
+        ack = c.wait(f"the hold at {at_s} s (events {events})", lambda m: match(m) and m.result != IN_PROGRESS,
+                     sim_s=sim_s + 5.0)
+    if ack.result != ACCEPTED:
+        raise RuntimeError(f"KES_CMD_SIM_HOLD({at_s}, {events}) answered {ack.result}")
+    return ack.result_param2 / 1000.0
+
+
+def logged_reached(log_text):
+    """(seq, simulated time) of each `Mission item N reached` in the autopilot's log: exact, where
+    MISSION_ITEM_REACHED carries no time (the client's clock lags the simulation at --speed max)."""
+    import re
+    return [(int(m.group(2)), float(m.group(1)))
+            for m in re.finditer(r"\[\s*([0-9.]+) s\] Mission item (\d+) reached", log_text)]
+
+
 def sim_budget(plan, ne):
     pts = [p for p in ne if p is not None]
     length = sum(math.dist(a, b) for a, b in zip([(0.0, 0.0)] + pts, pts + [(0.0, 0.0)]))
@@ -214,8 +257,10 @@ def fly(plan, args, work):
         with contextlib.redirect_stdout(console):
             extra = ["--controller", args.controller, "--seed", str(args.seed)]
             kw = {} if args.instance is None else {"instance": args.instance}
-            sitl = Sitl(spawner, work, *extra, speed=args.speed, truth_log=True, **kw)
-            sitl.wait_ready(sim_limit_s=60)
+            sitl = Sitl(spawner, work, *extra, "--start-held", speed=args.speed, truth_log=True, **kw)
+            sitl.heartbeat_wall_s = 1.0  # as a ground station beats (on the wall clock): it must not change the flight
+            sitl.wait_heartbeat()
+            held = sim_hold(sitl, 0.0)  # --start-held: held at the second sample already
             sitl.set_params(COM_DISARM_PRFLT=0.0)
         ne = legs_ne(plan, PLANT_HOME)
         for kind, name in ((MISSION, "items"), (FENCE, "fence"), (RALLY, "rally")):
@@ -224,61 +269,59 @@ def fly(plan, args, work):
                     result = upload(sitl, plan[name], kind)
                 if result != 0:
                     raise RuntimeError(f"upload of the {name} refused: MAV_MISSION_RESULT {result}")
-        reached, state = [], {"complete": False, "disarmed": False, "armed": False, "seen_reached": set()}
+        reached, state = [], {"seen_reached": set()}
         from tqdm import tqdm
         total = len(plan["items"])
         bar = tqdm(total=total, desc="items reached", unit="item", file=sys.stderr)
-        batteries = []
 
         def watch(m):
-            t = m.get_type()
-            if t == "MISSION_ITEM_REACHED":
+            if m.get_type() == "MISSION_ITEM_REACHED":
                 reached.append((m.seq, sitl.sim_ms / 1000.0))
                 if m.seq not in state["seen_reached"]:
                     state["seen_reached"].add(m.seq)
                     bar.update(1)
-            elif t == "MISSION_CURRENT" and state["armed"] and getattr(m, "mission_state", 0) == COMPLETE:
-                state["complete"] = True
-            elif t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != 6:
-                armed = bool(m.base_mode & 128)
-                if state["armed"] and not armed:
-                    state["disarmed"] = True
-                state["armed"] = state["armed"] or armed
-            elif t == "BATTERY_STATUS":
-                batteries.append(m)
 
         sitl.watchers.append(watch)
+        holds = [held]
         with contextlib.redirect_stdout(console):
             b0 = sitl.fresh(147, "BATTERY_STATUS")
-            if sitl.set_mode("AUTO.MISSION") is None:
-                raise RuntimeError("AUTO.MISSION refused: " + "; ".join(sitl.texts[-3:]))
-            if sitl.command(ARM, 1) != 0:
-                raise RuntimeError("arming refused: " + "; ".join(sitl.texts[-3:]))
-            t0 = sitl.sim_ms / 1000.0
+            # on to the first hold at which the autopilot takes AUTO.MISSION and arms (it answers
+            # from its state at that sample)
+            k, mission_mode = 0, False
+            while not (mission_mode := mission_mode or sitl.command(DO_SET_MODE, 1, 4, 4) == ACCEPTED) \
+                    or sitl.command(ARM, 1) != ACCEPTED:
+                k += 1
+                if k * HOLD_STEP_S > READY_LIMIT_S:
+                    raise RuntimeError(f"not ready to arm within {READY_LIMIT_S:g} s: " + "; ".join(sitl.texts[-3:]))
+                held = sim_hold(sitl, k * HOLD_STEP_S, sim_s=HOLD_STEP_S)
+            holds.append(held)
+            t0 = held
             last_nav = max((k for k, p in enumerate(plan["items"]) if plan["items"][k]["command"] in POSITIONAL | {RETURN}),
                            default=total - 1)
             ends_landed = plan["items"] and plan["items"][last_nav]["command"] in (LAND, RETURN)
-
-            def done(_m):
-                last = state["seen_reached"] and last_nav in state["seen_reached"]
-                if ends_landed:
-                    return bool(last and state["disarmed"]) or (state["complete"] and state["disarmed"])
-                return state["complete"] or bool(last and state["disarmed"])
-
+            # run to the end of the mission: landed and disarmed, or (ending in the air) the last item done
+            events = HOLD_ON_DISARMED if ends_landed else HOLD_ON_DISARMED | HOLD_ON_MISSION_COMPLETE
             budget = sim_budget(plan, ne)
-            sitl.wait("the end of the mission", done, sim_s=budget)
-            t_end = sitl.sim_ms / 1000.0
+            t_end = sim_hold(sitl, t0 + budget, events, sim_s=budget)
+            holds.append(t_end)
+            if t_end >= t0 + budget - 1e-3:
+                raise RuntimeError(f"the mission did not end within {budget:.0f} s of simulated time")
             b1 = sitl.fresh(147, "BATTERY_STATUS")
         bar.close()
-        rep.update(t0=t0, t_end=t_end, duration_s=round(t_end - t0, 3), reached=reached,
+        rep.update(t0=t0, t_end=t_end, duration_s=round(t_end - t0, 3), reached=reached, holds=holds,
                    texts=list(sitl.texts[-30:]), battery=[b0, b1])
         rep["result"] = "completed"
     except Exception as e:
         rep["error"] = f"{type(e).__name__}: {e}"[-3000:]
     finally:
+        # stopped while held at the end: the truth log ends at that sample
         with contextlib.redirect_stdout(console):
             spawner.close()
         (Path(work) / "console.txt").write_text(console.getvalue())
+    log = Path(work) / "sitl.log"
+    exact = logged_reached(log.read_text(errors="replace")) if log.exists() else []
+    if exact and "t0" in rep:
+        rep["reached"] = exact
     return rep
 
 
@@ -388,6 +431,8 @@ def main(argv=None):
                               f"shifted {off[0]:.1f} m north, {off[1]:.1f} m east")
         if "t0" in rep:
             report["duration_s"] = rep["duration_s"]
+            # the simulated times the runner held at: its start, the arming, the end
+            report["holds_s"] = dict(zip(("start", "armed", "end"), rep["holds"]))
             report["reached"] = [dict(seq=s, t_s=round(ts - rep["t0"], 3)) for s, ts in rep["reached"]]
             report["not_reached"] = [k for k, it in enumerate(plan["items"]) if it["command"] in POSITIONAL
                                      and k not in {s for s, _ in rep["reached"]}]
