@@ -173,7 +173,12 @@ impl<W> SimHold<W> {
 
     /// A new sample stamped `t_us`, with the vehicle as the last step left it: Some(the waiters
     /// to answer ACCEPTED) when the loop is to hold it.
-    pub fn hold_here(&mut self, t_us: u64, disarmed: bool, mission_complete: bool) -> Option<Vec<W>> {
+    pub fn hold_here(
+        &mut self,
+        t_us: u64,
+        disarmed: bool,
+        mission_complete: bool,
+    ) -> Option<Vec<W>> {
         if !std::mem::replace(&mut self.started, true) || self.held_at.is_some() {
             return None;
         }

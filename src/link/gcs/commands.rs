@@ -815,7 +815,12 @@ mod tests {
     #[test]
     fn sim_hold_times_events_and_release() {
         let ctx = Context::default();
-        let hold = |p0: f32, p1: f32| parse(&long(KES_CMD_SIM_HOLD, [p0, p1, 0.0, 0.0, 0.0, 0.0, 0.0]), &ctx);
+        let hold = |p0: f32, p1: f32| {
+            parse(
+                &long(KES_CMD_SIM_HOLD, [p0, p1, 0.0, 0.0, 0.0, 0.0, 0.0]),
+                &ctx,
+            )
+        };
         use SimHoldRequest::*;
         assert_eq!(
             hold(2.5, 0.0),
