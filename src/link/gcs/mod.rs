@@ -1191,6 +1191,76 @@ mod tests {
     }
 
     #[test]
+    fn sim_hold_goes_to_the_control_loop_every_send_and_its_answers_carry_the_time() {
+        let (mut l, rx) = link();
+        let now = Instant::now();
+        let gcs: SocketAddr = "127.0.0.1:40000".parse().unwrap();
+        let hold = command(
+            commands::KES_CMD_SIM_HOLD,
+            [2.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        let mut again = hold.clone();
+        if let MavMessage::COMMAND_LONG(c) = &mut again {
+            c.confirmation = 1;
+        }
+        l.on_bytes(&frame(&hold), gcs, now);
+        l.on_bytes(&frame(&again), gcs, now);
+        // both sends reach the loop (it knows whether the hold was reached), the second as a retry
+        let got: Vec<_> = rx
+            .try_iter()
+            .map(|m| match m {
+                ToControl::SimHold {
+                    request,
+                    retry,
+                    reply,
+                } => (request, retry, reply.token),
+                m => panic!("{m:?}"),
+            })
+            .collect();
+        let request = commands::SimHoldRequest::Hold {
+            at_us: 2_500_000,
+            events: 0,
+        };
+        assert_eq!(got, vec![(request, false, 0), (request, true, 0)]);
+        assert!(sent(&mut l).is_empty(), "the link answered itself");
+        let reply = Reply {
+            link: 0,
+            addr: gcs,
+            command: commands::KES_CMD_SIM_HOLD,
+            system_id: 255,
+            component_id: 190,
+            token: 0,
+        };
+        for (result, result_param2) in [
+            (MavResult::MAV_RESULT_IN_PROGRESS, 0),
+            (MavResult::MAV_RESULT_ACCEPTED, 2500),
+        ] {
+            l.on_reply(
+                ToLink::AckWith {
+                    reply,
+                    result,
+                    result_param2,
+                },
+                now,
+            );
+        }
+        let acks: Vec<_> = sent(&mut l)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_ACK(a) => Some((a.result, a.result_param2, a.target_system)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            acks,
+            vec![
+                (MavResult::MAV_RESULT_IN_PROGRESS, 0, 255),
+                (MavResult::MAV_RESULT_ACCEPTED, 2500, 255)
+            ]
+        );
+    }
+
+    #[test]
     #[allow(deprecated)]
     fn identity_protocol_version_and_the_empty_plan() {
         let (mut l, _rx) = link();
