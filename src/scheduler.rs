@@ -1050,6 +1050,162 @@ mod tests {
         assert_eq!(h.hold_here(8000, true, false), Some(vec![]));
     }
 
+    /// A plant that is only a record of what the loop sent it.
+    #[derive(Default)]
+    struct Recorder {
+        sent: Vec<Vec<u8>>,
+    }
+
+    impl Transport for Recorder {
+        fn recv(
+            &mut self,
+            _: Duration,
+        ) -> Option<(SocketAddr, crate::link::codec::DecodedDatagram)> {
+            None
+        }
+        fn send_to(&mut self, _: SocketAddr, bytes: &[u8]) {
+            self.sent.push(bytes.to_vec());
+        }
+        fn local_addr(&self) -> SocketAddr {
+            "127.0.0.1:0".parse().unwrap()
+        }
+    }
+
+    /// The samples the loop answered since the last look.
+    fn answered(l: &mut ControlLoop<Recorder>) -> Vec<u64> {
+        l.transport
+            .sent
+            .drain(..)
+            .flat_map(|b| crate::link::codec::decode_datagram(&b).messages)
+            .filter_map(|d| match d.message {
+                MavMessage::HIL_ACTUATOR_CONTROLS(a) => Some(a.time_usec),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn sample(time_usec: u64) -> MavMessage {
+        MavMessage::HIL_SENSOR(HIL_SENSOR_DATA {
+            time_usec,
+            zacc: -9.81,
+            fields_updated: HilSensorUpdatedFlags::from_bits_truncate(0x3F),
+            ..HIL_SENSOR_DATA::default()
+        })
+    }
+
+    /// The ACKs the loop sent the links: (result, result_param2).
+    fn hold_acks(
+        replies: &mut tokio::sync::mpsc::UnboundedReceiver<ToLink>,
+    ) -> Vec<(MavResult, i32)> {
+        std::iter::from_fn(|| replies.try_recv().ok())
+            .filter_map(|m| match m {
+                ToLink::AckWith {
+                    result,
+                    result_param2,
+                    ..
+                } => Some((result, result_param2)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_held_sample_waits_unanswered_with_what_came_after_it_and_runs_on_release() {
+        let (to_control, from_links) = std::sync::mpsc::sync_channel(16);
+        let (to_link, mut replies) = tokio::sync::mpsc::unbounded_channel();
+        let (telemetry, snapshots) = watch::channel(Snapshot::default());
+        let links = LoopLinks {
+            from_links,
+            to_links: vec![to_link],
+            telemetry,
+        };
+        let vehicle = crate::model::Vehicle::draganflyer();
+        let ap = Autopilot::new(vehicle, crate::params::Params::default(), 0.004).unwrap();
+        let plant = "127.0.0.1:4560".parse().unwrap();
+        let mut l = ControlLoop::new(ap, Recorder::default(), plant, 1, links, 0.004);
+        l.start_held = true;
+        let reply = Reply {
+            link: 0,
+            addr: "127.0.0.1:40000".parse().unwrap(),
+            command: crate::link::gcs::commands::KES_CMD_SIM_HOLD,
+            system_id: 255,
+            component_id: 190,
+            token: 0,
+        };
+        let hold = |request| ToControl::SimHold {
+            request,
+            retry: false,
+            reply,
+        };
+        // --start-held: the first sample is answered (the plant's boot ends), the second held
+        l.on_plant_message(sample(4000));
+        assert_eq!(answered(&mut l), vec![4000]);
+        l.on_plant_message(sample(8000));
+        assert_eq!(answered(&mut l), Vec::<u64>::new());
+        assert_eq!(snapshots.borrow().time_us, 8000);
+        // its resend is not answered; the GPS after it and a newer sample wait, each once
+        let gps = MavMessage::HIL_GPS(HIL_GPS_DATA {
+            time_usec: 8000,
+            fix_type: 3,
+            ..HIL_GPS_DATA::default()
+        });
+        for m in [sample(8000), gps.clone(), gps, sample(12000)] {
+            l.on_plant_message(m);
+        }
+        l.handle_link_requests();
+        l.resume_if_released();
+        assert_eq!(answered(&mut l), Vec::<u64>::new());
+        let c = &l.counters;
+        assert_eq!(
+            (
+                c.held_resends,
+                c.deferred,
+                c.deferred_dropped,
+                c.gps_messages
+            ),
+            (1, 2, 1, 0)
+        );
+        // on to 20 ms: the held sample runs, then what came after it, in order
+        to_control
+            .send(hold(SimHoldRequest::Hold {
+                at_us: 20_000,
+                events: 0,
+            }))
+            .unwrap();
+        l.handle_link_requests();
+        l.resume_if_released();
+        assert_eq!(answered(&mut l), vec![8000, 12000]);
+        assert_eq!(l.counters.gps_messages, 1);
+        l.on_plant_message(sample(16000));
+        l.on_plant_message(sample(20000));
+        assert_eq!(answered(&mut l), vec![16000]);
+        use MavResult::*;
+        assert_eq!(
+            hold_acks(&mut replies),
+            vec![(MAV_RESULT_IN_PROGRESS, 0), (MAV_RESULT_ACCEPTED, 20)]
+        );
+        // a parameter set while held shows at once; a release runs the held sample
+        to_control
+            .send(ToControl::SetParam {
+                name: "MPC_XY_CRUISE".into(),
+                value: 7.0,
+            })
+            .unwrap();
+        l.handle_link_requests();
+        assert_eq!(l.autopilot.params.get("MPC_XY_CRUISE"), 7.0);
+        assert_eq!(answered(&mut l), Vec::<u64>::new());
+        to_control.send(hold(SimHoldRequest::Release)).unwrap();
+        l.handle_link_requests();
+        l.resume_if_released();
+        assert_eq!(answered(&mut l), vec![20000]);
+        assert_eq!(hold_acks(&mut replies), vec![(MAV_RESULT_ACCEPTED, 0)]);
+        for t in [24000, 28000] {
+            l.on_plant_message(sample(t));
+        }
+        assert_eq!(answered(&mut l), vec![24000, 28000]);
+        assert_eq!(l.counters.holds, 2);
+    }
+
     #[test]
     fn the_data_link_is_lost_only_when_both_clocks_say_so_and_after_a_first_heartbeat() {
         let t0 = Instant::now();
