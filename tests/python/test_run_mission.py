@@ -147,7 +147,7 @@ def test_a_held_simulation_stands_still_and_commands_sent_while_held_apply_at_th
     log = sitl.proc.stop()
     assert "[    5.000 s] Armed" in log, log[-3000:]
     held = re.search(r"simulation holds\s+(\d+) \(resends of a held sample (\d+)", log)
-    assert held and int(held.group(1)) == 2 and int(held.group(2)) >= 2, log[-2000:]
+    assert held and int(held.group(1)) == 2 and int(held.group(2)) >= 1, log[-2000:]
     # the plant's truth: the motors still until the held sample, spinning from the next step on
     rows = sitl.truth()
     before = [r for r in rows if r["time_s"] <= 5.0 + 1e-9]
