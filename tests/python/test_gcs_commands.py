@@ -252,7 +252,8 @@ def test_bad_and_unknown_commands_are_refused_and_change_nothing(spawn, tmp_path
         ("SET_MESSAGE_INTERVAL NaN", (SET_INTERVAL, 30, NAN), DENIED),
         ("PREFLIGHT_STORAGE p1 7", (STORAGE, 7), DENIED),
         ("MISSION_START without a mission", (MISSION_START, 0, 0), DENIED),
-        ("unknown MAV_CMD_USER_1", (31010,), UNSUPPORTED),
+        ("unknown MAV_CMD_USER_2", (31011,), UNSUPPORTED),
+        ("KES_CMD_SIM_HOLD p2 7", (31010, 1.0, 7), DENIED),
         ("unknown MAV_CMD_DO_SET_SERVO", (183, 1, 1500), UNSUPPORTED),
     ]
     wrong = []
