@@ -140,6 +140,14 @@ def _fly_once(job, run_dir, instance):
         (run_dir / "console.txt").write_text(console.getvalue())
     truth = metrics.load_truth(run_dir / "truth.csv")
     if sc.kind == "mission":
+        import run_mission
+
+        # the autopilot's log has each item's simulated time exactly; the client's clock lags
+        # the simulation at --speed max
+        log = run_dir / "sitl.log"
+        exact = run_mission.logged_reached(log.read_text(errors="replace")) if log.exists() else []
+        if exact:
+            mission["reached"] = exact
         out = {"t_ack": mission["t0"], "t_land": mission["t_end"], "statustexts": texts[-20:],
                "sim_s": float(truth["time_s"][-1])}
         out["mission"] = metrics.mission(truth, mission)
