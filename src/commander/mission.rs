@@ -1,7 +1,9 @@
 //! AUTO.MISSION: the stored mission flown item by item on the trajectory generator (straight
 //! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR, braking onto each waypoint so
-//! the leg's line holds), each item reached when the reference is on it and the vehicle within
-//! its acceptance radius. Hold pauses; MISSION_START or AUTO.MISSION resumes the current item
+//! the leg's line holds), each item on when the reference is on it and the vehicle within its
+//! acceptance radius, and reported reached (MISSION_ITEM_REACHED) as PX4's navigator reports it:
+//! after the hold time, DO items at once, DO_JUMP, NAV_LOITER_UNLIM and NAV_RETURN_TO_LAUNCH
+//! never. Hold pauses; MISSION_START or AUTO.MISSION resumes the current item
 //! from where the vehicle is. Items' positions are turned into local NED when the mission
 //! starts (with the origin and home of that moment). Pure.
 
@@ -368,7 +370,7 @@ impl Commander {
                 None => self.begin_landing(state),
             },
             cmd::NAV_RETURN_TO_LAUNCH => {
-                self.item_reached();
+                // PX4 hands over to RTL without a MISSION_ITEM_REACHED (MAVSDK counts on it)
                 self.next_item();
                 let _ = self.start_rtl(state);
                 return false;
@@ -388,6 +390,7 @@ impl Commander {
                 if let Some(path) = &mut self.path {
                     path.limits.horizontal_speed = limits.horizontal_speed;
                 }
+                self.item_reached();
                 self.next_item();
                 return true;
             }
@@ -418,6 +421,13 @@ impl Commander {
                     self.home_geo = Some(o);
                     self.say("Home set");
                 }
+                self.item_reached();
+                self.next_item();
+                return true;
+            }
+            c if cmd::payload(c) => {
+                // no camera or gimbal: passed over, reached at once as in PX4
+                self.item_reached();
                 self.next_item();
                 return true;
             }
@@ -510,13 +520,11 @@ impl Commander {
                 if on_it && (state.position - target).norm() <= radius {
                     match item.command {
                         cmd::NAV_LAND => self.begin_landing(state),
-                        cmd::NAV_LOITER_UNLIM => {
-                            self.item_reached();
-                            self.mission.phase = Phase::Wait(f64::INFINITY);
-                        }
-                        cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME => {
-                            self.item_reached();
-                            self.mission.phase = Phase::Wait(item.params[0].max(0.0) as f64);
+                        // PX4 never reports an unlimited loiter reached
+                        cmd::NAV_LOITER_UNLIM => self.mission.phase = Phase::Wait(f64::INFINITY),
+                        // reached once the hold time is over, as PX4's navigator reports it
+                        cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME if item.params[0] > 0.0 => {
+                            self.mission.phase = Phase::Wait(item.params[0] as f64);
                         }
                         _ => {
                             self.item_reached();
@@ -528,6 +536,7 @@ impl Commander {
             Phase::Wait(left) => {
                 let left = left - dt;
                 if left <= 0.0 {
+                    self.item_reached();
                     self.next_item();
                 } else {
                     self.mission.phase = Phase::Wait(left);
@@ -659,6 +668,61 @@ mod tests {
     }
 
     #[test]
+    fn a_waypoint_is_reached_when_its_hold_time_is_over_as_px4_reports_it() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let hold = item(
+            cmd::NAV_WAYPOINT,
+            10.0,
+            0.0,
+            10.0,
+            [2.0, 0.0, 0.0, f32::NAN],
+        );
+        let photo = do_item(2000, [0.0, 0.0, 1.0, f32::NAN]); // IMAGE_START_CAPTURE
+        let items = vec![
+            hold,
+            photo,
+            wp(10.0, 10.0),
+            do_item(cmd::NAV_RETURN_TO_LAUNCH, [0.0; 4]),
+        ];
+        c.set_mission(MissionKind::Mission, items, &toy.state);
+        toy.handle(&mut c, Request::SetMode(FlightMode::Mission));
+        let corner = Vector3::new(10.0, 0.0, -10.0);
+        let dt = super::super::toy::DT;
+        let (mut t, mut arrived, mut reported) = (0.0, None, None);
+        while t < 60.0 && c.mode == FlightMode::Mission {
+            toy.step(&mut c);
+            t += dt;
+            // (degE7 holds 1.1 cm)
+            let on_it = (toy.state.position - corner).norm() < 0.02;
+            if arrived.is_none() && on_it && toy.state.velocity.norm() < 1e-3 {
+                arrived = Some((t, toy.state.position));
+            }
+            if reported.is_none() && c.mission.reached.contains(&0) {
+                reported = Some(t);
+                // still holding where it arrived, nothing after it begun
+                let at = arrived.expect("reported before arriving").1;
+                assert!(
+                    (toy.state.position - at).norm() < 1e-6,
+                    "{}",
+                    toy.state.position
+                );
+                assert_eq!(c.mission.reached, vec![0]);
+            }
+        }
+        let arrived = arrived.map(|a| a.0);
+        let (arrived, reported) = (arrived.unwrap(), reported.unwrap());
+        assert!(
+            (reported - arrived - 2.0).abs() <= 2.0 * dt,
+            "arrived {arrived:.3} s, reported {reported:.3} s"
+        );
+        // the camera item passed over (reached at once); the return item hands over to RTL
+        // without a report, as PX4's does
+        assert_eq!(reached(&mut c), vec![0, 1, 2]);
+        assert_eq!(c.mode, FlightMode::ReturnToLaunch);
+    }
+
+    #[test]
     fn hold_pauses_and_the_mission_resumes_where_it_paused() {
         let mut c = Commander::default();
         let mut toy = Toy::flying_at(&mut c, 10.0);
@@ -714,7 +778,8 @@ mod tests {
             !c.armed
         });
         assert!(!c.armed, "{:?} {:?}", c.mode, c.mission.phase);
-        assert_eq!(reached(&mut c), vec![0, 2, 3, 2, 3, 6]);
+        // DO_CHANGE_SPEED is reached at once, DO_JUMP never, NAV_DELAY after its delay (PX4)
+        assert_eq!(reached(&mut c), vec![0, 1, 2, 3, 2, 3, 5, 6]);
         assert!((top - 2.0).abs() < 0.01, "{top}");
         // the takeoff to 5 m, then the waypoints at 10 m
         assert!((height - 10.0).abs() < 1e-3, "{height}");

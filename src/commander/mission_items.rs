@@ -20,6 +20,35 @@ pub mod cmd {
     pub const NAV_FENCE_CIRCLE_INCLUSION: u16 = 5003;
     pub const NAV_FENCE_CIRCLE_EXCLUSION: u16 = 5004;
     pub const NAV_RALLY_POINT: u16 = 5100;
+
+    /// Camera, gimbal and region-of-interest items PX4 keeps in a mission and, with no camera
+    /// or gimbal attached, passes over (reached at once): MAVSDK's `upload_mission` writes
+    /// them for an item's camera action or gimbal angles, QGC's survey patterns too.
+    pub const PAYLOAD: [u16; 19] = [
+        200,  // DO_CONTROL_VIDEO
+        201,  // DO_SET_ROI
+        197,  // DO_SET_ROI_NONE
+        203,  // DO_DIGICAM_CONTROL
+        204,  // DO_MOUNT_CONFIGURE
+        205,  // DO_MOUNT_CONTROL
+        206,  // DO_SET_CAM_TRIGG_DIST
+        214,  // DO_SET_CAM_TRIGG_INTERVAL
+        260,  // OBLIQUE_SURVEY
+        530,  // SET_CAMERA_MODE
+        531,  // SET_CAMERA_ZOOM
+        532,  // SET_CAMERA_FOCUS
+        1000, // DO_GIMBAL_MANAGER_PITCHYAW
+        1001, // DO_GIMBAL_MANAGER_CONFIGURE
+        2000, // IMAGE_START_CAPTURE
+        2001, // IMAGE_STOP_CAPTURE
+        2003, // DO_TRIGGER_CONTROL
+        2500, // VIDEO_START_CAPTURE
+        2501, // VIDEO_STOP_CAPTURE
+    ];
+
+    pub fn payload(command: u16) -> bool {
+        PAYLOAD.contains(&command)
+    }
 }
 
 /// MAV_FRAME numbers Kestrel reads (QGC sends the plain ones with MISSION_ITEM_INT).

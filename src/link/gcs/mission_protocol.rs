@@ -281,6 +281,14 @@ pub fn check_item(kind: MissionKind, i: &MissionItem, count: u16) -> Result<(), 
                 Err(MAV_MISSION_INVALID_PARAM1)
             }
         }
+        // PX4 keeps them (a vehicle without a camera or gimbal passes over them): a plan with
+        // a photo or a gimbal angle is not refused whole
+        (MissionKind::Mission, c) if cmd::payload(c) => {
+            if i.frame != frame::MISSION && !frame::global(i.frame) {
+                return Err(MAV_MISSION_UNSUPPORTED_FRAME);
+            }
+            Ok(())
+        }
         (
             MissionKind::Fence,
             cmd::NAV_FENCE_POLYGON_VERTEX_INCLUSION | cmd::NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
@@ -937,6 +945,23 @@ mod tests {
             check_item(MissionKind::Mission, &jump, 3),
             Err(MAV_MISSION_INVALID_PARAM1)
         );
+        // MAVSDK's camera and gimbal items, kept as PX4 keeps them; DO_SET_SERVO is not
+        for (command, result) in [
+            (2000, Ok(())),
+            (1000, Ok(())),
+            (205, Ok(())),
+            (183, Err(MAV_MISSION_UNSUPPORTED)),
+        ] {
+            let i = MissionItem { command, ..jump };
+            assert_eq!(check_item(MissionKind::Mission, &i, 4), result, "{command}");
+            let local = MissionItem {
+                command,
+                frame: 1,
+                ..jump
+            };
+            assert!(check_item(MissionKind::Mission, &local, 4).is_err());
+            assert!(check_item(MissionKind::Rally, &i, 4).is_err());
+        }
         for f in [0, 3, 5, 6] {
             let wp = MissionItem {
                 command: cmd::NAV_WAYPOINT,
