@@ -50,6 +50,8 @@ enum Phase {
     Start,
     /// Flying to the item's position.
     Travel,
+    /// Up from the ground before a waypoint (PX4's climb work item: not reported reached).
+    Climb,
     /// On it, for so long still, s (infinite: NAV_LOITER_UNLIM).
     Wait(f64),
     /// NAV_LAND's descent.
@@ -132,6 +134,24 @@ pub fn local_target(
         altitude: amsl,
     });
     p.iter().all(|v| v.is_finite()).then_some(p)
+}
+
+/// Items done in the step they begin (DO items), which MISSION_START on the ground looks past.
+fn instant(command: u16) -> bool {
+    matches!(
+        command,
+        cmd::DO_CHANGE_SPEED | cmd::DO_JUMP | cmd::DO_SET_HOME
+    ) || cmd::payload(command)
+}
+
+/// Items a mission may begin with on the ground: a takeoff, or a waypoint that PX4 climbs to
+/// first (straight up, to its altitude or MIS_TAKEOFF_ALT if higher) — MAVSDK's missions have
+/// no takeoff item unless asked.
+fn lifts_off(command: u16) -> bool {
+    matches!(
+        command,
+        cmd::NAV_TAKEOFF | cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME | cmd::NAV_LOITER_UNLIM
+    )
 }
 
 impl Commander {
@@ -268,9 +288,16 @@ impl Commander {
             .map(|i| local_target(i, &o, home))
             .collect();
         let on_ground = !self.armed || self.landed();
-        let item = self.mission.items[self.mission.current];
-        if on_ground && self.armed && item.command != cmd::NAV_TAKEOFF {
-            return self.refuse("Mission", "landed, and the next item is no takeoff", false);
+        let first = self.mission.items[self.mission.current..]
+            .iter()
+            .map(|i| i.command)
+            .find(|&c| !instant(c));
+        if on_ground && self.armed && !first.is_some_and(lifts_off) {
+            return self.refuse(
+                "Mission",
+                "landed, and the next item is no takeoff or waypoint",
+                false,
+            );
         }
         if !self.mission.started {
             self.mission.reset_jumps();
@@ -340,6 +367,22 @@ impl Commander {
                     self.next_item();
                     return true;
                 };
+                if landed {
+                    let z = t.z.min(self.home_z(state) - self.config.takeoff_altitude);
+                    self.leaving_ground = true;
+                    self.hold_yaw = heading(state);
+                    let top = Vector3::new(state.position.x, state.position.y, z);
+                    let limits = self.auto_limits();
+                    self.path = Some(Trajectory::new(
+                        state.position,
+                        Vector3::zeros(),
+                        top,
+                        limits,
+                    ));
+                    self.mission.phase = Phase::Climb;
+                    self.say(format!("Mission: climbing before item {n}"));
+                    return false;
+                }
                 if item.command == cmd::NAV_WAYPOINT && p[3].is_finite() {
                     self.hold_yaw = (p[3] as f64).to_radians();
                 }
@@ -469,7 +512,8 @@ impl Commander {
             if self.mission.phase != Phase::Start {
                 break;
             }
-            if landed && self.mission.items[self.mission.current].command != cmd::NAV_TAKEOFF {
+            let command = self.mission.items[self.mission.current].command;
+            if landed && !(lifts_off(command) || instant(command)) {
                 // on the ground (armed in AUTO.MISSION) with nothing to take off with
                 return self.idle_on_ground(dt);
             }
@@ -531,6 +575,12 @@ impl Commander {
                             self.next_item();
                         }
                     }
+                }
+            }
+            Phase::Climb => {
+                if on_it && (state.position - target).norm() <= DEFAULT_ACCEPTANCE_RADIUS {
+                    // up: the item itself begins now
+                    self.mission.phase = Phase::Start;
                 }
             }
             Phase::Wait(left) => {
@@ -786,6 +836,49 @@ mod tests {
         assert_eq!(c.landed_state(), LandedState::OnGround);
         assert_eq!(c.mission_status().state, 5);
         let _ = ready();
+    }
+
+    #[test]
+    fn from_the_ground_a_mission_without_a_takeoff_climbs_first_as_px4_does() {
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        c.update_home(&toy.state, Some(GeoPoint::default()), true);
+        let items = vec![
+            do_item(cmd::DO_CHANGE_SPEED, [1.0, 3.0, -1.0, 0.0]),
+            wp(10.0, 0.0),
+            wp(0.0, 0.0),
+        ];
+        c.set_mission(MissionKind::Mission, items, &toy.state);
+        toy.handle(&mut c, Request::Arm { force: false });
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Accepted
+        );
+        let mut drift_low: f64 = 0.0;
+        toy.run(&mut c, 60.0, |c, t| {
+            if -t.state.position.z < 9.9 && c.mission.reached.len() < 2 {
+                drift_low = drift_low.max(t.state.position.xy().norm());
+            }
+            c.mission.current >= 3
+        });
+        // straight up to the first waypoint's 10 m, then its leg; the climb is not reported
+        assert!(drift_low < 1e-6, "moved {drift_low} m before reaching 10 m");
+        assert_eq!(reached(&mut c), vec![0, 1, 2]);
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m == "Mission: climbing before item 1"));
+        // a landing first is refused on the ground
+        let mut c = Commander::default();
+        let toy = Toy::on_ground();
+        c.update_home(&toy.state, Some(GeoPoint::default()), true);
+        let land = item(cmd::NAV_LAND, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, f32::NAN]);
+        c.set_mission(MissionKind::Mission, vec![land], &toy.state);
+        toy.handle(&mut c, Request::Arm { force: false });
+        assert!(matches!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Denied(_)
+        ));
     }
 
     #[test]

@@ -118,12 +118,11 @@ def test_mavsdk_mission_uploads_flies_reports_progress_finishes_returns_and_clea
         await v.bounded("set RTL_RETURN_ALT 6", v.param.set_param_float("RTL_RETURN_ALT", 6.0))
         await v.bounded("set RTL_DESCEND_ALT 4", v.param.set_param_float("RTL_DESCEND_ALT", 4.0))
         home = await v.latest("home", v.telemetry.subscribe_home())
-        # a camera-less plan: a takeoff, waypoints flown through and held at, a speed on each (the
-        # last MAVLink item is a DO_CHANGE_SPEED: MAVSDK's "finished" needs it reported reached),
-        # a loiter
+        # MAVSDK's example mission: no takeoff item (from the ground Kestrel climbs to the first
+        # waypoint first, as PX4 does), waypoints flown through and held at (0.5 s), a speed on
+        # each (the last MAVLink item is a DO_CHANGE_SPEED), a loiter (NAV_DELAY)
         items = [
-            point(home, 0.0, 0.0, 6.0, vehicle_action=MissionItem.VehicleAction.TAKEOFF, acceptance_radius_m=1.0,
-                  is_fly_through=False, speed_m_s=8.0),
+            point(home, 0.0, 0.0, 6.0, is_fly_through=False, acceptance_radius_m=1.0, speed_m_s=8.0),
             point(home, 15.0, 0.0, 6.0, speed_m_s=6.0, is_fly_through=True, acceptance_radius_m=2.0),
             point(home, 15.0, 10.0, 6.0, speed_m_s=4.0, is_fly_through=False, acceptance_radius_m=1.0,
                   loiter_time_s=1.0),
@@ -133,7 +132,7 @@ def test_mavsdk_mission_uploads_flies_reports_progress_finishes_returns_and_clea
         assert not await v.bounded("get_return_to_launch_after_mission", v.mission.get_return_to_launch_after_mission())
         assert not await v.bounded("is_mission_finished before the start", v.mission.is_mission_finished())
         await v.bounded("arm", v.action.arm())
-        # about 45 m at 4-8 m/s, a takeoff to 6 m, holds of 0.5 s, a 1 s loiter
+        # up 6 m, then about 45 m at 4-8 m/s, holds of 0.5 s, a 1 s loiter
         await flown(v, items, progress, sim_s=60.0)
         assert await v.latest("armed", v.telemetry.subscribe_armed()), "still flying after the plan"
 
@@ -160,15 +159,17 @@ def test_mavsdk_mission_raw_round_trips_every_item_frame_and_list_and_a_qgc_plan
     async def body(v):
         await ready(v)
         home = await v.latest("home", v.telemetry.subscribe_home())
-        # a camera action and gimbal angles: MAVSDK writes IMAGE_START_CAPTURE and DO_MOUNT_CONTROL
-        # (no gimbal manager answers), which Kestrel keeps as PX4 does
-        shots = [point(home, 10.0, 0.0, 8.0, is_fly_through=True, gimbal_pitch_deg=-45.0, gimbal_yaw_deg=0.0,
+        # a takeoff, a landing, a camera action and gimbal angles: MAVSDK writes NAV_TAKEOFF,
+        # NAV_LAND, IMAGE_START_CAPTURE and DO_MOUNT_CONTROL (no gimbal manager answers), which
+        # Kestrel keeps as PX4 does
+        shots = [point(home, 0.0, 0.0, 8.0, vehicle_action=MissionItem.VehicleAction.TAKEOFF, acceptance_radius_m=1.0,
+                       is_fly_through=False),
+                 point(home, 10.0, 0.0, 8.0, is_fly_through=True, gimbal_pitch_deg=-45.0, gimbal_yaw_deg=0.0,
                        camera_action=MissionItem.CameraAction.TAKE_PHOTO),
                  point(home, 10.0, 10.0, 8.0, is_fly_through=False, camera_action=MissionItem.CameraAction.START_VIDEO),
-                 point(home, 0.0, 10.0, 8.0, is_fly_through=False, camera_action=MissionItem.CameraAction.STOP_VIDEO)]
-        await v.bounded("upload_mission (camera and gimbal)", v.mission.upload_mission(MissionPlan(shots)), sim_s=10.0)
-        back = (await v.bounded("download_mission (camera and gimbal)", v.mission.download_mission())).mission_items
-        assert len(back) == len(shots) and all(map(same_plan_item, shots, back)), [str(i) for i in back]
+                 point(home, 0.0, 10.0, 8.0, is_fly_through=False, camera_action=MissionItem.CameraAction.STOP_VIDEO),
+                 point(home, 0.0, 0.0, 8.0, is_fly_through=False, vehicle_action=MissionItem.VehicleAction.LAND)]
+        await round_trip(v, shots)
 
         # every command and frame Kestrel flies, as raw items
         for name, upload, download, items, kind in [
