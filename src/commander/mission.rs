@@ -577,11 +577,11 @@ impl Commander {
                     }
                 }
             }
-            Phase::Climb => {
-                if on_it && (state.position - target).norm() <= DEFAULT_ACCEPTANCE_RADIUS {
-                    // up: the item itself begins now
-                    self.mission.phase = Phase::Start;
-                }
+            // up: the item itself begins now
+            Phase::Climb
+                if on_it && (state.position - target).norm() <= DEFAULT_ACCEPTANCE_RADIUS =>
+            {
+                self.mission.phase = Phase::Start;
             }
             Phase::Wait(left) => {
                 let left = left - dt;
