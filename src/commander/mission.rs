@@ -11,7 +11,7 @@ use nalgebra::Vector3;
 
 use super::manual::heading;
 use super::mission_items::{cmd, frame, MissionItem, MissionKind};
-use super::trajectory::Trajectory;
+use super::trajectory::{Trajectory, ARRIVAL_DISTANCE};
 use super::{Commander, FlightMode, Outcome};
 use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
@@ -19,6 +19,8 @@ use crate::model::geodesy::GeoPoint;
 
 /// A waypoint's acceptance radius when its param2 gives none (NaN or 0), m.
 pub const DEFAULT_ACCEPTANCE_RADIUS: f64 = 1.0;
+/// Below this corner speed a waypoint is stopped on rather than flown through, m/s.
+const MIN_CORNER_SPEED: f64 = 0.3;
 /// Instantaneous items (DO_*) handled in one step at most (a DO_JUMP loop without a
 /// position item between must not hang the loop).
 const MAX_ITEMS_PER_STEP: usize = 64;
@@ -75,6 +77,9 @@ pub struct Mission {
     pub reached: Vec<u16>,
     /// The local frame's origin (set by the autopilot each step), for the rally points.
     pub origin: Option<GeoPoint>,
+    /// The current waypoint is flown through (no hold, a waypoint next): the reference passes
+    /// it at its corner speed and the next leg begins within this radius of it, m.
+    pass: Option<f64>,
 }
 
 impl Default for Mission {
@@ -90,6 +95,7 @@ impl Default for Mission {
             targets: vec![],
             reached: vec![],
             origin: None,
+            pass: None,
         }
     }
 }
@@ -134,6 +140,14 @@ pub fn local_target(
         altitude: amsl,
     });
     p.iter().all(|v| v.is_finite()).then_some(p)
+}
+
+/// A waypoint's acceptance radius: its param2, else [`DEFAULT_ACCEPTANCE_RADIUS`].
+fn acceptance_radius(item: &MissionItem) -> f64 {
+    match item.params[1] {
+        r if item.command == cmd::NAV_WAYPOINT && r.is_finite() && r > 0.0 => r as f64,
+        _ => DEFAULT_ACCEPTANCE_RADIUS,
+    }
 }
 
 /// Items done in the step they begin (DO items), which MISSION_START on the ground looks past.
@@ -334,6 +348,7 @@ impl Commander {
     }
 
     fn next_item(&mut self) {
+        self.mission.pass = None;
         self.mission.current += 1;
         self.mission.phase = Phase::Start;
     }
@@ -341,16 +356,57 @@ impl Commander {
     /// The leg's reference toward `target` from where the reference is now.
     fn leg_to(&mut self, target: Vector3<f64>, state: &VehicleState) {
         let limits = self.auto_limits();
+        self.mission.pass = None;
         match &mut self.path {
             Some(p) => {
                 p.set_target(target);
                 p.limits = limits;
+                p.exit_speed = 0.0;
             }
             None => {
                 let (position, velocity) = self.reference(state);
                 self.path = Some(Trajectory::new(position, velocity, target, limits));
             }
         }
+    }
+
+    /// How waypoint `n` at `at`, its leg begun at `from`, is flown through: (corner speed m/s,
+    /// acceptance radius m) when it holds for no time and a waypoint follows. The speed is
+    /// PX4's multicopter speed at a waypoint (FlightTaskAuto, `computeMaxSpeedInWaypoint`: a
+    /// circle tangent to both legs within the acceptance radius r, at half the horizontal
+    /// acceleration), v = sqrt(a/2 · r · tan(α/2)), α the angle between the legs (π: straight
+    /// on), r kept under half of either leg. Conservatively, Kestrel's reference then passes
+    /// over the waypoint itself at v and turns onto the next leg there (its sideways velocity
+    /// first), rather than cutting the corner inside the radius: it runs wide of the legs by
+    /// at most about r/3.
+    fn corner(&self, n: usize, from: Vector3<f64>, at: Vector3<f64>) -> Option<(f64, f64)> {
+        let items = &self.mission.items;
+        let item = items[n];
+        if item.command != cmd::NAV_WAYPOINT || item.params[0] > 0.0 {
+            return None;
+        }
+        // the next item flown: past speed, home and payload items (a DO_JUMP: stop here)
+        let next = (n + 1..items.len()).find(|&k| {
+            let c = items[k].command;
+            !(c == cmd::DO_CHANGE_SPEED || c == cmd::DO_SET_HOME || cmd::payload(c))
+        })?;
+        if items[next].command != cmd::NAV_WAYPOINT {
+            return None;
+        }
+        let to = self.mission.targets.get(next).copied().flatten()?;
+        let (a, b) = (at - from, to - at);
+        let radius = acceptance_radius(&item)
+            .min(a.norm() / 2.0)
+            .min(b.norm() / 2.0);
+        if radius < 0.05 {
+            return None;
+        }
+        let turn = a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos();
+        let alpha = std::f64::consts::PI - turn;
+        let limits = self.auto_limits();
+        let v = (0.5 * limits.horizontal_acceleration * radius * (alpha / 2.0).tan()).sqrt();
+        // a turn (nearly) back on itself: stop there
+        (v >= MIN_CORNER_SPEED).then_some((v.min(limits.horizontal_speed), radius))
     }
 
     /// Begins the current item; true when it is done at once (DO items) and the next follows.
@@ -387,6 +443,12 @@ impl Commander {
                     self.hold_yaw = (p[3] as f64).to_radians();
                 }
                 self.leg_to(t, state);
+                if let Some((speed, radius)) = self.corner(n, here, t) {
+                    if let Some(path) = &mut self.path {
+                        path.exit_speed = speed;
+                    }
+                    self.mission.pass = Some(radius);
+                }
                 self.mission.phase = Phase::Travel;
             }
             cmd::NAV_TAKEOFF => {
@@ -557,11 +619,25 @@ impl Commander {
         match self.mission.phase {
             Phase::Travel => {
                 let item = self.mission.items[self.mission.current];
-                let radius = match item.params[1] {
-                    r if item.command == cmd::NAV_WAYPOINT && r.is_finite() && r > 0.0 => r as f64,
-                    _ => DEFAULT_ACCEPTANCE_RADIUS,
+                let radius = acceptance_radius(&item);
+                let vehicle_in = |r: f64| (state.position - target).norm() <= r;
+                // flown through: the reference on the waypoint (within this step's travel) at
+                // its corner speed, the vehicle within the acceptance radius
+                let passed = match self.mission.pass {
+                    Some(r)
+                        if (s.position - target).norm()
+                            <= s.velocity.norm() * dt + ARRIVAL_DISTANCE =>
+                    {
+                        if !vehicle_in(r) {
+                            // the vehicle lags: the reference stops on the waypoint instead
+                            self.mission.pass = None;
+                            path.exit_speed = 0.0;
+                        }
+                        vehicle_in(r)
+                    }
+                    _ => false,
                 };
-                if on_it && (state.position - target).norm() <= radius {
+                if passed || on_it && vehicle_in(radius) {
                     match item.command {
                         cmd::NAV_LAND => self.begin_landing(state),
                         // PX4 never reports an unlimited loiter reached
@@ -686,6 +762,7 @@ mod tests {
         );
         let mut worst: f64 = 0.0;
         let mut top_speed: f64 = 0.0;
+        let mut corner_speeds = vec![];
         let mut from = Vector3::new(0.0, 0.0, -10.0);
         let mut k = 0;
         for _ in 0..(120.0 / super::super::toy::DT) as usize {
@@ -699,6 +776,7 @@ mod tests {
             top_speed = top_speed.max(toy.state.velocity.norm());
             if let Some(&seq) = c.mission.reached.last() {
                 if seq as usize == k && k < 3 {
+                    corner_speeds.push(toy.state.velocity.norm());
                     from = to;
                     k += 1;
                 }
@@ -709,7 +787,12 @@ mod tests {
         }
         assert_eq!(reached(&mut c), vec![0, 1, 2, 3]);
         // degE7 holds 1.1 cm
-        assert!(worst < 0.02, "cross-track {worst}");
+        // flown through each corner at PX4's speed for a right angle and a 1 m acceptance
+        // radius, sqrt(3/2 · 1 · tan 45°) = 1.22 m/s, turning over it: a quarter metre wide
+        for v in &corner_speeds {
+            assert!((v - 1.5f64.sqrt()).abs() < 0.02, "{corner_speeds:?}");
+        }
+        assert!(worst < 0.3, "cross-track {worst}");
         assert!(
             (top_speed - c.config.cruise_speed).abs() < 0.01,
             "{top_speed}"
@@ -831,8 +914,9 @@ mod tests {
         // DO_CHANGE_SPEED is reached at once, DO_JUMP never, NAV_DELAY after its delay (PX4)
         assert_eq!(reached(&mut c), vec![0, 1, 2, 3, 2, 3, 5, 6]);
         assert!((top - 2.0).abs() < 0.01, "{top}");
-        // the takeoff to 5 m, then the waypoints at 10 m
-        assert!((height - 10.0).abs() < 1e-3, "{height}");
+        // the takeoff to 5 m, then the waypoints at 10 m (the climbing leg turns over its
+        // waypoint at 0.6 m/s: 1 cm of vertical overshoot while its climb rate is taken out)
+        assert!((height - 10.0).abs() < 0.02, "{height}");
         assert_eq!(c.landed_state(), LandedState::OnGround);
         assert_eq!(c.mission_status().state, 5);
         let _ = ready();

@@ -84,6 +84,9 @@ pub struct Trajectory {
     acceleration: Vector3<f64>,
     target: Vector3<f64>,
     pub limits: Limits,
+    /// The speed to pass the target at, m/s (0: stop on it). A mission waypoint flown through
+    /// sets it; the caller retargets before the reference reaches the target.
+    pub exit_speed: f64,
 }
 
 impl Trajectory {
@@ -100,6 +103,7 @@ impl Trajectory {
             acceleration: Vector3::zeros(),
             target,
             limits,
+            exit_speed: 0.0,
         }
     }
 
@@ -146,17 +150,43 @@ impl Trajectory {
             // step's (trapezoidal) motion ends, so that the discrete reference does not overshoot
             let along = self.velocity.dot(&d).max(0.0);
             let left = (distance - along * dt / 2.0).max(0.0);
-            let brake = ((a * dt).powi(2) / 4.0 + 2.0 * a * left).sqrt() - a * dt / 2.0;
+            let exit = self.exit_speed.max(0.0);
+            let brake =
+                ((a * dt).powi(2) / 4.0 + 2.0 * a * left + exit * exit).sqrt() - a * dt / 2.0;
             d * self.limits.speed_along(&d).min(brake)
         } else {
             Vector3::zeros()
         };
         let mut dv = wanted - self.velocity;
         let h_max = self.limits.horizontal_acceleration * dt;
-        let h = dv.xy().norm();
-        if h > h_max {
-            dv.x *= h_max / h;
-            dv.y *= h_max / h;
+        let toward = to_go.xy();
+        if distance > ARRIVAL_DISTANCE && toward.norm() > 1e-9 {
+            // the velocity across the line to the target goes first, then what is left of the
+            // limit speeds up or slows down along it: a retargeted reference (a waypoint flown
+            // through) turns onto its new line instead of drifting wide of it
+            let u = toward / toward.norm();
+            let along = u * dv.xy().dot(&u);
+            let mut across = dv.xy() - along;
+            let mut along = along;
+            let c = across.norm();
+            if c >= h_max {
+                across *= h_max / c;
+                along *= 0.0;
+            } else {
+                let room = (h_max * h_max - c * c).sqrt();
+                let a = along.norm();
+                if a > room {
+                    along *= room / a;
+                }
+            }
+            dv.x = across.x + along.x;
+            dv.y = across.y + along.y;
+        } else {
+            let h = dv.xy().norm();
+            if h > h_max {
+                dv.x *= h_max / h;
+                dv.y *= h_max / h;
+            }
         }
         let v_max = self.limits.vertical_acceleration * dt;
         dv.z = dv.z.clamp(-v_max, v_max);
@@ -331,6 +361,28 @@ mod tests {
             samples.iter().all(|s| s.position.x <= stop.x + 1e-9),
             "no overshoot"
         );
+    }
+
+    #[test]
+    fn with_an_exit_speed_the_reference_arrives_at_that_speed_within_the_limits() {
+        let l = Limits::default();
+        let target = Vector3::new(20.0, 0.0, 0.0);
+        let mut t = Trajectory::new(Vector3::zeros(), Vector3::zeros(), target, l);
+        t.exit_speed = 1.5;
+        let mut samples = vec![];
+        while (t.target() - t.sample().position).norm() > 0.05 && samples.len() < 10_000 {
+            samples.push(t.step(DT));
+        }
+        check_limits(&samples, &l);
+        // braking at 3 m/s² toward 1.5 m/s on the target
+        let left = (t.target() - t.sample().position).norm();
+        let v = t.sample().velocity.norm();
+        let expected = (1.5f64.powi(2) + 2.0 * 3.0 * left).sqrt();
+        assert!((v - expected).abs() < 0.03, "{v} m/s {left} m before, not {expected}");
+        // without it: at rest on the target
+        let mut t = Trajectory::new(Vector3::zeros(), Vector3::zeros(), target, l);
+        fly(&mut t, 30.0);
+        assert!(t.arrived());
     }
 
     #[test]
