@@ -1,11 +1,12 @@
 //! AUTO.MISSION: the stored mission flown item by item on the trajectory generator (straight
-//! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR, braking onto each waypoint so
-//! the leg's line holds), each item on when the reference is on it and the vehicle within its
-//! acceptance radius, and reported reached (MISSION_ITEM_REACHED) as PX4's navigator reports it:
-//! after the hold time, DO items at once, DO_JUMP, NAV_LOITER_UNLIM and NAV_RETURN_TO_LAUNCH
-//! never. Hold pauses; MISSION_START or AUTO.MISSION resumes the current item
-//! from where the vehicle is. Items' positions are turned into local NED when the mission
-//! starts (with the origin and home of that moment). Pure.
+//! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR; a waypoint with no hold time
+//! and a waypoint after it flown through at PX4's corner speed, the others braked onto), each
+//! item on when the reference is on it and the vehicle within its acceptance radius, and
+//! reported reached (MISSION_ITEM_REACHED) as PX4's navigator reports it: after the hold time,
+//! DO items at once, DO_JUMP, NAV_LOITER_UNLIM and NAV_RETURN_TO_LAUNCH never. From the ground
+//! a mission without a takeoff item climbs first. Hold pauses; MISSION_START or AUTO.MISSION
+//! resumes the current item from where the vehicle is. Items' positions are turned into local
+//! NED when the mission starts (with the origin and home of that moment). Pure.
 
 use nalgebra::Vector3;
 

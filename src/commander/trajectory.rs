@@ -378,7 +378,10 @@ mod tests {
         let left = (t.target() - t.sample().position).norm();
         let v = t.sample().velocity.norm();
         let expected = (1.5f64.powi(2) + 2.0 * 3.0 * left).sqrt();
-        assert!((v - expected).abs() < 0.03, "{v} m/s {left} m before, not {expected}");
+        assert!(
+            (v - expected).abs() < 0.03,
+            "{v} m/s {left} m before, not {expected}"
+        );
         // without it: at rest on the target
         let mut t = Trajectory::new(Vector3::zeros(), Vector3::zeros(), target, l);
         fly(&mut t, 30.0);
