@@ -362,7 +362,6 @@ impl Commander {
             Some(p) => {
                 p.set_target(target);
                 p.limits = limits;
-                p.exit_speed = 0.0;
             }
             None => {
                 let (position, velocity) = self.reference(state);

@@ -84,8 +84,9 @@ pub struct Trajectory {
     acceleration: Vector3<f64>,
     target: Vector3<f64>,
     pub limits: Limits,
-    /// The speed to pass the target at, m/s (0: stop on it). A mission waypoint flown through
-    /// sets it; the caller retargets before the reference reaches the target.
+    /// The speed to pass the target at, m/s (0: stop on it; `set_target` resets it). A mission
+    /// waypoint flown through sets it; the caller retargets before the reference reaches the
+    /// target.
     pub exit_speed: f64,
 }
 
@@ -110,6 +111,8 @@ impl Trajectory {
     /// A new target; the reference goes on from where it is at the velocity it has.
     pub fn set_target(&mut self, target: Vector3<f64>) {
         self.target = target;
+        // a new target is stopped on unless its caller says otherwise (a mission's corner)
+        self.exit_speed = 0.0;
     }
 
     pub fn target(&self) -> Vector3<f64> {
@@ -382,8 +385,12 @@ mod tests {
             (v - expected).abs() < 0.03,
             "{v} m/s {left} m before, not {expected}"
         );
-        // without it: at rest on the target
+        // without it: at rest on the target; a new target (a reposition) is stopped on too
         let mut t = Trajectory::new(Vector3::zeros(), Vector3::zeros(), target, l);
+        fly(&mut t, 30.0);
+        assert!(t.arrived());
+        t.exit_speed = 2.0;
+        t.set_target(Vector3::new(0.0, 10.0, 0.0));
         fly(&mut t, 30.0);
         assert!(t.arrived());
     }
