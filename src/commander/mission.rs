@@ -22,6 +22,10 @@ use crate::model::geodesy::GeoPoint;
 pub const DEFAULT_ACCEPTANCE_RADIUS: f64 = 1.0;
 /// Below this corner speed a waypoint is stopped on rather than flown through, m/s.
 const MIN_CORNER_SPEED: f64 = 0.3;
+/// The most acceptance radius the corner speed is reckoned with, m: the reference turns on the
+/// waypoint itself, and the vehicle's overshoot past it grows with the speed there (half of
+/// PX4's 1 m default keeps a right angle at 0.87 m/s).
+const MAX_CORNER_RADIUS: f64 = 0.5;
 /// Instantaneous items (DO_*) handled in one step at most (a DO_JUMP loop without a
 /// position item between must not hang the loop).
 const MAX_ITEMS_PER_STEP: usize = 64;
@@ -375,10 +379,10 @@ impl Commander {
     /// PX4's multicopter speed at a waypoint (FlightTaskAuto, `computeMaxSpeedInWaypoint`: a
     /// circle tangent to both legs within the acceptance radius r, at half the horizontal
     /// acceleration), v = sqrt(a/2 · r · tan(α/2)), α the angle between the legs (π: straight
-    /// on), r kept under half of either leg. Conservatively, Kestrel's reference then passes
-    /// over the waypoint itself at v and turns onto the next leg there (its sideways velocity
-    /// first), rather than cutting the corner inside the radius: it runs wide of the legs by
-    /// at most about r/3.
+    /// on), r kept under half of either leg and under [`MAX_CORNER_RADIUS`]. Conservatively,
+    /// Kestrel's reference then passes over the waypoint itself at v and turns onto the next
+    /// leg there (its sideways velocity first), rather than cutting the corner inside the
+    /// radius: it runs wide of the legs by at most about r/3.
     fn corner(&self, n: usize, from: Vector3<f64>, at: Vector3<f64>) -> Option<(f64, f64)> {
         let items = &self.mission.items;
         let item = items[n];
@@ -404,7 +408,8 @@ impl Commander {
         let turn = a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos();
         let alpha = std::f64::consts::PI - turn;
         let limits = self.auto_limits();
-        let v = (0.5 * limits.horizontal_acceleration * radius * (alpha / 2.0).tan()).sqrt();
+        let r = radius.min(MAX_CORNER_RADIUS);
+        let v = (0.5 * limits.horizontal_acceleration * r * (alpha / 2.0).tan()).sqrt();
         // a turn (nearly) back on itself: stop there
         (v >= MIN_CORNER_SPEED).then_some((v.min(limits.horizontal_speed), radius))
     }
@@ -787,12 +792,14 @@ mod tests {
         }
         assert_eq!(reached(&mut c), vec![0, 1, 2, 3]);
         // degE7 holds 1.1 cm
-        // flown through each corner at PX4's speed for a right angle and a 1 m acceptance
-        // radius, sqrt(3/2 · 1 · tan 45°) = 1.22 m/s, turning over it: a quarter metre wide
+        // flown through each corner at PX4's speed for a right angle, the 1 m acceptance radius
+        // reckoned as 0.5 m: sqrt(3/2 · 0.5 · tan 45°) = 0.87 m/s, turning over it, an eighth
+        // of a metre wide
+        assert_eq!(corner_speeds.len(), 3);
         for v in &corner_speeds {
-            assert!((v - 1.5f64.sqrt()).abs() < 0.02, "{corner_speeds:?}");
+            assert!((v - 0.75f64.sqrt()).abs() < 0.02, "{corner_speeds:?}");
         }
-        assert!(worst < 0.3, "cross-track {worst}");
+        assert!(worst < 0.15, "cross-track {worst}");
         assert!(
             (top_speed - c.config.cruise_speed).abs() < 0.01,
             "{top_speed}"
@@ -915,7 +922,7 @@ mod tests {
         assert_eq!(reached(&mut c), vec![0, 1, 2, 3, 2, 3, 5, 6]);
         assert!((top - 2.0).abs() < 0.01, "{top}");
         // the takeoff to 5 m, then the waypoints at 10 m (the climbing leg turns over its
-        // waypoint at 0.6 m/s: 1 cm of vertical overshoot while its climb rate is taken out)
+        // waypoint at 0.43 m/s: millimetres of vertical overshoot while its climb is taken out)
         assert!((height - 10.0).abs() < 0.02, "{height}");
         assert_eq!(c.landed_state(), LandedState::OnGround);
         assert_eq!(c.mission_status().state, 5);
