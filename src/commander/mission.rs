@@ -1,15 +1,18 @@
 //! AUTO.MISSION: the stored mission flown item by item on the trajectory generator (straight
-//! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR, braking onto each waypoint so
-//! the leg's line holds), each item reached when the reference is on it and the vehicle within
-//! its acceptance radius. Hold pauses; MISSION_START or AUTO.MISSION resumes the current item
-//! from where the vehicle is. Items' positions are turned into local NED when the mission
-//! starts (with the origin and home of that moment). Pure.
+//! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR; a waypoint with no hold time
+//! and a waypoint after it flown through at PX4's corner speed, the others braked onto), each
+//! item on when the reference is on it and the vehicle within its acceptance radius, and
+//! reported reached (MISSION_ITEM_REACHED) as PX4's navigator reports it: after the hold time,
+//! DO items at once, DO_JUMP, NAV_LOITER_UNLIM and NAV_RETURN_TO_LAUNCH never. From the ground
+//! a mission without a takeoff item climbs first. Hold pauses; MISSION_START or AUTO.MISSION
+//! resumes the current item from where the vehicle is. Items' positions are turned into local
+//! NED when the mission starts (with the origin and home of that moment). Pure.
 
 use nalgebra::Vector3;
 
 use super::manual::heading;
 use super::mission_items::{cmd, frame, MissionItem, MissionKind};
-use super::trajectory::Trajectory;
+use super::trajectory::{Trajectory, ARRIVAL_DISTANCE};
 use super::{Commander, FlightMode, Outcome};
 use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
@@ -17,6 +20,12 @@ use crate::model::geodesy::GeoPoint;
 
 /// A waypoint's acceptance radius when its param2 gives none (NaN or 0), m.
 pub const DEFAULT_ACCEPTANCE_RADIUS: f64 = 1.0;
+/// Below this corner speed a waypoint is stopped on rather than flown through, m/s.
+const MIN_CORNER_SPEED: f64 = 0.3;
+/// The most acceptance radius the corner speed is reckoned with, m: the reference turns on the
+/// waypoint itself, and the vehicle's overshoot past it grows with the speed there (half of
+/// PX4's 1 m default keeps a right angle at 0.87 m/s).
+const MAX_CORNER_RADIUS: f64 = 0.5;
 /// Instantaneous items (DO_*) handled in one step at most (a DO_JUMP loop without a
 /// position item between must not hang the loop).
 const MAX_ITEMS_PER_STEP: usize = 64;
@@ -48,6 +57,8 @@ enum Phase {
     Start,
     /// Flying to the item's position.
     Travel,
+    /// Up from the ground before a waypoint (PX4's climb work item: not reported reached).
+    Climb,
     /// On it, for so long still, s (infinite: NAV_LOITER_UNLIM).
     Wait(f64),
     /// NAV_LAND's descent.
@@ -71,6 +82,9 @@ pub struct Mission {
     pub reached: Vec<u16>,
     /// The local frame's origin (set by the autopilot each step), for the rally points.
     pub origin: Option<GeoPoint>,
+    /// The current waypoint is flown through (no hold, a waypoint next): the reference passes
+    /// it at its corner speed and the next leg begins within this radius of it, m.
+    pass: Option<f64>,
 }
 
 impl Default for Mission {
@@ -86,6 +100,7 @@ impl Default for Mission {
             targets: vec![],
             reached: vec![],
             origin: None,
+            pass: None,
         }
     }
 }
@@ -130,6 +145,32 @@ pub fn local_target(
         altitude: amsl,
     });
     p.iter().all(|v| v.is_finite()).then_some(p)
+}
+
+/// A waypoint's acceptance radius: its param2, else [`DEFAULT_ACCEPTANCE_RADIUS`].
+fn acceptance_radius(item: &MissionItem) -> f64 {
+    match item.params[1] {
+        r if item.command == cmd::NAV_WAYPOINT && r.is_finite() && r > 0.0 => r as f64,
+        _ => DEFAULT_ACCEPTANCE_RADIUS,
+    }
+}
+
+/// Items done in the step they begin (DO items), which MISSION_START on the ground looks past.
+fn instant(command: u16) -> bool {
+    matches!(
+        command,
+        cmd::DO_CHANGE_SPEED | cmd::DO_JUMP | cmd::DO_SET_HOME
+    ) || cmd::payload(command)
+}
+
+/// Items a mission may begin with on the ground: a takeoff, or a waypoint that PX4 climbs to
+/// first (straight up, to its altitude or MIS_TAKEOFF_ALT if higher) — MAVSDK's missions have
+/// no takeoff item unless asked.
+fn lifts_off(command: u16) -> bool {
+    matches!(
+        command,
+        cmd::NAV_TAKEOFF | cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME | cmd::NAV_LOITER_UNLIM
+    )
 }
 
 impl Commander {
@@ -266,9 +307,16 @@ impl Commander {
             .map(|i| local_target(i, &o, home))
             .collect();
         let on_ground = !self.armed || self.landed();
-        let item = self.mission.items[self.mission.current];
-        if on_ground && self.armed && item.command != cmd::NAV_TAKEOFF {
-            return self.refuse("Mission", "landed, and the next item is no takeoff", false);
+        let first = self.mission.items[self.mission.current..]
+            .iter()
+            .map(|i| i.command)
+            .find(|&c| !instant(c));
+        if on_ground && self.armed && !first.is_some_and(lifts_off) {
+            return self.refuse(
+                "Mission",
+                "landed, and the next item is no takeoff or waypoint",
+                false,
+            );
         }
         if !self.mission.started {
             self.mission.reset_jumps();
@@ -305,6 +353,7 @@ impl Commander {
     }
 
     fn next_item(&mut self) {
+        self.mission.pass = None;
         self.mission.current += 1;
         self.mission.phase = Phase::Start;
     }
@@ -312,6 +361,7 @@ impl Commander {
     /// The leg's reference toward `target` from where the reference is now.
     fn leg_to(&mut self, target: Vector3<f64>, state: &VehicleState) {
         let limits = self.auto_limits();
+        self.mission.pass = None;
         match &mut self.path {
             Some(p) => {
                 p.set_target(target);
@@ -322,6 +372,46 @@ impl Commander {
                 self.path = Some(Trajectory::new(position, velocity, target, limits));
             }
         }
+    }
+
+    /// How waypoint `n` at `at`, its leg begun at `from`, is flown through: (corner speed m/s,
+    /// acceptance radius m) when it holds for no time and a waypoint follows. The speed is
+    /// PX4's multicopter speed at a waypoint (FlightTaskAuto, `computeMaxSpeedInWaypoint`: a
+    /// circle tangent to both legs within the acceptance radius r, at half the horizontal
+    /// acceleration), v = sqrt(a/2 · r · tan(α/2)), α the angle between the legs (π: straight
+    /// on), r kept under half of either leg and under [`MAX_CORNER_RADIUS`]. Conservatively,
+    /// Kestrel's reference then passes over the waypoint itself at v and turns onto the next
+    /// leg there (its sideways velocity first), rather than cutting the corner inside the
+    /// radius: it runs wide of the legs by at most about r/3.
+    fn corner(&self, n: usize, from: Vector3<f64>, at: Vector3<f64>) -> Option<(f64, f64)> {
+        let items = &self.mission.items;
+        let item = items[n];
+        if item.command != cmd::NAV_WAYPOINT || item.params[0] > 0.0 {
+            return None;
+        }
+        // the next item flown: past speed, home and payload items (a DO_JUMP: stop here)
+        let next = (n + 1..items.len()).find(|&k| {
+            let c = items[k].command;
+            !(c == cmd::DO_CHANGE_SPEED || c == cmd::DO_SET_HOME || cmd::payload(c))
+        })?;
+        if items[next].command != cmd::NAV_WAYPOINT {
+            return None;
+        }
+        let to = self.mission.targets.get(next).copied().flatten()?;
+        let (a, b) = (at - from, to - at);
+        let radius = acceptance_radius(&item)
+            .min(a.norm() / 2.0)
+            .min(b.norm() / 2.0);
+        if radius < 0.05 {
+            return None;
+        }
+        let turn = a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos();
+        let alpha = std::f64::consts::PI - turn;
+        let limits = self.auto_limits();
+        let r = radius.min(MAX_CORNER_RADIUS);
+        let v = (0.5 * limits.horizontal_acceleration * r * (alpha / 2.0).tan()).sqrt();
+        // a turn (nearly) back on itself: stop there
+        (v >= MIN_CORNER_SPEED).then_some((v.min(limits.horizontal_speed), radius))
     }
 
     /// Begins the current item; true when it is done at once (DO items) and the next follows.
@@ -338,10 +428,32 @@ impl Commander {
                     self.next_item();
                     return true;
                 };
+                if landed {
+                    let z = t.z.min(self.home_z(state) - self.config.takeoff_altitude);
+                    self.leaving_ground = true;
+                    self.hold_yaw = heading(state);
+                    let top = Vector3::new(state.position.x, state.position.y, z);
+                    let limits = self.auto_limits();
+                    self.path = Some(Trajectory::new(
+                        state.position,
+                        Vector3::zeros(),
+                        top,
+                        limits,
+                    ));
+                    self.mission.phase = Phase::Climb;
+                    self.say(format!("Mission: climbing before item {n}"));
+                    return false;
+                }
                 if item.command == cmd::NAV_WAYPOINT && p[3].is_finite() {
                     self.hold_yaw = (p[3] as f64).to_radians();
                 }
                 self.leg_to(t, state);
+                if let Some((speed, radius)) = self.corner(n, here, t) {
+                    if let Some(path) = &mut self.path {
+                        path.exit_speed = speed;
+                    }
+                    self.mission.pass = Some(radius);
+                }
                 self.mission.phase = Phase::Travel;
             }
             cmd::NAV_TAKEOFF => {
@@ -368,7 +480,7 @@ impl Commander {
                 None => self.begin_landing(state),
             },
             cmd::NAV_RETURN_TO_LAUNCH => {
-                self.item_reached();
+                // PX4 hands over to RTL without a MISSION_ITEM_REACHED (MAVSDK counts on it)
                 self.next_item();
                 let _ = self.start_rtl(state);
                 return false;
@@ -388,6 +500,7 @@ impl Commander {
                 if let Some(path) = &mut self.path {
                     path.limits.horizontal_speed = limits.horizontal_speed;
                 }
+                self.item_reached();
                 self.next_item();
                 return true;
             }
@@ -418,6 +531,13 @@ impl Commander {
                     self.home_geo = Some(o);
                     self.say("Home set");
                 }
+                self.item_reached();
+                self.next_item();
+                return true;
+            }
+            c if cmd::payload(c) => {
+                // no camera or gimbal: passed over, reached at once as in PX4
+                self.item_reached();
                 self.next_item();
                 return true;
             }
@@ -459,7 +579,8 @@ impl Commander {
             if self.mission.phase != Phase::Start {
                 break;
             }
-            if landed && self.mission.items[self.mission.current].command != cmd::NAV_TAKEOFF {
+            let command = self.mission.items[self.mission.current].command;
+            if landed && !(lifts_off(command) || instant(command)) {
                 // on the ground (armed in AUTO.MISSION) with nothing to take off with
                 return self.idle_on_ground(dt);
             }
@@ -503,20 +624,32 @@ impl Commander {
         match self.mission.phase {
             Phase::Travel => {
                 let item = self.mission.items[self.mission.current];
-                let radius = match item.params[1] {
-                    r if item.command == cmd::NAV_WAYPOINT && r.is_finite() && r > 0.0 => r as f64,
-                    _ => DEFAULT_ACCEPTANCE_RADIUS,
+                let radius = acceptance_radius(&item);
+                let vehicle_in = |r: f64| (state.position - target).norm() <= r;
+                // flown through: the reference on the waypoint (within this step's travel) at
+                // its corner speed, the vehicle within the acceptance radius
+                let passed = match self.mission.pass {
+                    Some(r)
+                        if (s.position - target).norm()
+                            <= s.velocity.norm() * dt + ARRIVAL_DISTANCE =>
+                    {
+                        if !vehicle_in(r) {
+                            // the vehicle lags: the reference stops on the waypoint instead
+                            self.mission.pass = None;
+                            path.exit_speed = 0.0;
+                        }
+                        vehicle_in(r)
+                    }
+                    _ => false,
                 };
-                if on_it && (state.position - target).norm() <= radius {
+                if passed || on_it && vehicle_in(radius) {
                     match item.command {
                         cmd::NAV_LAND => self.begin_landing(state),
-                        cmd::NAV_LOITER_UNLIM => {
-                            self.item_reached();
-                            self.mission.phase = Phase::Wait(f64::INFINITY);
-                        }
-                        cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME => {
-                            self.item_reached();
-                            self.mission.phase = Phase::Wait(item.params[0].max(0.0) as f64);
+                        // PX4 never reports an unlimited loiter reached
+                        cmd::NAV_LOITER_UNLIM => self.mission.phase = Phase::Wait(f64::INFINITY),
+                        // reached once the hold time is over, as PX4's navigator reports it
+                        cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME if item.params[0] > 0.0 => {
+                            self.mission.phase = Phase::Wait(item.params[0] as f64);
                         }
                         _ => {
                             self.item_reached();
@@ -525,9 +658,16 @@ impl Commander {
                     }
                 }
             }
+            // up: the item itself begins now
+            Phase::Climb
+                if on_it && (state.position - target).norm() <= DEFAULT_ACCEPTANCE_RADIUS =>
+            {
+                self.mission.phase = Phase::Start;
+            }
             Phase::Wait(left) => {
                 let left = left - dt;
                 if left <= 0.0 {
+                    self.item_reached();
                     self.next_item();
                 } else {
                     self.mission.phase = Phase::Wait(left);
@@ -627,6 +767,7 @@ mod tests {
         );
         let mut worst: f64 = 0.0;
         let mut top_speed: f64 = 0.0;
+        let mut corner_speeds = vec![];
         let mut from = Vector3::new(0.0, 0.0, -10.0);
         let mut k = 0;
         for _ in 0..(120.0 / super::super::toy::DT) as usize {
@@ -640,6 +781,7 @@ mod tests {
             top_speed = top_speed.max(toy.state.velocity.norm());
             if let Some(&seq) = c.mission.reached.last() {
                 if seq as usize == k && k < 3 {
+                    corner_speeds.push(toy.state.velocity.norm());
                     from = to;
                     k += 1;
                 }
@@ -650,12 +792,74 @@ mod tests {
         }
         assert_eq!(reached(&mut c), vec![0, 1, 2, 3]);
         // degE7 holds 1.1 cm
-        assert!(worst < 0.02, "cross-track {worst}");
+        // flown through each corner at PX4's speed for a right angle, the 1 m acceptance radius
+        // reckoned as 0.5 m: sqrt(3/2 · 0.5 · tan 45°) = 0.87 m/s, turning over it, an eighth
+        // of a metre wide
+        assert_eq!(corner_speeds.len(), 3);
+        for v in &corner_speeds {
+            assert!((v - 0.75f64.sqrt()).abs() < 0.02, "{corner_speeds:?}");
+        }
+        assert!(worst < 0.15, "cross-track {worst}");
         assert!(
             (top_speed - c.config.cruise_speed).abs() < 0.01,
             "{top_speed}"
         );
         assert!(toy.state.position.xy().norm() < 1e-3);
+    }
+
+    #[test]
+    fn a_waypoint_is_reached_when_its_hold_time_is_over_as_px4_reports_it() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let hold = item(
+            cmd::NAV_WAYPOINT,
+            10.0,
+            0.0,
+            10.0,
+            [2.0, 0.0, 0.0, f32::NAN],
+        );
+        let photo = do_item(2000, [0.0, 0.0, 1.0, f32::NAN]); // IMAGE_START_CAPTURE
+        let items = vec![
+            hold,
+            photo,
+            wp(10.0, 10.0),
+            do_item(cmd::NAV_RETURN_TO_LAUNCH, [0.0; 4]),
+        ];
+        c.set_mission(MissionKind::Mission, items, &toy.state);
+        toy.handle(&mut c, Request::SetMode(FlightMode::Mission));
+        let corner = Vector3::new(10.0, 0.0, -10.0);
+        let dt = super::super::toy::DT;
+        let (mut t, mut arrived, mut reported) = (0.0, None, None);
+        while t < 60.0 && c.mode == FlightMode::Mission {
+            toy.step(&mut c);
+            t += dt;
+            // (degE7 holds 1.1 cm)
+            let on_it = (toy.state.position - corner).norm() < 0.02;
+            if arrived.is_none() && on_it && toy.state.velocity.norm() < 1e-3 {
+                arrived = Some((t, toy.state.position));
+            }
+            if reported.is_none() && c.mission.reached.contains(&0) {
+                reported = Some(t);
+                // still holding where it arrived, nothing after it begun
+                let at = arrived.expect("reported before arriving").1;
+                assert!(
+                    (toy.state.position - at).norm() < 1e-6,
+                    "{}",
+                    toy.state.position
+                );
+                assert_eq!(c.mission.reached, vec![0]);
+            }
+        }
+        let arrived = arrived.map(|a| a.0);
+        let (arrived, reported) = (arrived.unwrap(), reported.unwrap());
+        assert!(
+            (reported - arrived - 2.0).abs() <= 2.0 * dt,
+            "arrived {arrived:.3} s, reported {reported:.3} s"
+        );
+        // the camera item passed over (reached at once); the return item hands over to RTL
+        // without a report, as PX4's does
+        assert_eq!(reached(&mut c), vec![0, 1, 2]);
+        assert_eq!(c.mode, FlightMode::ReturnToLaunch);
     }
 
     #[test]
@@ -714,13 +918,58 @@ mod tests {
             !c.armed
         });
         assert!(!c.armed, "{:?} {:?}", c.mode, c.mission.phase);
-        assert_eq!(reached(&mut c), vec![0, 2, 3, 2, 3, 6]);
+        // DO_CHANGE_SPEED is reached at once, DO_JUMP never, NAV_DELAY after its delay (PX4)
+        assert_eq!(reached(&mut c), vec![0, 1, 2, 3, 2, 3, 5, 6]);
         assert!((top - 2.0).abs() < 0.01, "{top}");
-        // the takeoff to 5 m, then the waypoints at 10 m
-        assert!((height - 10.0).abs() < 1e-3, "{height}");
+        // the takeoff to 5 m, then the waypoints at 10 m (the climbing leg turns over its
+        // waypoint at 0.43 m/s: millimetres of vertical overshoot while its climb is taken out)
+        assert!((height - 10.0).abs() < 0.02, "{height}");
         assert_eq!(c.landed_state(), LandedState::OnGround);
         assert_eq!(c.mission_status().state, 5);
         let _ = ready();
+    }
+
+    #[test]
+    fn from_the_ground_a_mission_without_a_takeoff_climbs_first_as_px4_does() {
+        let mut c = Commander::default();
+        let mut toy = Toy::on_ground();
+        c.update_home(&toy.state, Some(GeoPoint::default()), true);
+        let items = vec![
+            do_item(cmd::DO_CHANGE_SPEED, [1.0, 3.0, -1.0, 0.0]),
+            wp(10.0, 0.0),
+            wp(0.0, 0.0),
+        ];
+        c.set_mission(MissionKind::Mission, items, &toy.state);
+        toy.handle(&mut c, Request::Arm { force: false });
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Accepted
+        );
+        let mut drift_low: f64 = 0.0;
+        toy.run(&mut c, 60.0, |c, t| {
+            if -t.state.position.z < 9.9 && c.mission.reached.len() < 2 {
+                drift_low = drift_low.max(t.state.position.xy().norm());
+            }
+            c.mission.current >= 3
+        });
+        // straight up to the first waypoint's 10 m, then its leg; the climb is not reported
+        assert!(drift_low < 1e-6, "moved {drift_low} m before reaching 10 m");
+        assert_eq!(reached(&mut c), vec![0, 1, 2]);
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m == "Mission: climbing before item 1"));
+        // a landing first is refused on the ground
+        let mut c = Commander::default();
+        let toy = Toy::on_ground();
+        c.update_home(&toy.state, Some(GeoPoint::default()), true);
+        let land = item(cmd::NAV_LAND, 0.0, 0.0, 0.0, [0.0, 0.0, 0.0, f32::NAN]);
+        c.set_mission(MissionKind::Mission, vec![land], &toy.state);
+        toy.handle(&mut c, Request::Arm { force: false });
+        assert!(matches!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Denied(_)
+        ));
     }
 
     #[test]
