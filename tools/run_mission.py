@@ -4,7 +4,8 @@ how well it went: duration (simulated), each item reached and when, maximum and 
 error of each leg from the plant's truth log, energy drawn, result; a JSON report and a PNG (the
 flown track over the plan, top view, and the altitude profile).
 
-    tools/run_mission.py FILE [--speed max|N] [--seed N] [--controller pid|lqr] [--out DIR] [--instance N]
+    tools/run_mission.py FILE [--own-sitl | --connect ADDR] [--instance N] [--truth-addr ADDR|none]
+                         [--speed max|N] [--seed N] [--controller pid|lqr] [--out DIR]
 
 Why a Python tool and not `kestrel mission`: the report needs matplotlib for its picture and
 reuses the test harness (tests/python/sitl.py: `kestrel sitl` on free ports, every wait bounded
@@ -12,13 +13,22 @@ in simulated time and in wall time, commands resent as ground stations resend th
 group killed whatever happens) -- the same code the tests fly with, so the runner and the tests
 cannot drift apart; a Rust subcommand would have to reimplement both.
 
-The runner always starts its own `kestrel sitl` (target/release/kestrel, KESTREL_BIN_DIR
-overrides) in a temporary folder with its own --log-dir and --truth-log. The plant has no
-command-line flag for its home (only the sensor TOML), so when the plan's plannedHomePosition
-differs from the plant's home the plan's items, fence and rally points are shifted by that
-offset (plan home -> vehicle home, north/east metres kept); the report says so.
+Which SITL: with --own-sitl it starts its own; with --connect ADDR it attaches to the one there;
+with neither it looks for about PROBE_WALL_S (1.5 s) of wall time for a Kestrel on 127.0.0.1:14580+i
+(i = --instance, default 0) and attaches to it if one answers, else starts its own. 14580+i is
+the autopilot's own API-link port (docs/PORTS-AND-MESSAGES.md): the runner talks to it from a
+port of its own and the link answers it as one more peer, so QGroundControl on 14550 and MAVSDK
+on 14540+i keep their streams (binding either port would take it from them). ADDR is that kind
+of address, `[udpout:]HOST:PORT` (18570+i, the GCS link's own port, works too), or
+`udpin:HOST:PORT` to listen where a link streams (14540+i when no MAVSDK holds it).
 
-Deterministic: the runner schedules everything in simulated time. It starts the SITL with
+Its own SITL: `kestrel sitl` (target/release/kestrel, KESTREL_BIN_DIR overrides) in a temporary
+folder with its own --log-dir and --truth-log. The plant has no command-line flag for its home
+(only the sensor TOML), so when the plan's plannedHomePosition differs from the plant's home the
+plan's items, fence and rally points are shifted by that offset (plan home -> vehicle home,
+north/east metres kept); the report says so.
+
+Deterministic (its own SITL): the runner schedules everything in simulated time. It starts the SITL with
 --start-held and drives the control loop's hold, KES_CMD_SIM_HOLD (MAV_CMD_USER_1, see
 docs/PORTS-AND-MESSAGES.md): it sets the parameters and uploads the lists while the simulation
 stands at its second sample, then advances it in steps of HOLD_STEP_S, trying to arm at each hold
@@ -26,6 +36,20 @@ stands at its second sample, then advances it in steps of HOLD_STEP_S, trying to
 a hold, releases it with a hold on the end of the mission (disarmed, or the mission complete) or
 the time budget, and stops the SITL while it is held there. So a plan flown twice with the same
 seed gives the same truth log, byte for byte (the report's truth_sha256), at any --speed.
+
+Attached (the report's "attached": true): the SITL is someone else's, so the runner neither
+restarts nor holds it (--speed, --seed, --controller are that SITL's; no determinism is claimed,
+no truth_sha256). It refuses an armed vehicle; shifts the plan to where the vehicle truly stands
+(the truth; else its HOME_POSITION); uploads, arms in AUTO.MISSION as soon as the vehicle is
+ready, flies to the end and reports as above. The cross-track comes from the ground truth the
+running plant streams (HIL_STATE_QUATERNION to --truth-addr, default 127.0.0.1:19410+i, which
+`kestrel sitl --instance i` gives its plant; the runner listens there); when none arrives it
+measures the autopilot's LOCAL_POSITION_NED instead and the report says the track is the
+estimate, not truth ("track", "track_note"). Each item's time is the truth's clock when its
+MISSION_ITEM_REACHED is read (no log to read it from). Whatever happens it leaves the vehicle
+landed and disarmed (a landing where it is, if it flies) and the SITL running (the report's
+"left"). It beats as a companion computer (HEARTBEAT type ONBOARD_CONTROLLER, to stay a peer of
+the link), not as a ground station, so its leaving never trips the data-link-loss failsafe.
 
 Exit status 0 only if the mission completed.
 """
@@ -325,6 +349,358 @@ def fly(plan, args, work):
     return rep
 
 
+# --- attached to a running SITL -------------------------------------------------------------------
+
+API_BIND_PORT = 14580  # kestrel's API link binds 127.0.0.1:14580+i: scripts talk to it from any port
+TRUTH_PORT = 19410  # `kestrel sitl` has its plant stream ground truth to 127.0.0.1:19410+i
+PROBE_WALL_S = 1.5  # how long the runner looks for a running SITL before it starts its own
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+HOME_POSITION, EXTENDED_SYS_STATE, GPS_GLOBAL_ORIGIN, HEARTBEAT_ID = 242, 245, 49, 0
+REQUEST_MESSAGE, NAV_LAND_CMD = 512, 21
+ON_GROUND = 1  # MAV_LANDED_STATE
+HOME_SAME_M = 0.05  # a vehicle this close to the plan's home stands at it (no shift)
+POLL_S = 0.5  # while waiting for the disarm, the armed state is asked this often (simulated s)
+
+
+def parse_connect(text):
+    """`--connect`'s address: ("out", host, port) for `[udp:|udpout:]HOST:PORT`, the autopilot's
+    own port (the runner talks to it from a port of its own and the autopilot answers it as a
+    peer), or ("in", host, port) for `udpin:HOST:PORT`, the port the autopilot streams to (the
+    runner binds it, as MAVSDK binds 14540)."""
+    kind, rest = "out", text.strip()
+    for prefix, k in (("udpin:", "in"), ("udpout:", "out"), ("udp:", "out")):
+        if rest.startswith(prefix):
+            kind, rest = k, rest[len(prefix):]
+            break
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--connect {text!r}: not [udpin:|udpout:]HOST:PORT")
+    return kind, host or "127.0.0.1", int(port)
+
+
+def parse_addr(text):
+    """HOST:PORT, or None for "none"."""
+    if text.strip().lower() == "none":
+        return None
+    host, sep, port = text.strip().rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{text!r}: not HOST:PORT or none")
+    return host or "127.0.0.1", int(port)
+
+
+def choose(args):
+    """What the runner does: "own" (start a SITL), "attach" (to --connect's address), or "probe"
+    (attach to 127.0.0.1:14580+i if a Kestrel answers there within PROBE_WALL_S, else start
+    one); and the address to attach to."""
+    i = args.instance or 0
+    if args.own_sitl:
+        return "own", None
+    if args.connect:
+        return "attach", parse_connect(args.connect)
+    return "probe", ("out", "127.0.0.1", API_BIND_PORT + i)
+
+
+def hil_state_ne(msg, ref):
+    """(time s, north, east, down m) of a HIL_STATE_QUATERNION relative to ref (lat, lon, alt m MSL)."""
+    n, e = ne_between(ref[0], ref[1], msg.lat * 1e-7, msg.lon * 1e-7)
+    return msg.time_usec * 1e-6, n, e, ref[2] - msg.alt * 1e-3
+
+
+def track_array(rows):
+    """Rows of (time_s, x_m, y_m, z_m) as the truth log's columns (a numpy record array)."""
+    import numpy as np
+    a = np.array(sorted(rows), dtype=float).reshape(-1, 4)
+    return np.rec.fromarrays(a.T, names="time_s,x_m,y_m,z_m")
+
+
+class _NotOurs:
+    """Stands in for the harness's Process: the SITL is someone else's (no log, never stopped)."""
+
+    class proc:
+        @staticmethod
+        def poll():
+            return None
+
+    @staticmethod
+    def tail(lines=40):
+        return "(attached to a running SITL: its log is not the runner's)"
+
+
+def _link(kind, host, port):
+    """A pymavlink UDP connection: bound to a port of its own and talking to (host, port) ("out"),
+    or bound to (host, port) ("in")."""
+    import socket
+    from sitl import RCVBUF, client
+    from conftest import set_rcvbuf
+    if kind == "in":
+        m = client()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        set_rcvbuf(sock, RCVBUF)
+        sock.bind((host, port))  # no SO_REUSEADDR: a port someone else holds is an error, not shared
+        sock.setblocking(False)
+        m.port.close()
+        m.port, m.fd = sock, sock.fileno()
+        return m
+    m = client()
+    addr = (socket.gethostbyname(host), port)
+    m.clients.add(addr)  # pymavlink's udpin sends to the addresses it heard from: this one first
+    m.clients_last_alive[addr] = time.time()
+    return m
+
+
+def attached_client(kind, host, port, truth_addr):
+    """A harness client of a SITL the runner did not start, with the truth listener."""
+    from sitl import Client
+
+    class Attached(Client):
+        """Beats as a companion computer, not a ground station: a GCS HEARTBEAT would start the
+        autopilot's data-link-loss clock, which would run out after the runner left. Drains the
+        plant's truth stream while it waits and keeps its clock from it (at --speed max the
+        autopilot's telemetry is decimated; the truth is not)."""
+
+        def send_heartbeat(self):
+            self.m.mav.heartbeat_send(MAV_TYPE_ONBOARD_CONTROLLER, 8, 0, 0, 4)  # MAV_AUTOPILOT_INVALID, ACTIVE
+
+        def _tick(self, now):
+            self.drain_truth()
+            super()._tick(now)
+
+        def drain_truth(self):
+            if self.truth_sock is None:
+                return
+            while True:
+                try:
+                    data = self.truth_sock.recv(2048)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:
+                    return
+                try:
+                    msgs = self.truth_parser.parse_buffer(data) or []
+                except Exception:
+                    self.truth_bad += 1  # untrusted input: counted, never fatal
+                    continue
+                for msg in msgs:
+                    if msg.get_type() == "HIL_STATE_QUATERNION":
+                        self.truth_msgs.append(msg)
+                        self.sim_ms = max(self.sim_ms, msg.time_usec // 1000)
+
+    c = Attached(_link(kind, host, port), _NotOurs(), "1", name="attached")
+    c.truth_sock, c.truth_msgs, c.truth_bad, c.truth_error = None, [], 0, None
+    if truth_addr is not None:
+        import socket
+        from pymavlink import mavutil
+        from conftest import set_rcvbuf
+        from sitl import RCVBUF
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        set_rcvbuf(s, RCVBUF)
+        try:
+            s.bind(truth_addr)
+            s.setblocking(False)
+            c.truth_sock = s
+            c.truth_parser = mavutil.mavlink.MAVLink(None)
+            c.truth_parser.robust_parsing = True
+        except OSError as e:
+            s.close()
+            c.truth_error = f"cannot listen for truth on {truth_addr[0]}:{truth_addr[1]}: {e}"
+    return c
+
+
+def probe(c, wall_s=PROBE_WALL_S):
+    """The autopilot's HEARTBEAT within wall_s of wall time (asked for by REQUEST_MESSAGE, so a
+    Kestrel answers at once), or None. In "in" mode nothing can be sent before the stream comes."""
+    deadline = time.monotonic() + wall_s
+    hb = lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != 6
+    count = {"sent": 0, "acks": 0}
+
+    def ack(m):
+        if m.get_type() == "COMMAND_ACK" and m.command == REQUEST_MESSAGE:
+            count["acks"] += 1
+
+    c.watchers.append(ack)
+    try:
+        while time.monotonic() < deadline:
+            c.send_heartbeat()
+            c.m.mav.command_long_send(0, 0, REQUEST_MESSAGE, 0, HEARTBEAT_ID, 0, 0, 0, 0, 0, 0)
+            count["sent"] += 1
+            got = c.wait("", hb, wall_s=min(0.5, max(0.01, deadline - time.monotonic())), fail=False)
+            if got is not None:
+                c.target_system, c.target_component = got.get_srcSystem(), got.get_srcComponent()
+                return got
+        return None
+    finally:
+        c.watchers.remove(ack)
+        # the probe's ACKs still to come are no answer to a later REQUEST_MESSAGE
+        c._stale_acks[REQUEST_MESSAGE] += max(0, count["sent"] - count["acks"])
+
+
+def poll_armed(c):
+    """A REQUEST_MESSAGE(HEARTBEAT) whose ACK nobody waits for (the HEARTBEATs stream at 1 Hz of
+    wall time: at --speed max a minute of simulated time apart)."""
+    c._stale_acks[REQUEST_MESSAGE] += 1
+    c.m.mav.command_long_send(c.target_system, c.target_component, REQUEST_MESSAGE, 0, HEARTBEAT_ID, 0, 0, 0, 0, 0, 0)
+
+
+def wait_disarmed(c, sim_s):
+    """A HEARTBEAT without the armed flag, after one with it (a HEARTBEAT built before the arming
+    may still be on its way), within sim_s of simulated time; the armed state asked every POLL_S."""
+    seen = {"armed": False}
+
+    def disarmed(m):
+        if m.get_type() != "HEARTBEAT" or m.get_srcComponent() != 1 or m.type == 6:
+            return False
+        seen["armed"] = seen["armed"] or bool(m.base_mode & 128)
+        return seen["armed"] and not m.base_mode & 128
+
+    h = c.every(POLL_S, lambda: poll_armed(c))
+    try:
+        return c.wait("the disarm", disarmed, sim_s=sim_s)
+    finally:
+        c.stop(h)
+
+
+def leave_landed(c, sim_s=120.0):
+    """Whatever happened: the vehicle landed and disarmed (a landing where it is if it flies), the
+    SITL left running. Returns what it left, in words."""
+    result, hb = c.request_message(HEARTBEAT_ID, "HEARTBEAT")
+    if hb is None:
+        return f"unknown (no HEARTBEAT: REQUEST_MESSAGE said {result})"
+    if not hb.base_mode & 128:
+        return "landed, disarmed"
+    _, ext = c.request_message(EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE")
+    if ext is not None and ext.landed_state == ON_GROUND:
+        c.command(ARM, 0)
+    else:
+        c.command(NAV_LAND_CMD)
+    wait_disarmed(c, sim_s)
+    return "landed, disarmed (the runner landed it)" if ext is None or ext.landed_state != ON_GROUND \
+        else "landed, disarmed (the runner disarmed it)"
+
+
+def fly_attached(plan0, c, args):
+    """Uploads, arms in AUTO.MISSION, flies and measures on a SITL someone else runs; leaves it
+    landed, disarmed and running. The plan is shifted to the vehicle's home (HOME_POSITION)."""
+    console = io.StringIO()
+    rep = dict(reached=[], result="failed", plan=plan0, home=None, off=None, truth=None)
+    est = []  # (time s, north, east, down) from LOCAL_POSITION_NED, the fallback track
+    left = None
+    armed_by_us = False
+    try:
+        with contextlib.redirect_stdout(console):
+            c.heartbeat_wall_s = 1.0  # a peer silent for 10 s is forgotten by the link
+            hb = c.last.get("HEARTBEAT")
+            if hb is not None and hb.base_mode & 128:
+                raise RuntimeError("the vehicle is armed: the runner flies a mission only from the ground")
+            # the vehicle's home (set at its first fix): the plan goes there, the truth is measured from it
+            k = 0
+            while True:
+                result, home_msg = c.request_message(HOME_POSITION, "HOME_POSITION")
+                if home_msg is not None:
+                    break
+                k += 1
+                if k * HOLD_STEP_S > READY_LIMIT_S:
+                    raise RuntimeError(f"no home position within {READY_LIMIT_S:g} s (REQUEST_MESSAGE said {result})")
+                c.wait_for(HOLD_STEP_S)
+            home = (home_msg.latitude * 1e-7, home_msg.longitude * 1e-7, home_msg.altitude * 1e-3)
+            _, origin = c.request_message(GPS_GLOBAL_ORIGIN, "GPS_GLOBAL_ORIGIN")
+            if not c.truth_msgs:
+                c.wait("", lambda m: bool(c.truth_msgs), wall_s=1.0, fail=False)
+        # the plan goes where the vehicle truly stands (as the own SITL's plan goes to the plant's
+        # home), not to its estimated home, which is off by the estimate's error
+        ref, rep["home_from"] = home, "HOME_POSITION (the estimate)"
+        if c.truth_msgs:
+            m = c.truth_msgs[-1]
+            ref, rep["home_from"] = (m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3), "the truth where the vehicle stood"
+        ph = plan0["home"]
+        if not any(math.isnan(v) for v in ph) and math.hypot(*ne_between(ph[0], ph[1], ref[0], ref[1])) < HOME_SAME_M:
+            ref = tuple(ph)  # the plan's home: not shifted by the truth's 1e-7 degree steps
+        home = ref
+        plan, off = shifted(plan0, home)
+        rep.update(plan=plan, home=list(home), off=off)
+        origin_ne = (0.0, 0.0, 0.0) if origin is None else (
+            *ne_between(home[0], home[1], origin.latitude * 1e-7, origin.longitude * 1e-7),
+            home[2] - origin.altitude * 1e-3)
+        for kind, name in ((MISSION, "items"), (FENCE, "fence"), (RALLY, "rally")):
+            if plan[name] or kind == MISSION:
+                with contextlib.redirect_stdout(console):
+                    result = upload(c, plan[name], kind)
+                if result != 0:
+                    raise RuntimeError(f"upload of the {name} refused: MAV_MISSION_RESULT {result}")
+        from tqdm import tqdm
+        total = len(plan["items"])
+        bar = tqdm(total=total, desc="items reached", unit="item", file=sys.stderr)
+        reached, state = [], {"seen": set(), "complete": False}
+
+        def watch(m):
+            t = m.get_type()
+            if t == "MISSION_ITEM_REACHED":
+                # the clock is the truth's, drained just before this message was handled
+                reached.append((m.seq, c.sim_ms / 1000.0))
+                if m.seq not in state["seen"]:
+                    state["seen"].add(m.seq)
+                    bar.update(1)
+            elif t == "MISSION_CURRENT" and m.mission_state == COMPLETE:
+                state["complete"] = True
+            elif t == "LOCAL_POSITION_NED":
+                est.append((m.time_boot_ms / 1000.0, m.x + origin_ne[0], m.y + origin_ne[1], m.z + origin_ne[2]))
+
+        c.watchers.append(watch)
+        with contextlib.redirect_stdout(console):
+            b0 = c.fresh(147, "BATTERY_STATUS")
+            k, mission_mode = 0, False
+            while not (mission_mode := mission_mode or c.command(DO_SET_MODE, 1, 4, 4) == ACCEPTED) \
+                    or c.command(ARM, 1) != ACCEPTED:
+                k += 1
+                if k * HOLD_STEP_S > READY_LIMIT_S:
+                    raise RuntimeError(f"not ready to arm within {READY_LIMIT_S:g} s: " + "; ".join(c.texts[-3:]))
+                c.wait_for(HOLD_STEP_S)
+            armed_by_us = True
+            c.drain_truth()
+            t0 = c.sim_ms / 1000.0
+            last_nav = max((k for k, it in enumerate(plan["items"]) if it["command"] in POSITIONAL | {RETURN}),
+                           default=total - 1)
+            ends_landed = bool(plan["items"]) and plan["items"][last_nav]["command"] in (LAND, RETURN)
+            budget = sim_budget(plan, legs_ne(plan, home))
+            if not ends_landed:
+                c.wait("the mission complete", lambda m: state["complete"], sim_s=budget)
+                c.command(NAV_LAND_CMD)  # ending in the air: landed where it is, as the runner leaves it landed
+            wait_disarmed(c, budget)
+            c.drain_truth()
+            t_end = c.sim_ms / 1000.0
+            b1 = c.fresh(147, "BATTERY_STATUS")
+        bar.close()
+        rep.update(t0=t0, t_end=t_end, duration_s=round(t_end - t0, 3), reached=reached, texts=list(c.texts[-30:]),
+                   battery=[b0, b1], mission_complete=state["complete"] or not ends_landed)
+        rep["result"] = "completed"
+    except Exception as e:
+        rep["error"] = f"{type(e).__name__}: {e}"[-3000:]
+    finally:
+        with contextlib.redirect_stdout(console):
+            try:
+                left = leave_landed(c) if armed_by_us or "error" in rep else "landed, disarmed"
+            except Exception as e:
+                left = f"unknown ({type(e).__name__}: {e})"[:500]
+            c.drain_truth()
+            c.close()
+            if c.truth_sock is not None:
+                c.truth_sock.close()
+    rep["console"] = console.getvalue()
+    rep["left"] = left
+    t0 = rep.get("t0", -math.inf)
+    t1 = rep.get("t_end", math.inf)
+    home = rep["home"]
+    truth = [hil_state_ne(m, home) for m in c.truth_msgs if t0 - 1.0 <= m.time_usec * 1e-6 <= t1 + 1.0] if home else []
+    if truth and "t0" in rep:
+        rep["track"], rep["truth"] = "truth", track_array(truth)
+    elif est and "t0" in rep:
+        rep["track"], rep["truth"] = "estimate", track_array([r for r in est if t0 - 1.0 <= r[0] <= t1 + 1.0] or est)
+    else:
+        rep["track"] = None
+    rep["truth_samples"], rep["estimate_samples"], rep["truth_bad"] = len(c.truth_msgs), len(est), c.truth_bad
+    rep["truth_error"] = c.truth_error
+    return rep
+
+
 # --- measuring ----------------------------------------------------------------------------------
 
 def load_truth(path):
@@ -341,11 +717,12 @@ def seg_dist(p, a, b):
     return np.linalg.norm(p - (a + s[:, None] * d), axis=1)
 
 
-def measure(plan, rep, truth):
+def measure(plan, rep, truth, home=PLANT_HOME):
     """Cross-track per leg: between reaching item a and reaching the next positional item b, the
-    horizontal distance of the truth from the segment a-b (repeated legs of a DO_JUMP pooled)."""
+    horizontal distance of the truth (north/east metres from `home`) from the segment a-b
+    (repeated legs of a DO_JUMP pooled)."""
     import numpy as np
-    ne = legs_ne(plan, PLANT_HOME)
+    ne = legs_ne(plan, home)
     t = truth["time_s"]
     xy = np.column_stack([truth["x_m"], truth["y_m"]])
     where = {}
@@ -373,19 +750,19 @@ def measure(plan, rep, truth):
     return out
 
 
-def plot(plan, rep, truth, png):
+def plot(plan, rep, truth, png, home=PLANT_HOME, label="flown (truth)"):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    ne = legs_ne(plan, PLANT_HOME)
+    ne = legs_ne(plan, home)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5.5))
-    ax.plot(truth["y_m"], truth["x_m"], lw=1.0, label="flown (truth)")
+    ax.plot(truth["y_m"], truth["x_m"], lw=1.0, label=label)
     pts = [(k, p) for k, p in enumerate(ne) if p is not None]
     if pts:
         ax.plot([p[1] for _, p in pts], [p[0] for _, p in pts], "o--", color="C3", ms=5, lw=0.8, label="plan")
         for k, p in pts:
             ax.annotate(str(k), (p[1], p[0]), textcoords="offset points", xytext=(4, 4), fontsize=8)
-    poly = [ne_between(PLANT_HOME[0], PLANT_HOME[1], i["lat"], i["lon"]) for i in plan["fence"] if i["command"] == POLY_IN]
+    poly = [ne_between(home[0], home[1], i["lat"], i["lon"]) for i in plan["fence"] if i["command"] == POLY_IN]
     if poly:
         poly.append(poly[0])
         ax.plot([p[1] for p in poly], [p[0] for p in poly], color="C2", lw=1.0, label="fence (inclusion)")
@@ -405,34 +782,88 @@ def plot(plan, rep, truth, png):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("file")
-    ap.add_argument("--speed", default="max")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--controller", choices=["pid", "lqr"], default="pid")
+    ap.add_argument("--speed", default=None, help="own SITL: simulated s per wall s, or max (default max)")
+    ap.add_argument("--seed", type=int, default=None, help="own SITL: the plant's seed (default 1)")
+    ap.add_argument("--controller", choices=["pid", "lqr"], default=None, help="own SITL: pid (default) or lqr")
     ap.add_argument("--out", type=Path)
-    ap.add_argument("--instance", type=int)
+    ap.add_argument("--instance", type=int, help="instance i: attach to 127.0.0.1:14580+i, truth on 19410+i; "
+                    "or start the own SITL as instance i")
+    ap.add_argument("--own-sitl", action="store_true", help="always start an own SITL (deterministic), never attach")
+    ap.add_argument("--connect", metavar="ADDR", help="attach to the autopilot at [udpout:]HOST:PORT (its own "
+                    "port: 14580+i the API link, 18570+i the GCS link), or listen on udpin:HOST:PORT where it streams")
+    ap.add_argument("--truth-addr", metavar="ADDR|none", help="attached: where to listen for the plant's truth "
+                    "(default 127.0.0.1:19410+i); none: measure the estimate")
     args = ap.parse_args(argv)
+    if args.own_sitl and args.connect:
+        ap.error("--own-sitl and --connect exclude each other")
+    how, where = choose(args)
+    i = args.instance or 0
+    truth_addr = parse_addr(args.truth_addr) if args.truth_addr else ("127.0.0.1", TRUTH_PORT + i)
     src = Path(args.file)
     plan0 = load(src)
-    plan, off = shifted(plan0, PLANT_HOME)
     out = args.out or Path("runs") / src.stem
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.monotonic()
+    c = None
+    if how != "own":
+        c = attached_client(*where, truth_addr)
+        if probe(c) is None:
+            with contextlib.redirect_stdout(io.StringIO()):
+                c.close()
+            if c.truth_sock is not None:
+                c.truth_sock.close()
+            c = None
+            if how == "attach":
+                print(f"no Kestrel answered on {args.connect} within {PROBE_WALL_S:g} s", file=sys.stderr)
+                return 2
+    attached = c is not None
+    if attached:
+        print(f"attached to the SITL at {where[1]}:{where[2]} ({'listening' if where[0] == 'in' else 'talking to it'}); "
+              "the flight is not deterministic", file=sys.stderr)
+        ignored = [f for f in ("speed", "seed", "controller") if getattr(args, f) is not None]
+        if ignored:
+            print("attached: " + ", ".join("--" + f for f in ignored) + " are the running SITL's, ignored", file=sys.stderr)
+    args.speed = args.speed or "max"
+    args.seed = 1 if args.seed is None else args.seed
+    args.controller = args.controller or "pid"
     with tempfile.TemporaryDirectory(prefix="run_mission_") as work:
-        rep = fly(plan, args, Path(work))
-        truth_path = Path(work) / "truth.csv"
-        truth = load_truth(truth_path) if truth_path.exists() and truth_path.stat().st_size > 0 else None
-        report = dict(plan=str(src), speed=args.speed, seed=args.seed, controller=args.controller,
-                      result=rep["result"], error=rep.get("error"), wall_s=round(time.monotonic() - wall0, 2),
-                      home=list(PLANT_HOME), plan_home=plan0["home"],
+        if attached:
+            rep = fly_attached(plan0, c, args)
+            plan, off, home = rep["plan"], rep["off"], rep["home"] or list(PLANT_HOME)
+            truth, truth_path = rep["truth"], None
+            (Path(work) / "console.txt").write_text(rep["console"])
+        else:
+            plan, off = shifted(plan0, PLANT_HOME)
+            home = list(PLANT_HOME)
+            rep = fly(plan, args, Path(work))
+            truth_path = Path(work) / "truth.csv"
+            truth = load_truth(truth_path) if truth_path.exists() and truth_path.stat().st_size > 0 else None
+        report = dict(plan=str(src), attached=attached, result=rep["result"], error=rep.get("error"),
+                      **({"home_from": rep.get("home_from")} if attached else {}),
+                      wall_s=round(time.monotonic() - wall0, 2), home=list(home), plan_home=plan0["home"],
                       shifted_m=None if off is None else [round(off[0], 3), round(off[1], 3)],
                       items=len(plan["items"]), fence_items=len(plan["fence"]), rally_points=len(plan["rally"]))
+        if attached:
+            report.update(connect=f"{'udpin' if where[0] == 'in' else 'udpout'}:{where[1]}:{where[2]}",
+                          track=rep["track"], truth_addr=None if truth_addr is None else f"{truth_addr[0]}:{truth_addr[1]}",
+                          truth_samples=rep["truth_samples"], estimate_samples=rep["estimate_samples"],
+                          left=rep["left"],
+                          determinism="none: attached to a running SITL, the runner neither starts nor holds it")
+            if rep["track"] == "estimate":
+                why = (rep["truth_error"] or ("not listened for (--truth-addr none)" if truth_addr is None
+                                              else f"nothing arrived on {report['truth_addr']}"))
+                report["track_note"] = (f"no ground truth ({why}): the track and the legs' cross-track are the "
+                                        "autopilot's estimate (LOCAL_POSITION_NED), not truth")
+        else:
+            report.update(speed=args.speed, seed=args.seed, controller=args.controller)
         if off is not None:
-            report["note"] = (f"the plan's home differs from the plant's (no home flag on firmware-sim): items "
-                              f"shifted {off[0]:.1f} m north, {off[1]:.1f} m east")
+            report["note"] = (f"the plan's home differs from the vehicle's: items shifted {off[0]:.1f} m north, "
+                              f"{off[1]:.1f} m east" + ("" if attached else " (no home flag on firmware-sim)"))
         if "t0" in rep:
             report["duration_s"] = rep["duration_s"]
-            # the simulated times the runner held at: its start, the arming, the end
-            report["holds_s"] = dict(zip(("start", "armed", "end"), rep["holds"]))
+            if not attached:
+                # the simulated times the runner held at: its start, the arming, the end
+                report["holds_s"] = dict(zip(("start", "armed", "end"), rep["holds"]))
             report["reached"] = [dict(seq=s, t_s=round(ts - rep["t0"], 3)) for s, ts in rep["reached"]]
             report["not_reached"] = [k for k, it in enumerate(plan["items"]) if it["command"] in POSITIONAL
                                      and k not in {s for s, _ in rep["reached"]}]
@@ -449,13 +880,14 @@ def main(argv=None):
             report["statustexts"] = rep["texts"]
             if report["not_reached"]:
                 report["result"] = "incomplete"
-        if truth is not None:
+        if truth_path is not None and truth is not None:
             import hashlib
             # the same plan, seed and speed max give the same truth log (issue 10 item 5): compare this
             report["truth_sha256"] = hashlib.sha256(truth_path.read_bytes()).hexdigest()
         if truth is not None and len(truth):
-            report["legs"] = measure(plan, rep, truth) if "t0" in rep else {}
-            plot(plan, rep, truth, out / "report.png")
+            report["legs"] = measure(plan, rep, truth, home) if "t0" in rep else {}
+            label = "flown (estimate)" if attached and rep["track"] == "estimate" else "flown (truth)"
+            plot(plan, rep, truth, out / "report.png", home, label)
             report["png"] = str(out / "report.png")
         (out / "report.json").write_text(json.dumps(report, indent=1, default=str))
         if rep["result"] != "completed":

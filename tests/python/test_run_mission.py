@@ -1,7 +1,10 @@
-"""tools/run_mission.py: the square plan flown end to end at --speed max with a fixed seed (exit 0,
-every item reached, each leg within 1.5 m of its line by the plant's truth, the JSON report and
-the PNG written); flown twice with the same seed it gives the same truth log byte for byte, with
-another seed another; a QGC WPL 110 file read into the same items as the equivalent .plan. And
+"""tools/run_mission.py: the square plan flown end to end on its own SITL at --speed max with a
+fixed seed (exit 0, every item reached, each leg within 1.5 m of its line by the plant's truth,
+the JSON report and the PNG written); flown twice with the same seed it gives the same truth log
+byte for byte, with another seed another; a QGC WPL 110 file read into the same items as the
+equivalent .plan; attached to a SITL someone else started (--connect), it flies the square,
+measures the legs from the truth that SITL's plant streams (within 1.0 m), says it was attached
+(no truth hash) and leaves that SITL running, landed and disarmed. And
 the control loop's simulation hold the runner drives (KES_CMD_SIM_HOLD): the clock stands while
 held, a command sent while held applies at exactly the held sample, a release runs on, a retry
 does not hold again."""
@@ -16,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl import ACCEPTED, CLOCKED, Sitl
+from conftest import free_port
+from sitl import ACCEPTED, ARMED, CLOCKED, ON_GROUND, Sitl
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tools"))
@@ -31,7 +35,8 @@ def fly_square(tmp_path, seed, name="square", timeout=110):
     out = tmp_path / name
     env = dict(os.environ)
     env.setdefault("KESTREL_BIN_DIR", str(ROOT / "target" / "release"))
-    run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(SQUARE), "--speed", "max",
+    # --own-sitl: never attach to a SITL someone else runs on the default ports
+    run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(SQUARE), "--own-sitl", "--speed", "max",
                           "--seed", str(seed), "--out", str(out)], capture_output=True, text=True, timeout=timeout,
                          env=env, cwd=tmp_path)
     print(run.stdout[-4000:], run.stderr[-4000:])
@@ -95,6 +100,66 @@ def test_the_same_plan_and_seed_give_the_same_truth_log(tmp_path):
     # the same schedule in simulated time, the same flight
     assert (a["holds_s"], a["reached"], a["legs"]) == (b["holds_s"], b["reached"], b["legs"])
     assert c["truth_sha256"] != a["truth_sha256"]
+
+
+def test_the_runner_picks_its_own_sitl_a_given_address_or_the_api_port_of_the_instance():
+    ns = lambda **kw: type("Args", (), dict(dict(instance=None, own_sitl=False, connect=None), **kw))
+    assert run_mission.choose(ns(own_sitl=True)) == ("own", None)
+    assert run_mission.choose(ns()) == ("probe", ("out", "127.0.0.1", 14580))
+    assert run_mission.choose(ns(instance=3)) == ("probe", ("out", "127.0.0.1", 14583))
+    assert run_mission.choose(ns(connect="127.0.0.1:18571")) == ("attach", ("out", "127.0.0.1", 18571))
+    assert run_mission.parse_connect("udpout:10.0.0.2:14580") == ("out", "10.0.0.2", 14580)
+    assert run_mission.parse_connect("udpin:127.0.0.1:14540") == ("in", "127.0.0.1", 14540)
+    assert run_mission.parse_connect(":14580") == ("out", "127.0.0.1", 14580)
+    for bad in ("14580", "host:", "udpin:h:0", "h:70000", "h:x"):
+        with pytest.raises(ValueError):
+            run_mission.parse_connect(bad)
+    assert run_mission.parse_addr("none") is None and run_mission.parse_addr("127.0.0.1:19411") == ("127.0.0.1", 19411)
+
+
+# the user's SITL at 10x real time: the runner's commands land within a fraction of a simulated
+# second of when the vehicle is ready, so the flight is nearly the same run to run (at max they
+# land seconds apart in simulated time, and the estimator's error at that time, up to 1.1 m of
+# cross-track in 3 of 9 runs here, decides the legs; attached, nothing holds the simulation)
+SPEED = "10"
+
+
+@pytest.mark.timeout(90)
+def test_attached_to_a_running_sitl_the_runner_flies_measures_from_its_truth_and_leaves_it_running_disarmed(spawn, tmp_path):
+    # a user's SITL on free ports (never 14550/14580/19410): its plant streams truth to truth_port,
+    # its API link is shared with another client (as MAVSDK holds 14540+i), which the runner leaves alone
+    truth_port = free_port()
+    sitl = Sitl(spawn, tmp_path, "--", "--truth-addr", f"127.0.0.1:{truth_port}", speed=SPEED, api_client=True)
+    sitl.wait_heartbeat()
+    sitl.api.wait_heartbeat()
+    (api_host, api_port), = sitl.api.m.clients  # the API link's own port, where the runner talks to it
+    out = tmp_path / "attached"
+    run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(SQUARE),
+                          "--connect", f"{api_host}:{api_port}", "--truth-addr", f"127.0.0.1:{truth_port}",
+                          "--out", str(out)], capture_output=True, text=True, timeout=70, cwd=tmp_path)
+    print(run.stdout[-4000:], run.stderr[-4000:])
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["attached"] is True and report["result"] == "completed", report
+    assert "truth_sha256" not in report and "holds_s" not in report  # no determinism claimed
+    assert report["track"] == "truth" and report["truth_samples"] > 1000, report
+    n = len(json.loads(SQUARE.read_text())["mission"]["items"])
+    assert sorted({r["seq"] for r in report["reached"]}) == list(range(n)) and report["not_reached"] == []
+    assert len(report["legs"]) == 4, report["legs"]
+    for name, leg in report["legs"].items():
+        assert leg["samples"] > 100 and leg["max_m"] < 1.0, (name, leg)
+    assert report["left"] == "landed, disarmed" and (out / "report.png").stat().st_size > 10_000
+    # the SITL runs on, landed and disarmed
+    assert sitl.proc.proc.poll() is None
+    result, hb = sitl.request_message(0, "HEARTBEAT")
+    assert hb is not None and not hb.base_mode & ARMED, (result, hb)
+    result, ext = sitl.request_message(245, "EXTENDED_SYS_STATE")
+    assert ext is not None and ext.landed_state == ON_GROUND, (result, ext)
+    t = sitl.sim_ms
+    sitl.wait_for(2.0)
+    assert sitl.sim_ms >= t + 2000
+    log = sitl.proc.stop()
+    assert "Mission item 5 reached" in log and "Landed: disarmed" in log, log[-3000:]
 
 
 KES_CMD_SIM_HOLD = 31010
