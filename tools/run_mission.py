@@ -45,8 +45,10 @@ ready, flies to the end and reports as above. The cross-track comes from the gro
 running plant streams (HIL_STATE_QUATERNION to --truth-addr, default 127.0.0.1:19410+i, which
 `kestrel sitl --instance i` gives its plant; the runner listens there); when none arrives it
 measures the autopilot's LOCAL_POSITION_NED instead and the report says the track is the
-estimate, not truth ("track", "track_note"). Each item's time is the truth's clock when its
-MISSION_ITEM_REACHED is read (no log to read it from). Whatever happens it leaves the vehicle
+estimate, not truth ("track", "track_note"). Each item's time (no log to read it from) is the
+truth's clock when its MISSION_ITEM_REACHED arrived (the kernel's arrival times of both streams,
+so a stall of the runner does not move it), kept between the autopilot's clock in the telemetry
+before and after that message. Whatever happens it leaves the vehicle
 landed and disarmed (a landing where it is, if it flies) and the SITL running (the report's
 "left"). It beats as a companion computer (HEARTBEAT type ONBOARD_CONTROLLER, to stay a peer of
 the link), not as a ground station, so its leaving never trips the data-link-loss failsafe.
@@ -413,6 +415,21 @@ def track_array(rows):
     return np.rec.fromarrays(a.T, names="time_s,x_m,y_m,z_m")
 
 
+def estimate_error(truth, est):
+    """The autopilot's horizontal position error in flight: each LOCAL_POSITION_NED against the
+    truth sample nearest in time; {median, max} in m, or None without samples."""
+    import numpy as np
+    if not est or not len(truth):
+        return None
+    t = truth["time_s"]
+    d = []
+    for ts, n, e, _ in est:
+        k = min(int(np.searchsorted(t, ts)), len(t) - 1)
+        if abs(t[k] - ts) <= 0.05:
+            d.append(math.hypot(n - truth["x_m"][k], e - truth["y_m"][k]))
+    return None if not d else dict(median=round(float(np.median(d)), 3), max=round(max(d), 3), samples=len(d))
+
+
 class _NotOurs:
     """Stands in for the harness's Process: the SITL is someone else's (no log, never stopped)."""
 
@@ -424,6 +441,41 @@ class _NotOurs:
     @staticmethod
     def tail(lines=40):
         return "(attached to a running SITL: its log is not the runner's)"
+
+
+SO_TIMESTAMPNS = 35  # Linux's: each datagram keeps the kernel's arrival time
+
+
+def arrival_ns(ancillary):
+    """The kernel's arrival time (ns) in recvmsg's ancillary data, or now without one."""
+    import struct
+    for level, kind, data in ancillary:
+        if kind == SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = struct.unpack("qq", data[:16])
+            return sec * 1_000_000_000 + nsec
+    return time.time_ns()
+
+
+class Stamped:
+    """A UDP socket that keeps the kernel's arrival time of the datagram it read last (pymavlink
+    reads it with recvfrom): a message is stamped by when it arrived, not by when this process
+    got round to it."""
+
+    def __init__(self, sock):
+        import socket
+        self._sock, self.arrival_ns = sock, 0
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass  # no kernel stamps: arrival_ns() says now
+
+    def recvfrom(self, n):
+        data, anc, _, addr = self._sock.recvmsg(n, 256)
+        self.arrival_ns = arrival_ns(anc)
+        return data, addr
+
+    def __getattr__(self, name):
+        return getattr(self._sock, name)
 
 
 def _link(kind, host, port):
@@ -439,9 +491,10 @@ def _link(kind, host, port):
         sock.bind((host, port))  # no SO_REUSEADDR: a port someone else holds is an error, not shared
         sock.setblocking(False)
         m.port.close()
-        m.port, m.fd = sock, sock.fileno()
+        m.port, m.fd = Stamped(sock), sock.fileno()
         return m
     m = client()
+    m.port = Stamped(m.port)
     addr = (socket.gethostbyname(host), port)
     m.clients.add(addr)  # pymavlink's udpin sends to the addresses it heard from: this one first
     m.clients_last_alive[addr] = time.time()
@@ -450,13 +503,47 @@ def _link(kind, host, port):
 
 def attached_client(kind, host, port, truth_addr):
     """A harness client of a SITL the runner did not start, with the truth listener."""
-    from sitl import Client
+    from sitl import CLOCKED, Client
 
     class Attached(Client):
         """Beats as a companion computer, not a ground station: a GCS HEARTBEAT would start the
         autopilot's data-link-loss clock, which would run out after the runner left. Drains the
         plant's truth stream while it waits and keeps its clock from it (at --speed max the
         autopilot's telemetry is decimated; the truth is not)."""
+
+        truth_ms = 0.0  # the truth's clock, the latest sample drained
+        ap_ms = 0  # the autopilot's clock, in the order its messages come (self.sim_ms runs ahead with the truth)
+        pending = ()
+
+        def stamp(self):
+            """Now, as [the autopilot's clock at its last clocked message, at its next one, the
+            truth's clock], ms. The truth's clock is that of the last truth sample that arrived
+            before the message being handled (kernel arrival times: a stall of this process, at
+            --speed max seconds of simulated time, does not move it); the autopilot's clock, in
+            the order of its messages, bounds it either side."""
+            import bisect
+            k = bisect.bisect_right(self.truth_arrivals, self.m.port.arrival_ns) - 1
+            truth = self.truth_msgs[k].time_usec / 1000.0 if k >= 0 else (self.truth_ms or None)
+            st = [self.ap_ms, None, truth]
+            self.pending = (*self.pending, st)
+            return st
+
+        @staticmethod
+        def resolved(st):
+            """A stamp in s: the truth's clock within the autopilot's two bounds; without truth the
+            middle of the bounds when they are at most 1 s apart, else the earlier."""
+            lo, hi, truth = st
+            if truth:
+                return min(max(truth, lo), hi if hi is not None else math.inf) / 1000.0
+            return (lo + hi) / 2000.0 if hi is not None and hi - lo <= 1000 else lo / 1000.0
+
+        def _note(self, msg):
+            if msg.get_type() in CLOCKED:
+                for st in self.pending:
+                    st[1] = msg.time_boot_ms
+                self.pending = ()
+                self.ap_ms = max(self.ap_ms, msg.time_boot_ms)
+            return super()._note(msg)
 
         def send_heartbeat(self):
             self.m.mav.heartbeat_send(MAV_TYPE_ONBOARD_CONTROLLER, 8, 0, 0, 4)  # MAV_AUTOPILOT_INVALID, ACTIVE
@@ -470,11 +557,10 @@ def attached_client(kind, host, port, truth_addr):
                 return
             while True:
                 try:
-                    data = self.truth_sock.recv(2048)
-                except (BlockingIOError, InterruptedError):
+                    data, anc, _, _ = self.truth_sock.recvmsg(2048, 256)
+                except OSError:  # EAGAIN: drained
                     return
-                except OSError:
-                    return
+                arrived = arrival_ns(anc)
                 try:
                     msgs = self.truth_parser.parse_buffer(data) or []
                 except Exception:
@@ -483,10 +569,12 @@ def attached_client(kind, host, port, truth_addr):
                 for msg in msgs:
                     if msg.get_type() == "HIL_STATE_QUATERNION":
                         self.truth_msgs.append(msg)
+                        self.truth_arrivals.append(arrived)
+                        self.truth_ms = max(self.truth_ms, msg.time_usec / 1000.0)
                         self.sim_ms = max(self.sim_ms, msg.time_usec // 1000)
 
     c = Attached(_link(kind, host, port), _NotOurs(), "1", name="attached")
-    c.truth_sock, c.truth_msgs, c.truth_bad, c.truth_error = None, [], 0, None
+    c.truth_sock, c.truth_msgs, c.truth_arrivals, c.truth_bad, c.truth_error = None, [], [], 0, None
     if truth_addr is not None:
         import socket
         from pymavlink import mavutil
@@ -497,6 +585,8 @@ def attached_client(kind, host, port, truth_addr):
         try:
             s.bind(truth_addr)
             s.setblocking(False)
+            with contextlib.suppress(OSError):
+                s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
             c.truth_sock = s
             c.truth_parser = mavutil.mavlink.MAVLink(None)
             c.truth_parser.robust_parsing = True
@@ -634,8 +724,7 @@ def fly_attached(plan0, c, args):
         def watch(m):
             t = m.get_type()
             if t == "MISSION_ITEM_REACHED":
-                # the clock is the truth's, drained just before this message was handled
-                reached.append((m.seq, c.sim_ms / 1000.0))
+                reached.append((m.seq, c.stamp()))
                 if m.seq not in state["seen"]:
                     state["seen"].add(m.seq)
                     bar.update(1)
@@ -655,8 +744,7 @@ def fly_attached(plan0, c, args):
                     raise RuntimeError(f"not ready to arm within {READY_LIMIT_S:g} s: " + "; ".join(c.texts[-3:]))
                 c.wait_for(HOLD_STEP_S)
             armed_by_us = True
-            c.drain_truth()
-            t0 = c.sim_ms / 1000.0
+            t0 = c.stamp()
             last_nav = max((k for k, it in enumerate(plan["items"]) if it["command"] in POSITIONAL | {RETURN}),
                            default=total - 1)
             ends_landed = bool(plan["items"]) and plan["items"][last_nav]["command"] in (LAND, RETURN)
@@ -665,10 +753,11 @@ def fly_attached(plan0, c, args):
                 c.wait("the mission complete", lambda m: state["complete"], sim_s=budget)
                 c.command(NAV_LAND_CMD)  # ending in the air: landed where it is, as the runner leaves it landed
             wait_disarmed(c, budget)
-            c.drain_truth()
-            t_end = c.sim_ms / 1000.0
-            b1 = c.fresh(147, "BATTERY_STATUS")
+            t_end = c.stamp()
+            b1 = c.fresh(147, "BATTERY_STATUS")  # its clocked messages settle the stamps
         bar.close()
+        t0, t_end = c.resolved(t0), c.resolved(t_end)
+        reached = [(seq, c.resolved(st)) for seq, st in reached]
         rep.update(t0=t0, t_end=t_end, duration_s=round(t_end - t0, 3), reached=reached, texts=list(c.texts[-30:]),
                    battery=[b0, b1], mission_complete=state["complete"] or not ends_landed)
         rep["result"] = "completed"
@@ -692,6 +781,7 @@ def fly_attached(plan0, c, args):
     truth = [hil_state_ne(m, home) for m in c.truth_msgs if t0 - 1.0 <= m.time_usec * 1e-6 <= t1 + 1.0] if home else []
     if truth and "t0" in rep:
         rep["track"], rep["truth"] = "truth", track_array(truth)
+        rep["estimate_error_m"] = estimate_error(rep["truth"], [r for r in est if t0 <= r[0] <= t1])
     elif est and "t0" in rep:
         rep["track"], rep["truth"] = "estimate", track_array([r for r in est if t0 - 1.0 <= r[0] <= t1 + 1.0] or est)
     else:
@@ -822,7 +912,7 @@ def main(argv=None):
               "the flight is not deterministic", file=sys.stderr)
         ignored = [f for f in ("speed", "seed", "controller") if getattr(args, f) is not None]
         if ignored:
-            print("attached: " + ", ".join("--" + f for f in ignored) + " are the running SITL's, ignored", file=sys.stderr)
+            print("attached, ignored (the running SITL's): " + ", ".join("--" + f for f in ignored), file=sys.stderr)
     args.speed = args.speed or "max"
     args.seed = 1 if args.seed is None else args.seed
     args.controller = args.controller or "pid"
@@ -847,6 +937,7 @@ def main(argv=None):
             report.update(connect=f"{'udpin' if where[0] == 'in' else 'udpout'}:{where[1]}:{where[2]}",
                           track=rep["track"], truth_addr=None if truth_addr is None else f"{truth_addr[0]}:{truth_addr[1]}",
                           truth_samples=rep["truth_samples"], estimate_samples=rep["estimate_samples"],
+                          estimate_error_m=rep.get("estimate_error_m"), armed_at_s=rep.get("t0"),
                           left=rep["left"],
                           determinism="none: attached to a running SITL, the runner neither starts nor holds it")
             if rep["track"] == "estimate":

@@ -117,11 +117,10 @@ def test_the_runner_picks_its_own_sitl_a_given_address_or_the_api_port_of_the_in
     assert run_mission.parse_addr("none") is None and run_mission.parse_addr("127.0.0.1:19411") == ("127.0.0.1", 19411)
 
 
-# the user's SITL at 10x real time: the runner's commands land within a fraction of a simulated
-# second of when the vehicle is ready, so the flight is nearly the same run to run (at max they
-# land seconds apart in simulated time, and the estimator's error at that time, up to 1.1 m of
-# cross-track in 3 of 9 runs here, decides the legs; attached, nothing holds the simulation)
-SPEED = "10"
+# the user's SITL as fast as it goes: attached, the runner cannot hold it, so its commands land
+# where the wall clock puts them (arming 5-60 s in), and its item times must come from the
+# streams' arrival times, not from when the runner got round to reading them
+SPEED = "max"
 
 
 @pytest.mark.timeout(90)
