@@ -97,6 +97,13 @@ pub struct HilConfig {
     pub resend_after: Duration,
     /// A peer silent this long may be replaced by a new one.
     pub peer_timeout: Duration,
+    /// Unpaced (`Speed::Max`): how long the first sample waits for its answer, resent every
+    /// `resend_after`, before the clock runs at real time for an autopilot that boots on
+    /// simulated time and answers nothing until it has (PX4).
+    pub first_answer_wait: Duration,
+    /// Unpaced: how long a receive may busy-poll before it blocks (see
+    /// `kestrel::link::transport::SpinBudget`); zero never.
+    pub spin: Duration,
     pub home: GeoPoint,
     /// A peer known from the start (UDP): the plant speaks first, as PX4's UDP mode
     /// (`simulator_mavlink start -u 14560`) waits for, and only this address is served.
@@ -119,6 +126,8 @@ impl Default for HilConfig {
             duration: None,
             resend_after: Duration::from_millis(500),
             peer_timeout: Duration::from_secs(5),
+            first_answer_wait: Duration::from_secs(1),
+            spin: Duration::ZERO,
             home: GeoPoint::default(),
             peer: None,
             send_mag: true,
@@ -446,8 +455,10 @@ pub struct HilSession<T: Transport> {
     peer_odometry_interval_us: u64,
     next_peer_odometry_us: u64,
     sequence: u8,
-    /// The frames of the sample now pending an answer.
-    pending: Vec<Vec<u8>>,
+    /// The sample now pending an answer: its frames in one datagram (one send per period;
+    /// PX4 and Kestrel both take every frame of a datagram), the buffer kept from sample to
+    /// sample.
+    pending: Vec<u8>,
     /// When the clock started running (the peer's first message).
     pub wall_started: Option<Instant>,
     /// Wall instant and simulated time from which lockstep is paced.
@@ -463,7 +474,10 @@ pub struct HilSession<T: Transport> {
 }
 
 impl<T: Transport> HilSession<T> {
-    pub fn new(sim: Simulator, transport: T, config: HilConfig) -> Self {
+    pub fn new(sim: Simulator, mut transport: T, config: HilConfig) -> Self {
+        if config.speed == Speed::Max {
+            transport.set_spin(config.spin);
+        }
         let truth_socket = config
             .truth_addr
             .and_then(|_| UdpSocket::bind("127.0.0.1:0").ok());
@@ -490,7 +504,7 @@ impl<T: Transport> HilSession<T> {
             peer_odometry_interval_us: 0,
             next_peer_odometry_us: 0,
             sequence: 0,
-            pending: Vec::new(),
+            pending: Vec::with_capacity(512),
             wall_started: None,
             pace_origin: None,
             lockstep_started: false,
@@ -524,11 +538,18 @@ impl<T: Transport> HilSession<T> {
         encode_v2(h, msg)
     }
 
+    /// Appends a MAVLink 2 frame of `msg` to the pending sample.
+    fn push_frame(&mut self, msg: &MavMessage) {
+        let h = self.next_header();
+        kestrel::mavlink::write_v2_msg(&mut self.pending, h, msg)
+            .expect("writing to a Vec cannot fail");
+    }
+
     /// Measures the current state and prepares its frames as the pending sample.
     fn prepare_sample(&mut self) {
         let t_us = self.sim.time_us();
         let out = self.sim.sample();
-        let mut frames = Vec::with_capacity(4);
+        self.pending.clear();
         let truth = self.sim.truth();
         // on the grid of the interval, so that the rate is kept when the interval is not a
         // whole number of sensor periods (PX4 asks 5000 µs of a 4000 µs sample clock: 200 Hz)
@@ -537,38 +558,39 @@ impl<T: Transport> HilSession<T> {
         // flies on the state of that very instant (HIL_STATE_QUATERNION, PX4's, comes after)
         if self.peer_odometry_interval_us > 0 && t_us >= self.next_peer_odometry_us {
             self.next_peer_odometry_us = next_on_grid(t_us, self.peer_odometry_interval_us);
-            frames.push(self.encode(&odometry(&truth)));
+            self.push_frame(&odometry(&truth));
             self.counters.odometry_messages += 1;
         }
         let sensor = hil_sensor(&out.imu, t_us, self.config.send_mag, self.config.send_baro);
-        frames.push(self.encode(&sensor));
+        self.push_frame(&sensor);
         self.counters.sensor_messages += 1;
         if let (Some(gps), true) = (out.gps, self.config.send_gps) {
-            let m = hil_gps(&gps, t_us);
-            frames.push(self.encode(&m));
+            self.push_frame(&hil_gps(&gps, t_us));
             self.counters.gps_messages += 1;
         }
+        let to_peer = self.peer_truth_interval_us > 0 && t_us >= self.next_peer_truth_us;
+        let to_tools = self.truth_interval_us > 0 && t_us >= self.next_truth_us;
+        if !(to_peer || to_tools) {
+            return;
+        }
         let state = hil_state_quaternion(&truth, &self.config.home, self.sim.plant.vehicle.gravity);
-        if self.peer_truth_interval_us > 0 && t_us >= self.next_peer_truth_us {
+        if to_peer {
             self.next_peer_truth_us = next_on_grid(t_us, self.peer_truth_interval_us);
-            frames.push(self.encode(&state));
+            self.push_frame(&state);
             self.counters.truth_messages += 1;
         }
-        if self.truth_interval_us > 0 && t_us >= self.next_truth_us {
+        if to_tools {
             self.next_truth_us = next_on_grid(t_us, self.truth_interval_us);
             if let (Some(sock), Some(addr)) = (&self.truth_socket, self.config.truth_addr) {
                 let bytes = encode_v2(header(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID, 0), &state);
                 let _ = sock.send_to(&bytes, addr);
             }
         }
-        self.pending = frames;
     }
 
     fn send_pending(&mut self) {
         if let Some(peer) = self.peer_addr() {
-            for f in &self.pending {
-                self.transport.send_to(peer, f);
-            }
+            self.transport.send_to(peer, &self.pending);
         }
     }
 
@@ -736,6 +758,49 @@ impl<T: Transport> HilSession<T> {
         }
     }
 
+    /// Takes what already arrived, without waiting; returns the first actuator message's
+    /// verdict, if any.
+    fn take_queued(&mut self) -> Option<ControlsVerdict> {
+        let mut first = None;
+        while let Some((from, batch)) = self.transport.recv(Duration::ZERO) {
+            let r = self.handle(from, batch);
+            if let Some((_, v)) = r.actuators.into_iter().next() {
+                first = first.or(Some(v));
+            }
+        }
+        first
+    }
+
+    /// Holds the vehicle for one more boot period, logs it and sends its sample.
+    fn boot_sample(&mut self) {
+        self.sim.hold();
+        self.log_truth();
+        self.prepare_sample();
+        self.send_pending();
+        self.counters.boot_samples += 1;
+    }
+
+    /// Unpaced: the first sample waits (resent every `resend_after` over UDP) for its answer
+    /// up to `first_answer_wait`; returns the answer, or None to boot on the running clock.
+    fn wait_first_answer(&mut self, stop: &AtomicBool) -> Option<ControlsVerdict> {
+        self.boot_sample();
+        let give_up = Instant::now() + self.config.first_answer_wait;
+        loop {
+            let now = Instant::now();
+            if now >= give_up || stop.load(Ordering::Relaxed) {
+                return None;
+            }
+            let resend = (now + self.config.resend_after).min(give_up);
+            if let Some(v) = self.receive_until(resend) {
+                return Some(v);
+            }
+            if Instant::now() < give_up && self.config.transport == TransportKind::Udp {
+                self.counters.resent_samples += 1;
+                self.send_pending();
+            }
+        }
+    }
+
     /// Runs until `stop` is set or the duration has passed.
     pub fn run(&mut self, stop: &AtomicBool) {
         // nobody to talk to: nothing is sent and the clock stands at 0 (unless the peer was
@@ -745,7 +810,29 @@ impl<T: Transport> HilSession<T> {
             if stop.load(Ordering::Relaxed) {
                 return;
             }
-            first = self.receive_until(Instant::now() + Duration::from_millis(100));
+            if let Some((from, batch)) = self.transport.recv(Duration::from_millis(100)) {
+                first = self
+                    .handle(from, batch)
+                    .actuators
+                    .into_iter()
+                    .next()
+                    .map(|a| a.1);
+            }
+        }
+        // what the peer sent with its first message (PX4, Kestrel: their truth requests right
+        // after it) is taken before the first sample, so that it is the same on every run
+        first = first.or(self.take_queued());
+        self.wall_started = Some(Instant::now());
+        // unpaced, an autopilot that answers at once (Kestrel) has its first sample wait for
+        // it: the boot is that one sample on every run, and the start takes no wall time
+        if first.is_none() && self.config.speed == Speed::Max {
+            first = self.wait_first_answer(stop);
+            if first.is_none() && !self.finished(stop) {
+                console(format_args!(
+                    "no answer to the first sample within {:.1} s: the clock runs at real time until the autopilot's first answer",
+                    self.config.first_answer_wait.as_secs_f64()
+                ));
+            }
         }
         // the boot: the clock runs at real-time pace (times the speed factor; "max" boots at
         // real time, as there is nobody to keep pace with yet) with the vehicle held, until the
@@ -756,17 +843,12 @@ impl<T: Transport> HilSession<T> {
         };
         let boot_start = Instant::now();
         let boot_origin = self.sim.time_us();
-        self.wall_started = Some(boot_start);
         while first.is_none() {
             if self.finished(stop) {
                 self.flush_truth_log();
                 return;
             }
-            self.sim.hold();
-            self.log_truth();
-            self.prepare_sample();
-            self.send_pending();
-            self.counters.boot_samples += 1;
+            self.boot_sample();
             let elapsed = (self.sim.time_us() - boot_origin) as f64 * 1e-6 / boot_speed;
             first = self.receive_until(boot_start + Duration::from_secs_f64(elapsed));
         }

@@ -21,28 +21,104 @@ fn pending(ap: &mut FakeAutopilot) -> HIL_SENSOR_DATA {
 }
 
 #[test]
-fn the_clock_runs_with_the_vehicle_held_until_the_first_answer() {
-    let plant = start_plant(ideal(EIGHT_METRES_UP), |_| {});
+fn unpaced_the_first_sample_waits_for_its_answer_then_the_clock_runs_with_the_vehicle_held() {
+    let wait = std::time::Duration::from_millis(300);
+    let plant = start_plant(ideal(EIGHT_METRES_UP), |c| c.first_answer_wait = wait);
     let mut ap = FakeAutopilot::new(plant.addr);
-    ap.heartbeat();
-    // the first sample is one period in, never 0; then one period per sample at real time
     let started = std::time::Instant::now();
+    ap.heartbeat();
+    // the first sample is one period in, never 0, and resent (every 50 ms here) while it
+    // waits for an answer; then, none having come, one period per sample at real time
     let mut times = Vec::new();
-    for _ in 0..50 {
+    let mut resends = 0;
+    let mut second_at = None;
+    while times.len() < 50 {
         let (s, _) = ap.sensor();
+        if times.last() == Some(&s.time_usec) {
+            resends += 1;
+            continue;
+        }
+        if times.len() == 1 {
+            second_at = Some(std::time::Instant::now());
+        }
         times.push(s.time_usec);
     }
-    let wall = started.elapsed().as_secs_f64();
     assert_eq!(times[0], 4000);
     assert!(times.windows(2).all(|w| w[1] - w[0] == 4000), "{times:?}");
-    // 49 periods of 4 ms at real-time pace ("max" boots at real time)
-    assert!(wall > 0.15 && wall < 0.6, "{wall} s");
+    let second_at = second_at.unwrap();
+    assert!(second_at - started >= wait, "the first sample waited");
+    assert!(resends >= 1, "the first sample was resent while it waited");
+    // 48 periods of 4 ms after the second sample, at real-time pace ("max" boots at real time)
+    let wall = second_at.elapsed().as_secs_f64();
+    assert!(wall > 0.19, "{wall} s");
     let session = plant.finish();
     // a vehicle starting in the air waited: no physics, it did not fall
     assert!(session.sim.time_us() >= 50 * 4000);
     assert_eq!(session.sim.physics_steps, 0);
     assert_eq!(session.sim.truth().position.z, -8.0);
     assert_eq!(session.counters.lockstep_answers, 0);
+    assert!(session.counters.boot_samples >= 50);
+}
+
+#[test]
+fn unpaced_an_autopilot_that_answers_at_once_gets_one_boot_sample_every_time() {
+    for _ in 0..3 {
+        let plant = start_plant(ideal(EIGHT_METRES_UP), |_| {});
+        let mut ap = FakeAutopilot::new(plant.addr);
+        ap.heartbeat();
+        let (s, _) = ap.sensor();
+        assert_eq!(s.time_usec, 4000);
+        ap.actuators(s.time_usec, [0.0; 4], false);
+        let mut s = ap.sensor_after(s.time_usec).0;
+        assert_eq!(s.time_usec, 8000, "lockstep from the first sample");
+        for _ in 0..10 {
+            ap.actuators(s.time_usec, [0.0; 4], false);
+            s = ap.sensor_after(s.time_usec).0;
+        }
+        let session = plant.finish();
+        assert_eq!(session.counters.boot_samples, 1);
+        assert_eq!(session.lockstep_from_us, Some(4000));
+        assert_eq!(session.sim.time_us(), 4000 * 12);
+    }
+}
+
+#[test]
+fn a_sample_travels_in_one_datagram() {
+    let sim = Simulator::new(SimConfig::default()).unwrap();
+    let plant = start_plant(sim, |_| {});
+    let mut ap = FakeAutopilot::new(plant.addr);
+    ap.heartbeat();
+    let (mut s, _) = ap.sensor();
+    let mut with_gps = 0;
+    while s.time_usec < 400_000 {
+        ap.actuators(s.time_usec, [0.0; 4], false);
+        let messages = ap.datagram().expect("a sample");
+        use kestrel::mavlink::dialects::common::MavMessage;
+        let sensors: Vec<_> = messages
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::HIL_SENSOR(x) => Some(x.clone()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(sensors.len(), 1, "{messages:?}");
+        // its fix and its ground truth with it, stamped as it is
+        for m in &messages {
+            match m {
+                MavMessage::HIL_GPS(g) => {
+                    assert_eq!(g.time_usec, sensors[0].time_usec);
+                    with_gps += 1;
+                }
+                MavMessage::HIL_STATE_QUATERNION(q) => {
+                    assert_eq!(q.time_usec, sensors[0].time_usec)
+                }
+                _ => {}
+            }
+        }
+        s = sensors[0].clone();
+    }
+    assert!(with_gps >= 3, "{with_gps}");
+    plant.finish();
 }
 
 #[test]
@@ -131,7 +207,8 @@ fn sensor_groups_and_gps_rate_in_simulated_time() {
         gps_times.windows(2).all(|w| w[1] - w[0] == 100_000),
         "{gps_times:?}"
     );
-    assert_eq!(*gps_times.last().unwrap(), 1_900_000);
+    // (the fix of 2 s comes in the datagram of the sample of 2 s, the loop's last)
+    assert_eq!(*gps_times.last().unwrap(), 2_000_000);
     // accel+gyro every sample, mag+baro with them
     assert!(groups.get(&0x3F).is_some_and(|&n| n > 350));
     assert!(groups.get(&0x1BFF).is_some_and(|&n| n > 90));

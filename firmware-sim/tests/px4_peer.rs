@@ -280,3 +280,37 @@ fn a_second_px4_over_tcp_after_the_first_has_gone_gets_the_pending_sample() {
     let session = plant.finish();
     assert_eq!(session.sim.time_us(), next, "{:?}", session.counters);
 }
+
+#[test]
+fn px4_unpaced_boots_on_the_running_clock_after_its_first_sample_waited_unanswered() {
+    // PX4 answers nothing before it has booted on simulated time: at "max" the first sample
+    // waits its bounded while, then the clock runs at real time as at speed 1
+    let wait = std::time::Duration::from_millis(200);
+    let plant = udp_plant(
+        eight_metres_up(),
+        config(|c| {
+            c.speed = Speed::Max;
+            c.first_answer_wait = wait;
+        }),
+    );
+    let mut p = Px4Peer::udp(plant.addr, 300_000);
+    p.request_truth(5000.0);
+    p.controls = [hover(); 4];
+    p.armed = true;
+    p.run_until(30.0, |p| p.booted());
+    // the first stamp came again while it waited (refused, as PX4 refuses a repeated stamp);
+    // nothing else was refused, and the stamps never went back
+    assert_eq!(p.samples[0].0, PERIOD);
+    assert!(!p.refused.is_empty() && p.refused.iter().all(|&t| t == PERIOD));
+    assert!(p.samples.windows(2).all(|w| w[1].0 > w[0].0));
+    assert!(
+        p.samples[1].3 - p.first_sent.unwrap() >= wait,
+        "the first sample waited"
+    );
+    p.run_until(30.0, |p| p.elapsed_us() >= 600_000);
+    let session = plant.finish();
+    let c = &session.counters;
+    assert!(c.boot_samples >= 300_000 / PERIOD, "{c:?}");
+    assert!(session.lockstep_from_us.is_some_and(|t| t >= 300_000));
+    assert_eq!(session.sim.physics_steps, 4 * c.lockstep_answers);
+}

@@ -7,7 +7,7 @@ use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
 
@@ -23,11 +23,55 @@ pub trait Transport {
         0
     }
     fn local_addr(&self) -> SocketAddr;
+    /// Unpaced links (`--speed max`): before blocking, `recv` may busy-poll for up to `limit`
+    /// (adapted to how soon answers came lately); zero turns it off. Transports that cannot
+    /// spin ignore it.
+    fn set_spin(&mut self, _limit: Duration) {}
+}
+
+/// How long a receive busy-polls before it blocks: long enough to catch an answer that comes
+/// as soon as the recent ones did (a wake-up from a blocking wait costs tens of µs across
+/// cores), never longer than `limit`, and down to nothing while answers take longer than
+/// `limit` (a stalled or slow peer costs no CPU). Pure: the waits come in.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SpinBudget {
+    limit: Duration,
+    budget: Duration,
+}
+
+impl SpinBudget {
+    /// Spinning of at most `limit` (zero: never), starting at the limit.
+    pub fn new(limit: Duration) -> Self {
+        Self {
+            limit,
+            budget: limit,
+        }
+    }
+
+    /// How long the next receive may spin.
+    pub fn budget(&self) -> Duration {
+        self.budget
+    }
+
+    /// A receive waited `waited` (from its first empty poll to the datagram): the next one
+    /// spins twice that, within the limit; a wait past the limit halves the budget (after a
+    /// few, under a microsecond, it is off until an answer within the limit comes again).
+    pub fn waited(&mut self, waited: Duration) {
+        if waited <= self.limit {
+            self.budget = (waited * 2).clamp(Duration::from_micros(2), self.limit);
+        } else {
+            self.budget /= 2;
+            if self.budget < Duration::from_micros(1) {
+                self.budget = Duration::ZERO;
+            }
+        }
+    }
 }
 
 pub struct UdpTransport {
     socket: UdpSocket,
     buf: Vec<u8>,
+    spin: SpinBudget,
 }
 
 impl UdpTransport {
@@ -39,6 +83,7 @@ impl UdpTransport {
         Ok(Self {
             socket,
             buf: vec![0; 65536],
+            spin: SpinBudget::default(),
         })
     }
 
@@ -60,20 +105,73 @@ impl UdpTransport {
     }
 }
 
+/// One nonblocking receive.
+enum Poll {
+    Datagram(usize, SocketAddr),
+    Empty,
+    /// ICMP errors from a peer that went away surface here: nothing was received.
+    Failed,
+}
+
+impl UdpTransport {
+    fn poll_once(&mut self) -> Poll {
+        match self.socket.recv_from(&mut self.buf) {
+            Ok((n, from)) => Poll::Datagram(n, from),
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Poll::Empty,
+            Err(_) => Poll::Failed,
+        }
+    }
+
+    /// A datagram within `timeout`: busy-polled for the spin budget, then waited for in ppoll.
+    fn next_datagram(&mut self, timeout: Duration) -> Option<(usize, SocketAddr)> {
+        match self.poll_once() {
+            Poll::Datagram(n, from) => return Some((n, from)),
+            Poll::Failed => return None,
+            Poll::Empty if timeout.is_zero() => return None,
+            Poll::Empty => {}
+        }
+        let start = Instant::now();
+        let spinning = !self.spin.limit.is_zero();
+        let spin = self.spin.budget().min(timeout);
+        let got = 'wait: {
+            while start.elapsed() < spin {
+                match self.poll_once() {
+                    Poll::Datagram(n, from) => break 'wait Some((n, from)),
+                    Poll::Failed => return None,
+                    Poll::Empty => std::hint::spin_loop(),
+                }
+            }
+            loop {
+                let left = timeout.saturating_sub(start.elapsed());
+                if left.is_zero() || !self.readable(left) {
+                    break 'wait None;
+                }
+                match self.poll_once() {
+                    Poll::Datagram(n, from) => break 'wait Some((n, from)),
+                    Poll::Failed => return None,
+                    // readable, yet nothing to take (a datagram with a bad checksum is
+                    // dropped late): wait on for what is left
+                    Poll::Empty => {}
+                }
+            }
+        };
+        if spinning {
+            // nothing at all within the timeout counts as a wait past any limit
+            self.spin
+                .waited(got.map_or(Duration::MAX, |_| start.elapsed()));
+        }
+        got
+    }
+}
+
 impl Transport for UdpTransport {
     fn recv(&mut self, timeout: Duration) -> Option<(SocketAddr, DecodedDatagram)> {
-        loop {
-            match self.socket.recv_from(&mut self.buf) {
-                Ok((n, from)) => return Some((from, decode_datagram(&self.buf[..n]))),
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                    if timeout.is_zero() || !self.readable(timeout) {
-                        return None;
-                    }
-                }
-                // ICMP errors from a peer that went away surface here: nothing was received
-                Err(_) => return None,
-            }
-        }
+        let (n, from) = self.next_datagram(timeout)?;
+        Some((from, decode_datagram(&self.buf[..n])))
+    }
+
+    fn set_spin(&mut self, limit: Duration) {
+        self.spin = SpinBudget::new(limit);
     }
 
     fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
@@ -195,23 +293,31 @@ pub struct TcpClientTransport {
 }
 
 impl TcpClientTransport {
-    /// Connects in the background, retrying every 200 ms until the server answers.
+    /// Connects in the background, retrying until the server answers: after 5 ms at first (a
+    /// simulator started beside us listens within milliseconds), doubling up to 200 ms.
     pub fn connect(server: SocketAddr) -> Self {
         let (tx, incoming) = mpsc::sync_channel(1024);
         let stream: Arc<Mutex<Option<TcpStream>>> = Arc::new(Mutex::new(None));
         let slot = stream.clone();
         std::thread::Builder::new()
             .name("tcp-client".into())
-            .spawn(move || loop {
-                match TcpStream::connect_timeout(&server, Duration::from_millis(500)) {
-                    Ok(s) => {
-                        let _ = s.set_nodelay(true);
-                        let Ok(reader) = s.try_clone() else { continue };
-                        *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(s);
-                        read_stream(reader, server, &tx);
-                        *slot.lock().unwrap_or_else(|e| e.into_inner()) = None;
+            .spawn(move || {
+                let mut retry = Duration::from_millis(5);
+                loop {
+                    match TcpStream::connect_timeout(&server, Duration::from_millis(500)) {
+                        Ok(s) => {
+                            retry = Duration::from_millis(5);
+                            let _ = s.set_nodelay(true);
+                            let Ok(reader) = s.try_clone() else { continue };
+                            *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(s);
+                            read_stream(reader, server, &tx);
+                            *slot.lock().unwrap_or_else(|e| e.into_inner()) = None;
+                        }
+                        Err(_) => {
+                            std::thread::sleep(retry);
+                            retry = (retry * 2).min(Duration::from_millis(200));
+                        }
                     }
-                    Err(_) => std::thread::sleep(Duration::from_millis(200)),
                 }
             })
             .expect("spawning a thread");
@@ -239,5 +345,61 @@ impl Transport for TcpClientTransport {
 
     fn local_addr(&self) -> SocketAddr {
         self.server
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const US: Duration = Duration::from_micros(1);
+
+    #[test]
+    fn the_spin_follows_the_answers_within_its_limit_and_stops_for_a_stalled_peer() {
+        assert_eq!(SpinBudget::default().budget(), Duration::ZERO);
+        let mut s = SpinBudget::new(50 * US);
+        assert_eq!(s.budget(), 50 * US);
+        s.waited(10 * US);
+        assert_eq!(s.budget(), 20 * US);
+        s.waited(40 * US);
+        assert_eq!(s.budget(), 50 * US, "never past the limit");
+        s.waited(Duration::ZERO);
+        assert_eq!(s.budget(), 2 * US, "a floor for answers already queued");
+        // a peer that stopped answering: halved down to nothing
+        s.waited(50 * US);
+        for _ in 0..3 {
+            s.waited(Duration::MAX);
+        }
+        assert_eq!(s.budget(), Duration::from_nanos(6250));
+        for _ in 0..4 {
+            s.waited(Duration::from_secs(1));
+        }
+        assert_eq!(s.budget(), Duration::ZERO);
+        // answering again within the limit: spinning again
+        s.waited(7 * US);
+        assert_eq!(s.budget(), 14 * US);
+    }
+
+    #[test]
+    fn a_spinning_transport_receives_and_times_out_as_a_blocking_one() {
+        for spin in [Duration::ZERO, 50 * US] {
+            let mut t = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+            t.set_spin(spin);
+            assert!(t.recv(Duration::ZERO).is_none());
+            assert!(t.recv(Duration::from_millis(2)).is_none());
+            let sender = UdpSocket::bind("127.0.0.1:0").unwrap();
+            let hb = super::super::codec::encode_v2(
+                super::super::codec::header(1, 1, 0),
+                &MavMessage::HEARTBEAT(Default::default()),
+            );
+            sender.send_to(&hb, t.local_addr()).unwrap();
+            let (from, batch) = t.recv(Duration::from_secs(10)).expect("the datagram");
+            assert_eq!(from, sender.local_addr().unwrap());
+            assert_eq!(batch.messages.len(), 1);
+            // an empty datagram wakes a receiver with nothing in it
+            sender.send_to(&[], t.local_addr()).unwrap();
+            let (_, batch) = t.recv(Duration::from_secs(10)).expect("the empty datagram");
+            assert!(batch.messages.is_empty() && !batch.garbage);
+        }
     }
 }

@@ -200,8 +200,9 @@ impl FakeAutopilot {
         self.send(&Self::heartbeat_message());
     }
 
-    /// The next HIL_SENSOR (and what else came before it), or None when none came within
-    /// [`WAIT`] of wall time (a silence, or only other messages).
+    /// The next HIL_SENSOR (and what else came before it or in its datagram: a sample's
+    /// frames travel together), or None when none came within [`WAIT`] of wall time (a
+    /// silence, or only other messages).
     pub fn next_sensor(&self) -> Option<(HIL_SENSOR_DATA, Vec<MavMessage>)> {
         let deadline = Instant::now() + WAIT;
         let mut buf = [0u8; 2048];
@@ -212,13 +213,31 @@ impl FakeAutopilot {
                 .set_read_timeout(Some(left.max(Duration::from_millis(1))))
                 .unwrap();
             let n = self.sock.recv(&mut buf).ok()?;
+            let mut sensor = None;
             for d in decode_datagram(&buf[..n]).messages {
                 match d.message {
-                    MavMessage::HIL_SENSOR(s) => return Some((s, others)),
+                    MavMessage::HIL_SENSOR(s) if sensor.is_none() => sensor = Some(s),
                     m => others.push(m),
                 }
             }
+            if let Some(s) = sensor {
+                return Some((s, others));
+            }
         }
+    }
+
+    /// The next datagram's messages, or None when none came within [`WAIT`].
+    pub fn datagram(&self) -> Option<Vec<MavMessage>> {
+        let mut buf = [0u8; 2048];
+        self.sock.set_read_timeout(Some(WAIT)).unwrap();
+        let n = self.sock.recv(&mut buf).ok()?;
+        Some(
+            decode_datagram(&buf[..n])
+                .messages
+                .into_iter()
+                .map(|d| d.message)
+                .collect(),
+        )
     }
 
     /// The sample the plant waits on after the first answer: the last one before the stream
