@@ -4,6 +4,7 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode};
+
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::sync_channel;
 use std::sync::{Arc, Mutex};
@@ -97,6 +98,11 @@ struct AutopilotArgs {
     /// KES_CMD_SIM_HOLD (deterministic scripted runs: nothing moves before the script is ready).
     #[arg(long, global = true)]
     start_held: bool,
+    /// Unpaced lockstep: how long a receive on the simulator link may busy-poll before it
+    /// blocks, µs (adapted to how soon the answers come, never longer); default under `sitl
+    /// --speed max` 50 for both processes when more than one CPU is available, else 0.
+    #[arg(long, value_name = "US", global = true)]
+    spin_us: Option<u64>,
     /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
@@ -122,6 +128,10 @@ struct SitlArgs {
     /// Stop after this many simulated seconds.
     #[arg(long, value_name = "SECONDS")]
     duration: Option<f64>,
+    /// Run both processes, and all their threads, on this one CPU (lockstep then hands the
+    /// core back and forth instead of waking the other process on another core).
+    #[arg(long, value_name = "CPU")]
+    pin: Option<usize>,
     /// Extra flags for firmware-sim, after `--`.
     #[arg(last = true)]
     plant_args: Vec<String>,
@@ -201,8 +211,20 @@ fn system_id(args: &AutopilotArgs, file: &Params) -> Result<u8, String> {
     }
 }
 
+/// How `sitl` hands the autopilot its simulator link: a socket bound before the plant
+/// started (the plant was told to send there first), and the spin for an unpaced plant.
+#[derive(Default)]
+struct HilLink {
+    bound: Option<UdpTransport>,
+    spin: std::time::Duration,
+}
+
 /// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else).
-fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
+fn run_autopilot(
+    args: &AutopilotArgs,
+    stop: Arc<AtomicBool>,
+    hil_link: HilLink,
+) -> Result<(), String> {
     let (mut autopilot, mut persist) = build_autopilot(args)?;
     // the mission, fence and rally points persist beside the parameter file
     let mission_store = args
@@ -374,9 +396,21 @@ fn run_autopilot(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Stri
         l.run(&stop);
         l.counters.to_string()
     } else {
-        let transport = UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
-            .map_err(|e| e.to_string())?;
-        let _ = transport.local_addr();
+        let mut transport = match hil_link.bound {
+            Some(t) => {
+                // the plant speaks first (it was given our address): start the loop once it
+                // has, so that our first messages find its socket bound and none is lost
+                let started = std::time::Instant::now();
+                while !t.wait_readable(std::time::Duration::from_millis(100))
+                    && !stop.load(Ordering::Relaxed)
+                    && started.elapsed() < std::time::Duration::from_secs(10)
+                {}
+                t
+            }
+            None => UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
+                .map_err(|e| e.to_string())?,
+        };
+        transport.set_spin(hil_link.spin);
         let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
         l.start_held = args.start_held;
         l.run(&stop);
@@ -472,7 +506,13 @@ fn newest_source(root: &Path) -> Option<std::time::SystemTime> {
     newest
 }
 
-fn spawn_plant(plant: &Path, args: &AutopilotArgs, sitl: &SitlArgs) -> Result<Child, String> {
+fn spawn_plant(
+    plant: &Path,
+    args: &AutopilotArgs,
+    sitl: &SitlArgs,
+    peer: Option<SocketAddr>,
+    spin_us: u64,
+) -> Result<Child, String> {
     let i = args.instance;
     let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
     let truth = sitl
@@ -493,6 +533,10 @@ fn spawn_plant(plant: &Path, args: &AutopilotArgs, sitl: &SitlArgs) -> Result<Ch
     if args.tcp {
         cmd.arg("--tcp");
     }
+    if let Some(p) = peer {
+        cmd.arg("--peer").arg(p.to_string());
+    }
+    cmd.arg("--spin-us").arg(spin_us.to_string());
     if let Some(v) = &args.vehicle {
         cmd.arg("--vehicle").arg(v);
     }
@@ -519,14 +563,58 @@ fn spawn_plant(plant: &Path, args: &AutopilotArgs, sitl: &SitlArgs) -> Result<Ch
         .map_err(|e| format!("cannot start {}: {e}", plant.display()))
 }
 
+/// Runs this process (its threads to come, and the children it starts) on one CPU.
+fn pin_to(cpu: usize) -> Result<(), String> {
+    // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET stays within it for cpu < CPU_SETSIZE
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return Err(format!("--pin {cpu}: no such CPU"));
+        }
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(format!("--pin {cpu}: {}", std::io::Error::last_os_error()));
+        }
+    }
+    Ok(())
+}
+
+/// What ended first in `sitl`.
+enum Ended {
+    Plant(std::io::Result<std::process::ExitStatus>),
+    Autopilot,
+}
+
 fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
     // check our own configuration before starting anything
     build_autopilot(args)?;
     let plant = find_plant()?;
-    let mut child = spawn_plant(&plant, args, sitl)?;
+    if let Some(cpu) = sitl.pin {
+        pin_to(cpu)?;
+    }
+    // unpaced, both ends busy-poll briefly before blocking; on one CPU that would only keep
+    // the other from answering
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let spin_us = args.spin_us.unwrap_or(if sitl.speed == "max" && cpus > 1 {
+        50
+    } else {
+        0
+    });
+    // UDP: our end of the simulator link is bound first and the plant told to send there, so
+    // that neither waits for the other's first datagram
+    let bound = if args.tcp {
+        None
+    } else {
+        Some(
+            UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
+                .map_err(|e| format!("cannot open the simulator link: {e}"))?,
+        )
+    };
+    let ours = bound.as_ref().map(|t| t.local_addr());
+    let mut child = spawn_plant(&plant, args, sitl, ours, spin_us)?;
+    let pid = child.id();
     log::info!(
-        "sitl: plant pid {} ({}); ground stations: UDP {} (QGroundControl listens there) or TCP {}, MAVSDK UDP {}",
-        child.id(),
+        "sitl: plant pid {pid} ({}); ground stations: UDP {} (QGroundControl listens there) or TCP {}, MAVSDK UDP {}",
         plant.display(),
         args.gcs,
         args.tcp_gcs
@@ -534,39 +622,59 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
             .unwrap_or_else(|| offset("127.0.0.1:5760", args.instance).to_string()),
         args.api.unwrap_or_else(|| offset("127.0.0.1:14540", args.instance))
     );
-    // stop when the plant ends (a --duration ran out, or it failed)
-    let watcher_stop = stop.clone();
+    let (ended_tx, ended) = std::sync::mpsc::channel();
+    let plant_tx = ended_tx.clone();
+    std::thread::Builder::new()
+        .name("plant-wait".into())
+        .spawn(move || {
+            let _ = plant_tx.send(Ended::Plant(child.wait()));
+        })
+        .map_err(|e| format!("cannot watch the plant: {e}"))?;
+    let hil_link = HilLink {
+        bound,
+        spin: std::time::Duration::from_micros(spin_us),
+    };
+    let mut plant_status = None;
     let result = std::thread::scope(|scope| {
-        let autopilot = scope.spawn(|| run_autopilot(args, stop.clone()));
-        loop {
-            if let Ok(Some(status)) = child.try_wait() {
-                if !status.success() && !watcher_stop.load(Ordering::Relaxed) {
-                    log::error!("sitl: firmware-sim exited with {status}");
-                }
-                watcher_stop.store(true, Ordering::Relaxed);
-                break;
+        let autopilot = scope.spawn(|| {
+            let r = run_autopilot(args, stop.clone(), hil_link);
+            let _ = ended_tx.send(Ended::Autopilot);
+            r
+        });
+        // stop when the plant ends (a --duration ran out, or it failed): at once, waking the
+        // control loop from its wait with an empty datagram
+        if let Ok(Ended::Plant(status)) = ended.recv() {
+            if !status.as_ref().is_ok_and(|s| s.success()) && !stop.load(Ordering::Relaxed) {
+                log::error!("sitl: firmware-sim exited with {status:?}");
             }
-            if watcher_stop.load(Ordering::Relaxed) {
-                break;
+            stop.store(true, Ordering::SeqCst);
+            if let (Some(addr), Ok(sock)) = (ours, std::net::UdpSocket::bind("127.0.0.1:0")) {
+                let _ = sock.send_to(&[], addr);
             }
-            std::thread::sleep(std::time::Duration::from_millis(50));
+            plant_status = Some(status);
         }
         autopilot
             .join()
             .unwrap_or_else(|_| Err("the autopilot thread panicked".into()))
     });
-    // Ctrl-C reached the plant too (same process group); give it a moment to print its summary
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGINT);
+    if plant_status.is_some() {
+        return result;
     }
-    for _ in 0..40 {
-        if let Ok(Some(_)) = child.try_wait() {
+    // the autopilot stopped first (Ctrl-C reached the plant too: same process group); give
+    // the plant a moment to print its summary
+    unsafe {
+        libc::kill(pid as i32, libc::SIGINT);
+    }
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    while let Some(left) = deadline.checked_duration_since(std::time::Instant::now()) {
+        if let Ok(Ended::Plant(_)) = ended.recv_timeout(left) {
             return result;
         }
-        std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    let _ = child.kill();
-    let _ = child.wait();
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    let _ = ended.recv_timeout(std::time::Duration::from_secs(2));
     result
 }
 
@@ -593,7 +701,10 @@ fn main() -> ExitCode {
         return ExitCode::from(1);
     }
     let result = match &cli.command {
-        None | Some(Cmd::Run) => run_autopilot(&cli.autopilot, stop),
+        None | Some(Cmd::Run) => {
+            let spin = std::time::Duration::from_micros(cli.autopilot.spin_us.unwrap_or(0));
+            run_autopilot(&cli.autopilot, stop, HilLink { bound: None, spin })
+        }
         Some(Cmd::Sitl(s)) => sitl(&cli.autopilot, s, stop),
         Some(Cmd::Params) => {
             print!("{}", kestrel::params::markdown());

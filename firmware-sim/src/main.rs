@@ -44,6 +44,11 @@ struct Cli {
     /// Simulated seconds per wall second, or "max" for unpaced.
     #[arg(long, default_value = "1", value_name = "FACTOR|max")]
     speed: Speed,
+    /// Unpaced (`--speed max`): how long a receive may busy-poll for the answer before it
+    /// blocks, µs (adapted to how soon the answers come, never longer; only when more than one
+    /// CPU is available: on one it would keep the autopilot from answering); 0 never.
+    #[arg(long, default_value_t = 50, value_name = "US")]
+    spin_us: u64,
     /// Free-running: step on the wall clock without waiting for the autopilot.
     #[arg(long)]
     no_lockstep: bool,
@@ -180,6 +185,11 @@ fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
         duration: cli.duration,
         home,
         peer: cli.peer,
+        spin: if std::thread::available_parallelism().map_or(1, |n| n.get()) > 1 {
+            std::time::Duration::from_micros(cli.spin_us)
+        } else {
+            std::time::Duration::ZERO
+        },
         send_mag: !cli.no_mag,
         send_baro: !cli.no_baro,
         send_gps: !cli.no_gps,

@@ -87,6 +87,11 @@ impl UdpTransport {
         })
     }
 
+    /// Waits up to `timeout` for a datagram, leaving it for `recv`: true when one is there.
+    pub fn wait_readable(&self, timeout: Duration) -> bool {
+        self.readable(timeout)
+    }
+
     /// Waits up to `timeout` for the socket to become readable.
     fn readable(&self, timeout: Duration) -> bool {
         use std::os::fd::AsRawFd;
