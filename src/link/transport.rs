@@ -72,18 +72,84 @@ pub struct UdpTransport {
     socket: UdpSocket,
     buf: Vec<u8>,
     spin: SpinBudget,
+    /// The SO_RCVTIMEO now set (None: not yet).
+    read_timeout: Option<Duration>,
+}
+
+/// Waits this long or longer block in one `recvfrom` under SO_RCVTIMEO (one syscall per
+/// receive, woken by the datagram itself); SO_RCVTIMEO counts in kernel ticks (4 ms at 250 Hz),
+/// so it is set to a whole number of these, at most the wait, and shorter waits use ppoll.
+const COARSE_WAIT: Duration = Duration::from_millis(10);
+
+/// The SO_RCVTIMEO for a wait of `left` (at least [`COARSE_WAIT`]): a multiple of it, never
+/// longer than the wait, so that a caller's deadline is never overrun.
+fn coarse_timeout(left: Duration) -> Duration {
+    let step = COARSE_WAIT.as_nanos();
+    Duration::from_nanos(((left.as_nanos() / step) * step).min(u64::MAX as u128) as u64)
+}
+
+fn sockaddr_of(addr: SocketAddr) -> (libc::sockaddr_storage, libc::socklen_t) {
+    // SAFETY: sockaddr_storage is plain data; zeroed is a valid (AF_UNSPEC) value, and each
+    // arm writes the family's own struct, which fits in it
+    unsafe {
+        let mut ss: libc::sockaddr_storage = std::mem::zeroed();
+        let len = match addr {
+            SocketAddr::V4(a) => {
+                let sin = &mut *(&mut ss as *mut _ as *mut libc::sockaddr_in);
+                sin.sin_family = libc::AF_INET as libc::sa_family_t;
+                sin.sin_port = a.port().to_be();
+                sin.sin_addr.s_addr = u32::from_ne_bytes(a.ip().octets());
+                std::mem::size_of::<libc::sockaddr_in>()
+            }
+            SocketAddr::V6(a) => {
+                let sin6 = &mut *(&mut ss as *mut _ as *mut libc::sockaddr_in6);
+                sin6.sin6_family = libc::AF_INET6 as libc::sa_family_t;
+                sin6.sin6_port = a.port().to_be();
+                sin6.sin6_addr.s6_addr = a.ip().octets();
+                sin6.sin6_flowinfo = a.flowinfo();
+                sin6.sin6_scope_id = a.scope_id();
+                std::mem::size_of::<libc::sockaddr_in6>()
+            }
+        };
+        (ss, len as libc::socklen_t)
+    }
+}
+
+fn socket_addr_of(ss: &libc::sockaddr_storage) -> Option<SocketAddr> {
+    // SAFETY: the family says which struct the kernel wrote into the storage
+    unsafe {
+        match ss.ss_family as libc::c_int {
+            libc::AF_INET => {
+                let sin = &*(ss as *const _ as *const libc::sockaddr_in);
+                let ip = std::net::Ipv4Addr::from(sin.sin_addr.s_addr.to_ne_bytes());
+                Some(SocketAddr::from((ip, u16::from_be(sin.sin_port))))
+            }
+            libc::AF_INET6 => {
+                let sin6 = &*(ss as *const _ as *const libc::sockaddr_in6);
+                let ip = std::net::Ipv6Addr::from(sin6.sin6_addr.s6_addr);
+                Some(SocketAddr::V6(std::net::SocketAddrV6::new(
+                    ip,
+                    u16::from_be(sin6.sin6_port),
+                    sin6.sin6_flowinfo,
+                    sin6.sin6_scope_id,
+                )))
+            }
+            _ => None,
+        }
+    }
 }
 
 impl UdpTransport {
     pub fn bind(addr: SocketAddr) -> std::io::Result<Self> {
+        // a blocking socket: long waits block in recvfrom itself (SO_RCVTIMEO), short ones in
+        // ppoll (SO_RCVTIMEO rounds up to the kernel tick, far too coarse for a free-running
+        // plant's sub-millisecond periods); tries and sends pass MSG_DONTWAIT
         let socket = UdpSocket::bind(addr)?;
-        // waits use ppoll: SO_RCVTIMEO rounds up to the kernel tick (4 ms at 250 Hz), far too
-        // coarse for a free-running plant's sub-millisecond periods
-        socket.set_nonblocking(true)?;
         Ok(Self {
             socket,
             buf: vec![0; 65536],
             spin: SpinBudget::default(),
+            read_timeout: None,
         })
     }
 
@@ -110,52 +176,91 @@ impl UdpTransport {
     }
 }
 
-/// One nonblocking receive.
+/// One receive.
 enum Poll {
     Datagram(usize, SocketAddr),
+    /// Nothing there (or, blocking, nothing within SO_RCVTIMEO; or a signal).
     Empty,
     /// ICMP errors from a peer that went away surface here: nothing was received.
     Failed,
 }
 
 impl UdpTransport {
-    fn poll_once(&mut self) -> Poll {
-        match self.socket.recv_from(&mut self.buf) {
-            Ok((n, from)) => Poll::Datagram(n, from),
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => Poll::Empty,
-            Err(_) => Poll::Failed,
+    /// One recvfrom: MSG_DONTWAIT, or blocking under the SO_RCVTIMEO set.
+    fn recv_once(&mut self, dont_wait: bool) -> Poll {
+        use std::os::fd::AsRawFd;
+        // SAFETY: a zeroed sockaddr_storage is valid
+        let mut ss: libc::sockaddr_storage = unsafe { std::mem::zeroed() };
+        let mut len = std::mem::size_of::<libc::sockaddr_storage>() as libc::socklen_t;
+        let flags = if dont_wait { libc::MSG_DONTWAIT } else { 0 };
+        // SAFETY: the buffer and the address storage are ours and as long as said
+        let n = unsafe {
+            libc::recvfrom(
+                self.socket.as_raw_fd(),
+                self.buf.as_mut_ptr() as *mut libc::c_void,
+                self.buf.len(),
+                flags,
+                &mut ss as *mut _ as *mut libc::sockaddr,
+                &mut len,
+            )
+        };
+        if n >= 0 {
+            return match socket_addr_of(&ss) {
+                Some(from) => Poll::Datagram(n as usize, from),
+                None => Poll::Empty,
+            };
+        }
+        match std::io::Error::last_os_error().kind() {
+            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted => Poll::Empty,
+            _ => Poll::Failed,
         }
     }
 
-    /// A datagram within `timeout`: busy-polled for the spin budget, then waited for in ppoll.
-    fn next_datagram(&mut self, timeout: Duration) -> Option<(usize, SocketAddr)> {
-        match self.poll_once() {
-            Poll::Datagram(n, from) => return Some((n, from)),
-            Poll::Failed => return None,
-            Poll::Empty if timeout.is_zero() => return None,
-            Poll::Empty => {}
+    /// Blocks in one recvfrom for up to `wait` (a multiple of [`COARSE_WAIT`]).
+    fn recv_blocking(&mut self, wait: Duration) -> Poll {
+        if self.read_timeout != Some(wait) {
+            if self.socket.set_read_timeout(Some(wait)).is_err() {
+                return Poll::Failed;
+            }
+            self.read_timeout = Some(wait);
         }
+        self.recv_once(false)
+    }
+
+    /// A datagram within `timeout`: busy-polled for the spin budget, then waited for (a long
+    /// wait blocking in recvfrom, a short one in ppoll).
+    fn next_datagram(&mut self, timeout: Duration) -> Option<(usize, SocketAddr)> {
         let start = Instant::now();
         let spinning = !self.spin.limit.is_zero();
         let spin = self.spin.budget().min(timeout);
+        // a wait that blocks in recvfrom needs no try first: one syscall per datagram
+        let try_first = !spin.is_zero() || timeout < COARSE_WAIT;
         let got = 'wait: {
-            while start.elapsed() < spin {
-                match self.poll_once() {
-                    Poll::Datagram(n, from) => break 'wait Some((n, from)),
-                    Poll::Failed => return None,
-                    Poll::Empty => std::hint::spin_loop(),
+            if try_first {
+                loop {
+                    match self.recv_once(true) {
+                        Poll::Datagram(n, from) => break 'wait Some((n, from)),
+                        Poll::Failed => return None,
+                        Poll::Empty if timeout.is_zero() => return None,
+                        Poll::Empty if start.elapsed() >= spin => break,
+                        Poll::Empty => std::hint::spin_loop(),
+                    }
                 }
             }
             loop {
                 let left = timeout.saturating_sub(start.elapsed());
-                if left.is_zero() || !self.readable(left) {
+                let poll = if left >= COARSE_WAIT {
+                    self.recv_blocking(coarse_timeout(left))
+                } else if left.is_zero() || !self.readable(left) {
                     break 'wait None;
-                }
-                match self.poll_once() {
+                } else {
+                    self.recv_once(true)
+                };
+                match poll {
                     Poll::Datagram(n, from) => break 'wait Some((n, from)),
                     Poll::Failed => return None,
-                    // readable, yet nothing to take (a datagram with a bad checksum is
-                    // dropped late): wait on for what is left
+                    // the wait ran out, or readable yet nothing to take (a datagram with a
+                    // bad checksum is dropped late): wait on for what is left
                     Poll::Empty => {}
                 }
             }
@@ -180,8 +285,21 @@ impl Transport for UdpTransport {
     }
 
     fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
-        // a peer that went away shows up as an error on loopback: nothing to do about it here
-        let _ = self.socket.send_to(bytes, peer);
+        use std::os::fd::AsRawFd;
+        let (ss, len) = sockaddr_of(peer);
+        // a peer that went away shows up as an error on loopback, and a full buffer drops the
+        // datagram (as a nonblocking socket did): nothing to do about either here
+        // SAFETY: the bytes and the address are valid for the lengths given
+        unsafe {
+            libc::sendto(
+                self.socket.as_raw_fd(),
+                bytes.as_ptr() as *const libc::c_void,
+                bytes.len(),
+                libc::MSG_DONTWAIT | libc::MSG_NOSIGNAL,
+                &ss as *const _ as *const libc::sockaddr,
+                len,
+            );
+        }
     }
 
     fn local_addr(&self) -> SocketAddr {
@@ -386,12 +504,41 @@ mod tests {
     }
 
     #[test]
+    fn a_long_wait_blocks_for_whole_steps_never_past_its_deadline() {
+        let ms = Duration::from_millis(1);
+        assert_eq!(coarse_timeout(10 * ms), 10 * ms);
+        assert_eq!(coarse_timeout(99 * ms + 7 * US), 90 * ms);
+        assert_eq!(coarse_timeout(100 * ms), 100 * ms);
+        assert_eq!(
+            coarse_timeout(Duration::from_secs(3)),
+            Duration::from_secs(3)
+        );
+    }
+
+    #[test]
+    fn addresses_convert_both_ways() {
+        for a in [
+            "127.0.0.1:14550",
+            "10.1.2.3:1",
+            "[::1]:4560",
+            "[fe80::1%2]:5",
+        ] {
+            let a: SocketAddr = a.parse().unwrap();
+            let (ss, len) = sockaddr_of(a);
+            assert!(len as usize <= std::mem::size_of::<libc::sockaddr_storage>());
+            assert_eq!(socket_addr_of(&ss), Some(a));
+        }
+    }
+
+    #[test]
     fn a_spinning_transport_receives_and_times_out_as_a_blocking_one() {
         for spin in [Duration::ZERO, 50 * US] {
             let mut t = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
             t.set_spin(spin);
             assert!(t.recv(Duration::ZERO).is_none());
             assert!(t.recv(Duration::from_millis(2)).is_none());
+            // past COARSE_WAIT the wait blocks in recvfrom: still none, and back
+            assert!(t.recv(Duration::from_millis(25)).is_none());
             let sender = UdpSocket::bind("127.0.0.1:0").unwrap();
             let hb = super::super::codec::encode_v2(
                 super::super::codec::header(1, 1, 0),
@@ -405,6 +552,14 @@ mod tests {
             sender.send_to(&[], t.local_addr()).unwrap();
             let (_, batch) = t.recv(Duration::from_secs(10)).expect("the empty datagram");
             assert!(batch.messages.is_empty() && !batch.garbage);
+            // and back the other way
+            t.send_to(sender.local_addr().unwrap(), &hb);
+            sender
+                .set_read_timeout(Some(Duration::from_secs(10)))
+                .unwrap();
+            let mut buf = [0u8; 64];
+            let (n, from) = sender.recv_from(&mut buf).unwrap();
+            assert_eq!((&buf[..n], from), (&hb[..], t.local_addr()));
         }
     }
 }
