@@ -215,9 +215,47 @@ impl Default for Params {
     }
 }
 
+/// FNV-1a: parameter names are short and trusted to be few, so a simple hash beats SipHash.
+#[derive(Default)]
+struct NameHasher(u64);
+
+impl std::hash::Hasher for NameHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        let mut h = if self.0 == 0 {
+            0xcbf2_9ce4_8422_2325
+        } else {
+            self.0
+        };
+        for b in bytes {
+            h = (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+        self.0 = h;
+    }
+}
+
+type NameIndex =
+    std::collections::HashMap<&'static str, usize, std::hash::BuildHasherDefault<NameHasher>>;
+
+/// The table's index by name, built once: `get` runs several times per control step.
+fn name_index() -> &'static NameIndex {
+    static INDEX: std::sync::OnceLock<NameIndex> = std::sync::OnceLock::new();
+    INDEX.get_or_init(|| {
+        let mut index = NameIndex::default();
+        for (i, p) in PARAMS.iter().enumerate() {
+            // the first of a repeated name, as a search in table order finds it
+            index.entry(p.name).or_insert(i);
+        }
+        index
+    })
+}
+
 impl Params {
     pub fn index_of(name: &str) -> Option<usize> {
-        PARAMS.iter().position(|p| p.name == name)
+        name_index().get(name).copied()
     }
 
     pub fn def(index: usize) -> Option<&'static ParamDef> {
@@ -462,6 +500,21 @@ mod tests {
                 p.name
             );
         }
+    }
+
+    #[test]
+    fn every_name_is_found_at_its_place_in_the_table_and_no_other() {
+        for (i, p) in PARAMS.iter().enumerate() {
+            assert_eq!(Params::index_of(p.name), Some(i), "{}", p.name);
+        }
+        for name in ["", "MPC_XY_", "mpc_xy_p", "MPC_XY_P ", "KES_CTRLX"] {
+            assert_eq!(Params::index_of(name), None, "{name:?}");
+        }
+        let params = Params::default();
+        assert_eq!(
+            params.get("MPC_XY_P"),
+            PARAMS[Params::index_of("MPC_XY_P").unwrap()].default
+        );
     }
 
     #[test]
