@@ -153,7 +153,8 @@ pub fn decode_datagram(bytes: &[u8]) -> DecodedDatagram {
 /// (the telemetry log keeps what arrived as it arrived).
 pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> DecodedDatagram {
     let mut out = DecodedDatagram::default();
-    let mut reader = mavlink::MavlinkReader::new(bytes);
+    // the smallest read-ahead (one frame): `new` would zero 16 KiB for every datagram
+    let mut reader = mavlink::MavlinkReader::with_capacity(0, bytes);
     while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
         frame(match &raw {
             MAVLinkMessageRaw::V1(r) => r.raw_bytes(),
@@ -357,6 +358,27 @@ mod tests {
         assert_eq!(d.messages[1].version, MavlinkVersion::V1);
         assert_eq!(d.messages[1].header.system_id, 2);
         assert!(!d.garbage);
+    }
+
+    #[test]
+    fn a_datagram_longer_than_the_read_ahead_gives_all_its_frames() {
+        // more than one frame's 280 bytes, and frames cut across the read-ahead
+        let mut bytes = Vec::new();
+        for i in 0..20u8 {
+            bytes.extend(encode_v2(header(i, 1, i), &heartbeat()));
+            let text = STATUSTEXT_DATA {
+                severity: MavSeverity::MAV_SEVERITY_INFO,
+                text: [b'k'; 50].into(),
+                id: 0,
+                chunk_seq: 0,
+            };
+            bytes.extend(encode_v2(header(i, 1, i), &MavMessage::STATUSTEXT(text)));
+        }
+        assert!(bytes.len() > 1000);
+        let d = decode_datagram(&bytes);
+        assert_eq!(d.messages.len(), 40);
+        assert_eq!(d.bad_frames, 0);
+        assert_eq!(d.messages[39].header.system_id, 19);
     }
 
     #[test]
