@@ -99,8 +99,9 @@ struct AutopilotArgs {
     #[arg(long, global = true)]
     start_held: bool,
     /// Unpaced lockstep: how long a receive on the simulator link may busy-poll before it
-    /// blocks, µs (adapted to how soon the answers come, never longer); default under `sitl
-    /// --speed max` 50 for both processes when more than one CPU is available, else 0.
+    /// blocks, µs (adapted to how soon the answers come, never longer; `sitl` passes it to the
+    /// plant too). Default 0: on a shared 2-core machine spinning lost to blocking (README,
+    /// Performance); on one CPU (`--pin`) it is never used.
     #[arg(long, value_name = "US", global = true)]
     spin_us: Option<u64>,
     /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
@@ -592,14 +593,13 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     if let Some(cpu) = sitl.pin {
         pin_to(cpu)?;
     }
-    // unpaced, both ends busy-poll briefly before blocking; on one CPU that would only keep
-    // the other from answering
+    // spinning on one CPU would only keep the other process from answering
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let spin_us = args.spin_us.unwrap_or(if sitl.speed == "max" && cpus > 1 {
-        50
+    let spin_us = if cpus > 1 {
+        args.spin_us.unwrap_or(0)
     } else {
         0
-    });
+    };
     // UDP: our end of the simulator link is bound first and the plant told to send there, so
     // that neither waits for the other's first datagram
     let bound = if args.tcp {

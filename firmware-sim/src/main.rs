@@ -46,8 +46,9 @@ struct Cli {
     speed: Speed,
     /// Unpaced (`--speed max`): how long a receive may busy-poll for the answer before it
     /// blocks, µs (adapted to how soon the answers come, never longer; only when more than one
-    /// CPU is available: on one it would keep the autopilot from answering); 0 never.
-    #[arg(long, default_value_t = 50, value_name = "US")]
+    /// CPU is available: on one it would keep the autopilot from answering); 0 never (the
+    /// default: on a shared 2-core machine spinning lost to blocking).
+    #[arg(long, default_value_t = 0, value_name = "US")]
     spin_us: u64,
     /// Free-running: step on the wall clock without waiting for the autopilot.
     #[arg(long)]
