@@ -11,7 +11,7 @@
    rest, --speed max, distinct ports).
 
 Usage: .venv/bin/python tools/bench_sitl.py [--runs 10] [--hover S] [--realtime S] [--pin CPU]
-       [--spin-us US] [--only lockstep,startup,realtime,instances]
+       [--spin-us US] [--only lockstep,startup,realtime,instances] [--kestrel PATH]
 Needs `cargo build --release --workspace` and pymavlink (tests/python/requirements.txt).
 The machine is described on the first lines (CPUs, load): other work on it moves every figure.
 """
@@ -195,6 +195,7 @@ def bench_instances(args, extra):
 
 
 def main():
+    global KESTREL
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=10, help="runs of the lockstep and start-up figures")
     ap.add_argument("--hover", type=float, default=60.0, help="simulated seconds of hover measured at --speed max")
@@ -204,7 +205,9 @@ def main():
     ap.add_argument("--pin", type=int, help="kestrel sitl --pin CPU (both processes on one CPU)")
     ap.add_argument("--spin-us", type=int, help="kestrel --spin-us (busy-poll before blocking, unpaced)")
     ap.add_argument("--only", default="lockstep,startup,realtime,instances")
+    ap.add_argument("--kestrel", type=Path, default=KESTREL, help="the kestrel to measure (another build: before/after)")
     args = ap.parse_args()
+    KESTREL = args.kestrel
     extra = []
     if args.pin is not None:
         extra += ["--pin", str(args.pin)]
