@@ -97,9 +97,9 @@ pub struct HilConfig {
     pub resend_after: Duration,
     /// A peer silent this long may be replaced by a new one.
     pub peer_timeout: Duration,
-    /// Unpaced (`Speed::Max`): how long the first sample waits for its answer, resent every
-    /// `resend_after`, before the clock runs at real time for an autopilot that boots on
-    /// simulated time and answers nothing until it has (PX4).
+    /// Unpaced (`Speed::Max`): how long the first sample waits for its answer before the
+    /// clock runs at real time for an autopilot that boots on simulated time and answers
+    /// nothing until it has (PX4).
     pub first_answer_wait: Duration,
     /// Unpaced: how long a receive may busy-poll before it blocks (see
     /// `kestrel::link::transport::SpinBudget`); zero never.
@@ -780,25 +780,21 @@ impl<T: Transport> HilSession<T> {
         self.counters.boot_samples += 1;
     }
 
-    /// Unpaced: the first sample waits (resent every `resend_after` over UDP) for its answer
-    /// up to `first_answer_wait`; returns the answer, or None to boot on the running clock.
+    /// Unpaced: the first sample waits for its answer up to `first_answer_wait`; returns the
+    /// answer, or None to boot on the running clock. It is not resent: a client that took it
+    /// without answering (a script, PX4 booting) gets the running clock's next sample after
+    /// the wait, as it would have got it before.
     fn wait_first_answer(&mut self, stop: &AtomicBool) -> Option<ControlsVerdict> {
         self.boot_sample();
         let give_up = Instant::now() + self.config.first_answer_wait;
-        loop {
-            let now = Instant::now();
-            if now >= give_up || stop.load(Ordering::Relaxed) {
-                return None;
-            }
-            let resend = (now + self.config.resend_after).min(give_up);
-            if let Some(v) = self.receive_until(resend) {
+        while Instant::now() < give_up && !stop.load(Ordering::Relaxed) {
+            // in slices, so that a stop is seen
+            let slice = (Instant::now() + Duration::from_millis(100)).min(give_up);
+            if let Some(v) = self.receive_until(slice) {
                 return Some(v);
             }
-            if Instant::now() < give_up && self.config.transport == TransportKind::Udp {
-                self.counters.resent_samples += 1;
-                self.send_pending();
-            }
         }
+        None
     }
 
     /// Runs until `stop` is set or the duration has passed.

@@ -27,17 +27,12 @@ fn unpaced_the_first_sample_waits_for_its_answer_then_the_clock_runs_with_the_ve
     let mut ap = FakeAutopilot::new(plant.addr);
     let started = std::time::Instant::now();
     ap.heartbeat();
-    // the first sample is one period in, never 0, and resent (every 50 ms here) while it
-    // waits for an answer; then, none having come, one period per sample at real time
+    // the first sample is one period in, never 0, and waits for an answer; then, none having
+    // come, one period per sample at real time
     let mut times = Vec::new();
-    let mut resends = 0;
     let mut second_at = None;
     while times.len() < 50 {
         let (s, _) = ap.sensor();
-        if times.last() == Some(&s.time_usec) {
-            resends += 1;
-            continue;
-        }
         if times.len() == 1 {
             second_at = Some(std::time::Instant::now());
         }
@@ -47,7 +42,6 @@ fn unpaced_the_first_sample_waits_for_its_answer_then_the_clock_runs_with_the_ve
     assert!(times.windows(2).all(|w| w[1] - w[0] == 4000), "{times:?}");
     let second_at = second_at.unwrap();
     assert!(second_at - started >= wait, "the first sample waited");
-    assert!(resends >= 1, "the first sample was resent while it waited");
     // 48 periods of 4 ms after the second sample, at real-time pace ("max" boots at real time)
     let wall = second_at.elapsed().as_secs_f64();
     assert!(wall > 0.19, "{wall} s");

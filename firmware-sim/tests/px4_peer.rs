@@ -298,11 +298,14 @@ fn px4_unpaced_boots_on_the_running_clock_after_its_first_sample_waited_unanswer
     p.controls = [hover(); 4];
     p.armed = true;
     p.run_until(30.0, |p| p.booted());
-    // the first stamp came again while it waited (refused, as PX4 refuses a repeated stamp);
-    // nothing else was refused, and the stamps never went back
+    // from the first period on, nothing refused, never back (a starved test thread may lose
+    // a boot datagram: whole periods)
     assert_eq!(p.samples[0].0, PERIOD);
-    assert!(!p.refused.is_empty() && p.refused.iter().all(|&t| t == PERIOD));
-    assert!(p.samples.windows(2).all(|w| w[1].0 > w[0].0));
+    assert!(p.refused.is_empty(), "{:?}", p.refused);
+    assert!(p
+        .samples
+        .windows(2)
+        .all(|w| w[1].0 > w[0].0 && (w[1].0 - w[0].0) % PERIOD == 0));
     assert!(
         p.samples[1].3 - p.first_sent.unwrap() >= wait,
         "the first sample waited"
