@@ -30,12 +30,26 @@ use crate::link::transport::Transport;
 const SENSOR_TIMEOUT: Duration = Duration::from_secs(1);
 /// Snapshots for the links, in simulated time, µs.
 const SNAPSHOT_INTERVAL_US: u64 = 20_000;
+/// ...and at most one per this much wall time unless the vehicle's state changed: at
+/// `--speed max` 20 ms simulated is ~0.1 ms of wall time, and each snapshot wakes the links
+/// thread, whose streams send at most a few hundred messages a wall second anyway.
+const SNAPSHOT_MIN_WALL: Duration = Duration::from_millis(2);
 /// A sample this far before the last one is a new simulation, not a reordered datagram, µs.
 const RESTART_JUMP_US: u64 = 500_000;
 /// So many samples in a row before the last one are a new simulation too.
 const RESTART_RUN: u32 = 3;
 /// Not ready to arm this long (simulated) before "Ready to arm" may be said again, µs.
 const READY_HYSTERESIS_US: u64 = 3_000_000;
+
+/// Armed, mode, landed state, terminated, mission status, ready to arm.
+type SnapshotKey = (
+    bool,
+    u32,
+    LandedState,
+    bool,
+    crate::commander::mission::MissionStatus,
+    bool,
+);
 
 /// The data-link-loss clock: when a ground station's HEARTBEAT was last heard, in simulated
 /// and wall time. Lost when both clocks say it has been silent for the timeout (a GCS beats on
@@ -288,6 +302,8 @@ pub struct ControlLoop<T: Transport> {
     last_sensor_wall: Option<Instant>,
     last_heartbeat: Option<Instant>,
     next_snapshot_us: u64,
+    /// When the last snapshot went out, and the state it showed.
+    last_snapshot: Option<(Instant, SnapshotKey)>,
     sensor_timeout: bool,
     truth_requested: bool,
     last_gps: Option<crate::estimation::GpsInput>,
@@ -356,6 +372,7 @@ impl<T: Transport> ControlLoop<T> {
             last_sensor_wall: None,
             last_heartbeat: None,
             next_snapshot_us: 0,
+            last_snapshot: None,
             sensor_timeout: false,
             truth_requested: false,
             last_gps: None,
@@ -475,6 +492,7 @@ impl<T: Transport> ControlLoop<T> {
         }
         self.last_sensor_us = None;
         self.next_snapshot_us = 0;
+        self.last_snapshot = None;
         self.truth_requested = false;
         self.last_gps = None;
         self.ready_announced = false;
@@ -846,10 +864,31 @@ impl<T: Transport> ControlLoop<T> {
         self.log_state_changes();
         self.announce_readiness(s.time_usec);
         if s.time_usec >= self.next_snapshot_us {
-            self.next_snapshot_us = s.time_usec.saturating_add(SNAPSHOT_INTERVAL_US);
-            let snap = self.snapshot(s.time_usec);
-            self.telemetry.send_replace(snap);
+            let key = self.snapshot_key();
+            let now = Instant::now();
+            let due = self
+                .last_snapshot
+                .is_none_or(|(t, k)| k != key || now.duration_since(t) >= SNAPSHOT_MIN_WALL);
+            if due {
+                self.next_snapshot_us = s.time_usec.saturating_add(SNAPSHOT_INTERVAL_US);
+                self.last_snapshot = Some((now, key));
+                let snap = self.snapshot(s.time_usec);
+                self.telemetry.send_replace(snap);
+            }
         }
+    }
+
+    /// What a ground station must see change at once, however fast the simulation runs.
+    fn snapshot_key(&self) -> SnapshotKey {
+        let c = &self.autopilot.commander;
+        (
+            c.armed,
+            c.mode.custom_mode(),
+            c.landed_state(),
+            c.termination.is_some(),
+            c.mission_status(),
+            self.autopilot.status().ready(),
+        )
     }
 
     /// Runs until `stop` is set.

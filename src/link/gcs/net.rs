@@ -170,6 +170,10 @@ fn on_event(
     let now = Instant::now();
     match e {
         Event::Reply(m) => link.on_reply(m, now),
+        // the control loop has ended (it holds the senders) and we are stopping: at once
+        Event::RepliesClosed | Event::TelemetryClosed if stop.load(Ordering::Relaxed) => {
+            return false
+        }
         Event::RepliesClosed => open.0 = false,
         Event::Snapshot => {
             let s = telemetry.borrow_and_update().clone();
