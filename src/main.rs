@@ -129,10 +129,11 @@ struct SitlArgs {
     /// Stop after this many simulated seconds.
     #[arg(long, value_name = "SECONDS")]
     duration: Option<f64>,
-    /// Run both processes, and all their threads, on this one CPU (lockstep then hands the
-    /// core back and forth instead of waking the other process on another core).
-    #[arg(long, value_name = "CPU")]
-    pin: Option<usize>,
+    /// Run both processes, and all their threads, on one CPU (lockstep then hands the core back
+    /// and forth instead of waking the other process on another core): a CPU number, "auto"
+    /// (the default: at `--speed max`, the CPU this command starts on; else none) or "none".
+    #[arg(long, default_value = "auto", value_name = "CPU|auto|none")]
+    pin: String,
     /// Extra flags for firmware-sim, after `--`.
     #[arg(last = true)]
     plant_args: Vec<String>,
@@ -564,6 +565,24 @@ fn spawn_plant(
         .map_err(|e| format!("cannot start {}: {e}", plant.display()))
 }
 
+/// The CPU `--pin` names: "auto" pins an unpaced run to the CPU it starts on (where the
+/// scheduler put it: concurrent runs start spread over the cores), paced runs nowhere.
+fn pin_choice(pin: &str, speed: &str) -> Result<Option<usize>, String> {
+    match pin {
+        "none" => Ok(None),
+        "auto" if speed == "max" => {
+            // SAFETY: no arguments; returns the calling thread's CPU or -1
+            let cpu = unsafe { libc::sched_getcpu() };
+            Ok(usize::try_from(cpu).ok())
+        }
+        "auto" => Ok(None),
+        n => n
+            .parse()
+            .map(Some)
+            .map_err(|_| format!("--pin {n}: give a CPU number, auto or none")),
+    }
+}
+
 /// Runs this process (its threads to come, and the children it starts) on one CPU.
 fn pin_to(cpu: usize) -> Result<(), String> {
     // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET stays within it for cpu < CPU_SETSIZE
@@ -590,7 +609,7 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     // check our own configuration before starting anything
     build_autopilot(args)?;
     let plant = find_plant()?;
-    if let Some(cpu) = sitl.pin {
+    if let Some(cpu) = pin_choice(&sitl.pin, &sitl.speed)? {
         pin_to(cpu)?;
     }
     // spinning on one CPU would only keep the other process from answering

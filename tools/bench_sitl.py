@@ -202,7 +202,8 @@ def main():
     ap.add_argument("--realtime", type=float, default=30.0, help="wall seconds of hover at --speed 1")
     ap.add_argument("--rest", type=float, default=60.0, help="simulated seconds per instance side by side")
     ap.add_argument("--instances", type=lambda s: [int(x) for x in s.split(",")], default=[1, 2, 4])
-    ap.add_argument("--pin", type=int, help="kestrel sitl --pin CPU (both processes on one CPU)")
+    ap.add_argument("--pin", help="kestrel sitl --pin CPU|auto|none (both processes on one CPU; "
+                    "kestrel's default: auto, the CPU it starts on at --speed max)")
     ap.add_argument("--spin-us", type=int, help="kestrel --spin-us (busy-poll before blocking, unpaced)")
     ap.add_argument("--only", default="lockstep,startup,realtime,instances")
     ap.add_argument("--kestrel", type=Path, default=KESTREL, help="the kestrel to measure (another build: before/after)")
