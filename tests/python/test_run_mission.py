@@ -1,4 +1,5 @@
-"""tools/run_mission.py: the square plan flown end to end on its own SITL at --speed max with a
+"""tools/run_mission.py: the square plan (and each other example plan: lawnmower, DO_JUMP loop, fenced)
+flown end to end on its own SITL at --speed max with a
 fixed seed (exit 0, every item reached, each leg within 1.5 m of its line by the plant's truth,
 the JSON report and the PNG written); flown twice with the same seed it gives the same truth log
 byte for byte, with another seed another; a QGC WPL 110 file read into the same items as the
@@ -30,13 +31,13 @@ import run_mission  # noqa: E402
 SQUARE = ROOT / "tools" / "missions" / "square.plan"
 
 
-def fly_square(tmp_path, seed, name="square", timeout=110):
-    """tools/run_mission.py on the square plan at --speed max: (exit status, report, output dir)."""
+def fly_square(tmp_path, seed, name="square", timeout=110, plan=SQUARE):
+    """tools/run_mission.py on a plan (the square) at --speed max: (report, output dir)."""
     out = tmp_path / name
     env = dict(os.environ)
     env.setdefault("KESTREL_BIN_DIR", str(ROOT / "target" / "release"))
     # --own-sitl: never attach to a SITL someone else runs on the default ports
-    run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(SQUARE), "--own-sitl", "--speed", "max",
+    run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(plan), "--own-sitl", "--speed", "max",
                           "--seed", str(seed), "--out", str(out)], capture_output=True, text=True, timeout=timeout,
                          env=env, cwd=tmp_path)
     print(run.stdout[-4000:], run.stderr[-4000:])
@@ -57,6 +58,31 @@ def test_the_square_plan_is_flown_and_reported(tmp_path):
     for name, leg in report["legs"].items():
         assert leg["max_m"] < 1.5, (name, leg)
     assert report["duration_s"] > 0 and report["energy"]["mAh"] > 0, report
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("name", ["lawnmower", "jump", "fenced"])
+def test_every_other_example_plan_is_flown_to_its_end_with_its_report_and_picture(tmp_path, name):
+    plan = ROOT / "tools" / "missions" / f"{name}.plan"
+    report, out = fly_square(tmp_path, 1, name=name, plan=plan)
+    assert report["result"] == "completed", report
+    assert (out / "report.png").stat().st_size > 10_000
+    assert report["not_reached"] == [], report["not_reached"]
+    seqs = [r["seq"] for r in report["reached"]]
+    items = json.loads(plan.read_text())["mission"]["items"]
+    n = len(items)
+    # as PX4 reports them: never a DO_JUMP, nor a RETURN_TO_LAUNCH (it hands over to AUTO.RTL)
+    reported = [i for i, item in enumerate(items) if item["command"] not in (177, 20)]
+    if name == "jump":
+        # the DO_JUMP (item 4) sends the vehicle round items 1-3 again: they are reached 3 times
+        assert seqs.count(1) == 3 and seqs.count(3) == 3 and seqs[-1] == n - 1, seqs
+    else:
+        assert sorted(set(seqs)) == reported, seqs
+    if name == "fenced":
+        assert report["fence_items"] > 0 and report["rally_points"] > 0, report
+    assert report["legs"], report
+    for leg, m in report["legs"].items():
+        assert m["max_m"] < 1.5, (leg, m)
 
 
 WPL = """QGC WPL 110
