@@ -180,8 +180,12 @@ impl LqrWeights {
         Self {
             position: Vector3::repeat(g("KES_LQR_Q_POS")),
             velocity: Vector3::repeat(g("KES_LQR_Q_VEL")),
-            angle: Vector3::repeat(g("KES_LQR_Q_ANG")),
-            angle_rate: Vector3::repeat(g("KES_LQR_Q_RATE")),
+            angle: Vector3::new(g("KES_LQR_Q_ANG"), g("KES_LQR_Q_ANG"), g("KES_LQR_Q_YAW")),
+            angle_rate: Vector3::new(
+                g("KES_LQR_Q_RATE"),
+                g("KES_LQR_Q_RATE"),
+                g("KES_LQR_Q_YAWRT"),
+            ),
             integral: [g("KES_LQR_Q_INT"); 4],
             input: [
                 g("KES_LQR_R_THR"),
