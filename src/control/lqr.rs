@@ -633,6 +633,133 @@ mod tests {
         assert!(rates[0] > 0.01, "slowest pole {}", rates[0]);
     }
 
+    /// The 1 kg quad_x of issue 8 (`vehicles/quad_x_1kg.toml`).
+    fn quad_x_1kg() -> Vehicle {
+        Vehicle {
+            name: "1 kg quad_x".into(),
+            mass: 1.0,
+            inertia: [0.025, 0.025, 0.030],
+            thrust_coefficient: 5e-6,
+            drag_coefficient: 1e-7,
+            max_rotor_speed: 1000.0,
+            motor_time_constant: 0.05,
+            arm_length: 0.25,
+            frame: crate::model::FrameGeometry::X,
+            ..Vehicle::draganflyer()
+        }
+    }
+
+    /// What `plant` does per unit of what the autopilot's `model` asks, at hover: each torque's
+    /// angular acceleration over the one the model expects (the model's mixer turns the demand
+    /// into rotor speed fractions, the plant's rotors into torques). The collective's is 1: the
+    /// hover-thrust estimate scales it.
+    fn authority(model: &Vehicle, plant: &Vehicle) -> [f64; 4] {
+        let mixer = super::super::mixer::Mixer::new(model);
+        let plant_allocation = crate::model::Allocation::new(plant);
+        let plant_inputs = |demand: &ThrustTorque| {
+            let controls = mixer.mix(demand).controls;
+            let squares = DVector::from_iterator(
+                4,
+                controls.iter().map(|c| (c * plant.max_rotor_speed).powi(2)),
+            );
+            plant_allocation.inputs_from_squares(&squares)
+        };
+        // the collective that holds the plant up, in the model's newtons
+        let per_newton = plant_inputs(&ThrustTorque {
+            thrust: 1.0,
+            torque: Vector3::zeros(),
+        })[0];
+        let hover = plant.mass * plant.gravity / per_newton;
+        let level = ThrustTorque {
+            thrust: hover,
+            torque: Vector3::zeros(),
+        };
+        let base = plant_inputs(&level);
+        let mut gain = [1.0; 4];
+        for axis in 0..3 {
+            let step = 1e-4;
+            let mut demand = level;
+            demand.torque[axis] = step;
+            let torque = (plant_inputs(&demand)[axis + 1] - base[axis + 1]) / step;
+            gain[axis + 1] = torque / plant.inertia[axis] * model.inertia[axis];
+        }
+        gain
+    }
+
+    /// The decay rate (1/s) of the least damped oscillatory mode (faster than 2 rad/s; the
+    /// integrators' slow real modes aside) of `design`'s loop closed around its own hover model
+    /// with the inputs scaled by `gain` and delayed by a first-order motor lag `tau` (s), which
+    /// the design does not know; any growing mode counts whatever its frequency.
+    fn mismatched_decay(design: &LqrDesign, gain: [f64; 4], tau: f64) -> f64 {
+        let (n, m) = (SERVO_STATES, INPUTS);
+        let mut a = DMatrix::zeros(n + m, n + m);
+        let mut b = DMatrix::zeros(n + m, m);
+        a.view_mut((0, 0), (n, n)).copy_from(&design.a);
+        for i in 0..m {
+            for r in 0..n {
+                a[(r, n + i)] = design.b[(r, i)] * gain[i];
+            }
+            a[(n + i, n + i)] = -1.0 / tau;
+            b[(n + i, i)] = 1.0 / tau;
+        }
+        let (ad, bd) = discretise(&a, &b, design.dt);
+        let mut k = DMatrix::zeros(m, n + m);
+        for i in 0..m {
+            for j in 0..n {
+                k[(i, j)] = design.k[(i, j)];
+            }
+        }
+        let closed = ad - bd * k;
+        closed
+            .complex_eigenvalues()
+            .iter()
+            .filter_map(|e| {
+                let growth = e.norm().ln() / design.dt;
+                let frequency = e.im.atan2(e.re).abs() / design.dt;
+                (frequency > 2.0 || growth > 0.0).then_some(-growth)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn the_draganflyers_design_keeps_its_margin_on_the_1kg_quad_x() {
+        // issue 8's case: the autopilot keeps the DraganFlyer's numbers (quad_x layout) and flies
+        // the 1 kg quad_x: half the torque per unit of inertia its design expects and a 50 ms
+        // motor lag it does not model. The weights of 13:31 (Q_ANG 1.311, Q_RATE 0.02558,
+        // R_TRQ 0.001146, R_YAW 0.01083) left its pitch-rate mode growing at +0.4 1/s (9 rad/s):
+        // on the two-process SITL 5 of 6 seeds fell into a 0.5 rad oscillation and lost height
+        let model = Vehicle {
+            frame: crate::model::FrameGeometry::X,
+            ..Vehicle::draganflyer()
+        };
+        let plant = quad_x_1kg();
+        let gain = authority(&model, &plant);
+        assert!(
+            (gain[1] - 0.498).abs() < 0.005 && (gain[3] - 0.52).abs() < 0.01,
+            "{gain:?}"
+        );
+        let design = LqrDesign::new(&model, &LqrWeights::default(), 0.004).unwrap();
+        let nominal = mismatched_decay(&design, [1.0; 4], model.motor_time_constant);
+        let quad_x = mismatched_decay(&design, gain, plant.motor_time_constant);
+        // and a plant a little worse still: 10 % less authority, a 60 ms lag
+        let worse = mismatched_decay(&design, gain.map(|g| 0.9 * g), 0.06);
+        eprintln!("decay of the least damped mode: nominal {nominal:.2}, quad_x {quad_x:.2}, worse {worse:.2} 1/s");
+        assert!(nominal > 2.0, "{nominal}");
+        assert!(quad_x > 1.0, "{quad_x}");
+        assert!(worse > 0.0, "{worse}");
+        // the weights of 13:31 fail it
+        let w1331 = LqrWeights {
+            angle: Vector3::repeat(1.311),
+            angle_rate: Vector3::repeat(0.02558),
+            input: [0.1425, 0.001146, 0.001146, 0.01083],
+            position: Vector3::repeat(117.0),
+            velocity: Vector3::repeat(0.55),
+            ..LqrWeights::default()
+        };
+        let d1331 = LqrDesign::new(&model, &w1331, 0.004).unwrap();
+        assert!(mismatched_decay(&d1331, gain, plant.motor_time_constant) < 0.0);
+    }
+
     #[test]
     fn the_same_weights_give_the_same_closed_loop_on_a_heavier_vehicle() {
         let small = Vehicle::draganflyer().without_aerodynamics();
