@@ -294,12 +294,21 @@ impl LqrDesign {
     /// Eigenvalues of A_d − B_d K (all inside the unit circle when the design is stable).
     pub fn closed_loop_eigenvalues(&self) -> Vec<nalgebra::Complex<f64>> {
         let kd = DMatrix::from_iterator(INPUTS, SERVO_STATES, self.k.iter().cloned());
-        (&self.ad - &self.bd * kd)
-            .complex_eigenvalues()
-            .iter()
-            .cloned()
-            .collect()
+        eigenvalues(&self.ad - &self.bd * kd)
     }
+}
+
+/// The eigenvalues of `m`. nalgebra's unbounded Schur iteration can stall on a closed loop whose
+/// integrator modes sit close to 1, so it is bounded here and retried on the transpose (the
+/// same spectrum, another iteration path).
+pub fn eigenvalues(m: DMatrix<f64>) -> Vec<nalgebra::Complex<f64>> {
+    let transpose = m.transpose();
+    for candidate in [m, transpose] {
+        if let Some(schur) = candidate.try_schur(f64::EPSILON, 10_000) {
+            return schur.complex_eigenvalues().iter().cloned().collect();
+        }
+    }
+    panic!("the Schur iteration did not converge on the matrix or its transpose")
 }
 
 /// The LQ-servo as a [`Controller`].
@@ -709,9 +718,7 @@ mod tests {
                 k[(i, j)] = design.k[(i, j)];
             }
         }
-        let closed = ad - bd * k;
-        closed
-            .complex_eigenvalues()
+        eigenvalues(ad - bd * k)
             .iter()
             .filter_map(|e| {
                 let growth = e.norm().ln() / design.dt;
