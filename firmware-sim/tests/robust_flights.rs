@@ -319,13 +319,13 @@ fn mismatch_flights(controller: f32) {
         ..Vehicle::draganflyer()
     };
     let f = fly(quad_x_1kg(), model, controller, 13);
-    check_mismatch(
-        &format!(
-            "{} with the DraganFlyer's numbers on the 1 kg quad_x",
-            name(controller)
-        ),
-        &f,
+    let what = format!(
+        "{} with the DraganFlyer's numbers on the 1 kg quad_x",
+        name(controller)
     );
+    check_mismatch(&what, &f);
+    // an earlier set of LQ weights oscillated here (0.466 m, 17 touchdowns); both now read 0.17 m
+    assert!(f.rms_horizontal <= 0.25 && f.touchdowns <= 2, "{what}: {f}");
 }
 
 #[test]
