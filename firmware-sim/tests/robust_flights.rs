@@ -22,20 +22,10 @@ const PID: f32 = 0.0;
 const LQR: f32 = 1.0;
 const DT: f64 = 0.004;
 
-/// The third-party plant of the issue: a 1 kg quad_x.
+/// The third-party plant of the issue: a 1 kg quad_x, from the file the SITL flies it with.
 fn quad_x_1kg() -> Vehicle {
-    Vehicle {
-        name: "1 kg quad_x".into(),
-        mass: 1.0,
-        inertia: [0.025, 0.025, 0.030],
-        thrust_coefficient: 5e-6,
-        drag_coefficient: 1e-7,
-        max_rotor_speed: 1000.0,
-        motor_time_constant: 0.05,
-        arm_length: 0.25,
-        frame: FrameGeometry::X,
-        ..Vehicle::draganflyer()
-    }
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../vehicles/quad_x_1kg.toml");
+    Vehicle::load(std::path::Path::new(path)).expect("vehicles/quad_x_1kg.toml")
 }
 
 fn name(controller: f32) -> &'static str {

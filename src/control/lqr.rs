@@ -642,20 +642,10 @@ mod tests {
         assert!(rates[0] > 0.01, "slowest pole {}", rates[0]);
     }
 
-    /// The 1 kg quad_x of issue 8 (`vehicles/quad_x_1kg.toml`).
+    /// The 1 kg quad_x of issue 8, from the file the SITL flies it with.
     fn quad_x_1kg() -> Vehicle {
-        Vehicle {
-            name: "1 kg quad_x".into(),
-            mass: 1.0,
-            inertia: [0.025, 0.025, 0.030],
-            thrust_coefficient: 5e-6,
-            drag_coefficient: 1e-7,
-            max_rotor_speed: 1000.0,
-            motor_time_constant: 0.05,
-            arm_length: 0.25,
-            frame: crate::model::FrameGeometry::X,
-            ..Vehicle::draganflyer()
-        }
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/vehicles/quad_x_1kg.toml");
+        Vehicle::load(std::path::Path::new(path)).expect("vehicles/quad_x_1kg.toml")
     }
 
     /// What `plant` does per unit of what the autopilot's `model` asks, at hover: each torque's
