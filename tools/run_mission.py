@@ -235,6 +235,20 @@ def upload(c, items, kind):
                                       int(i["autocontinue"]), *i["p"], x, y, z, kind)
 
 
+def arm_in_mission(c, step, last=None):
+    """AUTO.MISSION, then ARM, tried until both are accepted; `step(k)` moves on to the k-th
+    next chance (a hold of our own SITL, or a wait on one we attached to). Returns what the last
+    step returned (`last` if none was needed)."""
+    k, mission_mode = 0, False
+    while not (mission_mode := mission_mode or c.command(DO_SET_MODE, 1, 4, 4) == ACCEPTED) \
+            or c.command(ARM, 1) != ACCEPTED:
+        k += 1
+        if k * HOLD_STEP_S > READY_LIMIT_S:
+            raise RuntimeError(f"not ready to arm within {READY_LIMIT_S:g} s: " + "; ".join(c.texts[-3:]))
+        last = step(k)
+    return last
+
+
 def sim_hold(c, at_s, events=0, sim_s=30.0):
     """KES_CMD_SIM_HOLD(at_s, events) and its final COMMAND_ACK (IN_PROGRESS first while the
     simulation runs there): the simulated time the loop holds at, s. Resent as a ground station
@@ -313,13 +327,7 @@ def fly(plan, args, work):
             b0 = sitl.fresh(147, "BATTERY_STATUS")
             # on to the first hold at which the autopilot takes AUTO.MISSION and arms (it answers
             # from its state at that sample)
-            k, mission_mode = 0, False
-            while not (mission_mode := mission_mode or sitl.command(DO_SET_MODE, 1, 4, 4) == ACCEPTED) \
-                    or sitl.command(ARM, 1) != ACCEPTED:
-                k += 1
-                if k * HOLD_STEP_S > READY_LIMIT_S:
-                    raise RuntimeError(f"not ready to arm within {READY_LIMIT_S:g} s: " + "; ".join(sitl.texts[-3:]))
-                held = sim_hold(sitl, k * HOLD_STEP_S, sim_s=HOLD_STEP_S)
+            held = arm_in_mission(sitl, lambda k: sim_hold(sitl, k * HOLD_STEP_S, sim_s=HOLD_STEP_S), held)
             holds.append(held)
             t0 = held
             last_nav = max((k for k, p in enumerate(plan["items"]) if plan["items"][k]["command"] in POSITIONAL | {RETURN}),
@@ -736,13 +744,7 @@ def fly_attached(plan0, c, args):
         c.watchers.append(watch)
         with contextlib.redirect_stdout(console):
             b0 = c.fresh(147, "BATTERY_STATUS")
-            k, mission_mode = 0, False
-            while not (mission_mode := mission_mode or c.command(DO_SET_MODE, 1, 4, 4) == ACCEPTED) \
-                    or c.command(ARM, 1) != ACCEPTED:
-                k += 1
-                if k * HOLD_STEP_S > READY_LIMIT_S:
-                    raise RuntimeError(f"not ready to arm within {READY_LIMIT_S:g} s: " + "; ".join(c.texts[-3:]))
-                c.wait_for(HOLD_STEP_S)
+            arm_in_mission(c, lambda k: c.wait_for(HOLD_STEP_S))
             armed_by_us = True
             t0 = c.stamp()
             last_nav = max((k for k, it in enumerate(plan["items"]) if it["command"] in POSITIONAL | {RETURN}),
