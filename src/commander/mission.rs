@@ -292,8 +292,7 @@ impl Commander {
         if self.mode == FlightMode::Mission && first.is_none() {
             return Outcome::Accepted;
         }
-        let Some(o) = origin.filter(|_| origin.is_some() && (status.position_ok || status.gps_ok))
-        else {
+        let Some(o) = origin.filter(|_| super::modes::position_valid(status, origin)) else {
             return self.refuse("Mission", "no position estimate", true);
         };
         let home = self.home.zip(self.home_geo).or_else(|| {

@@ -11,7 +11,7 @@ use crate::model::geodesy::GeoPoint;
 
 /// A position the modes can fly on: an origin and a GPS fix (the estimator's "converged" is the
 /// arming check's stricter bar; in flight its variance breathes above it).
-fn position_valid(status: &EstimatorStatus, origin: Option<GeoPoint>) -> bool {
+pub(super) fn position_valid(status: &EstimatorStatus, origin: Option<GeoPoint>) -> bool {
     origin.is_some() && (status.position_ok || status.gps_ok)
 }
 

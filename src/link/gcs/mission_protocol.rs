@@ -59,22 +59,12 @@ struct Upload {
     float: bool,
 }
 
-/// Counters of what was refused, for the exit summary and the tests.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct MissionCounters {
-    pub uploads: u64,
-    pub refused: u64,
-    pub timeouts: u64,
-    pub downloads: u64,
-}
-
 #[derive(Clone, Debug, Default)]
 pub struct Protocol {
     lists: [Vec<MissionItem>; 3],
     /// Changes with each accepted list (MISSION_COUNT's and MISSION_ACK's opaque_id).
     ids: [u32; 3],
     upload: Option<Upload>,
-    pub counters: MissionCounters,
 }
 
 pub fn mission_type(kind: MissionKind) -> MavMissionType {
@@ -395,7 +385,6 @@ impl Protocol {
         let k = kind.index();
         self.lists[k] = items;
         self.ids[k] = self.ids[k].wrapping_add(1);
-        self.counters.uploads += 1;
         vec![ack(
             peer,
             mission_type(kind),
@@ -406,7 +395,6 @@ impl Protocol {
 
     /// A completed list the control loop could not take (its queue full): nothing changed.
     pub fn refuse_completed(&mut self, peer: Peer, kind: MissionKind) -> Vec<Out> {
-        self.counters.refused += 1;
         vec![ack(
             peer,
             mission_type(kind),
@@ -416,7 +404,6 @@ impl Protocol {
     }
 
     fn fail(&mut self, result: MavMissionResult) -> Vec<Out> {
-        self.counters.refused += 1;
         match self.upload.take() {
             Some(u) => vec![ack(u.peer, mission_type(u.kind), result, 0)],
             None => vec![],
@@ -430,10 +417,8 @@ impl Protocol {
         match msg {
             MavMessage::MISSION_REQUEST_LIST(r) => {
                 let Some(kind) = kind_of(r.mission_type) else {
-                    self.counters.refused += 1;
                     return vec![ack(peer, r.mission_type, MAV_MISSION_UNSUPPORTED, 0)];
                 };
-                self.counters.downloads += 1;
                 vec![Out::Send(
                     peer,
                     MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
@@ -453,13 +438,11 @@ impl Protocol {
                     t => match kind_of(t) {
                         Some(k) => vec![k],
                         None => {
-                            self.counters.refused += 1;
                             return vec![ack(peer, t, MAV_MISSION_UNSUPPORTED, 0)];
                         }
                     },
                 };
                 if self.upload.as_ref().is_some_and(|u| u.peer != peer) {
-                    self.counters.refused += 1;
                     return vec![ack(peer, c.mission_type, MAV_MISSION_DENIED, 0)];
                 }
                 self.upload = None;
@@ -474,17 +457,14 @@ impl Protocol {
             }
             MavMessage::MISSION_COUNT(c) => {
                 let Some(kind) = kind_of(c.mission_type) else {
-                    self.counters.refused += 1;
                     return vec![ack(peer, c.mission_type, MAV_MISSION_UNSUPPORTED, 0)];
                 };
                 // another client's upload goes on; the same client may start again
                 if self.upload.as_ref().is_some_and(|u| u.peer != peer) {
-                    self.counters.refused += 1;
                     return vec![ack(peer, c.mission_type, MAV_MISSION_DENIED, 0)];
                 }
                 if c.count > MAX_ITEMS[kind.index()] {
                     self.upload = None;
-                    self.counters.refused += 1;
                     return vec![ack(peer, c.mission_type, MAV_MISSION_NO_SPACE, 0)];
                 }
                 if c.count == 0 {
@@ -517,12 +497,10 @@ impl Protocol {
 
     fn download(&mut self, peer: Peer, t: MavMissionType, seq: u16, float: bool) -> Vec<Out> {
         let Some(kind) = kind_of(t) else {
-            self.counters.refused += 1;
             return vec![ack(peer, t, MavMissionResult::MAV_MISSION_UNSUPPORTED, 0)];
         };
         // a request of ours answered by a request: a client mixing up directions
         if self.upload.as_ref().is_some_and(|u| u.peer == peer) {
-            self.counters.refused += 1;
             return self.fail(MavMissionResult::MAV_MISSION_INVALID_SEQUENCE);
         }
         match self.lists[kind.index()].get(seq as usize) {
@@ -535,7 +513,6 @@ impl Protocol {
                 vec![Out::Send(peer, m)]
             }
             None => {
-                self.counters.refused += 1;
                 vec![ack(
                     peer,
                     t,
@@ -550,7 +527,6 @@ impl Protocol {
         use MavMissionResult::*;
         let Some(u) = self.upload.as_mut().filter(|u| u.peer == peer) else {
             // no upload of this client's under way
-            self.counters.refused += 1;
             let t = item
                 .kind
                 .map(mission_type)
@@ -611,7 +587,6 @@ impl Protocol {
         if self.upload.as_ref().is_some_and(|u| u.peer == peer) {
             return self.fail(result);
         }
-        self.counters.refused += 1;
         let t = MavMissionType::from_u8(mission_type)
             .unwrap_or(MavMissionType::MAV_MISSION_TYPE_MISSION);
         vec![ack(peer, t, result, 0)]
@@ -627,7 +602,6 @@ impl Protocol {
             return vec![];
         }
         if u.retries >= RETRIES {
-            self.counters.timeouts += 1;
             return self.fail(MavMissionResult::MAV_MISSION_OPERATION_CANCELLED);
         }
         u.retries += 1;

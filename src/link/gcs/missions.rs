@@ -141,9 +141,7 @@ impl GcsLink {
         i: &crate::link::codec::UnknownMissionItem,
         now: Instant,
     ) {
-        if !(i.target_system == 0 || i.target_system == self.config.system_id)
-            || !(i.target_component == 0 || i.target_component == 1)
-        {
+        if !self.for_us(i.target_system, i.target_component) {
             self.counters.not_for_us += 1;
             return;
         }
