@@ -66,6 +66,8 @@ impl Default for LqrLimits {
 /// commanded tilt and rate within PX4's limits beyond.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BoundedTorques {
+    /// The collective's deviation from hover (row 0 of u: never bounded here), N.
+    pub collective: f64,
     /// Roll, pitch, yaw torque (the rows 1..4 of u).
     pub torque: Vector3<f64>,
     /// The (roll, pitch) attitude demand, after the bound, rad.
@@ -86,6 +88,7 @@ pub fn bounded_torques(
 ) -> BoundedTorques {
     let linear = -k * x;
     let mut out = BoundedTorques {
+        collective: linear[0],
         torque: Vector3::new(linear[1], linear[2], linear[3]),
         tilt_demand: angles,
         tilt_limited: false,
@@ -425,7 +428,6 @@ impl Controller for LqrController {
         if !setpoint.feed_forward_only {
             full.fixed_rows_mut::<4>(STATES).copy_from(&self.integral);
         }
-        let u = -self.design.k * full;
         let e = Euler::from_quaternion(&state.attitude);
         let bounded = bounded_torques(&self.design.k, &full, [e.roll, e.pitch], &self.limits);
         self.limited = (
@@ -440,7 +442,9 @@ impl Controller for LqrController {
         let scale = self.hover_thrust / weight;
         // the vertical acceleration feed-forward: m·(−a_z) more collective
         let feed_forward = -self.mass * setpoint.acceleration.z;
-        let thrust = scale * (weight + u[0] + feed_forward).max(MIN_THRUST_RATIO * weight) / tilt;
+        let thrust = scale
+            * (weight + bounded.collective + feed_forward).max(MIN_THRUST_RATIO * weight)
+            / tilt;
         ThrustTorque {
             thrust,
             torque: bounded.torque,
