@@ -612,13 +612,8 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     if let Some(cpu) = pin_choice(&sitl.pin, &sitl.speed)? {
         pin_to(cpu)?;
     }
-    // spinning on one CPU would only keep the other process from answering
-    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let spin_us = if cpus > 1 {
-        args.spin_us.unwrap_or(0)
-    } else {
-        0
-    };
+    // the transports of both processes drop the spin on one CPU (UdpTransport::set_spin)
+    let spin_us = args.spin_us.unwrap_or(0);
     // UDP: our end of the simulator link is bound first and the plant told to send there, so
     // that neither waits for the other's first datagram
     let bound = if args.tcp {

@@ -186,11 +186,8 @@ fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
         duration: cli.duration,
         home,
         peer: cli.peer,
-        spin: if std::thread::available_parallelism().map_or(1, |n| n.get()) > 1 {
-            std::time::Duration::from_micros(cli.spin_us)
-        } else {
-            std::time::Duration::ZERO
-        },
+        // dropped on one CPU by the transport (UdpTransport::set_spin)
+        spin: std::time::Duration::from_micros(cli.spin_us),
         send_mag: !cli.no_mag,
         send_baro: !cli.no_baro,
         send_gps: !cli.no_gps,

@@ -281,7 +281,9 @@ impl Transport for UdpTransport {
     }
 
     fn set_spin(&mut self, limit: Duration) {
-        self.spin = SpinBudget::new(limit);
+        // on one CPU (or pinned to one) a spin would only keep the peer from answering
+        let one_cpu = std::thread::available_parallelism().map_or(true, |n| n.get() == 1);
+        self.spin = SpinBudget::new(if one_cpu { Duration::ZERO } else { limit });
     }
 
     fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
