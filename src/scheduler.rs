@@ -445,7 +445,8 @@ impl<T: Transport> ControlLoop<T> {
 
     /// "Ready to arm" once when the checks pass while disarmed; again only after they failed
     /// for a while (the estimator's flags may flicker at their thresholds).
-    fn announce_readiness(&mut self, time_us: u64) {
+    /// Returns whether the checks pass.
+    fn announce_readiness(&mut self, time_us: u64) -> bool {
         let ready = self.autopilot.status().ready();
         if ready {
             self.last_ready_us = time_us;
@@ -456,6 +457,7 @@ impl<T: Transport> ControlLoop<T> {
         } else if time_us.saturating_sub(self.last_ready_us) > READY_HYSTERESIS_US {
             self.ready_announced = false;
         }
+        ready
     }
 
     /// The plant restarted (its clock went back, or a new plant took over after a timeout): a
@@ -513,7 +515,7 @@ impl<T: Transport> ControlLoop<T> {
     /// A KES_CMD_SIM_HOLD answer; `at_us` the held sample's stamp (result_param2, in ms).
     fn hold_ack(&mut self, reply: Reply, result: MavResult, at_us: Option<u64>) {
         let result_param2 = at_us.map_or(0, |t| (t / 1000).min(i32::MAX as u64) as i32);
-        self.send_to_links(ToLink::AckWith {
+        self.send_to_links(ToLink::Ack {
             reply,
             result,
             result_param2,
@@ -601,7 +603,11 @@ impl<T: Transport> ControlLoop<T> {
                             MavResult::MAV_RESULT_TEMPORARILY_REJECTED
                         }
                     };
-                    self.send_to_links(ToLink::Ack { reply, result });
+                    self.send_to_links(ToLink::Ack {
+                        reply,
+                        result,
+                        result_param2: 0,
+                    });
                 }
                 ToControl::SetParam { name, value } => {
                     let was_truth = self.autopilot.uses_truth();
@@ -629,7 +635,11 @@ impl<T: Transport> ControlLoop<T> {
                     if self.autopilot.commander.armed {
                         self.say("Parameter storage refused while armed".into());
                         let result = MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
-                        self.send_to_links(ToLink::Ack { reply, result });
+                        self.send_to_links(ToLink::Ack {
+                            reply,
+                            result,
+                            result_param2: 0,
+                        });
                         continue;
                     }
                     let was_truth = self.autopilot.uses_truth();
@@ -648,7 +658,11 @@ impl<T: Transport> ControlLoop<T> {
                             value: stored,
                         });
                     }
-                    self.send_to_links(ToLink::Ack { reply, result });
+                    self.send_to_links(ToLink::Ack {
+                        reply,
+                        result,
+                        result_param2: 0,
+                    });
                     if was_truth != self.autopilot.uses_truth() {
                         self.request_truth();
                     }
@@ -862,9 +876,9 @@ impl<T: Transport> ControlLoop<T> {
             self.send_to_links(ToLink::MissionReached { seq });
         }
         self.log_state_changes();
-        self.announce_readiness(s.time_usec);
+        let ready = self.announce_readiness(s.time_usec);
         if s.time_usec >= self.next_snapshot_us {
-            let key = self.snapshot_key();
+            let key = self.snapshot_key(ready);
             let now = Instant::now();
             let due = self
                 .last_snapshot
@@ -879,7 +893,7 @@ impl<T: Transport> ControlLoop<T> {
     }
 
     /// What a ground station must see change at once, however fast the simulation runs.
-    fn snapshot_key(&self) -> SnapshotKey {
+    fn snapshot_key(&self, ready: bool) -> SnapshotKey {
         let c = &self.autopilot.commander;
         (
             c.armed,
@@ -887,7 +901,7 @@ impl<T: Transport> ControlLoop<T> {
             c.landed_state(),
             c.termination.is_some(),
             c.mission_status(),
-            self.autopilot.status().ready(),
+            ready,
         )
     }
 
@@ -1138,7 +1152,7 @@ mod tests {
     ) -> Vec<(MavResult, i32)> {
         std::iter::from_fn(|| replies.try_recv().ok())
             .filter_map(|m| match m {
-                ToLink::AckWith {
+                ToLink::Ack {
                     result,
                     result_param2,
                     ..

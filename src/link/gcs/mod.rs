@@ -96,9 +96,12 @@ pub struct Reply {
 /// as the latest snapshot).
 #[derive(Clone, Debug)]
 pub enum ToLink {
+    /// A command's answer; `result_param2` is 0 but for KES_CMD_SIM_HOLD (the held sample's
+    /// time, ms).
     Ack {
         reply: Reply,
         result: MavResult,
+        result_param2: i32,
     },
     StatusText {
         severity: MavSeverity,
@@ -108,12 +111,6 @@ pub enum ToLink {
     ParamValue {
         index: usize,
         value: f32,
-    },
-    /// An ACK with `result_param2` (KES_CMD_SIM_HOLD's: the held sample's time, ms).
-    AckWith {
-        reply: Reply,
-        result: MavResult,
-        result_param2: i32,
     },
     /// The mission reached item `seq` (MISSION_ITEM_REACHED).
     MissionReached {
@@ -968,7 +965,11 @@ impl GcsLink {
 
     pub fn on_reply(&mut self, m: ToLink, now: Instant) {
         match m {
-            ToLink::Ack { reply, result } => {
+            ToLink::Ack {
+                reply,
+                result,
+                result_param2,
+            } => {
                 if reply.link == self.index {
                     // one ACK for the send and one for each retry that came meanwhile
                     let acks = if reply.token == 0 {
@@ -977,24 +978,8 @@ impl GcsLink {
                         self.retries.answered(reply.token, result, now)
                     };
                     for _ in 0..acks {
-                        self.ack(
-                            reply.addr,
-                            reply.command,
-                            result,
-                            reply.system_id,
-                            reply.component_id,
-                            now,
-                        );
+                        self.ack_with(&reply, result, result_param2, now);
                     }
-                }
-            }
-            ToLink::AckWith {
-                reply,
-                result,
-                result_param2,
-            } => {
-                if reply.link == self.index {
-                    self.ack_with(&reply, result, result_param2, now);
                 }
             }
             ToLink::StatusText { severity, text } => {
@@ -1168,6 +1153,7 @@ mod tests {
             ToLink::Ack {
                 reply,
                 result: MavResult::MAV_RESULT_ACCEPTED,
+                result_param2: 0,
             },
             now,
         );
@@ -1236,7 +1222,7 @@ mod tests {
             (MavResult::MAV_RESULT_ACCEPTED, 2500),
         ] {
             l.on_reply(
-                ToLink::AckWith {
+                ToLink::Ack {
                     reply,
                     result,
                     result_param2,
