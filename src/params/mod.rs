@@ -350,16 +350,22 @@ impl Params {
     /// named `.<file name>.<pid>-<n>.tmp` stays behind, which loading ignores and later saves
     /// remove once its process is gone.
     pub fn save(&self, path: &Path) -> std::io::Result<()> {
-        remove_stale_temps(path);
-        let tmp = temp_path(path);
-        let result = write_synced(&tmp, path, self.file_text().as_bytes())
-            .and_then(|()| std::fs::rename(&tmp, path))
-            .and_then(|()| sync_directory(path));
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result
+        save_atomically(path, self.file_text().as_bytes())
     }
+}
+
+/// Replaces `path` with `bytes` so that a kill or a power cut at any moment leaves either the
+/// old file or the new one: a synced temporary beside it, renamed over it, the folder synced.
+pub fn save_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    remove_stale_temps(path);
+    let tmp = temp_path(path);
+    let result = write_synced(&tmp, path, bytes)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .and_then(|()| sync_directory(path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
 }
 
 const FILE_HEADER: &str =
@@ -381,7 +387,7 @@ fn directory_of(path: &Path) -> PathBuf {
 /// The temporary a save of `path` writes: `.<file name>.<pid>-<n>.tmp` in the same directory
 /// (the rename must not cross file systems). It is longer than the file name, so it is never
 /// the target, and it differs between processes and between saves of one process.
-pub fn temp_path(path: &Path) -> PathBuf {
+fn temp_path(path: &Path) -> PathBuf {
     static SAVES: AtomicU64 = AtomicU64::new(0);
     let n = SAVES.fetch_add(1, Ordering::Relaxed);
     directory_of(path).join(format!(
@@ -422,7 +428,7 @@ fn process_alive(pid: u32) -> bool {
 
 /// Removes the temporaries that killed saves of `path` left behind (those of processes that no
 /// longer run); returns how many.
-pub fn remove_stale_temps(path: &Path) -> usize {
+fn remove_stale_temps(path: &Path) -> usize {
     let Ok(entries) = std::fs::read_dir(directory_of(path)) else {
         return 0;
     };

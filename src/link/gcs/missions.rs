@@ -3,7 +3,6 @@
 //! flies it) and to the state directory (`Store`), and streams MISSION_CURRENT and
 //! MISSION_ITEM_REACHED from what the control loop says.
 
-use std::io::Write;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -69,26 +68,7 @@ impl Store {
     }
 
     pub fn save(&self, kind: MissionKind, items: &[MissionItem]) -> std::io::Result<()> {
-        let path = self.path(kind);
-        crate::params::remove_stale_temps(&path);
-        let tmp = crate::params::temp_path(&path);
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(mission_items::to_text(items).as_bytes())?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, &path)?;
-            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-                // the rename itself survives a power cut once the directory is synced
-                if let Ok(d) = std::fs::File::open(dir) {
-                    let _ = d.sync_all();
-                }
-            }
-            Ok(())
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result
+        crate::params::save_atomically(&self.path(kind), mission_items::to_text(items).as_bytes())
     }
 
     /// Every stored list (a missing file: empty; a bad one: empty and said).
