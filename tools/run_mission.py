@@ -207,10 +207,8 @@ def legs_ne(plan, home):
         if it["command"] in POSITIONAL and it["frame"] in GLOBAL_FRAMES and not math.isnan(it["lat"]) \
                 and not (it["lat"] == 0 and it["lon"] == 0):
             out.append(ne_between(home[0], home[1], it["lat"], it["lon"]))
-        elif it["command"] in (TAKEOFF, LAND):
-            out.append(None)  # here (NaN lat/lon): filled in from the flight
         else:
-            out.append(None)
+            out.append(None)  # DO items; TAKEOFF/LAND here (NaN lat/lon): filled in from the flight
     return out
 
 
@@ -761,7 +759,7 @@ def fly_attached(plan0, c, args):
         t0, t_end = c.resolved(t0), c.resolved(t_end)
         reached = [(seq, c.resolved(st)) for seq, st in reached]
         rep.update(t0=t0, t_end=t_end, duration_s=round(t_end - t0, 3), reached=reached, texts=list(c.texts[-30:]),
-                   battery=[b0, b1], mission_complete=state["complete"] or not ends_landed)
+                   battery=[b0, b1])
         rep["result"] = "completed"
     except Exception as e:
         rep["error"] = f"{type(e).__name__}: {e}"[-3000:]
