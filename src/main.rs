@@ -13,6 +13,7 @@ use clap::{Args, Parser, Subcommand};
 use kestrel::autopilot::Autopilot;
 use kestrel::link::gcs::net::{LinkTask, Socket};
 use kestrel::link::gcs::{identity, tlog::Tlog, GcsLink, LinkConfig, Persist};
+use kestrel::link::shm::{ShmTransport, ShmWaker, Side};
 use kestrel::link::telemetry::Snapshot;
 use kestrel::link::transport::{TcpClientTransport, Transport, UdpTransport};
 use kestrel::model::Vehicle;
@@ -100,13 +101,19 @@ struct AutopilotArgs {
     start_held: bool,
     /// Unpaced lockstep: how long a receive on the simulator link may busy-poll before it
     /// blocks, µs (adapted to how soon the answers come, never longer; `sitl` passes it to the
-    /// plant too). Default 0: on a shared 2-core machine spinning lost to blocking (README,
-    /// Performance); on one CPU (`--pin`) it is never used.
+    /// plant too). Default 0, but 50 over shared memory with `--pin none`; on one CPU it is
+    /// never used (README, Performance).
     #[arg(long, value_name = "US", global = true)]
     spin_us: Option<u64>,
     /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     verbose: u8,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum HilTransport {
+    Udp,
+    Shm,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -131,9 +138,16 @@ struct SitlArgs {
     duration: Option<f64>,
     /// Run both processes, and all their threads, on one CPU (lockstep then hands the core back
     /// and forth instead of waking the other process on another core): a CPU number, "auto"
-    /// (the default: at `--speed max`, the CPU this command starts on; else none) or "none".
+    /// (the default: at `--speed max`, the CPU after the one its caller last ran on, so that a
+    /// watching script keeps its own; paced, none) or "none" (over shared memory, unpinned,
+    /// receives spin up to 50 µs while the peer is on another CPU).
     #[arg(long, default_value = "auto", value_name = "CPU|auto|none")]
     pin: String,
+    /// The simulator link between the two processes: "udp" (PX4's simulator protocol over
+    /// loopback, the default) or "shm" (the same MAVLink frames through shared memory: faster
+    /// lockstep and fewer wake-ups; both processes on this host).
+    #[arg(long, default_value = "udp", value_name = "udp|shm")]
+    hil_transport: HilTransport,
     /// Extra flags for firmware-sim, after `--`.
     #[arg(last = true)]
     plant_args: Vec<String>,
@@ -218,6 +232,8 @@ fn system_id(args: &AutopilotArgs, file: &Params) -> Result<u8, String> {
 #[derive(Default)]
 struct HilLink {
     bound: Option<UdpTransport>,
+    /// `--hil-transport shm`: the mapping the plant was told to attach to.
+    shm: Option<ShmTransport>,
     spin: std::time::Duration,
 }
 
@@ -370,14 +386,18 @@ fn run_autopilot(
     let links_thread = kestrel::link::gcs::net::spawn(tasks, stop.clone())
         .map_err(|e| format!("cannot start the links: {e}"))?;
     log::info!(
-        "system {system_id}, controller {}, {}; simulator at {} {hil}",
+        "system {system_id}, controller {}, {}; simulator {}",
         autopilot.controller_name(),
         if autopilot.uses_truth() {
             "flying on ground truth"
         } else {
             "flying on the estimator"
         },
-        if args.tcp { "TCP" } else { "UDP" }
+        if hil_link.shm.is_some() {
+            "over shared memory".to_string()
+        } else {
+            format!("at {} {hil}", if args.tcp { "TCP" } else { "UDP" })
+        }
     );
     let loop_dt = 1.0 / args.rate;
     let links = LoopLinks {
@@ -396,6 +416,16 @@ fn run_autopilot(
         );
         l.start_held = args.start_held;
         l.run(&stop);
+        l.counters.to_string()
+    } else if let Some(mut transport) = hil_link.shm {
+        transport.set_spin(hil_link.spin);
+        let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
+        l.start_held = args.start_held;
+        l.run(&stop);
+        let dropped = l.transport.dropped_datagrams();
+        if dropped > 0 {
+            log::warn!("shared-memory link: {dropped} datagrams dropped or refused");
+        }
         l.counters.to_string()
     } else {
         let mut transport = match hil_link.bound {
@@ -513,6 +543,7 @@ fn spawn_plant(
     args: &AutopilotArgs,
     sitl: &SitlArgs,
     peer: Option<SocketAddr>,
+    shm: Option<&Path>,
     spin_us: u64,
 ) -> Result<Child, String> {
     let i = args.instance;
@@ -537,6 +568,9 @@ fn spawn_plant(
     }
     if let Some(p) = peer {
         cmd.arg("--peer").arg(p.to_string());
+    }
+    if let Some(p) = shm {
+        cmd.arg("--shm").arg(p);
     }
     cmd.arg("--spin-us").arg(spin_us.to_string());
     if let Some(v) = &args.vehicle {
@@ -565,21 +599,85 @@ fn spawn_plant(
         .map_err(|e| format!("cannot start {}: {e}", plant.display()))
 }
 
-/// The CPU `--pin` names: "auto" pins an unpaced run to the CPU it starts on (where the
-/// scheduler put it: concurrent runs start spread over the cores), paced runs nowhere.
-fn pin_choice(pin: &str, speed: &str) -> Result<Option<usize>, String> {
-    match pin {
-        "none" => Ok(None),
-        "auto" if speed == "max" => {
+/// How an unpaced pair is placed, and how long its receives may spin, µs.
+#[derive(Debug, PartialEq, Eq)]
+struct Placement {
+    cpu: Option<usize>,
+    spin_us: u64,
+}
+
+/// Unpaced shared memory without pinning spins this long by default, µs: a post is seen in
+/// well under a µs across cores, and the spin only runs while the peer is on another CPU.
+const SHM_SPIN_US: u64 = 50;
+
+/// Where `--pin` puts the pair and how long it spins (`--spin-us`, else a default). "auto",
+/// unpaced: both run on one CPU, the one after the CPU the caller (the parent process: a
+/// script watching the run, a campaign's worker) last ran on, so that the caller keeps a CPU
+/// of its own (on the 2-core machine a watching script on the pair's CPU took lockstep from
+/// about 300x to 180-210x); a wake-up across cores costs ~50 µs here, and over shared memory
+/// the pair apart and spinning was faster on average but not steadier (README, Performance).
+/// Unpinned ("none"), shared memory spins for up to [`SHM_SPIN_US`] while the peer is on
+/// another CPU.
+fn placement(pin: &str, speed: &str, shm: bool, spin_us: Option<u64>) -> Result<Placement, String> {
+    let unpaced = speed == "max";
+    let cpu = match pin {
+        "none" => None,
+        "auto" if unpaced => {
             // SAFETY: no arguments; returns the calling thread's CPU or -1
-            let cpu = unsafe { libc::sched_getcpu() };
-            Ok(usize::try_from(cpu).ok())
+            let own = usize::try_from(unsafe { libc::sched_getcpu() }).ok();
+            own.map(|own| beside_caller(caller_cpu(), &allowed_cpus(), own))
         }
-        "auto" => Ok(None),
-        n => n
-            .parse()
-            .map(Some)
-            .map_err(|_| format!("--pin {n}: give a CPU number, auto or none")),
+        "auto" => None,
+        n => Some(
+            n.parse()
+                .map_err(|_| format!("--pin {n}: give a CPU number, auto or none"))?,
+        ),
+    };
+    let spin_us = spin_us.unwrap_or(if shm && unpaced && cpu.is_none() {
+        SHM_SPIN_US
+    } else {
+        0
+    });
+    Ok(Placement { cpu, spin_us })
+}
+
+/// The CPU for an "auto" pair: the first of `allowed` after the caller's CPU (cyclic), so
+/// that the two do not share one; this process's own CPU when there is no other (one CPU
+/// allowed) or the caller's is not known.
+fn beside_caller(caller: Option<usize>, allowed: &[usize], own: usize) -> usize {
+    match caller {
+        Some(c) if allowed.len() > 1 => allowed
+            .iter()
+            .copied()
+            .find(|&k| k > c)
+            .unwrap_or(allowed[0]),
+        _ => own,
+    }
+}
+
+/// The CPU the parent process last ran on (/proc/PPID/stat, field 39), if it can be read.
+fn caller_cpu() -> Option<usize> {
+    let stat = std::fs::read_to_string(format!(
+        "/proc/{}/stat",
+        std::os::unix::process::parent_id()
+    ))
+    .ok()?;
+    // the fields after the command name, which is in parentheses and may hold spaces
+    let rest = &stat[stat.rfind(')')? + 1..];
+    rest.split_whitespace().nth(36)?.parse().ok()
+}
+
+/// The CPUs this process may run on, in order.
+fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is valid; sched_getaffinity fills it; CPU_ISSET reads within it
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return vec![];
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&k| libc::CPU_ISSET(k, &set))
+            .collect()
     }
 }
 
@@ -609,14 +707,28 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     // check our own configuration before starting anything
     build_autopilot(args)?;
     let plant = find_plant()?;
-    if let Some(cpu) = pin_choice(&sitl.pin, &sitl.speed)? {
+    let shm_wanted = sitl.hil_transport == HilTransport::Shm;
+    let Placement { cpu, spin_us } = placement(&sitl.pin, &sitl.speed, shm_wanted, args.spin_us)?;
+    if let Some(cpu) = cpu {
         pin_to(cpu)?;
     }
-    // the transports of both processes drop the spin on one CPU (UdpTransport::set_spin)
-    let spin_us = args.spin_us.unwrap_or(0);
+    // on one CPU the transports do not spin (UdpTransport::set_spin; shared memory spins only
+    // while the peer posts from another CPU)
     // UDP: our end of the simulator link is bound first and the plant told to send there, so
     // that neither waits for the other's first datagram
-    let bound = if args.tcp {
+    let shm_path = shm_wanted.then(|| ShmTransport::fresh_path(args.instance));
+    let shm = match &shm_path {
+        Some(_) if args.tcp => {
+            return Err("--tcp and --hil-transport shm exclude each other".into())
+        }
+        Some(path) => Some(
+            ShmTransport::create(path, Side::Autopilot)
+                .map_err(|e| format!("cannot create {}: {e}", path.display()))?,
+        ),
+        None => None,
+    };
+    let shm_waker: Option<ShmWaker> = shm.as_ref().map(|t| t.waker());
+    let bound = if args.tcp || shm.is_some() {
         None
     } else {
         Some(
@@ -625,7 +737,7 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
         )
     };
     let ours = bound.as_ref().map(|t| t.local_addr());
-    let mut child = spawn_plant(&plant, args, sitl, ours, spin_us)?;
+    let mut child = spawn_plant(&plant, args, sitl, ours, shm_path.as_deref(), spin_us)?;
     let pid = child.id();
     log::info!(
         "sitl: plant pid {pid} ({}); ground stations: UDP {} (QGroundControl listens there) or TCP {}, MAVSDK UDP {}",
@@ -646,6 +758,7 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
         .map_err(|e| format!("cannot watch the plant: {e}"))?;
     let hil_link = HilLink {
         bound,
+        shm,
         spin: std::time::Duration::from_micros(spin_us),
     };
     let mut plant_status = None;
@@ -664,6 +777,9 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
             stop.store(true, Ordering::SeqCst);
             if let (Some(addr), Ok(sock)) = (ours, std::net::UdpSocket::bind("127.0.0.1:0")) {
                 let _ = sock.send_to(&[], addr);
+            }
+            if let Some(w) = &shm_waker {
+                w.wake();
             }
             plant_status = Some(status);
         }
@@ -717,7 +833,14 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         None | Some(Cmd::Run) => {
             let spin = std::time::Duration::from_micros(cli.autopilot.spin_us.unwrap_or(0));
-            run_autopilot(&cli.autopilot, stop, HilLink { bound: None, spin })
+            run_autopilot(
+                &cli.autopilot,
+                stop,
+                HilLink {
+                    spin,
+                    ..Default::default()
+                },
+            )
         }
         Some(Cmd::Sitl(s)) => sitl(&cli.autopilot, s, stop),
         Some(Cmd::Params) => {
@@ -768,4 +891,54 @@ fn lqr_json(ap: &Autopilot) -> Result<(), String> {
         m(&k)
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_puts_the_pair_beside_its_caller() {
+        assert_eq!(beside_caller(Some(0), &[0, 1], 0), 1);
+        assert_eq!(beside_caller(Some(1), &[0, 1], 1), 0);
+        assert_eq!(beside_caller(Some(2), &[0, 1, 2, 3], 2), 3);
+        assert_eq!(beside_caller(Some(3), &[0, 1, 2, 3], 0), 0);
+        // a caller outside the allowed set: the next allowed one
+        assert_eq!(beside_caller(Some(0), &[2, 3], 2), 2);
+        // one CPU, or the caller unknown: where this process runs
+        assert_eq!(beside_caller(Some(0), &[0], 0), 0);
+        assert_eq!(beside_caller(None, &[0, 1], 1), 1);
+        // this test's own parent (cargo) ran on some CPU
+        assert!(caller_cpu().is_some());
+        assert!(!allowed_cpus().is_empty());
+    }
+
+    #[test]
+    fn auto_pins_unpaced_runs_and_unpinned_shared_memory_spins() {
+        for shm in [false, true] {
+            let p = placement("auto", "max", shm, None).unwrap();
+            assert!(p.cpu.is_some());
+            assert_eq!(p.spin_us, 0);
+        }
+        let shm = placement("none", "max", true, None).unwrap();
+        assert_eq!((shm.cpu, shm.spin_us), (None, SHM_SPIN_US));
+        assert_eq!(placement("none", "max", false, None).unwrap().spin_us, 0);
+        // paced: nowhere, no spin; a given spin or CPU wins
+        assert_eq!(
+            placement("auto", "1", true, None).unwrap(),
+            Placement {
+                cpu: None,
+                spin_us: 0
+            }
+        );
+        assert_eq!(placement("auto", "max", true, Some(0)).unwrap().spin_us, 0);
+        assert_eq!(
+            placement("0", "max", true, None).unwrap(),
+            Placement {
+                cpu: Some(0),
+                spin_us: 0
+            }
+        );
+        assert!(placement("x", "max", false, None).is_err());
+    }
 }

@@ -16,14 +16,14 @@ use mavlink::{MavHeader, MavlinkVersion};
 
 use crate::autopilot::Autopilot;
 use crate::commander::{FlightMode, LandedState, Outcome};
-use crate::link::codec::encode_v2;
+use crate::link::codec::frame_v2;
 use crate::link::gcs::commands::{SimHoldRequest, HOLD_ON_DISARMED, HOLD_ON_MISSION_COMPLETE};
 use crate::link::gcs::{Reply, ToControl, ToLink};
 use crate::link::hil::{
     actuator_message, gps_from_hil_gps, imu_from_hil_sensor, truth_from_hil_state,
     truth_from_odometry,
 };
-use crate::link::telemetry::Snapshot;
+use crate::link::telemetry::{Snapshot, StreamDemand};
 use crate::link::transport::Transport;
 
 /// Wall-clock silence of the plant after which the sensors count as lost.
@@ -48,6 +48,14 @@ type SnapshotKey = (
     LandedState,
     bool,
     crate::commander::mission::MissionStatus,
+    bool,
+);
+
+/// Home, the battery warning and the sensor timeout: the links show a change of these at once
+/// (beside the key's), so a snapshot that changes one wakes them.
+type WokenWith = (
+    Option<(nalgebra::Vector3<f64>, crate::model::geodesy::GeoPoint)>,
+    crate::autopilot::battery::BatteryWarning,
     bool,
 );
 
@@ -304,6 +312,10 @@ pub struct ControlLoop<T: Transport> {
     next_snapshot_us: u64,
     /// When the last snapshot went out, and the state it showed.
     last_snapshot: Option<(Instant, SnapshotKey)>,
+    /// When the links' streams are next due (they are woken only then or for a change).
+    demand: StreamDemand,
+    /// What else the links show at once that the last snapshot that woke them had.
+    woken_with: Option<WokenWith>,
     sensor_timeout: bool,
     truth_requested: bool,
     last_gps: Option<crate::estimation::GpsInput>,
@@ -356,6 +368,7 @@ impl<T: Transport> ControlLoop<T> {
             to_links,
             telemetry,
         } = links;
+        let demand = telemetry.borrow().demand.clone();
         Self {
             autopilot,
             transport,
@@ -373,6 +386,8 @@ impl<T: Transport> ControlLoop<T> {
             last_heartbeat: None,
             next_snapshot_us: 0,
             last_snapshot: None,
+            demand,
+            woken_with: None,
             sensor_timeout: false,
             truth_requested: false,
             last_gps: None,
@@ -396,9 +411,9 @@ impl<T: Transport> ControlLoop<T> {
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
-        let bytes = encode_v2(header, msg);
+        let frame = frame_v2(header, msg);
         let to = self.plant_identity.map(|(a, _)| a).unwrap_or(self.plant);
-        self.transport.send_to(to, &bytes);
+        self.transport.send_to(to, frame.raw_bytes());
     }
 
     fn send_to_links(&mut self, m: ToLink) {
@@ -495,6 +510,8 @@ impl<T: Transport> ControlLoop<T> {
         self.last_sensor_us = None;
         self.next_snapshot_us = 0;
         self.last_snapshot = None;
+        // the links' due times are the old simulation's: wake them with the first snapshot
+        self.woken_with = None;
         self.truth_requested = false;
         self.last_gps = None;
         self.ready_announced = false;
@@ -540,7 +557,7 @@ impl<T: Transport> ControlLoop<T> {
 
     /// Tells the autopilot when the ground stations' heartbeats stop or come back.
     fn check_datalink(&mut self) {
-        let timeout = self.autopilot.params.get("COM_DL_LOSS_T") as f64;
+        let timeout = self.autopilot.datalink_timeout();
         let sim_us = self.last_sensor_us.unwrap_or(0);
         if let Some(lost) = self.datalink.check(sim_us, Instant::now(), timeout) {
             log::info!(
@@ -709,6 +726,7 @@ impl<T: Transport> ControlLoop<T> {
             terminated: c.termination.is_some(),
             battery: ap.battery(),
             mission: c.mission_status(),
+            demand: self.demand.clone(),
         }
     }
 
@@ -880,16 +898,34 @@ impl<T: Transport> ControlLoop<T> {
         if s.time_usec >= self.next_snapshot_us {
             let key = self.snapshot_key(ready);
             let now = Instant::now();
-            let due = self
-                .last_snapshot
-                .is_none_or(|(t, k)| k != key || now.duration_since(t) >= SNAPSHOT_MIN_WALL);
+            let changed = self.last_snapshot.is_none_or(|(_, k)| k != key);
+            let due = changed
+                || self
+                    .last_snapshot
+                    .is_some_and(|(t, _)| now.duration_since(t) >= SNAPSHOT_MIN_WALL);
             if due {
                 self.next_snapshot_us = s.time_usec.saturating_add(SNAPSHOT_INTERVAL_US);
                 self.last_snapshot = Some((now, key));
                 let snap = self.snapshot(s.time_usec);
-                self.telemetry.send_replace(snap);
+                self.publish(snap, changed);
             }
         }
+    }
+
+    /// The new snapshot for the links: it wakes them when the state they show changed or a
+    /// stream of theirs is due; otherwise it only replaces the one they read when they wake.
+    fn publish(&mut self, snap: Snapshot, changed: bool) {
+        let with = (snap.home, snap.battery.warning, snap.sensor_timeout);
+        let wake = changed
+            || self.woken_with != Some(with)
+            || self.demand.earliest().is_none_or(|t| snap.time_us >= t);
+        if wake {
+            self.woken_with = Some(with);
+        }
+        self.telemetry.send_if_modified(|v| {
+            *v = snap;
+            wake
+        });
     }
 
     /// What a ground station must see change at once, however fast the simulation runs.
@@ -947,7 +983,7 @@ impl<T: Transport> ControlLoop<T> {
             } else {
                 Duration::from_millis(100)
             };
-            let Some((from, batch)) = self.transport.recv(wait) else {
+            let Some((from, mut batch)) = self.transport.recv(wait) else {
                 self.handle_link_requests();
                 self.resume_if_released();
                 continue;
@@ -955,7 +991,8 @@ impl<T: Transport> ControlLoop<T> {
             if batch.garbage {
                 self.counters.garbage += 1;
             }
-            for d in batch.messages {
+            let mut messages = std::mem::take(&mut batch.messages);
+            for d in messages.drain(..) {
                 if d.version == MavlinkVersion::V1 {
                     self.counters.mavlink1_refused += 1;
                     continue;
@@ -989,6 +1026,8 @@ impl<T: Transport> ControlLoop<T> {
                 }
                 self.on_plant_message(d.message);
             }
+            // its buffer serves the next datagram
+            crate::link::codec::recycle(messages);
             if self.held.is_some() {
                 self.handle_link_requests();
             }
@@ -1160,6 +1199,61 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn snapshots_wake_the_links_only_when_a_stream_is_due_or_the_state_changed() {
+        let (_to_control, from_links) = std::sync::mpsc::sync_channel(16);
+        let (telemetry, mut snapshots) = watch::channel(Snapshot::default());
+        let slot = snapshots.borrow().demand.slot();
+        let links = LoopLinks {
+            from_links,
+            to_links: vec![],
+            telemetry,
+        };
+        let vehicle = crate::model::Vehicle::draganflyer();
+        let ap = Autopilot::new(vehicle, crate::params::Params::default(), 0.004).unwrap();
+        let plant = "127.0.0.1:4560".parse().unwrap();
+        let mut l = ControlLoop::new(ap, Recorder::default(), plant, 1, links, 0.004);
+        let mut woken = vec![];
+        // the link's streams: due at 100 ms, then at 300 ms, then none
+        let mut dues = [100_000, 300_000, u64::MAX].into_iter();
+        let mut due = dues.next().unwrap();
+        slot.set(due);
+        for k in 1..=100u64 {
+            // as at real time: the wall clock does not hold a snapshot back
+            std::thread::sleep(SNAPSHOT_MIN_WALL);
+            l.on_plant_message(sample(k * 4000));
+            if snapshots.has_changed().unwrap() {
+                let t = snapshots.borrow_and_update().time_us;
+                woken.push(t);
+                // woken, the link sends what is due and says when it next needs a snapshot
+                if t >= due {
+                    due = dues.next().unwrap();
+                    slot.set(due);
+                }
+            }
+            // woken or not, the links read the latest snapshot (every 20 ms of simulated time)
+            assert_eq!(
+                snapshots.borrow().time_us,
+                (k * 4000 - 4000) / 20_000 * 20_000 + 4000
+            );
+        }
+        // the first snapshot, the one that shows readiness, then the streams' due times
+        assert_eq!(woken.first(), Some(&4000));
+        assert!(
+            woken.contains(&104_000) && woken.contains(&304_000),
+            "{woken:?}"
+        );
+        let others: Vec<_> = woken
+            .iter()
+            .filter(|t| ![4000, 104_000, 304_000].contains(*t))
+            .collect();
+        assert!(others.len() <= 2, "{woken:?}");
+        // with no link to say what it needs, every snapshot wakes
+        drop(slot);
+        l.on_plant_message(sample(404_000));
+        assert!(snapshots.has_changed().unwrap());
     }
 
     #[test]

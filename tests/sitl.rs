@@ -181,3 +181,57 @@ fn on_ground_truth_the_autopilot_flies_on_odometry_and_a_seed_logs_the_same_trut
     assert!(a.len() > 10_000);
     assert!(a == b, "the same seed gave two truth logs");
 }
+
+#[test]
+fn over_shared_memory_sitl_runs_paced_and_unpaced_and_leaves_no_mapping_behind() {
+    for speed in ["max", "5"] {
+        let (status, err) = run_sitl(
+            &[
+                "sitl",
+                "--hil-transport",
+                "shm",
+                "--speed",
+                speed,
+                "--duration",
+                "4",
+                "--truth-addr",
+                "none",
+            ],
+            Duration::from_secs(60),
+        );
+        assert!(status.success(), "{}", tail(&err));
+        assert!(err.contains("on shared memory"), "{}", tail(&err));
+        assert!(err.contains("simulated time     4.000 s"), "{}", tail(&err));
+        // nothing dropped, lost or resent; unpaced, every sample answered once after a boot of
+        // one sample (paced, the boot runs on the wall clock and may take a sample more)
+        assert!(err.contains("transport drops 0"), "{}", tail(&err));
+        assert!(
+            err.contains("missed periods 0, resent samples 0)"),
+            "{}",
+            tail(&err)
+        );
+        if speed == "max" {
+            assert!(
+                err.contains("actuator messages  1000 (stale 0, late 0,"),
+                "{}",
+                tail(&err)
+            );
+        }
+        let pid: u32 = err
+            .split("plant pid ")
+            .nth(1)
+            .and_then(|s| s.split_whitespace().next())
+            .and_then(|s| s.parse().ok())
+            .expect("the plant's pid is printed");
+        assert!(!alive(pid), "firmware-sim outlived kestrel sitl");
+        let mapping = err
+            .split("on shared memory ")
+            .nth(1)
+            .and_then(|s| s.split_whitespace().next())
+            .expect("the plant names the mapping");
+        assert!(
+            !std::path::Path::new(mapping).exists(),
+            "{mapping} was left behind"
+        );
+    }
+}

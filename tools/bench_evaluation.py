@@ -11,6 +11,7 @@
    truth-log metrics) on a LocalCluster of 1 worker and of every core.
 
   .venv/bin/python tools/bench_evaluation.py [--repeat 3] [--hover 40] [--flights 8] [--skip-physics]
+      [--hil-transport udp|shm] [--skip-campaign]
 
 Prints the machine and its load average with the figures: on a shared machine they vary with
 what else runs (the README says what the two processes' placement does to the lockstep).
@@ -30,6 +31,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from evaluation import flight, scenarios  # noqa: E402
+from host import child_pids, cpu_seconds, status_mib  # noqa: E402
 from evaluation.flight import Sitl, Spawner  # noqa: E402
 import evaluate  # noqa: E402
 
@@ -43,12 +45,12 @@ def physics():
     return (out.stdout + out.stderr).strip().splitlines()[-3:]
 
 
-def hover_rtf(rate_hz, hover_s):
+def hover_rtf(rate_hz, hover_s, extra=()):
     """Real-time factor of `hover_s` simulated seconds of hover at `rate_hz` (estimator in the
     loop, the default receiver GPS), measured on the autopilot's telemetry clock."""
     with tempfile.TemporaryDirectory() as d:
         spawner = Spawner(d)
-        args = ["--rate", f"{rate_hz:g}", "--", "--sensor-rate", f"{rate_hz:g}", "--physics-rate", "1000"]
+        args = ["--rate", f"{rate_hz:g}", *extra, "--", "--sensor-rate", f"{rate_hz:g}", "--physics-rate", "1000"]
         try:
             with contextlib.redirect_stdout(io.StringIO()):
                 s = Sitl(spawner, Path(d), *args)
@@ -71,39 +73,27 @@ def hover_rtf(rate_hz, hover_s):
     return (t1 - t0) / 1000.0 / (w1 - w0)
 
 
-def _cpu_s(pid):
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _hwm_mib(pid):
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024.0
-    return float("nan")
-
-
-def realtime(wall_s):
+def realtime(wall_s, extra=()):
     """Hovering at real time for `wall_s`: the plant's answer period and latency (from its exit
     summary), CPU % of one core and peak RSS of the autopilot and of the plant."""
     with tempfile.TemporaryDirectory() as d:
         spawner = Spawner(d)
         try:
             with contextlib.redirect_stdout(io.StringIO()):
-                s = Sitl(spawner, Path(d), speed="1")
+                s = Sitl(spawner, Path(d), *extra, speed="1")
                 s.wait_ready(sim_limit_s=40)
                 s.set_param("MIS_TAKEOFF_ALT", 10.0)
                 s.set_param("COM_DISARM_PRFLT", 0.0)
                 assert s.command(400, 1) == 0 and s.command(22, 0, 0, 0, NAN, NAN, NAN, NAN) == 0
                 s.wait_for(8.0)
                 ap = s.proc.proc.pid
-                plant = int(Path(f"/proc/{ap}/task/{ap}/children").read_text().split()[0])
-                c0 = {k: _cpu_s(p) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
+                plant = child_pids(ap)[0]
+                c0 = {k: cpu_seconds(p) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
                 w0 = time.monotonic()
                 s.wait_for(wall_s)
                 w1 = time.monotonic()
-                cpu = {k: 100 * (_cpu_s(p) - c0[k]) / (w1 - w0) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
-                rss = {k: _hwm_mib(p) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
+                cpu = {k: 100 * (cpu_seconds(p) - c0[k]) / (w1 - w0) for k, p in (("kestrel", ap), ("firmware-sim", plant))}
+                rss = {k: status_mib(p, "VmHWM") for k, p in (("kestrel", ap), ("firmware-sim", plant))}
         finally:
             with contextlib.redirect_stdout(io.StringIO()):
                 spawner.close()
@@ -140,23 +130,27 @@ def main():
     p.add_argument("--flights", type=int, default=8, help="flights per campaign measurement")
     p.add_argument("--skip-physics", action="store_true")
     p.add_argument("--realtime", type=float, default=30.0, help="wall seconds of hover at real time (0: skip)")
+    p.add_argument("--hil-transport", choices=["udp", "shm"], default="udp",
+                   help="kestrel sitl --hil-transport: loopback UDP (the default) or shared memory")
+    p.add_argument("--skip-campaign", action="store_true")
     a = p.parse_args()
-    print(evaluate.machine())
+    extra = ["--hil-transport", a.hil_transport]
+    print(evaluate.machine(), f"HIL link: {a.hil_transport}")
     if not a.skip_physics:
         print("plant alone:", *physics(), sep="\n  ")
     for rate in (250, 1000):
-        rtfs = [hover_rtf(rate, a.hover) for _ in range(a.repeat)]
+        rtfs = [hover_rtf(rate, a.hover, extra) for _ in range(a.repeat)]
         print(f"lockstep hover at {rate} Hz, --speed max: median {statistics.median(rtfs):.0f}x real time "
               f"(runs: {', '.join(f'{r:.0f}' for r in rtfs)})")
     if a.realtime > 0:
-        cpu, rss, lines = realtime(a.realtime)
+        cpu, rss, lines = realtime(a.realtime, extra)
         print(f"at real time, hovering {a.realtime:g} s (whole run, boot included, in the plant's figures):")
         for k in cpu:
             print(f"  {k}: {cpu[k]:.1f} % of one core, peak RSS {rss[k]:.1f} MiB")
         for line in lines:
             print(f"  plant: {line}")
     cores = os.cpu_count() or 1
-    for w in sorted({1, cores}):
+    for w in sorted({1, cores}) if not a.skip_campaign else []:
         rate, bad = campaign_rate(w, a.flights)
         print(f"campaign on {w} worker(s): {rate:.1f} flights per minute ({a.flights} flights"
               f"{', failed: ' + ', '.join(bad) if bad else ''})")

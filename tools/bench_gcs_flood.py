@@ -46,7 +46,6 @@ import shutil
 import signal
 import socket
 import statistics
-import struct
 import subprocess
 import sys
 import tempfile
@@ -59,10 +58,11 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from host import child_pids, cpu_seconds, status_kib, threads_cpu, threads_percent  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 KESTREL = ROOT / "target" / "release" / "kestrel"
 LOOP_HZ = 250.0
-CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAGE_KIB = os.sysconf("SC_PAGE_SIZE") // 1024
 
 GCS_ID = (255, 190)  # QGroundControl's
@@ -84,10 +84,6 @@ def now():
     return time.monotonic()
 
 
-def loadavg():
-    return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
-
-
 def port_free(port, kind):
     with socket.socket(socket.AF_INET, kind) as s:
         try:
@@ -106,47 +102,6 @@ def pick_instance():
         if all(port_free(p, socket.SOCK_DGRAM) for p in udp) and port_free(5760 + i, socket.SOCK_STREAM):
             return i
     raise RuntimeError("no free instance found")
-
-
-def proc_cpu_seconds(pid, tid=None):
-    path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
-    text = Path(path).read_text()
-    comm = text[text.index("(") + 1:text.rindex(")")]
-    fields = text.rsplit(")", 1)[1].split()
-    return comm, (int(fields[11]) + int(fields[12])) / CLK_TCK
-
-
-def threads_cpu(pid):
-    out = {}
-    for tid in os.listdir(f"/proc/{pid}/task"):
-        try:
-            comm, s = proc_cpu_seconds(pid, tid)
-        except (OSError, ValueError):
-            continue
-        out[f"{comm}/{tid}"] = s
-    return out
-
-
-def status_kib(pid, key):
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith(key + ":"):
-            return int(line.split()[1])
-    return None
-
-
-def child_pids(pid):
-    try:
-        return [int(x) for x in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except OSError:
-        out = []
-        for d in os.listdir("/proc"):
-            if d.isdigit():
-                try:
-                    if int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
-                        out.append(int(d))
-                except (OSError, ValueError, IndexError):
-                    pass
-        return out
 
 
 def kill_group(proc):
@@ -489,7 +444,7 @@ def run_phase(mode, args, run_no):
     instance = pick_instance()
     sysid = instance + 1
     tmp = Path(tempfile.mkdtemp(prefix=f"bench_gcs_flood_{mode}_"))
-    result = {"mode": mode, "run": run_no, "instance": instance, "load_start": loadavg()}
+    result = {"mode": mode, "run": run_no, "instance": instance, "load_start": list(os.getloadavg())}
     gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs_sock.bind(("127.0.0.1", 0))
     gcs_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -609,27 +564,27 @@ def run_phase(mode, args, run_no):
         plant = child_pids(proc.pid)
         plant = plant[0] if plant else None
         w0 = now()
-        _, c0 = proc_cpu_seconds(proc.pid)
         th0 = threads_cpu(proc.pid)
-        p0 = proc_cpu_seconds(plant)[1] if plant else None
+        c0 = sum(th0.values())
+        p0 = cpu_seconds(plant) if plant else None
         me0 = os.times()
-        f0 = proc_cpu_seconds(fl.pid)[1] if fl is not None else None
+        f0 = cpu_seconds(fl.pid) if fl is not None else None
         s0 = sent.value
         rss0 = status_kib(proc.pid, "VmRSS")
         slices = []
         last_c, last_t = c0, w0
         while now() < w0 + args.seconds:
             time.sleep(min(5.0, w0 + args.seconds - now()))
-            _, c = proc_cpu_seconds(proc.pid)
+            c = cpu_seconds(proc.pid)
             t = now()
             slices.append(100 * (c - last_c) / (t - last_t))
             last_c, last_t = c, t
         w1 = now()
-        _, c1 = proc_cpu_seconds(proc.pid)
         th1 = threads_cpu(proc.pid)
-        p1 = proc_cpu_seconds(plant)[1] if plant else None
+        c1 = sum(th1.values())
+        p1 = cpu_seconds(plant) if plant else None
         me1 = os.times()
-        f1 = proc_cpu_seconds(fl.pid)[1] if fl is not None else None
+        f1 = cpu_seconds(fl.pid) if fl is not None else None
         s1 = sent.value
         rss1 = status_kib(proc.pid, "VmRSS")
         hwm = status_kib(proc.pid, "VmHWM")
@@ -642,14 +597,13 @@ def run_phase(mode, args, run_no):
         else:
             rate = None
         per_thread, groups = {}, {"control": 0.0, "links": 0.0, "tlog": 0.0, "other": 0.0}
-        for k, v in th1.items():
-            if k in th0:
-                per_thread[k] = 100 * (v - th0[k]) / wall
-                comm, tid = k.rsplit("/", 1)
-                # the control loop is kestrel's unnamed thread; the main one (tid = pid) watches
-                g = ("control" if comm == "kestrel" and int(tid) != proc.pid else
-                     comm if comm in groups else "other")
-                groups[g] += per_thread[k]
+        for k, pct in threads_percent(th0, th1, wall).items():
+            per_thread[k] = pct
+            comm, tid = k.rsplit("/", 1)
+            # the control loop is kestrel's unnamed thread; the main one (tid = pid) watches
+            g = ("control" if comm == "kestrel" and int(tid) != proc.pid else
+                 comm if comm in groups else "other")
+            groups[g] += pct
         result.update({
             "window_s": wall,
             "loop_rate_hz": rate,
@@ -694,7 +648,7 @@ def run_phase(mode, args, run_no):
         console.close()
         text = log_path.read_text(errors="replace")
         result.update(parse_summaries(text))
-        result["load_end"] = loadavg()
+        result["load_end"] = list(os.getloadavg())
         tlogs = list((tmp / "logs").glob("*.tlog"))
         result["tlog_mib"] = sum(f.stat().st_size for f in tlogs) / 2**20
         if args.keep:
@@ -841,7 +795,7 @@ def main():
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
-    started_load = loadavg()
+    started_load = list(os.getloadavg())
     print(f"# GCS flood benchmark: {args.runs} runs × (quiet, flood), window {args.seconds:.0f} s, "
           f"warm-up {args.warmup:.0f} s, flood {args.rate:.0f} msg/s; {os.cpu_count()} CPUs; "
           f"load average {started_load}", flush=True)
@@ -882,7 +836,7 @@ def main():
         print(f"  {label}: {'holds' if v else 'EXCEEDED'}")
     print("issue 9 bounds (rate ≥ 90 %, period p99 and CPU ≤ 110 % of quiet): "
           + ("hold" if ok else "do NOT hold" if ok is False else "not measured")
-          + f"; load average at start {started_load}, at end {loadavg()}")
+          + f"; load average at start {started_load}, at end {list(os.getloadavg())}")
     for mode in ("quiet", "flood"):
         last = [r for r in results if r["mode"] == mode and r.get("link_lines")]
         if last:
@@ -894,7 +848,7 @@ def main():
         print(f"flood mix sent (last run): {fl[-1]['flood_mix_sent']}, send errors {fl[-1].get('flood_send_errors')}")
     if args.json:
         args.json.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
-                                         "load_start": started_load, "load_end": loadavg(),
+                                         "load_start": started_load, "load_end": list(os.getloadavg()),
                                          "cpus": os.cpu_count(), "table": table,
                                          "bounds_hold": ok, "runs": results}, indent=1))
         print(f"figures: {args.json}")

@@ -11,7 +11,7 @@
    rest, --speed max, distinct ports).
 
 Usage: .venv/bin/python tools/bench_sitl.py [--runs 10] [--hover S] [--realtime S] [--pin CPU]
-       [--spin-us US] [--only lockstep,startup,realtime,instances] [--kestrel PATH]
+       [--spin-us US] [--hil-transport udp|shm|udp,shm] [--only lockstep,startup,realtime,instances] [--kestrel PATH]
 Needs `cargo build --release --workspace` and pymavlink (tests/python/requirements.txt).
 The machine is described on the first lines (CPUs, load): other work on it moves every figure.
 """
@@ -19,7 +19,6 @@ The machine is described on the first lines (CPUs, load): other work on it moves
 import argparse
 import os
 import re
-import socket
 import statistics
 import subprocess
 import tempfile
@@ -29,23 +28,20 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from host import child_pids, cpu_seconds, free_port, status_mib, threads_cpu, threads_percent  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 KESTREL = ROOT / "target" / "release" / "kestrel"
 LOGS = tempfile.mkdtemp(prefix="bench-sitl-")
 
 
-def free_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def sitl_command(speed, extra=(), gcs=None):
-    """`kestrel sitl` on free ports, no TCP link, no truth stream, logs in a scratch folder."""
+    """`kestrel sitl` on free ports, no TCP link, logs in a scratch folder; the truth stream to a
+    port nobody listens on, as the main job's mostly is (the plant then only probes it)."""
     return [str(KESTREL), "sitl", "--speed", speed, "--hil", f"127.0.0.1:{free_port()}",
             "--gcs", f"127.0.0.1:{gcs or free_port()}", "--gcs-bind", "127.0.0.1:0",
             "--api", f"127.0.0.1:{free_port()}", "--api-bind", "127.0.0.1:0", "--tcp-gcs", "none",
-            "--truth-addr", "none", "--log-dir", LOGS, *extra]
+            "--truth-addr", f"127.0.0.1:{free_port()}", "--log-dir", LOGS, *extra]
 
 
 def start(speed, extra):
@@ -86,25 +82,12 @@ def slow_streams(m):
         m.mav.command_long_send(1, 1, 511, 0, msg_id, interval_us, 0, 0, 0, 0, 0)
 
 
-def cpu_seconds(pid):
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def rss_mib(pid):
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024.0
-    return float("nan")
-
-
 def plant_pid(pid):
     """The plant: kestrel's child process."""
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        children = (task / "children").read_text().split()
-        if children:
-            return int(children[0])
-    raise RuntimeError("kestrel has no child process")
+    children = child_pids(pid)
+    if not children:
+        raise RuntimeError("kestrel has no child process")
+    return children[0]
 
 
 def stop(proc):
@@ -120,7 +103,7 @@ def spread(values, unit="", digits=0):
 
 
 def load():
-    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
 def bench_lockstep(args, extra):
@@ -164,17 +147,20 @@ def bench_realtime(args, extra):
     try:
         take_off(m)
         plant = plant_pid(proc.pid)
-        c0, p0, w0 = cpu_seconds(proc.pid), cpu_seconds(plant), time.monotonic()
+        t0, p0, w0 = threads_cpu(proc.pid), cpu_seconds(plant), time.monotonic()
         while time.monotonic() < w0 + args.realtime:
             m.recv_match(blocking=True, timeout=1)
-        c1, p1, w1 = cpu_seconds(proc.pid), cpu_seconds(plant), time.monotonic()
-        rss, plant_rss = rss_mib(proc.pid), rss_mib(plant)
+        t1, p1, w1 = threads_cpu(proc.pid), cpu_seconds(plant), time.monotonic()
+        c0, c1 = sum(t0.values()), sum(t1.values())
+        rss, plant_rss = status_mib(proc.pid), status_mib(plant)
     finally:
         err = stop(proc)
     period = re.search(r"answer period\s+(.*)\(wall", err)
     wall = w1 - w0
     print(f"autopilot at real time: {100 * (c1 - c0) / wall:.2f} % of one core, {rss:.1f} MiB RSS "
           f"(over {wall:.0f} s of hover)")
+    threads = sorted(((c, k) for k, c in threads_percent(t0, t1, wall).items()), reverse=True)
+    print("  per thread: " + ", ".join(f"{k.split('/')[0]} {c:.2f} %" for c, k in threads))
     print(f"plant at real time: {100 * (p1 - p0) / wall:.2f} % of one core, {plant_rss:.1f} MiB RSS; "
           f"answer period {period.group(1).strip() if period else '-'} (whole run)")
 
@@ -205,6 +191,9 @@ def main():
     ap.add_argument("--pin", help="kestrel sitl --pin CPU|auto|none (both processes on one CPU; "
                     "kestrel's default: auto, the CPU it starts on at --speed max)")
     ap.add_argument("--spin-us", type=int, help="kestrel --spin-us (busy-poll before blocking, unpaced)")
+    ap.add_argument("--hil-transport", type=lambda v: v.split(","), default=[None],
+                    help="kestrel sitl --hil-transport: udp (kestrel's default), shm (shared memory), or "
+                         "udp,shm to measure both, one after the other")
     ap.add_argument("--only", default="lockstep,startup,realtime,instances")
     ap.add_argument("--kestrel", type=Path, default=KESTREL, help="the kestrel to measure (another build: before/after)")
     args = ap.parse_args()
@@ -214,12 +203,16 @@ def main():
         extra += ["--pin", str(args.pin)]
     if args.spin_us is not None:
         extra += ["--spin-us", str(args.spin_us)]
-    print(f"machine: {os.cpu_count()} CPUs, load {load()} at the start; flags {' '.join(extra) or '(defaults)'}")
     only = args.only.split(",")
-    for name, bench in [("lockstep", bench_lockstep), ("startup", bench_startup), ("realtime", bench_realtime),
-                        ("instances", bench_instances)]:
-        if name in only:
-            bench(args, extra)
+    for transport in args.hil_transport:
+        if transport not in (None, "udp", "shm"):
+            ap.error(f"--hil-transport {transport}: udp or shm")
+        flags = extra + (["--hil-transport", transport] if transport else [])
+        print(f"machine: {os.cpu_count()} CPUs, load {load()} at the start; flags {' '.join(flags) or '(defaults)'}")
+        for name, bench in [("lockstep", bench_lockstep), ("startup", bench_startup), ("realtime", bench_realtime),
+                            ("instances", bench_instances)]:
+            if name in only:
+                bench(args, flags)
     print(f"load at the end {load()}")
 
 

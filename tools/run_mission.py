@@ -72,8 +72,9 @@ sys.path.insert(0, str(ROOT / "tests" / "python"))
 sys.path.insert(0, str(ROOT / "tools"))
 os.environ.setdefault("MAVLINK20", "1")
 
+from flight import ne_between, offset  # noqa: E402  (the WGS-84 tangent plane of the plant and the autopilot)
+
 NAN = float("nan")
-EARTH_R = 6_371_000.0
 PLANT_HOME = (47.397742, 8.545594, 488.0)  # the plant's home (README, sensor table): the truth log's origin
 MISSION, FENCE, RALLY = 0, 1, 2
 # MAV_CMD
@@ -166,14 +167,6 @@ def load(path):
     if text.lstrip().startswith("QGC WPL"):
         return parse_wpl(text)
     return parse_plan_json(json.loads(text))
-
-
-def ne_between(lat0, lon0, lat1, lon1):
-    return (math.radians(lat1 - lat0) * EARTH_R, math.radians(lon1 - lon0) * EARTH_R * math.cos(math.radians(lat0)))
-
-
-def offset(lat, lon, north, east):
-    return (lat + math.degrees(north / EARTH_R), lon + math.degrees(east / (EARTH_R * math.cos(math.radians(lat)))))
 
 
 def shifted(plan, home):
@@ -284,6 +277,43 @@ def sim_budget(plan, ne):
     return 120.0 + repeats * (length / 1.5 + holds + 10.0 * len(plan["items"]))
 
 
+def fly_held(sitl, plan, held, on_reached=lambda seq: None):
+    """A plan flown on our own SITL, held at `held` s: the uploads, then AUTO.MISSION and ARM at
+    the first hold (every HOLD_STEP_S) at which the autopilot takes both (it answers from its
+    state at that sample), then a hold on the end: disarmed, or, for a mission that ends in the
+    air, the last item done; bounded by the plan's budget of simulated time. Returns the arming
+    and end times, every hold, each MISSION_ITEM_REACHED as (seq, client's simulated s), and the
+    BATTERY_STATUS before and after."""
+    for kind, name in ((MISSION, "items"), (FENCE, "fence"), (RALLY, "rally")):
+        if plan[name] or kind == MISSION:
+            result = upload(sitl, plan[name], kind)
+            if result != 0:
+                raise RuntimeError(f"upload of the {name} refused: MAV_MISSION_RESULT {result}")
+    reached = []
+
+    def watch(m):
+        if m.get_type() == "MISSION_ITEM_REACHED":
+            reached.append((m.seq, sitl.sim_ms / 1000.0))
+            on_reached(m.seq)
+
+    sitl.watchers.append(watch)
+    holds = [held]
+    b0 = sitl.fresh(147, "BATTERY_STATUS")
+    t0 = arm_in_mission(sitl, lambda k: sim_hold(sitl, k * HOLD_STEP_S, sim_s=HOLD_STEP_S), held)
+    holds.append(t0)
+    items = plan["items"]
+    last_nav = max((k for k, it in enumerate(items) if it["command"] in POSITIONAL | {RETURN}), default=len(items) - 1)
+    ends_landed = bool(items) and items[last_nav]["command"] in (LAND, RETURN)
+    events = HOLD_ON_DISARMED if ends_landed else HOLD_ON_DISARMED | HOLD_ON_MISSION_COMPLETE
+    budget = sim_budget(plan, legs_ne(plan, PLANT_HOME))
+    t_end = sim_hold(sitl, t0 + budget, events, sim_s=budget)
+    holds.append(t_end)
+    if t_end >= t0 + budget - 1e-3:
+        raise RuntimeError(f"the mission did not end within {budget:.0f} s of simulated time")
+    b1 = sitl.fresh(147, "BATTERY_STATUS")
+    return {"t0": t0, "t_end": t_end, "holds": holds, "reached": reached, "battery": [b0, b1]}
+
+
 def fly(plan, args, work):
     from evaluation.flight import Spawner
     from sitl import Sitl
@@ -293,55 +323,28 @@ def fly(plan, args, work):
     rep = dict(reached=[], result="failed")
     try:
         with contextlib.redirect_stdout(console):
-            extra = ["--controller", args.controller, "--seed", str(args.seed)]
+            extra = ["--controller", args.controller, "--seed", str(args.seed), "--hil-transport", args.hil_transport]
             kw = {} if args.instance is None else {"instance": args.instance}
             sitl = Sitl(spawner, work, *extra, "--start-held", speed=args.speed, truth_log=True, **kw)
             sitl.heartbeat_wall_s = 1.0  # as a ground station beats (on the wall clock): it must not change the flight
             sitl.wait_heartbeat()
             held = sim_hold(sitl, 0.0)  # --start-held: held at the second sample already
             sitl.set_params(COM_DISARM_PRFLT=0.0)
-        ne = legs_ne(plan, PLANT_HOME)
-        for kind, name in ((MISSION, "items"), (FENCE, "fence"), (RALLY, "rally")):
-            if plan[name] or kind == MISSION:
-                with contextlib.redirect_stdout(console):
-                    result = upload(sitl, plan[name], kind)
-                if result != 0:
-                    raise RuntimeError(f"upload of the {name} refused: MAV_MISSION_RESULT {result}")
-        reached, state = [], {"seen_reached": set()}
         from tqdm import tqdm
-        total = len(plan["items"])
-        bar = tqdm(total=total, desc="items reached", unit="item", file=sys.stderr)
+        bar = tqdm(total=len(plan["items"]), desc="items reached", unit="item", file=sys.stderr)
+        seen = set()
 
-        def watch(m):
-            if m.get_type() == "MISSION_ITEM_REACHED":
-                reached.append((m.seq, sitl.sim_ms / 1000.0))
-                if m.seq not in state["seen_reached"]:
-                    state["seen_reached"].add(m.seq)
-                    bar.update(1)
+        def on_reached(seq):
+            if seq not in seen:
+                seen.add(seq)
+                bar.update(1)
 
-        sitl.watchers.append(watch)
-        holds = [held]
         with contextlib.redirect_stdout(console):
-            b0 = sitl.fresh(147, "BATTERY_STATUS")
-            # on to the first hold at which the autopilot takes AUTO.MISSION and arms (it answers
-            # from its state at that sample)
-            held = arm_in_mission(sitl, lambda k: sim_hold(sitl, k * HOLD_STEP_S, sim_s=HOLD_STEP_S), held)
-            holds.append(held)
-            t0 = held
-            last_nav = max((k for k, p in enumerate(plan["items"]) if plan["items"][k]["command"] in POSITIONAL | {RETURN}),
-                           default=total - 1)
-            ends_landed = plan["items"] and plan["items"][last_nav]["command"] in (LAND, RETURN)
-            # run to the end of the mission: landed and disarmed, or (ending in the air) the last item done
-            events = HOLD_ON_DISARMED if ends_landed else HOLD_ON_DISARMED | HOLD_ON_MISSION_COMPLETE
-            budget = sim_budget(plan, ne)
-            t_end = sim_hold(sitl, t0 + budget, events, sim_s=budget)
-            holds.append(t_end)
-            if t_end >= t0 + budget - 1e-3:
-                raise RuntimeError(f"the mission did not end within {budget:.0f} s of simulated time")
-            b1 = sitl.fresh(147, "BATTERY_STATUS")
+            flown = fly_held(sitl, plan, held, on_reached)
         bar.close()
-        rep.update(t0=t0, t_end=t_end, duration_s=round(t_end - t0, 3), reached=reached, holds=holds,
-                   texts=list(sitl.texts[-30:]), battery=[b0, b1])
+        t0, t_end = flown["t0"], flown["t_end"]
+        rep.update(t0=t0, t_end=t_end, duration_s=round(t_end - t0, 3), reached=flown["reached"], holds=flown["holds"],
+                   texts=list(sitl.texts[-30:]), battery=flown["battery"])
         rep["result"] = "completed"
     except Exception as e:
         rep["error"] = f"{type(e).__name__}: {e}"[-3000:]
@@ -807,6 +810,46 @@ def seg_dist(p, a, b):
     return np.linalg.norm(p - (a + s[:, None] * d), axis=1)
 
 
+# attached, a MISSION_ITEM_REACHED leaves the autopilot's links thread when that thread runs: at
+# --speed max (about 200x, both processes and all their threads on one CPU) a few ms of wall time
+# late are a second or more of simulated time, and its arrival only bounds the reach
+REACH_SLACK_S = 2.0
+
+
+def nearest_approach(plan, reached, truth, home=PLANT_HOME, slack_s=REACH_SLACK_S):
+    """Each corner's time (a waypoint flown through onto the next positional item) moved to
+    where the truth came nearest it (horizontally) within slack_s of the time its
+    MISSION_ITEM_REACHED gave, as the autopilot reckons a corner reached where its reference
+    comes nearest. A late corner would lengthen the leg before it into the next one; the other
+    items keep their times (a late stop only adds samples at rest on its point). Returns the
+    list and the largest move, s."""
+    import numpy as np
+    ne = legs_ne(plan, home)
+    t = truth["time_s"]
+    xy = np.column_stack([truth["x_m"], truth["y_m"]])
+    items = plan["items"]
+
+    def flown_through(k):
+        # as the autopilot flies it: a waypoint without a hold time whose next item in the plan,
+        # past DO items other than DO_JUMP, is a waypoint
+        after = next((it["command"] for it in items[k + 1:]
+                      if it["command"] in POSITIONAL or it["command"] in (DO_JUMP, RETURN)), None)
+        return items[k]["command"] == WAYPOINT and not items[k]["p"][0] and after == WAYPOINT
+
+    corners = {k for k in range(len(items)) if ne[k] is not None and flown_through(k)}
+    out, moved = [], 0.0
+    for seq, ts in reached:
+        m = (t >= ts - slack_s) & (t <= ts + slack_s) if seq in corners else None
+        if m is None or not m.any():
+            out.append((seq, ts))
+            continue
+        d = np.hypot(xy[m, 0] - ne[seq][0], xy[m, 1] - ne[seq][1])
+        near = float(t[m][int(np.argmin(d))])
+        moved = max(moved, abs(near - ts))
+        out.append((seq, near))
+    return out, round(moved, 3)
+
+
 def measure(plan, rep, truth, home=PLANT_HOME):
     """Cross-track per leg: between reaching item a and reaching the next positional item b, the
     horizontal distance of the truth (north/east metres from `home`) from the segment a-b
@@ -875,6 +918,8 @@ def main(argv=None):
     ap.add_argument("--speed", default=None, help="own SITL: simulated s per wall s, or max (default max)")
     ap.add_argument("--seed", type=int, default=None, help="own SITL: the plant's seed (default 1)")
     ap.add_argument("--controller", choices=["pid", "lqr"], default=None, help="own SITL: pid (default) or lqr")
+    ap.add_argument("--hil-transport", choices=["udp", "shm"], default=None,
+                    help="own SITL: the link between plant and autopilot, udp (default) or shm (shared memory, faster)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--instance", type=int, help="instance i: attach to 127.0.0.1:14580+i, truth on 19410+i; "
                     "or start the own SITL as instance i")
@@ -910,18 +955,22 @@ def main(argv=None):
     if attached:
         print(f"attached to the SITL at {where[1]}:{where[2]} ({'listening' if where[0] == 'in' else 'talking to it'}); "
               "the flight is not deterministic", file=sys.stderr)
-        ignored = [f for f in ("speed", "seed", "controller") if getattr(args, f) is not None]
+        ignored = [f for f in ("speed", "seed", "controller", "hil_transport") if getattr(args, f) is not None]
         if ignored:
-            print("attached, ignored (the running SITL's): " + ", ".join("--" + f for f in ignored), file=sys.stderr)
+            print("attached, ignored (the running SITL's): " + ", ".join("--" + f.replace("_", "-") for f in ignored),
+                  file=sys.stderr)
     args.speed = args.speed or "max"
     args.seed = 1 if args.seed is None else args.seed
     args.controller = args.controller or "pid"
+    args.hil_transport = args.hil_transport or "udp"
     with tempfile.TemporaryDirectory(prefix="run_mission_") as work:
         if attached:
             rep = fly_attached(plan0, c, args)
             plan, off, home = rep["plan"], rep["off"], rep["home"] or list(PLANT_HOME)
             truth, truth_path = rep["truth"], None
             (Path(work) / "console.txt").write_text(rep["console"])
+            if rep["track"] == "truth":  # (only with a flight: "t0" in rep)
+                rep["reached"], rep["reached_shift_s"] = nearest_approach(plan, rep["reached"], truth, home)
         else:
             plan, off = shifted(plan0, PLANT_HOME)
             home = list(PLANT_HOME)
@@ -938,6 +987,10 @@ def main(argv=None):
                           track=rep["track"], truth_addr=None if truth_addr is None else f"{truth_addr[0]}:{truth_addr[1]}",
                           truth_samples=rep["truth_samples"], estimate_samples=rep["estimate_samples"],
                           estimate_error_m=rep.get("estimate_error_m"), armed_at_s=rep.get("t0"),
+                          reached_from=("the truth's nearest approach to each waypoint within "
+                                        f"{REACH_SLACK_S:g} s of its MISSION_ITEM_REACHED (moved up to "
+                                        f"{rep['reached_shift_s']:.2f} s)" if "reached_shift_s" in rep
+                                        else "each MISSION_ITEM_REACHED's arrival"),
                           left=rep["left"],
                           determinism="none: attached to a running SITL, the runner neither starts nor holds it")
             if rep["track"] == "estimate":

@@ -18,7 +18,7 @@ use kestrel::model::dynamics::{
     Wrench,
 };
 use kestrel::model::{Allocation, Vehicle};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
 
 /// Everything the physics integrates.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,6 +68,10 @@ impl std::ops::AddAssign for StepIntegrals {
 pub struct Plant {
     pub vehicle: Vehicle,
     allocation: Allocation,
+    /// The allocation's M as a 4×4 matrix for four rotors: the same column-by-column product
+    /// as the dynamic one (nalgebra multiplies both alike, so the same bits), unrolled, sixteen
+    /// times a sensor period.
+    forward4: Option<Matrix4<f64>>,
     pub state: PlantState,
     /// Commanded rotor speed, rad/s.
     pub rotor_command: Vector4<f64>,
@@ -85,9 +89,12 @@ impl Plant {
     /// A plant at `initial`; it is landed when it starts on or below the ground (z ≥ 0).
     pub fn new(vehicle: Vehicle, initial: PlantState) -> Self {
         let allocation = Allocation::new(&vehicle);
+        let forward4 = (allocation.rotor_count() == 4)
+            .then(|| Matrix4::from_iterator(allocation.forward.iter().cloned()));
         let mut plant = Self {
             vehicle,
             allocation,
+            forward4,
             state: initial,
             rotor_command: initial.rotor_speed,
             rotor_efficiency: Vector4::repeat(1.0),
@@ -115,7 +122,11 @@ impl Plant {
         let effective = state
             .rotor_speed
             .component_mul(&self.rotor_efficiency.map(f64::sqrt));
-        let u = self.allocation.inputs_from_rotor_speeds(&effective);
+        let u = match &self.forward4 {
+            // Allocation::inputs_from_rotor_speeds, on the stack
+            Some(m) => m * effective.map(|w| w * w),
+            None => self.allocation.inputs_from_rotor_speeds(&effective),
+        };
         let body = &state.body;
         let air = body.velocity - body.attitude.inverse() * d.wind;
         let rotors = Wrench {
@@ -298,6 +309,29 @@ fn advance(s: &PlantState, k: &RigidBodyDerivative, rotor: &Vector4<f64>, h: f64
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_quadrotors_4x4_allocation_gives_the_dynamic_ones_bits() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for frame in [
+            kestrel::model::FrameGeometry::Plus,
+            kestrel::model::FrameGeometry::X,
+        ] {
+            let vehicle = Vehicle {
+                frame,
+                ..Vehicle::draganflyer()
+            };
+            let plant = airborne(&vehicle, 10.0, 300.0);
+            let m = plant.forward4.expect("four rotors");
+            for _ in 0..10_000 {
+                let w = Vector4::from_fn(|_, _| rng.random_range(-10.0..1200.0));
+                let fast = m * w.map(|w| w * w);
+                let slow = plant.allocation.inputs_from_rotor_speeds(&w);
+                assert_eq!(fast.map(f64::to_bits), slow.map(f64::to_bits), "{w}");
+            }
+        }
+    }
 
     fn airborne(vehicle: &Vehicle, altitude: f64, rotor: f64) -> Plant {
         let mut body = RigidBodyState::default();

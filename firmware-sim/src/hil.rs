@@ -14,7 +14,7 @@
 //! fatal.
 
 use std::io::Write;
-use std::net::{SocketAddr, UdpSocket};
+use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -27,6 +27,7 @@ use kestrel::model::geodesy::GeoPoint;
 use crate::sensors::{GpsSample, ImuSample};
 use crate::sim::{Simulator, TruthRecord};
 use crate::truth::TruthLog;
+use crate::truth_stream::TruthStream;
 
 /// The plant's MAVLink identity (PX4 ignores it; tools can tell the plant apart by it).
 pub const PLANT_SYSTEM_ID: u8 = 1;
@@ -78,6 +79,8 @@ impl std::str::FromStr for Speed {
 pub enum TransportKind {
     Udp,
     Tcp,
+    /// Shared memory with an autopilot on this host (`kestrel sitl --hil-transport shm`).
+    Shm,
 }
 
 /// How the link runs.
@@ -363,14 +366,6 @@ struct Peer {
     last_heard: Instant,
 }
 
-/// What an incoming batch meant for the loop.
-#[derive(Default)]
-struct Received {
-    /// An actuator message from the peer: (time_usec, verdict).
-    actuators: Vec<(u64, ControlsVerdict)>,
-}
-
-/// The running link: simulator, transport, peer, pacing and counters.
 /// A histogram of wall-clock durations in 1 µs bins up to [`Timing::BINS`] µs (longer ones in
 /// the last bin; the maximum is kept exactly): quantiles without keeping every sample.
 #[derive(Clone, Debug)]
@@ -440,27 +435,54 @@ impl Timing {
     }
 }
 
+/// A message sent every `interval_us` of simulated time (0: never), on the interval's grid, so
+/// that the rate is kept when the interval is not a whole number of sensor periods (PX4 asks
+/// 5000 µs of a 4000 µs sample clock: 200 Hz). Pure.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rate {
+    pub interval_us: u64,
+    next_us: u64,
+}
+
+impl Rate {
+    /// From the next sample on.
+    pub fn every(interval_us: u64) -> Self {
+        Self {
+            interval_us,
+            next_us: 0,
+        }
+    }
+
+    /// Whether the message is due at `t_us`; if so, the next one is scheduled.
+    pub fn take(&mut self, t_us: u64) -> bool {
+        if self.interval_us == 0 || t_us < self.next_us {
+            return false;
+        }
+        self.next_us = (t_us / self.interval_us + 1) * self.interval_us;
+        true
+    }
+}
+
 pub struct HilSession<T: Transport> {
     pub sim: Simulator,
     pub transport: T,
     pub config: HilConfig,
     pub counters: Counters,
     peer: Option<Peer>,
-    truth_socket: Option<UdpSocket>,
+    truth_stream: Option<TruthStream>,
     truth_log: Option<TruthLog<Box<dyn Write + Send>>>,
     /// Interval the peer asked for HIL_STATE_QUATERNION, µs (0: off).
-    peer_truth_interval_us: u64,
-    truth_interval_us: u64,
-    next_peer_truth_us: u64,
-    next_truth_us: u64,
+    peer_truth: Rate,
+    truth: Rate,
     /// Interval the peer asked for ODOMETRY, µs (0: off, until it asks).
-    peer_odometry_interval_us: u64,
-    next_peer_odometry_us: u64,
+    peer_odometry: Rate,
     sequence: u8,
     /// The sample now pending an answer: its frames in one datagram (one send per period;
     /// PX4 and Kestrel both take every frame of a datagram), the buffer kept from sample to
     /// sample.
     pending: Vec<u8>,
+    /// The last batch's actuator messages, (time_usec, verdict) (see `handle`).
+    actuators: Vec<(u64, ControlsVerdict)>,
     /// When the clock started running (the peer's first message).
     pub wall_started: Option<Instant>,
     /// Wall instant and simulated time from which lockstep is paced.
@@ -480,9 +502,15 @@ impl<T: Transport> HilSession<T> {
         if config.speed == Speed::Max {
             transport.set_spin(config.spin);
         }
-        let truth_socket = config
+        let truth_stream = config
             .truth_addr
-            .and_then(|_| UdpSocket::bind("127.0.0.1:0").ok());
+            .and_then(|addr| match TruthStream::connect(addr) {
+                Ok(s) => Some(s),
+                Err(e) => {
+                    console(format_args!("no truth stream to {addr}: {e}"));
+                    None
+                }
+            });
         let truth_interval_us = if config.truth_rate > 0.0 {
             (1e6 / config.truth_rate).round() as u64
         } else {
@@ -497,16 +525,14 @@ impl<T: Transport> HilSession<T> {
             transport,
             counters: Counters::default(),
             peer,
-            truth_socket,
+            truth_stream,
             truth_log: None,
-            peer_truth_interval_us: truth_interval_us,
-            truth_interval_us,
-            next_peer_truth_us: 0,
-            next_truth_us: 0,
-            peer_odometry_interval_us: 0,
-            next_peer_odometry_us: 0,
+            peer_truth: Rate::every(truth_interval_us),
+            truth: Rate::every(truth_interval_us),
+            peer_odometry: Rate::every(0),
             sequence: 0,
             pending: Vec::with_capacity(512),
+            actuators: Vec::with_capacity(4),
             wall_started: None,
             pace_origin: None,
             lockstep_started: false,
@@ -543,8 +569,8 @@ impl<T: Transport> HilSession<T> {
     /// Appends a MAVLink 2 frame of `msg` to the pending sample.
     fn push_frame(&mut self, msg: &MavMessage) {
         let h = self.next_header();
-        kestrel::mavlink::write_v2_msg(&mut self.pending, h, msg)
-            .expect("writing to a Vec cannot fail");
+        self.pending
+            .extend_from_slice(kestrel::link::codec::frame_v2(h, msg).raw_bytes());
     }
 
     /// Measures the current state and prepares its frames as the pending sample.
@@ -553,13 +579,9 @@ impl<T: Transport> HilSession<T> {
         let out = self.sim.sample();
         self.pending.clear();
         let truth = self.sim.truth();
-        // on the grid of the interval, so that the rate is kept when the interval is not a
-        // whole number of sensor periods (PX4 asks 5000 µs of a 4000 µs sample clock: 200 Hz)
-        let next_on_grid = |t: u64, interval: u64| (t / interval + 1) * interval;
         // ODOMETRY before the sample's HIL_SENSOR: an autopilot that iterates on HIL_SENSOR
         // flies on the state of that very instant (HIL_STATE_QUATERNION, PX4's, comes after)
-        if self.peer_odometry_interval_us > 0 && t_us >= self.next_peer_odometry_us {
-            self.next_peer_odometry_us = next_on_grid(t_us, self.peer_odometry_interval_us);
+        if self.peer_odometry.take(t_us) {
             self.push_frame(&odometry(&truth));
             self.counters.odometry_messages += 1;
         }
@@ -570,23 +592,24 @@ impl<T: Transport> HilSession<T> {
             self.push_frame(&hil_gps(&gps, t_us));
             self.counters.gps_messages += 1;
         }
-        let to_peer = self.peer_truth_interval_us > 0 && t_us >= self.next_peer_truth_us;
-        let to_tools = self.truth_interval_us > 0 && t_us >= self.next_truth_us;
+        let to_peer = self.peer_truth.take(t_us);
+        // (without a truth stream, `--truth-addr none`, or with nobody listening to it between
+        // its probes, no state is built for the tools)
+        let to_tools = match &mut self.truth_stream {
+            Some(stream) => self.truth.take(t_us) && stream.wants(t_us),
+            None => false,
+        };
         if !(to_peer || to_tools) {
             return;
         }
         let state = hil_state_quaternion(&truth, &self.config.home, self.sim.plant.vehicle.gravity);
         if to_peer {
-            self.next_peer_truth_us = next_on_grid(t_us, self.peer_truth_interval_us);
             self.push_frame(&state);
             self.counters.truth_messages += 1;
         }
-        if to_tools {
-            self.next_truth_us = next_on_grid(t_us, self.truth_interval_us);
-            if let (Some(sock), Some(addr)) = (&self.truth_socket, self.config.truth_addr) {
-                let bytes = encode_v2(header(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID, 0), &state);
-                let _ = sock.send_to(&bytes, addr);
-            }
+        if let (true, Some(stream)) = (to_tools, &mut self.truth_stream) {
+            let bytes = encode_v2(header(PLANT_SYSTEM_ID, PLANT_COMPONENT_ID, 0), &state);
+            stream.send(&bytes, t_us);
         }
     }
 
@@ -596,9 +619,11 @@ impl<T: Transport> HilSession<T> {
         }
     }
 
-    /// Takes one batch from the transport and sorts it.
-    fn handle(&mut self, from: SocketAddr, batch: DecodedDatagram) -> Received {
-        let mut received = Received::default();
+    /// Takes one batch from the transport and sorts it; its actuator messages, as
+    /// (time_usec, verdict), are left in `self.actuators` (kept from batch to batch: nothing is
+    /// allocated per step).
+    fn handle(&mut self, from: SocketAddr, batch: DecodedDatagram) {
+        self.actuators.clear();
         if batch.garbage {
             self.counters.garbage_datagrams += 1;
         }
@@ -654,14 +679,13 @@ impl<T: Transport> HilSession<T> {
                         }
                         _ => {}
                     }
-                    received.actuators.push((m.time_usec, verdict));
+                    self.actuators.push((m.time_usec, verdict));
                 }
                 MavMessage::HEARTBEAT(_) => {}
                 MavMessage::COMMAND_LONG(c) => self.handle_command(from, header, &c),
                 _ => self.counters.unhandled_messages += 1,
             }
         }
-        received
     }
 
     /// PX4 asks its simulator for HIL_STATE_QUATERNION with SET_MESSAGE_INTERVAL; Kestrel's
@@ -669,21 +693,19 @@ impl<T: Transport> HilSession<T> {
     fn handle_command(&mut self, from: SocketAddr, h: MavHeader, c: &COMMAND_LONG_DATA) {
         let result = match c.command {
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL if c.param1 == 115.0 => {
-                match message_interval(c.param2, self.truth_interval_us) {
+                match message_interval(c.param2, self.truth.interval_us) {
                     Some(interval) => {
-                        self.peer_truth_interval_us = interval;
                         // the new rate from the next sample on
-                        self.next_peer_truth_us = 0;
+                        self.peer_truth = Rate::every(interval);
                         MavResult::MAV_RESULT_ACCEPTED
                     }
                     None => MavResult::MAV_RESULT_DENIED,
                 }
             }
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL if c.param1 == 331.0 => {
-                match message_interval(c.param2, self.truth_interval_us) {
+                match message_interval(c.param2, self.truth.interval_us) {
                     Some(interval) => {
-                        self.peer_odometry_interval_us = interval;
-                        self.next_peer_odometry_us = 0;
+                        self.peer_odometry = Rate::every(interval);
                         MavResult::MAV_RESULT_ACCEPTED
                     }
                     None => MavResult::MAV_RESULT_DENIED,
@@ -744,6 +766,16 @@ impl<T: Transport> HilSession<T> {
         }
     }
 
+    /// Sleeps until `due` (None: unpaced, no sleep).
+    fn sleep_until(&self, due: Option<Instant>) {
+        if let Some(due) = due {
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+        }
+    }
+
     /// Takes what arrives until `until`; returns the first actuator message's verdict, if any.
     fn receive_until(&mut self, until: Instant) -> Option<ControlsVerdict> {
         loop {
@@ -752,8 +784,8 @@ impl<T: Transport> HilSession<T> {
                 return None;
             }
             if let Some((from, batch)) = self.transport.recv(until - now) {
-                let r = self.handle(from, batch);
-                if let Some((_, v)) = r.actuators.into_iter().next() {
+                self.handle(from, batch);
+                if let Some(&(_, v)) = self.actuators.first() {
                     return Some(v);
                 }
             }
@@ -765,8 +797,8 @@ impl<T: Transport> HilSession<T> {
     fn take_queued(&mut self) -> Option<ControlsVerdict> {
         let mut first = None;
         while let Some((from, batch)) = self.transport.recv(Duration::ZERO) {
-            let r = self.handle(from, batch);
-            if let Some((_, v)) = r.actuators.into_iter().next() {
+            self.handle(from, batch);
+            if let Some(&(_, v)) = self.actuators.first() {
                 first = first.or(Some(v));
             }
         }
@@ -809,12 +841,8 @@ impl<T: Transport> HilSession<T> {
                 return;
             }
             if let Some((from, batch)) = self.transport.recv(Duration::from_millis(100)) {
-                first = self
-                    .handle(from, batch)
-                    .actuators
-                    .into_iter()
-                    .next()
-                    .map(|a| a.1);
+                self.handle(from, batch);
+                first = self.actuators.first().map(|a| a.1);
             }
         }
         // what the peer sent with its first message (PX4, Kestrel: their truth requests right
@@ -881,28 +909,35 @@ impl<T: Transport> HilSession<T> {
         let mut answer = Some(first);
         let mut sent_at: Option<Instant> = None;
         let mut last_answer: Option<Instant> = None;
+        // paced, over a transport that stamps arrivals (shared memory; UDP with the kernel's
+        // SO_TIMESTAMPNS), the plant wakes once per period: it sleeps to the next sample's time
+        // and takes the answer that came meanwhile (each wake-up costs tens of µs of a core on
+        // a VM); elsewhere (TCP, or unpaced) it wakes on the answer, whose arrival time its own
+        // clock then gives
+        let one_wake =
+            matches!(self.config.speed, Speed::Factor(_)) && self.transport.stamp_arrivals();
         while !self.finished(stop) {
             if let Some(verdict) = answer.take() {
-                let now = Instant::now();
+                let arrived = self.transport.last_arrival().unwrap_or_else(Instant::now);
                 if let Some(t) = sent_at.take() {
-                    self.answer_latency.record(now - t);
+                    self.answer_latency
+                        .record(arrived.saturating_duration_since(t));
                 }
-                if let Some(t) = last_answer.replace(now) {
-                    self.answer_period.record(now - t);
+                if let Some(t) = last_answer.replace(arrived) {
+                    self.answer_period
+                        .record(arrived.saturating_duration_since(t));
                 }
                 self.counters.lockstep_answers += 1;
                 self.step(verdict);
-                if let Some(due) = self.due_at(self.sim.time_us()) {
-                    let now = Instant::now();
-                    if due > now {
-                        std::thread::sleep(due - now);
-                    }
-                }
+                self.sleep_until(self.due_at(self.sim.time_us()));
                 // before the send: the answer may come before the sample's last frame is out
                 sent_at = Some(Instant::now());
                 self.send_pending();
             }
             let pending_t = self.sim.time_us();
+            if one_wake && answer.is_none() {
+                self.sleep_until(self.due_at(pending_t + self.sim.period_us()));
+            }
             let deadline = Instant::now() + self.config.resend_after;
             while answer.is_none() && !stop.load(Ordering::Relaxed) {
                 let now = Instant::now();
@@ -917,7 +952,9 @@ impl<T: Transport> HilSession<T> {
                 }
                 let wait = (deadline - now).min(Duration::from_millis(100));
                 if let Some((from, batch)) = self.transport.recv(wait) {
-                    for (t, verdict) in self.handle(from, batch).actuators {
+                    self.handle(from, batch);
+                    for i in 0..self.actuators.len() {
+                        let (t, verdict) = self.actuators[i];
                         // PX4 stamps its answer with the sample's time; 0 means unstamped
                         if (t == pending_t || t == 0) && answer.is_none() {
                             answer = Some(verdict);
@@ -949,7 +986,9 @@ impl<T: Transport> HilSession<T> {
                 .transport
                 .recv(due.saturating_duration_since(Instant::now()))
             {
-                for (t, verdict) in self.handle(from, batch).actuators {
+                self.handle(from, batch);
+                for i in 0..self.actuators.len() {
+                    let (t, verdict) = self.actuators[i];
                     if t != 0 && t < sent_t {
                         self.counters.late_actuators += 1;
                     }
@@ -1003,7 +1042,7 @@ impl<T: Transport> HilSession<T> {
             c.missed_periods,
             c.resent_samples
         );
-        let _ = writeln!(s, "  refused            garbage {}, bad frames {}, MAVLink 1 {}, foreign {}, unhandled {}, NaN controls {}, clamped controls {}, connections {}", c.garbage_datagrams, c.bad_frames, c.mavlink1_refused, c.foreign_messages, c.unhandled_messages, c.refused_controls, c.clamped_controls, self.transport.refused_connections());
+        let _ = writeln!(s, "  refused            garbage {}, bad frames {}, MAVLink 1 {}, foreign {}, unhandled {}, NaN controls {}, clamped controls {}, connections {}, transport drops {}", c.garbage_datagrams, c.bad_frames, c.mavlink1_refused, c.foreign_messages, c.unhandled_messages, c.refused_controls, c.clamped_controls, self.transport.refused_connections(), self.transport.dropped_datagrams());
         let _ = writeln!(
             s,
             "  answer latency     {} (wall, sample sent to its answer)",
@@ -1014,6 +1053,9 @@ impl<T: Transport> HilSession<T> {
             "  answer period      {} (wall, between answers)",
             self.answer_period.describe()
         );
+        if let Some(stream) = &self.truth_stream {
+            let _ = writeln!(s, "  truth stream       {}", stream.describe());
+        }
         let p = &self.sim.plant;
         let _ = writeln!(
             s,
@@ -1031,6 +1073,19 @@ impl<T: Transport> HilSession<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_rate_keeps_its_grid_and_zero_is_never() {
+        // 5000 µs on a 4000 µs clock over 4 s: 200 Hz (not 125), plus the first sample's
+        let mut r = Rate::every(5000);
+        let sent = (1..=1000u64).filter(|k| r.take(k * 4000)).count();
+        assert_eq!(sent, 801);
+        let mut never = Rate::every(0);
+        assert!(!(1..=100u64).any(|k| never.take(k * 4000)));
+        // every sample at an interval below the period
+        let mut fast = Rate::every(1000);
+        assert!((1..=100u64).all(|k| fast.take(k * 4000)));
+    }
 
     #[test]
     fn timing_quantiles() {

@@ -9,3 +9,4 @@ pub mod scenario;
 pub mod sensors;
 pub mod sim;
 pub mod truth;
+pub mod truth_stream;

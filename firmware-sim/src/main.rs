@@ -13,6 +13,7 @@ use firmware_sim::hil::{
 use firmware_sim::scenario::Scenario;
 use firmware_sim::sensors::SensorConfig;
 use firmware_sim::sim::{SimConfig, Simulator};
+use kestrel::link::shm::{ShmTransport, Side};
 use kestrel::model::Vehicle;
 
 /// The Kestrel plant: the seeds' 6-DoF quadrotor with noisy sensors, served over PX4's
@@ -56,6 +57,11 @@ struct Cli {
     /// Serve TCP (as PX4's simulators do) instead of UDP.
     #[arg(long)]
     tcp: bool,
+    /// Serve the autopilot over the shared-memory mapping it created at this path (`kestrel
+    /// sitl --hil-transport shm` does), instead of UDP: the same MAVLink frames, for a plant
+    /// and an autopilot on one host.
+    #[arg(long, value_name = "PATH", conflicts_with_all = ["tcp", "peer"])]
+    shm: Option<PathBuf>,
     /// Address the HIL link listens on.
     #[arg(long, default_value = "127.0.0.1:4560", value_name = "ADDR")]
     bind: SocketAddr,
@@ -176,6 +182,8 @@ fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
         bind: cli.bind,
         transport: if cli.tcp {
             TransportKind::Tcp
+        } else if cli.shm.is_some() {
+            TransportKind::Shm
         } else {
             TransportKind::Udp
         },
@@ -185,7 +193,12 @@ fn build(cli: &Cli) -> Result<(SimConfig, HilConfig), String> {
         truth_rate: cli.truth_rate,
         duration: cli.duration,
         home,
-        peer: cli.peer,
+        // over shared memory there is one peer, and the plant speaks first
+        peer: if cli.shm.is_some() {
+            Some(kestrel::link::shm::SHM_PEER)
+        } else {
+            cli.peer
+        },
         // dropped on one CPU by the transport (UdpTransport::set_spin)
         spin: std::time::Duration::from_micros(cli.spin_us),
         send_mag: !cli.no_mag,
@@ -207,11 +220,17 @@ fn serve<T: Transport>(
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .map_err(|e| format!("cannot install the Ctrl-C handler: {e}"))?;
     firmware_sim::hil::console(format_args!(
-        "{} (thrust/weight {:.1}) on {} {} ({}, {}); waiting for an autopilot",
+        "{} (thrust/weight {:.1}) on {} ({}, {}); waiting for an autopilot",
         sim.plant.vehicle.name,
         sim.plant.vehicle.thrust_to_weight(),
-        if cli.tcp { "TCP" } else { "UDP" },
-        transport.local_addr(),
+        match &cli.shm {
+            Some(path) => format!("shared memory {}", path.display()),
+            None => format!(
+                "{} {}",
+                if cli.tcp { "TCP" } else { "UDP" },
+                transport.local_addr()
+            ),
+        },
         if hil.lockstep {
             "lockstep"
         } else {
@@ -219,6 +238,7 @@ fn serve<T: Transport>(
         },
         hil.speed
     ));
+    let paced = matches!(hil.speed, Speed::Factor(_));
     let mut session = HilSession::new(sim, transport, hil);
     if let Some(path) = &cli.truth_log {
         let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -226,9 +246,26 @@ fn serve<T: Transport>(
             .log_truth_to(Box::new(std::io::BufWriter::new(file)))
             .map_err(|e| format!("{}: {e}", path.display()))?;
     }
+    if paced {
+        precise_sleeps();
+    }
     session.run(&stop);
     eprint!("{}", session.summary());
     Ok(())
+}
+
+/// Paced, the plant sleeps to each sample's deadline: Linux lets a normal thread's timer fire up
+/// to 50 µs late to batch wake-ups (timer slack), which is a quarter of the 200 µs jitter budget.
+/// 1 ns asks for the deadline itself; the wake-ups are no more frequent.
+fn precise_sleeps() {
+    // SAFETY: PR_SET_TIMERSLACK takes an integer and touches only the calling thread's slack
+    let r = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
+    if r != 0 {
+        firmware_sim::hil::console(format_args!(
+            "timer slack left at the default: {}",
+            std::io::Error::last_os_error()
+        ));
+    }
 }
 
 fn main() -> ExitCode {
@@ -254,6 +291,12 @@ fn main() -> ExitCode {
         TransportKind::Tcp => TcpTransport::bind(hil.bind)
             .map_err(|e| format!("cannot listen on TCP {}: {e}", hil.bind))
             .and_then(|t| serve(&cli, sim, t, hil)),
+        TransportKind::Shm => {
+            let path = cli.shm.clone().expect("Shm comes from --shm");
+            ShmTransport::attach(&path, Side::Plant)
+                .map_err(|e| format!("cannot attach to {}: {e}", path.display()))
+                .and_then(|t| serve(&cli, sim, t, hil))
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -116,22 +116,55 @@ pub fn max_bytes_per_second(sensor_rate_hz: f64) -> f64 {
     MAX_ROW_BYTES as f64 * sensor_rate_hz
 }
 
+/// A column's bounds, as [`write_field`] computes them (`powi` is a library call: the log
+/// computes them once, not three times a field).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Bounds {
+    /// The largest magnitude written in fixed notation (exclusive).
+    fixed_below: f64,
+    /// 10^decimals.
+    scale: f64,
+}
+
+impl Bounds {
+    fn of(column: Column) -> Self {
+        let d = column.decimals;
+        Self {
+            fixed_below: 10f64.powi(column.int_digits) - 10f64.powi(-(d as i32)),
+            scale: 10f64.powi(d as i32),
+        }
+    }
+}
+
 /// Appends `x` to `out` as `column` says (see the module docs).
+#[cfg(test)]
 fn write_field(out: &mut Vec<u8>, x: f64, column: Column) -> std::io::Result<()> {
+    write_field_within(out, x, column, Bounds::of(column))
+}
+
+/// [`write_field`] with the column's bounds computed beforehand.
+fn write_field_within(
+    out: &mut Vec<u8>,
+    x: f64,
+    column: Column,
+    bounds: Bounds,
+) -> std::io::Result<()> {
     let d = column.decimals;
     if !x.is_finite() {
         // "NaN", "inf", "-inf"
         write!(out, "{x}")
-    } else if x.abs() < 10f64.powi(column.int_digits) - 10f64.powi(-(d as i32)) {
+    } else if x.abs() < bounds.fixed_below {
         // (the margin keeps a value that rounds up, 9999.996 to 10000.00, out of fixed form)
         // no "-0" for a tiny negative value
-        let x = if (x * 10f64.powi(d as i32)).round() == 0.0 {
+        let x = if (x * bounds.scale).round() == 0.0 {
             0.0
         } else {
             x
         };
         let start = out.len();
-        write!(out, "{x:.d$}")?;
+        if write_fixed(out, x, d).is_none() {
+            write!(out, "{x:.d$}")?;
+        }
         // trailing zeros carry nothing: "1.0000000" is "1", "0.0000" is "0"
         if out[start..].contains(&b'.') {
             while out.last() == Some(&b'0') {
@@ -147,20 +180,106 @@ fn write_field(out: &mut Vec<u8>, x: f64, column: Column) -> std::io::Result<()>
     }
 }
 
-/// Writes a µs clock as seconds with 6 decimals, exactly.
-fn write_time(out: &mut impl Write, time_us: u64) -> std::io::Result<()> {
-    write!(out, "{}.{:06}", time_us / 1_000_000, time_us % 1_000_000)
+/// Appends `x` (finite) with `decimals` digits after the point, as `write!(out, "{x:.decimals$}")`
+/// writes it (the exact binary value rounded half to even, the sign kept), without going through
+/// the formatter's general algorithm: the value times 10^decimals is formed exactly in 128-bit
+/// integers. `None` (nothing written) outside what that covers: |x| ≥ 10^11 or more than 7
+/// decimals. (The formatter took about 1 400 instructions a field, this about 150.)
+fn write_fixed(out: &mut Vec<u8>, x: f64, decimals: usize) -> Option<()> {
+    const POW10: [u64; 8] = [1, 10, 100, 1_000, 10_000, 100_000, 1_000_000, 10_000_000];
+    if decimals > 7 || !x.is_finite() || x.abs() >= 1e11 {
+        return None;
+    }
+    let bits = x.to_bits();
+    let negative = bits >> 63 != 0;
+    let exponent = ((bits >> 52) & 0x7FF) as i32;
+    let fraction = bits & ((1u64 << 52) - 1);
+    // |x| = mantissa · 2^-shift
+    let (mantissa, shift) = if exponent == 0 {
+        (fraction, 1074)
+    } else {
+        (fraction | (1u64 << 52), 1075 - exponent)
+    };
+    let scaled = mantissa as u128 * POW10[decimals] as u128;
+    let n: u128 = if shift <= 0 {
+        scaled << (-shift) as u32
+    } else if shift >= 100 {
+        // below 2^77 · 2^-100: far under one half, never a tie
+        0
+    } else {
+        let s = shift as u32;
+        let q = scaled >> s;
+        let r = scaled & ((1u128 << s) - 1);
+        let half = 1u128 << (s - 1);
+        if r > half || (r == half && q & 1 == 1) {
+            q + 1
+        } else {
+            q
+        }
+    };
+    if negative {
+        out.push(b'-');
+    }
+    // under 10^11 · 10^7
+    let n = n as u64;
+    let unit = POW10[decimals];
+    let (int, frac) = (n / unit, n % unit);
+    write_integer(out, int);
+    if decimals > 0 {
+        write_fraction(out, frac, decimals);
+    }
+    Some(())
+}
+
+/// Writes `.` and `v` in `digits` decimal digits, zeros leading (`v` < 10^digits ≤ 10^7).
+fn write_fraction(out: &mut Vec<u8>, mut v: u64, digits: usize) {
+    let mut f = *b".0000000";
+    for i in (1..=digits).rev() {
+        f[i] = b'0' + (v % 10) as u8;
+        v /= 10;
+    }
+    out.extend_from_slice(&f[..=digits]);
+}
+
+/// Writes `v` in decimal, as `{}` would.
+fn write_integer(out: &mut Vec<u8>, mut v: u64) {
+    let mut digits = [0u8; 20];
+    let mut k = digits.len();
+    loop {
+        k -= 1;
+        digits[k] = b'0' + (v % 10) as u8;
+        v /= 10;
+        if v == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&digits[k..]);
+}
+
+/// Writes a µs clock as seconds with 6 decimals, exactly (`"{}.{:06}"` of its seconds and
+/// microseconds, without the formatter).
+fn write_time(out: &mut Vec<u8>, time_us: u64) -> std::io::Result<()> {
+    write_integer(out, time_us / 1_000_000);
+    write_fraction(out, time_us % 1_000_000, 6);
+    Ok(())
 }
 
 /// Writes truth records as CSV.
 pub struct TruthLog<W: Write> {
     out: W,
+    /// The row being written, kept from row to row.
+    row: Vec<u8>,
+    bounds: [Bounds; 23],
 }
 
 impl<W: Write> TruthLog<W> {
     pub fn new(mut out: W) -> std::io::Result<Self> {
         writeln!(out, "{HEADER}")?;
-        Ok(Self { out })
+        Ok(Self {
+            out,
+            row: Vec::with_capacity(MAX_ROW_BYTES),
+            bounds: COLUMNS.map(Bounds::of),
+        })
     }
 
     /// The float fields of a row after `time_s`, in header order, as [`COLUMNS`] writes them.
@@ -197,19 +316,20 @@ impl<W: Write> TruthLog<W> {
     pub fn record(&mut self, r: &TruthRecord) -> std::io::Result<()> {
         let values = Self::fields(r);
         // one row at a time, so a row is never split between two writes of a buffered writer
-        let mut row = Vec::with_capacity(MAX_ROW_BYTES);
-        write_time(&mut row, r.time_us)?;
-        for (x, column) in values.into_iter().zip(COLUMNS) {
+        let row = &mut self.row;
+        row.clear();
+        write_time(row, r.time_us)?;
+        for ((x, column), bounds) in values.into_iter().zip(COLUMNS).zip(self.bounds) {
             row.push(b',');
-            write_field(&mut row, x, column)?;
+            write_field_within(row, x, column, bounds)?;
         }
-        writeln!(row, ",{}", r.landed as u8)?;
+        row.extend_from_slice(if r.landed { b",1\n" } else { b",0\n" });
         debug_assert!(
             row.len() <= MAX_ROW_BYTES,
             "{}",
-            String::from_utf8_lossy(&row)
+            String::from_utf8_lossy(row)
         );
-        self.out.write_all(&row)
+        self.out.write_all(row)
     }
 
     pub fn flush(&mut self) -> std::io::Result<()> {
@@ -229,6 +349,85 @@ mod tests {
         let mut v = Vec::new();
         write_field(&mut v, x, c).unwrap();
         String::from_utf8(v).unwrap()
+    }
+
+    /// `write_fixed` against the formatter it stands for, on the values where they could part:
+    /// random bits, exact ties of every column's last digit (n + ½ units: rounded to even),
+    /// the neighbours of ties and of decimal boundaries, tiny values, integers, both signs.
+    #[test]
+    fn the_fast_fixed_form_is_the_formatters_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let check = |x: f64, d: usize| {
+            let mut fast = Vec::new();
+            if write_fixed(&mut fast, x, d).is_some() {
+                assert_eq!(
+                    String::from_utf8(fast).unwrap(),
+                    format!("{x:.d$}"),
+                    "{x:e} ({:#x}) with {d} decimals",
+                    x.to_bits()
+                );
+            } else {
+                assert!(d > 7 || !x.is_finite() || x.abs() >= 1e11, "{x} {d}");
+            }
+        };
+        for d in 0..=8 {
+            for x in [
+                0.0,
+                -0.0,
+                0.5,
+                -0.5,
+                1.5,
+                2.5,
+                1e-300,
+                -1e-320,
+                5e-324,
+                9.9999999e10,
+            ] {
+                check(x, d);
+            }
+        }
+        let mut n = 0;
+        while n < 400_000 {
+            let d = rng.random_range(0..=7);
+            let unit = 10f64.powi(d as i32);
+            let x = match n % 5 {
+                // any magnitude the fixed form takes
+                0 => f64::from_bits(rng.random::<u64>()),
+                // a tie: (k + ½) / 10^d, where it is exact in binary (small k / 2^j)
+                1 => {
+                    (rng.random_range(0..2_000_000i64) as f64 + 0.5)
+                        / 2f64.powi(rng.random_range(0..8))
+                }
+                // a value near a tie or a decimal boundary of its column, a few ulps off
+                2 | 3 => {
+                    let k = rng.random_range(-10_000_000_000i64..10_000_000_000);
+                    let base = (k as f64 + if n % 5 == 2 { 0.5 } else { 0.0 }) / unit;
+                    let ulps = rng.random_range(-3i64..=3);
+                    f64::from_bits((base.to_bits() as i64 + ulps) as u64)
+                }
+                // small and tiny values
+                _ => rng.random::<f64>() * 10f64.powi(rng.random_range(-330..4)),
+            };
+            if !x.is_finite() {
+                continue;
+            }
+            let x = if rng.random::<bool>() { -x } else { x };
+            check(x, d);
+            n += 1;
+        }
+    }
+
+    #[test]
+    fn the_bounds_kept_are_the_ones_computed_for_each_field() {
+        use std::hint::black_box;
+        for c in COLUMNS {
+            let b = Bounds::of(c);
+            let d = black_box(c.decimals) as i32;
+            let fixed_below = 10f64.powi(black_box(c.int_digits)) - 10f64.powi(-d);
+            assert_eq!(b.fixed_below.to_bits(), fixed_below.to_bits(), "{c:?}");
+            assert_eq!(b.scale.to_bits(), 10f64.powi(d).to_bits(), "{c:?}");
+        }
     }
 
     #[test]
@@ -271,5 +470,19 @@ mod tests {
         t.clear();
         write_time(&mut t, 4000).unwrap();
         assert_eq!(t, b"0.004000");
+        for time_us in [
+            0,
+            1,
+            999_999,
+            1_000_000,
+            12_345_678,
+            4_000_000_004,
+            u64::MAX - 1,
+        ] {
+            t.clear();
+            write_time(&mut t, time_us).unwrap();
+            let want = format!("{}.{:06}", time_us / 1_000_000, time_us % 1_000_000);
+            assert_eq!(String::from_utf8_lossy(&t), want);
+        }
     }
 }

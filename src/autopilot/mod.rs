@@ -47,6 +47,7 @@ fn commander_config(p: &Params, gravity: f64) -> CommanderConfig {
     CommanderConfig {
         cruise_speed: g("MPC_XY_CRUISE"),
         horizontal_acceleration: g("MPC_ACC_HOR"),
+        jerk: g("MPC_JERK_AUTO"),
         max_horizontal_speed: g("MPC_XY_VEL_MAX"),
         up_speed: g("MPC_Z_VEL_MAX_UP"),
         manual_speed: g("MPC_VEL_MANUAL"),
@@ -188,9 +189,40 @@ pub struct TruthSample {
     pub body_rates: Vector3<f64>,
 }
 
+/// The parameters the control step reads every iteration, read once per change (a lookup by
+/// name costs tens of ns, and a step made a dozen).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct StepParams {
+    /// KES_EST_SRC = 1: fly on ground truth.
+    truth: bool,
+    /// MPC_USE_HTE = 1: the hover thrust is the estimator's.
+    use_hte: bool,
+    /// SYS_HAS_MAG = 0: no magnetometer is fitted.
+    no_mag: bool,
+    /// COM_RC_IN_MODE 0 or 4: no MANUAL_CONTROL is taken.
+    no_manual: bool,
+    /// COM_DL_LOSS_T, s.
+    datalink_timeout: f64,
+}
+
+impl StepParams {
+    fn read(p: &Params) -> Self {
+        Self {
+            truth: p.get("KES_EST_SRC") as i32 == 1,
+            use_hte: p.get("MPC_USE_HTE") as i32 == 1,
+            no_mag: p.get("SYS_HAS_MAG") as i32 == 0,
+            no_manual: matches!(p.get("COM_RC_IN_MODE") as i32, 0 | 4),
+            datalink_timeout: p.get("COM_DL_LOSS_T") as f64,
+        }
+    }
+}
+
 pub struct Autopilot {
     pub vehicle: Vehicle,
+    /// Changed only through [`Autopilot::set_param`], which applies it (and re-reads what the
+    /// step caches).
     pub params: Params,
+    step_params: StepParams,
     pub estimator: Estimator,
     controller: ActiveController,
     design_dt: f64,
@@ -247,6 +279,7 @@ impl Autopilot {
             controller,
             design_dt: loop_dt,
             vehicle,
+            step_params: StepParams::read(&params),
             params,
             truth: None,
             truth_origin: None,
@@ -268,7 +301,12 @@ impl Autopilot {
     }
 
     pub fn uses_truth(&self) -> bool {
-        self.params.get("KES_EST_SRC") as i32 == 1
+        self.step_params.truth
+    }
+
+    /// COM_DL_LOSS_T, s.
+    pub fn datalink_timeout(&self) -> f64 {
+        self.step_params.datalink_timeout
     }
 
     /// Sets a parameter and applies it; the stored value on success. While armed, a parameter
@@ -285,6 +323,7 @@ impl Autopilot {
         if let Err(e) = self.rebuild() {
             // nothing was applied: a failed retune leaves the controller as it was
             self.params = old;
+            self.step_params = StepParams::read(&self.params);
             return Err(ParamError::Rejected(format!(
                 "{name} = {value} refused: {e}"
             )));
@@ -321,6 +360,7 @@ impl Autopilot {
         self.hover_start = start;
         self.estimator.attitude.gains.declination =
             (self.params.get("KES_MAG_DECL") as f64).to_radians();
+        self.step_params = StepParams::read(&self.params);
         Ok(())
     }
 
@@ -406,10 +446,11 @@ impl Autopilot {
     /// The collective (N, as the mixer counts it) that carries the weight: the hover-thrust
     /// estimate (MPC_USE_HTE = 1) or MPC_THR_HOVER / the model's weight.
     pub fn hover_thrust(&self) -> f64 {
-        let normalised = if self.params.get("MPC_USE_HTE") as i32 == 1 {
+        let normalised = if self.step_params.use_hte {
             self.hover.hover_thrust()
         } else {
-            initial_hover_thrust(&self.vehicle, &self.params)
+            // initial_hover_thrust, as rebuild keeps it
+            self.hover_start
         };
         normalised * max_thrust(&self.vehicle)
     }
@@ -514,7 +555,7 @@ impl Autopilot {
     pub fn manual_input(&mut self, input: &crate::commander::ManualInput) {
         // COM_RC_IN_MODE 0 (RC only: Kestrel has no RC receiver) and 4 (no manual input) take no
         // MANUAL_CONTROL, so POSCTL and ALTCTL have no sticks and are refused
-        if matches!(self.params.get("COM_RC_IN_MODE") as i32, 0 | 4) {
+        if self.step_params.no_manual {
             self.ignored_manual_inputs += 1;
             return;
         }
@@ -540,7 +581,7 @@ impl Autopilot {
         // SYS_HAS_MAG 0: no magnetometer is fitted, whatever the simulator sends, so there is no
         // heading source and the arming checks say "no magnetometer"
         let without_mag;
-        let imu = if self.params.get("SYS_HAS_MAG") as i32 == 0 && imu.mag.is_some() {
+        let imu = if self.step_params.no_mag && imu.mag.is_some() {
             without_mag = ImuInput { mag: None, ..*imu };
             &without_mag
         } else {
@@ -662,6 +703,29 @@ mod tests {
             ap.controller.get_mut().update(&state, &sp, 0.004);
         }
         (state, sp)
+    }
+
+    #[test]
+    fn what_the_step_caches_follows_every_parameter_change() {
+        let mut ap = autopilot();
+        assert_eq!(ap.step_params, StepParams::read(&ap.params));
+        for (name, value) in [
+            ("COM_DL_LOSS_T", 30.0),
+            ("MPC_USE_HTE", 0.0),
+            ("SYS_HAS_MAG", 0.0),
+            ("COM_RC_IN_MODE", 4.0),
+            ("KES_EST_SRC", 1.0),
+        ] {
+            let before = ap.step_params;
+            assert_eq!(ap.set_param(name, value), Ok(value));
+            assert_ne!(ap.step_params, before, "{name}");
+            assert_eq!(ap.step_params, StepParams::read(&ap.params), "{name}");
+        }
+        assert_eq!(ap.datalink_timeout(), 30.0);
+        assert!(ap.uses_truth());
+        // the hover thrust without the estimator is MPC_THR_HOVER's, as it was read
+        assert_eq!(ap.set_param("MPC_THR_HOVER", 0.4), Ok(0.4));
+        assert!((ap.hover_thrust() - 0.4 * max_thrust(&ap.vehicle)).abs() < 1e-6);
     }
 
     #[test]

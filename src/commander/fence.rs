@@ -103,11 +103,52 @@ impl Zone {
     }
 }
 
+/// The zones of the fence list last checked and the origin they were built for: [`zones`] is a
+/// pure function of the two, so it runs again only when either changes (it converted every
+/// vertex from degrees on every 4 ms step).
+#[derive(Clone, Debug, Default)]
+pub struct ZoneCache {
+    /// The items and the origin's bits (compared bit for bit: a change of any bit rebuilds).
+    key: Option<(Vec<MissionItem>, [u64; 3])>,
+    zones: Vec<Zone>,
+}
+
+fn same_items(a: &[MissionItem], b: &[MissionItem]) -> bool {
+    a.len() == b.len()
+        && a.iter().zip(b).all(|(a, b)| {
+            a.command == b.command
+                && a.frame == b.frame
+                && a.params.map(f32::to_bits) == b.params.map(f32::to_bits)
+                && a.x == b.x
+                && a.y == b.y
+                && a.z.to_bits() == b.z.to_bits()
+                && a.autocontinue == b.autocontinue
+        })
+}
+
+impl ZoneCache {
+    /// `zones(items, origin)`, built again only when the items or the origin changed.
+    pub fn get(&mut self, items: &[MissionItem], origin: &GeoPoint) -> &[Zone] {
+        let bits = [
+            origin.latitude.to_bits(),
+            origin.longitude.to_bits(),
+            origin.altitude.to_bits(),
+        ];
+        let fresh = matches!(&self.key, Some((i, b)) if *b == bits && same_items(i, items));
+        if !fresh {
+            self.zones = zones(items, origin);
+            self.key = Some((items.to_vec(), bits));
+        }
+        &self.zones
+    }
+}
+
 /// Where `p` breaks the fence, if it does: "outside the inclusion zones" or "in exclusion zone k".
 pub fn breach(zones: &[Zone], p: &Vector3<f64>) -> Option<String> {
     let p = p.xy();
-    let inclusions: Vec<_> = zones.iter().filter(|z| z.inclusion()).collect();
-    if !inclusions.is_empty() && !inclusions.iter().any(|z| z.contains(&p)) {
+    // (no list of the inclusion zones: nothing is allocated unless there is a breach to say)
+    let mut inclusions = zones.iter().filter(|z| z.inclusion()).peekable();
+    if inclusions.peek().is_some() && !inclusions.any(|z| z.contains(&p)) {
         return Some("outside the fence".into());
     }
     zones
@@ -138,8 +179,8 @@ impl Commander {
             self.fence_breached = false;
             return;
         }
-        let zones = zones(&self.mission.fence, &o);
-        match breach(&zones, &state.position) {
+        let zones = self.fence_zones.get(&self.mission.fence, &o);
+        match breach(zones, &state.position) {
             Some(why) if !self.fence_breached => {
                 self.fence_breached = true;
                 let action = fence_action(self.config.fence_action);
@@ -206,6 +247,27 @@ mod tests {
         let z = zones(&circle, &o);
         assert_eq!(breach(&z, &Vector3::new(7.0, 7.0, 0.0)), None);
         assert!(breach(&z, &Vector3::new(8.0, 8.0, 0.0)).is_some());
+    }
+
+    #[test]
+    fn the_cached_zones_follow_the_items_and_the_origin() {
+        let mut cache = ZoneCache::default();
+        let o = GeoPoint::default();
+        let mut items = square(cmd::NAV_FENCE_POLYGON_VERTEX_INCLUSION, 50.0);
+        assert_eq!(cache.get(&items, &o), zones(&items, &o).as_slice());
+        assert_eq!(cache.get(&items, &o).len(), 1);
+        // another vertex, another origin, another list: built again
+        items[2].x += 1000;
+        assert_eq!(cache.get(&items, &o), zones(&items, &o).as_slice());
+        let moved = o.offset(&Vector3::new(10.0, 0.0, 0.0));
+        assert_eq!(cache.get(&items, &moved), zones(&items, &moved).as_slice());
+        assert_ne!(zones(&items, &moved), zones(&items, &o));
+        items.push(vertex(cmd::NAV_FENCE_CIRCLE_EXCLUSION, 0, 20.0, 0.0));
+        items.last_mut().unwrap().params[0] = 5.0;
+        assert_eq!(cache.get(&items, &moved).len(), 2);
+        items.last_mut().unwrap().params[0] = 6.0;
+        assert_eq!(cache.get(&items, &moved), zones(&items, &moved).as_slice());
+        assert!(cache.get(&[], &moved).is_empty());
     }
 
     #[test]

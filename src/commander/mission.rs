@@ -1,7 +1,9 @@
 //! AUTO.MISSION: the stored mission flown item by item on the trajectory generator (straight
-//! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR; a waypoint with no hold time
-//! and a waypoint after it flown through at PX4's corner speed, the others braked onto), each
-//! item on when the reference is on it and the vehicle within its acceptance radius, and
+//! legs at MPC_XY_CRUISE or DO_CHANGE_SPEED's speed, MPC_ACC_HOR, MPC_JERK_AUTO; a waypoint with
+//! no hold time and a waypoint after it flown through at PX4's corner speed, the turn begun
+//! ahead of it so that the jerk-limited reference keeps inside the corner, the others braked
+//! onto), each item on when the reference is on it (a corner: comes nearest it) and the
+//! vehicle within its acceptance radius, and
 //! reported reached (MISSION_ITEM_REACHED) as PX4's navigator reports it: after the hold time,
 //! DO items at once, DO_JUMP, NAV_LOITER_UNLIM and NAV_RETURN_TO_LAUNCH never. From the ground
 //! a mission without a takeoff item climbs first. Hold pauses; MISSION_START or AUTO.MISSION
@@ -12,7 +14,7 @@ use nalgebra::Vector3;
 
 use super::manual::heading;
 use super::mission_items::{cmd, frame, MissionItem, MissionKind};
-use super::trajectory::{Trajectory, ARRIVAL_DISTANCE};
+use super::trajectory::{turn_lead, Trajectory, ARRIVAL_DISTANCE};
 use super::{Commander, FlightMode, Outcome};
 use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
@@ -22,13 +24,35 @@ use crate::model::geodesy::GeoPoint;
 pub const DEFAULT_ACCEPTANCE_RADIUS: f64 = 1.0;
 /// Below this corner speed a waypoint is stopped on rather than flown through, m/s.
 const MIN_CORNER_SPEED: f64 = 0.3;
-/// The most acceptance radius the corner speed is reckoned with, m: the reference turns on the
-/// waypoint itself, and the vehicle's overshoot past it grows with the speed there (half of
-/// PX4's 1 m default keeps a right angle at 0.87 m/s).
+/// The most acceptance radius the corner speed is reckoned with, m: the vehicle lags the
+/// reference into the turn by more the faster it flies it (half of PX4's 1 m default keeps a
+/// right angle at 0.87 m/s).
 const MAX_CORNER_RADIUS: f64 = 0.5;
+/// The most of a waypoint's acceptance radius the reference may turn ahead of it (its
+/// [`turn_lead`]): the vehicle, a little behind the reference, is still within the radius
+/// when the turn begins.
+const MAX_LEAD_SHARE: f64 = 0.5;
 /// Instantaneous items (DO_*) handled in one step at most (a DO_JUMP loop without a
 /// position item between must not hang the loop).
 const MAX_ITEMS_PER_STEP: usize = 64;
+
+/// A waypoint flown through: the vehicle within this radius of it (m) when the reference's turn
+/// begins, and the waypoint (local NED).
+type Pass = (f64, Vector3<f64>);
+
+/// How a waypoint is flown through (see [`Commander::corner`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Corner {
+    /// m/s.
+    speed: f64,
+    /// The acceptance radius, m.
+    radius: f64,
+    /// How far before the waypoint the turn begins, m.
+    lead: f64,
+    /// The next waypoint: its item and local NED.
+    next: usize,
+    to: Vector3<f64>,
+}
 
 /// MISSION_CURRENT's numbers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -82,9 +106,15 @@ pub struct Mission {
     pub reached: Vec<u16>,
     /// The local frame's origin (set by the autopilot each step), for the rally points.
     pub origin: Option<GeoPoint>,
-    /// The current waypoint is flown through (no hold, a waypoint next): the reference passes
-    /// it at its corner speed and the next leg begins within this radius of it, m.
-    pass: Option<f64>,
+    /// The current waypoint is flown through (no hold, a waypoint next): the reference turns
+    /// onto the next leg at its corner speed, at the turn's lead before the waypoint (the
+    /// second, local NED), the vehicle within the first of it, m.
+    pass: Option<Pass>,
+    /// The reference is turning past the current waypoint (local NED) onto the next leg: the
+    /// waypoint is reached where the reference comes nearest it (the second, m, so far).
+    turn: Option<(Vector3<f64>, f64)>,
+    /// The leg of this item, begun by the turn before it, and its pass.
+    begun: Option<(usize, Option<Pass>)>,
 }
 
 impl Default for Mission {
@@ -101,6 +131,8 @@ impl Default for Mission {
             reached: vec![],
             origin: None,
             pass: None,
+            turn: None,
+            begun: None,
         }
     }
 }
@@ -108,6 +140,12 @@ impl Default for Mission {
 impl Mission {
     pub fn landing(&self) -> bool {
         self.phase == Phase::Landing
+    }
+
+    /// No turn under way, no leg begun ahead (a new leg, mission or current item).
+    fn forget_turn(&mut self) {
+        self.turn = None;
+        self.begun = None;
     }
 
     fn reset_jumps(&mut self) {
@@ -213,6 +251,7 @@ impl Commander {
                 self.mission.current = 0;
                 self.mission.started = false;
                 self.mission.phase = Phase::Start;
+                self.mission.forget_turn();
                 if flying {
                     self.brake_and_hold(state);
                     self.say("Mission changed: holding");
@@ -252,6 +291,7 @@ impl Commander {
         }
         self.mission.current = seq as usize;
         self.mission.phase = Phase::Start;
+        self.mission.forget_turn();
         self.mission.reset_jumps();
         if self.mode == FlightMode::Mission {
             // the new leg starts from where the reference is
@@ -321,6 +361,7 @@ impl Commander {
             self.mission.reset_jumps();
         }
         self.mission.targets = targets;
+        self.mission.forget_turn();
         let resumed = self.mission.started;
         self.cancel_climb_quietly();
         self.pending_takeoff = None;
@@ -359,44 +400,53 @@ impl Commander {
 
     /// The leg's reference toward `target` from where the reference is now.
     fn leg_to(&mut self, target: Vector3<f64>, state: &VehicleState) {
+        self.leg_along(target, None, state);
+    }
+
+    /// The leg's reference toward `target` on the line through it along `direction` (a leg
+    /// begun at a turn: the line from the waypoint turned at, not from where the turn began;
+    /// None: the line from where the reference is).
+    fn leg_along(
+        &mut self,
+        target: Vector3<f64>,
+        direction: Option<Vector3<f64>>,
+        state: &VehicleState,
+    ) {
         let limits = self.auto_limits();
         self.mission.pass = None;
-        match &mut self.path {
-            Some(p) => {
-                p.set_target(target);
-                p.limits = limits;
+        self.mission.forget_turn();
+        if self.path.is_none() {
+            let (position, velocity) = self.reference(state);
+            self.path = Some(Trajectory::new(position, velocity, target, limits));
+        }
+        if let Some(p) = &mut self.path {
+            match direction {
+                Some(d) => p.set_target_along(target, d),
+                None => p.set_target(target),
             }
-            None => {
-                let (position, velocity) = self.reference(state);
-                self.path = Some(Trajectory::new(position, velocity, target, limits));
-            }
+            p.limits = limits;
         }
     }
 
     /// How waypoint `n` at `at`, its leg begun at `from`, is flown through: (corner speed m/s,
-    /// acceptance radius m) when it holds for no time and a waypoint follows. The speed is
-    /// PX4's multicopter speed at a waypoint (FlightTaskAuto, `computeMaxSpeedInWaypoint`: a
-    /// circle tangent to both legs within the acceptance radius r, at half the horizontal
-    /// acceleration), v = sqrt(a/2 · r · tan(α/2)), α the angle between the legs (π: straight
-    /// on), r kept under half of either leg and under [`MAX_CORNER_RADIUS`]. Conservatively,
-    /// Kestrel's reference then passes over the waypoint itself at v and turns onto the next
-    /// leg there (its sideways velocity first), rather than cutting the corner inside the
-    /// radius: it runs wide of the legs by at most about r/3.
-    fn corner(&self, n: usize, from: Vector3<f64>, at: Vector3<f64>) -> Option<(f64, f64)> {
-        let items = &self.mission.items;
-        let item = items[n];
+    /// acceptance radius m, lead m) when it holds for no time and a waypoint follows. The
+    /// speed is PX4's multicopter speed at a waypoint (TrajectoryConstraints,
+    /// `computeMaxSpeedInWaypoint`: a circle tangent to both legs within the acceptance radius
+    /// r, at MPC_XY_TRAJ_P's half of the horizontal acceleration), v = sqrt(a/2 · r ·
+    /// tan(α/2)), α the angle between the legs (π: straight on), r kept under half of either
+    /// leg and under [`MAX_CORNER_RADIUS`]. The jerk-limited reference cannot turn on the spot:
+    /// the velocity it has across the next leg takes a jerk-limited brake to take out, so it
+    /// turns onto the next leg the lead before the waypoint ([`turn_lead`]), at v, and brakes
+    /// onto the next leg's line rather than past it. The turn begins about where PX4's circle
+    /// does (0.48 m before a right angle's waypoint at 0.87 m/s and 4 m/s³; the circle's
+    /// tangent point is r = 0.5 m before it) and keeps inside the corner, as PX4's. A lead over
+    /// [`MAX_LEAD_SHARE`] of the radius lowers v until it fits.
+    fn corner(&self, n: usize, from: Vector3<f64>, at: Vector3<f64>) -> Option<Corner> {
+        let item = self.mission.items[n];
         if item.command != cmd::NAV_WAYPOINT || item.params[0] > 0.0 {
             return None;
         }
-        // the next item flown: past speed, home and payload items (a DO_JUMP: stop here)
-        let next = (n + 1..items.len()).find(|&k| {
-            let c = items[k].command;
-            !(c == cmd::DO_CHANGE_SPEED || c == cmd::DO_SET_HOME || cmd::payload(c))
-        })?;
-        if items[next].command != cmd::NAV_WAYPOINT {
-            return None;
-        }
-        let to = self.mission.targets.get(next).copied().flatten()?;
+        let (next, to) = self.next_waypoint(n)?;
         let (a, b) = (at - from, to - at);
         let radius = acceptance_radius(&item)
             .min(a.norm() / 2.0)
@@ -408,9 +458,60 @@ impl Commander {
         let alpha = std::f64::consts::PI - turn;
         let limits = self.auto_limits();
         let r = radius.min(MAX_CORNER_RADIUS);
-        let v = (0.5 * limits.horizontal_acceleration * r * (alpha / 2.0).tan()).sqrt();
+        let mut v = (0.5 * limits.horizontal_acceleration * r * (alpha / 2.0).tan())
+            .sqrt()
+            .min(limits.horizontal_speed);
+        let u = a.normalize();
+        let mut lead = turn_lead(&at, &(u * v), &to, &limits);
+        while lead > MAX_LEAD_SHARE * radius && v >= MIN_CORNER_SPEED {
+            v *= 0.95;
+            lead = turn_lead(&at, &(u * v), &to, &limits);
+        }
         // a turn (nearly) back on itself: stop there
-        (v >= MIN_CORNER_SPEED).then_some((v.min(limits.horizontal_speed), radius))
+        (v >= MIN_CORNER_SPEED).then_some(Corner {
+            speed: v,
+            radius,
+            lead,
+            next,
+            to,
+        })
+    }
+
+    /// The waypoint flown after item `n` (its item and local NED) when the next item flown is
+    /// one: past speed, home and payload items (a DO_JUMP: none).
+    fn next_waypoint(&self, n: usize) -> Option<(usize, Vector3<f64>)> {
+        let items = &self.mission.items;
+        let next = (n + 1..items.len()).find(|&k| {
+            let c = items[k].command;
+            !(c == cmd::DO_CHANGE_SPEED || c == cmd::DO_SET_HOME || cmd::payload(c))
+        })?;
+        if items[next].command != cmd::NAV_WAYPOINT {
+            return None;
+        }
+        Some((next, self.mission.targets.get(next).copied().flatten()?))
+    }
+
+    /// The leg to waypoint `n` at `t` on the line from `from` (the reference's position, or
+    /// the waypoint turned at when the turn began it), flown through it if
+    /// [`Commander::corner`] says so: its pass.
+    fn waypoint_leg(
+        &mut self,
+        n: usize,
+        from: Vector3<f64>,
+        t: Vector3<f64>,
+        state: &VehicleState,
+    ) -> Option<Pass> {
+        self.leg_along(t, Some(t - from), state);
+        let c = self.corner(n, from, t)?;
+        if let Some(path) = &mut self.path {
+            if c.lead > 0.0 {
+                // the turn begins the lead before the waypoint, on the leg's line
+                let along = (t - from).normalize();
+                path.set_target_along(t - along * c.lead, along);
+            }
+            path.exit_speed = c.speed;
+        }
+        Some((c.radius, t))
     }
 
     /// Begins the current item; true when it is done at once (DO items) and the next follows.
@@ -446,13 +547,11 @@ impl Commander {
                 if item.command == cmd::NAV_WAYPOINT && p[3].is_finite() {
                     self.hold_yaw = (p[3] as f64).to_radians();
                 }
-                self.leg_to(t, state);
-                if let Some((speed, radius)) = self.corner(n, here, t) {
-                    if let Some(path) = &mut self.path {
-                        path.exit_speed = speed;
-                    }
-                    self.mission.pass = Some(radius);
-                }
+                self.mission.pass = match self.mission.begun.take() {
+                    // the turn onto this leg began it
+                    Some((k, pass)) if k == n => pass,
+                    _ => self.waypoint_leg(n, here, t, state),
+                };
                 self.mission.phase = Phase::Travel;
             }
             cmd::NAV_TAKEOFF => {
@@ -624,24 +723,44 @@ impl Commander {
             Phase::Travel => {
                 let item = self.mission.items[self.mission.current];
                 let radius = acceptance_radius(&item);
-                let vehicle_in = |r: f64| (state.position - target).norm() <= r;
-                // flown through: the reference on the waypoint (within this step's travel) at
-                // its corner speed, the vehicle within the acceptance radius
+                let waypoint = self.mission.pass.map_or(target, |p| p.1);
+                let vehicle_in = |r: f64| (state.position - waypoint).norm() <= r;
+                // flown through: the reference where its turn begins (within this step's
+                // travel) at its corner speed, the vehicle within the acceptance radius
                 let passed = match self.mission.pass {
-                    Some(r)
+                    Some((r, _))
                         if (s.position - target).norm()
                             <= s.velocity.norm() * dt + ARRIVAL_DISTANCE =>
                     {
                         if !vehicle_in(r) {
                             // the vehicle lags: the reference stops on the waypoint instead
                             self.mission.pass = None;
-                            path.exit_speed = 0.0;
+                            path.set_target(waypoint);
                         }
                         vehicle_in(r)
                     }
                     _ => false,
                 };
-                if passed || on_it && vehicle_in(radius) {
+                if let Some((w, nearest)) = self.mission.turn {
+                    // turning: reached where the reference comes nearest the waypoint
+                    let d = (s.position - w).norm();
+                    if d > nearest {
+                        self.mission.turn = None;
+                        self.item_reached();
+                        self.next_item();
+                    } else {
+                        self.mission.turn = Some((w, d));
+                    }
+                } else if passed {
+                    // the turn begins: the next leg is flown from here on
+                    let n = self.mission.current;
+                    if let Some((next, to)) = self.next_waypoint(n) {
+                        // on the line from this waypoint, which the turn brakes onto
+                        let pass = self.waypoint_leg(next, waypoint, to, state);
+                        self.mission.begun = Some((next, pass));
+                    }
+                    self.mission.turn = Some((waypoint, (s.position - waypoint).norm()));
+                } else if on_it && vehicle_in(radius) {
                     match item.command {
                         cmd::NAV_LAND => self.begin_landing(state),
                         // PX4 never reports an unlimited loiter reached
@@ -765,10 +884,12 @@ mod tests {
             Outcome::Accepted
         );
         let mut worst: f64 = 0.0;
+        let mut outside: f64 = 0.0;
         let mut top_speed: f64 = 0.0;
         let mut corner_speeds = vec![];
         let mut from = Vector3::new(0.0, 0.0, -10.0);
         let mut k = 0;
+        let mut turning = false;
         for _ in 0..(120.0 / super::super::toy::DT) as usize {
             toy.step(&mut c);
             let p = toy.state.position;
@@ -777,10 +898,19 @@ mod tests {
             let d = (to - from).normalize();
             let off = (p - from) - d * (p - from).dot(&d);
             worst = worst.max(off.norm());
+            // how far outside the square
+            // (of the square as uploaded: degE7 puts its far corner at 20.001 m north,
+            // 19.997 m east)
+            let far = c.mission.targets[1].unwrap();
+            outside = outside.max((p.x - far.x).max(-p.x).max(p.y - far.y).max(-p.y));
             top_speed = top_speed.max(toy.state.velocity.norm());
+            if c.mission.turn.is_some() && !turning {
+                // the turn begins
+                corner_speeds.push(toy.state.velocity.norm());
+            }
+            turning = c.mission.turn.is_some();
             if let Some(&seq) = c.mission.reached.last() {
                 if seq as usize == k && k < 3 {
-                    corner_speeds.push(toy.state.velocity.norm());
                     from = to;
                     k += 1;
                 }
@@ -792,18 +922,84 @@ mod tests {
         assert_eq!(reached(&mut c), vec![0, 1, 2, 3]);
         // degE7 holds 1.1 cm
         // flown through each corner at PX4's speed for a right angle, the 1 m acceptance radius
-        // reckoned as 0.5 m: sqrt(3/2 · 0.5 · tan 45°) = 0.87 m/s, turning over it, an eighth
-        // of a metre wide
+        // reckoned as 0.5 m: sqrt(3/2 · 0.5 · tan 45°) = 0.87 m/s (the later legs, begun at
+        // their turns, a degree short of a right angle: 0.86), the turn begun 0.48 m before
+        // the corner, where a jerk-limited brake (4 m/s³) of the old leg's 0.87 m/s ends on
+        // the next leg's line; each corner reached where the reference comes nearest it, the
+        // legs within 0.09 m of their lines (the turn's cut inside the corner, either side of
+        // that), never outside the square by more than the step the turn begins in
         assert_eq!(corner_speeds.len(), 3);
         for v in &corner_speeds {
             assert!((v - 0.75f64.sqrt()).abs() < 0.02, "{corner_speeds:?}");
         }
         assert!(worst < 0.15, "cross-track {worst}");
+        // outside by at most the travel of the step in which the turn begins (0.87 m/s × 4 ms)
+        assert!(outside < 0.0035, "{outside} m outside the square");
         assert!(
             (top_speed - c.config.cruise_speed).abs() < 0.01,
             "{top_speed}"
         );
         assert!(toy.state.position.xy().norm() < 1e-3);
+    }
+
+    /// The 20 m square of the test above turned `degrees` about its first corner (home), flown:
+    /// (worst cross-track from the leg's line, m; worst distance outside the square, m; the
+    /// items reached).
+    fn fly_turned_square(degrees: f64) -> (f64, f64, Vec<u16>) {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let (sin, cos) = degrees.to_radians().sin_cos();
+        // the square's own axes (along its first side, along its last) in north/east
+        let along = Vector3::new(cos, sin, 0.0);
+        let across = Vector3::new(-sin, cos, 0.0);
+        let corners: Vec<Vector3<f64>> = [(20.0, 0.0), (20.0, 20.0), (0.0, 20.0), (0.0, 0.0)]
+            .iter()
+            .map(|&(a, b)| along * a + across * b + Vector3::new(0.0, 0.0, -10.0))
+            .collect();
+        let items: Vec<_> = corners.iter().map(|p| wp(p.x, p.y)).collect();
+        c.set_mission(MissionKind::Mission, items, &toy.state);
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Accepted
+        );
+        let (mut worst, mut outside): (f64, f64) = (0.0, 0.0);
+        let mut from = Vector3::new(0.0, 0.0, -10.0);
+        let mut k = 0;
+        for _ in 0..(120.0 / super::super::toy::DT) as usize {
+            toy.step(&mut c);
+            let p = toy.state.position;
+            let d = (corners[k] - from).normalize();
+            let off = (p - from) - d * (p - from).dot(&d);
+            worst = worst.max(off.xy().norm());
+            let (a, b) = (p.dot(&along), p.dot(&across));
+            outside = outside.max((a - 20.0).max(-a).max(b - 20.0).max(-b));
+            if let Some(&seq) = c.mission.reached.last() {
+                if seq as usize == k && k < 3 {
+                    from = corners[k];
+                    k += 1;
+                }
+            }
+            if c.mode != FlightMode::Mission {
+                break;
+            }
+        }
+        (worst, outside, reached(&mut c))
+    }
+
+    #[test]
+    fn a_square_turned_off_north_is_flown_as_closely_as_the_square_along_it() {
+        // the reference runs in each leg's frame, so the heading does not matter: 0.08-0.09 m
+        // at every one (per north/east axis, as it was, 2.48 m at 30°, 0.77 m outside)
+        for degrees in [0.0, 30.0, 45.0, 60.0, 135.0, 200.0] {
+            let (worst, outside, reached) = fly_turned_square(degrees);
+            assert_eq!(reached, vec![0, 1, 2, 3], "{degrees}°");
+            assert!(worst < 0.1, "{degrees}°: cross-track {worst}");
+            // degE7 moves the drawn corners by up to 5.5 mm, the turn's late step 3.5 mm
+            assert!(
+                outside < 0.009,
+                "{degrees}°: {outside} m outside the square"
+            );
+        }
     }
 
     #[test]
@@ -920,8 +1116,8 @@ mod tests {
         // DO_CHANGE_SPEED is reached at once, DO_JUMP never, NAV_DELAY after its delay (PX4)
         assert_eq!(reached(&mut c), vec![0, 1, 2, 3, 2, 3, 5, 6]);
         assert!((top - 2.0).abs() < 0.01, "{top}");
-        // the takeoff to 5 m, then the waypoints at 10 m (the climbing leg turns over its
-        // waypoint at 0.43 m/s: millimetres of vertical overshoot while its climb is taken out)
+        // the takeoff to 5 m, then the waypoints at 10 m (the climbing leg turns at 0.42 m/s,
+        // 0.14 m before its waypoint: its climb braked jerk-limited onto the 10 m, not past it)
         assert!((height - 10.0).abs() < 0.02, "{height}");
         assert_eq!(c.landed_state(), LandedState::OnGround);
         assert_eq!(c.mission_status().state, 5);

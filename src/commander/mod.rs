@@ -192,6 +192,8 @@ pub struct CommanderConfig {
     /// MPC_XY_CRUISE, MPC_ACC_HOR, MPC_Z_VEL_MAX_UP: the auto modes' limits.
     pub cruise_speed: f64,
     pub horizontal_acceleration: f64,
+    /// MPC_JERK_AUTO, m/s³: the auto modes' jerk limit.
+    pub jerk: f64,
     /// MPC_XY_VEL_MAX: no reference runs faster than the controller will fly.
     pub max_horizontal_speed: f64,
     pub up_speed: f64,
@@ -228,6 +230,7 @@ impl Default for CommanderConfig {
             failure: FailureConfig::default(),
             cruise_speed: 5.0,
             horizontal_acceleration: 3.0,
+            jerk: trajectory::JERK,
             max_horizontal_speed: 12.0,
             up_speed: 3.0,
             manual_speed: 10.0,
@@ -314,6 +317,8 @@ pub struct Commander {
     pub mission: mission::Mission,
     /// A geofence breach was acted on (again only after being back inside).
     fence_breached: bool,
+    /// The fence's zones in local NED, kept while the fence and the origin stay the same.
+    fence_zones: fence::ZoneCache,
 }
 
 impl Default for Commander {
@@ -354,6 +359,7 @@ impl Commander {
             leaving_ground: false,
             mission: mission::Mission::default(),
             fence_breached: false,
+            fence_zones: fence::ZoneCache::default(),
         }
     }
 
@@ -584,6 +590,7 @@ impl Commander {
             up_speed: c.up_speed.max(0.1),
             down_speed: c.descent_speed.max(0.1),
             vertical_acceleration: c.takeoff_acceleration.max(0.1),
+            jerk: c.jerk.max(0.1),
         }
     }
 

@@ -1,7 +1,7 @@
-//! A reference that flies a straight line to a 3-D target within speed and acceleration limits,
-//! giving position, velocity and acceleration feed-forward each step. Retargeted in flight it
-//! goes on from where it is at the velocity it has (no step), so reposition, return and mission
-//! legs can chain it. Pure: no clock, the caller steps it.
+//! A reference that flies a straight line to a 3-D target within speed, acceleration and jerk
+//! limits, giving position, velocity and acceleration feed-forward each step. Retargeted in
+//! flight it goes on from where it is at the velocity and acceleration it has (no step), so
+//! reposition, return and mission legs can chain it. Pure: no clock, the caller steps it.
 
 use nalgebra::Vector3;
 
@@ -10,7 +10,7 @@ pub const ARRIVAL_DISTANCE: f64 = 1e-3;
 /// m/s.
 pub const ARRIVAL_SPEED: f64 = 1e-3;
 
-/// Speed and acceleration limits, m/s and m/s² (all positive).
+/// Speed, acceleration and jerk limits, m/s, m/s² and m/s³ (all positive).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Limits {
     /// MPC_XY_CRUISE (or a commanded ground speed).
@@ -22,7 +22,13 @@ pub struct Limits {
     /// MPC_Z_VEL_MAX_DN.
     pub down_speed: f64,
     pub vertical_acceleration: f64,
+    /// MPC_JERK_AUTO: how fast the acceleration feed-forward may change, so that the attitude
+    /// loop can follow it (a step in it leaves the vehicle behind and its catch-up overshoots).
+    pub jerk: f64,
 }
+
+/// PX4's MPC_JERK_AUTO default, m/s³.
+pub const JERK: f64 = 4.0;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -32,6 +38,7 @@ impl Default for Limits {
             up_speed: 3.0,
             down_speed: 1.5,
             vertical_acceleration: 3.0,
+            jerk: JERK,
         }
     }
 }
@@ -67,6 +74,10 @@ impl Limits {
         }
         a.max(1e-3)
     }
+
+    fn jerk(&self) -> f64 {
+        self.jerk.max(1e-2)
+    }
 }
 
 /// One step of the reference.
@@ -88,6 +99,17 @@ pub struct Trajectory {
     /// waypoint flown through sets it; the caller retargets before the reference reaches the
     /// target.
     pub exit_speed: f64,
+    /// The leg's frame: the unit horizontal direction (north, east) of its line, which the
+    /// frame's first axis points along (its second across, horizontally; its third down). The
+    /// axes below run in it, so that a leg's shape does not depend on its heading.
+    heading: (f64, f64),
+    /// The leg's unit direction in its frame, from where the reference was when it got the
+    /// target.
+    line: Vector3<f64>,
+    /// Each axis's share of the limits for the leg (unit norm): the line's, or the velocity's
+    /// where that is more (a retargeted reference turning). Fixed for the leg, so that each
+    /// axis brakes within limits that stay what it planned with.
+    share: Vector3<f64>,
 }
 
 impl Trajectory {
@@ -98,21 +120,49 @@ impl Trajectory {
         target: Vector3<f64>,
         limits: Limits,
     ) -> Self {
-        Self {
+        let mut t = Self {
             position,
             velocity,
             acceleration: Vector3::zeros(),
             target,
             limits,
             exit_speed: 0.0,
-        }
+            heading: (1.0, 0.0),
+            line: Vector3::zeros(),
+            share: Vector3::zeros(),
+        };
+        t.plan_axes(target - position);
+        t
     }
 
-    /// A new target; the reference goes on from where it is at the velocity it has.
+    /// The leg's frame (along `direction`'s horizontal part; north for a vertical one), its
+    /// line and the axes' shares of the limits, from here to the target.
+    fn plan_axes(&mut self, direction: Vector3<f64>) {
+        self.heading = heading_of(&direction);
+        let to_go = to_frame(self.heading, &(self.target - self.position));
+        let distance = to_go.norm();
+        self.line = if distance > 1e-9 {
+            to_go / distance
+        } else {
+            Vector3::zeros()
+        };
+        self.share = shares(&self.line, &to_frame(self.heading, &self.velocity));
+    }
+
+    /// A new target; the reference goes on from where it is at the velocity and acceleration it
+    /// has, and brakes what it has across the line from here to the target onto that line.
     pub fn set_target(&mut self, target: Vector3<f64>) {
+        self.set_target_along(target, target - self.position);
+    }
+
+    /// A new target on the line through it along `direction` (a mission's next leg, begun
+    /// before its waypoint): the reference brakes what it has across that line onto the line
+    /// itself, not onto the chord from where it is.
+    pub fn set_target_along(&mut self, target: Vector3<f64>, direction: Vector3<f64>) {
         self.target = target;
         // a new target is stopped on unless its caller says otherwise (a mission's corner)
         self.exit_speed = 0.0;
+        self.plan_axes(direction);
     }
 
     pub fn target(&self) -> Vector3<f64> {
@@ -138,92 +188,293 @@ impl Trajectory {
         stopping_point(&self.position, &self.velocity, &self.limits)
     }
 
-    /// Advances the reference by `dt` s: toward the target at the highest speed from which it
-    /// can still brake to a stop on it, the change in velocity limited per axis group.
+    /// Advances the reference by `dt` s, jerk-limited like PX4's auto setpoints
+    /// (PositionSmoothing/VelocitySmoothing, MPC_JERK_AUTO): each axis takes the most jerk from
+    /// which a jerk-limited brake still stops on the target (or passes it at the exit speed),
+    /// up to its share of the speed limit.
     pub fn step(&mut self, dt: f64) -> Sample {
         if dt <= 0.0 {
             return self.sample();
         }
-        let to_go = self.target - self.position;
+        let l = self.limits;
+        let j = l.jerk();
+        // in the leg's frame (the limits are the horizontal norm's, the same in any frame)
+        let frame = self.heading;
+        let to_go = to_frame(frame, &(self.target - self.position));
+        let velocity = to_frame(frame, &self.velocity);
+        let acceleration = to_frame(frame, &self.acceleration);
         let distance = to_go.norm();
-        let wanted = if distance > ARRIVAL_DISTANCE {
-            let d = to_go / distance;
-            let a = self.limits.acceleration_along(&d);
-            // the speed from which braking at `a` stops on the target, counted from where this
-            // step's (trapezoidal) motion ends, so that the discrete reference does not overshoot
-            let along = self.velocity.dot(&d).max(0.0);
-            let left = (distance - along * dt / 2.0).max(0.0);
-            let exit = self.exit_speed.max(0.0);
-            let brake =
-                ((a * dt).powi(2) / 4.0 + 2.0 * a * left + exit * exit).sqrt() - a * dt / 2.0;
-            d * self.limits.speed_along(&d).min(brake)
-        } else {
-            Vector3::zeros()
-        };
-        let mut dv = wanted - self.velocity;
-        let h_max = self.limits.horizontal_acceleration * dt;
-        let toward = to_go.xy();
-        if distance > ARRIVAL_DISTANCE && toward.norm() > 1e-9 {
-            // the velocity across the line to the target goes first, then what is left of the
-            // limit speeds up or slows down along it: a retargeted reference (a waypoint flown
-            // through) turns onto its new line instead of drifting wide of it
-            let u = toward / toward.norm();
-            let along = u * dv.xy().dot(&u);
-            let mut across = dv.xy() - along;
-            let mut along = along;
-            let c = across.norm();
-            if c >= h_max {
-                across *= h_max / c;
-                along *= 0.0;
-            } else {
-                let room = (h_max * h_max - c * c).sqrt();
-                let a = along.norm();
-                if a > room {
-                    along *= room / a;
+        // each axis brakes onto its own coordinate (as PX4's VelocitySmoothing runs per
+        // axis) within its share of the limits: a leg from rest stays on its line, at the speed
+        // limit along it, and the across axis brakes onto the line
+        let along_dir = (distance > 1e-6).then(|| to_go / distance);
+        let mut a_new = Vector3::zeros();
+        let mut cruising = [None; 3];
+        let share = self.share;
+        if share.norm() > 1e-12 {
+            let cruise = l.speed_along(&self.line) * self.line.abs();
+            let turn = l.speed_along(&share) * share;
+            let a_max = l.acceleration_along(&share);
+            let exit = self.exit_speed.max(0.0).min(l.speed_along(&self.line)) * self.line;
+            for i in 0..3 {
+                if share[i] < 1e-9 {
+                    continue;
                 }
-            }
-            dv.x = across.x + along.x;
-            dv.y = across.y + along.y;
-        } else {
-            let h = dv.xy().norm();
-            if h > h_max {
-                dv.x *= h_max / h;
-                dv.y *= h_max / h;
+                // the axis's motion toward its target coordinate
+                let sign = if to_go[i] < 0.0 { -1.0 } else { 1.0 };
+                let (a1, at) = along_acceleration(
+                    to_go[i].abs(),
+                    velocity[i] * sign,
+                    acceleration[i] * sign,
+                    cruise[i].max(turn[i]),
+                    (exit[i] * sign).max(0.0),
+                    a_max * share[i],
+                    j * share[i],
+                    dt,
+                );
+                a_new[i] = a1 * sign;
+                cruising[i] = at.map(|v| v * sign);
             }
         }
-        let v_max = self.limits.vertical_acceleration * dt;
-        dv.z = dv.z.clamp(-v_max, v_max);
-        let previous = self.velocity;
-        self.velocity += dv;
-        self.acceleration = dv / dt;
-        let moved = (previous + self.velocity) * 0.5 * dt;
-        if distance <= ARRIVAL_DISTANCE.max(moved.norm()) && self.velocity.norm() <= h_max + v_max {
+        let a_new = clamp_acceleration(a_new, &l);
+        // the acceleration changes linearly over the step (constant jerk): exact integration
+        let mut v_new = velocity + (acceleration + a_new) * 0.5 * dt;
+        let moved = velocity * dt + (acceleration * 2.0 + a_new) * dt * dt / 6.0;
+        for (i, v) in cruising.iter().enumerate() {
+            if let Some(v) = v {
+                // on the speed limit to the last bit, so that the axes cruise on the line
+                v_new[i] = *v;
+            }
+        }
+        // the across and along shares of the speed limit are approximate while turning
+        let h = v_new.xy().norm();
+        if h > l.horizontal_speed {
+            v_new.x *= l.horizontal_speed / h;
+            v_new.y *= l.horizontal_speed / h;
+        }
+        v_new.z = v_new.z.clamp(-l.up_speed, l.down_speed);
+        let slow = (l.horizontal_acceleration + l.vertical_acceleration) * dt;
+        let past = along_dir.is_some_and(|d| moved.dot(&d) >= distance);
+        let close = distance < ARRIVAL_DISTANCE && v_new.norm() < ARRIVAL_SPEED;
+        if close || (distance <= 1e-6 || past || distance <= moved.norm()) && v_new.norm() <= slow {
             // the last step lands on the target at rest
             self.position = self.target;
             self.velocity = Vector3::zeros();
             self.acceleration = Vector3::zeros();
         } else {
-            self.position += moved;
+            self.position += from_frame(frame, &moved);
+            self.velocity = from_frame(frame, &v_new);
+            self.acceleration = from_frame(frame, &a_new);
         }
         self.sample()
     }
 }
 
-/// Where a reference at `position` moving at `velocity` stops braking at the limits.
+/// The unit horizontal direction (cos, sin of its heading) of `direction`; north when it has
+/// no horizontal part.
+fn heading_of(direction: &Vector3<f64>) -> (f64, f64) {
+    let h = direction.xy().norm();
+    if h > 1e-9 {
+        (direction.x / h, direction.y / h)
+    } else {
+        (1.0, 0.0)
+    }
+}
+
+/// `v` (north, east, down) in the frame whose first axis points along `heading` (along,
+/// across to the right, down); north's frame is the identity to the bit.
+fn to_frame((c, s): (f64, f64), v: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(c * v.x + s * v.y, c * v.y - s * v.x, v.z)
+}
+
+/// Back from [`to_frame`].
+fn from_frame((c, s): (f64, f64), v: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(c * v.x - s * v.y, s * v.x + c * v.y, v.z)
+}
+
+/// Within the limits: the horizontal part by its norm, the vertical by its own.
+fn clamp_acceleration(mut a: Vector3<f64>, l: &Limits) -> Vector3<f64> {
+    let h = a.xy().norm();
+    if h > l.horizontal_acceleration {
+        a.x *= l.horizontal_acceleration / h;
+        a.y *= l.horizontal_acceleration / h;
+    }
+    a.z = a.z.clamp(-l.vertical_acceleration, l.vertical_acceleration);
+    a
+}
+
+/// The highest jerk in `lo..=hi` that `fits` (which holds for the lower jerks if any), found
+/// by bisection; `lo` when none fits.
+fn most_jerk(lo: f64, hi: f64, fits: impl Fn(f64) -> bool) -> f64 {
+    if fits(hi) {
+        return hi;
+    }
+    if !fits(lo) {
+        return lo;
+    }
+    crate::control::bisect_fitting(lo, hi, 30, fits)
+}
+
+/// Moves a 1-D state (position, velocity, acceleration) on for `t` s at jerk `u`.
+fn travel(x: f64, v: f64, a: f64, u: f64, t: f64) -> (f64, f64, f64) {
+    let t = t.max(0.0);
+    (
+        x + v * t + a * t * t / 2.0 + u * t * t * t / 6.0,
+        v + a * t + u * t * t / 2.0,
+        a + u * t,
+    )
+}
+
+/// How far a 1-D motion at speed `v` and acceleration `a` travels until it is at speed `exit`
+/// with no acceleration, braking as fast as `a_max` and `j` allow (the time-optimal S-curve:
+/// jerk -j, hold at most -a_max, jerk +j); braking harder than that, until its speed is down
+/// to `exit` while the acceleration ramps out; 0 at or under `exit` and staying there.
+fn braking_distance(v: f64, a: f64, exit: f64, a_max: f64, j: f64) -> f64 {
+    let a = a.clamp(-a_max, a_max);
+    if v + a * a.abs() / (2.0 * j) <= exit {
+        if v <= exit {
+            // ramping the acceleration out keeps it at or under `exit`
+            return 0.0;
+        }
+        // braking harder than needed: the speed is down to `exit` before the ramp-out ends
+        let t = (-a - (a * a - 2.0 * j * (v - exit)).max(0.0).sqrt()) / j;
+        return travel(0.0, v, a, j, t).0;
+    }
+    // the deepest deceleration of the brake, from the speed it takes off
+    let mut peak = -(a * a / 2.0 + j * (v - exit)).max(0.0).sqrt();
+    let mut hold = 0.0;
+    if peak < -a_max {
+        peak = -a_max;
+        hold = ((v - exit) + (a * a - 2.0 * a_max * a_max) / (2.0 * j)) / a_max;
+    }
+    let (x, v, _) = travel(0.0, v, a, -j, (a - peak) / j);
+    let (x, v, _) = travel(x, v, peak, 0.0, hold);
+    travel(x, v, peak, j, -peak / j).0
+}
+
+/// The acceleration along the line after one step of `dt` for a 1-D motion `distance` from the
+/// target at speed `v` and acceleration `a`: the most jerk that, ramping the acceleration out
+/// at `j` afterwards, stays at or under `v_max`, and leaves a jerk-limited brake onto the
+/// target at `exit` possible (both grow with the jerk). With it, the speed to hold when it
+/// cruises at `v_max`.
+#[allow(clippy::too_many_arguments)]
+fn along_acceleration(
+    distance: f64,
+    v: f64,
+    a: f64,
+    v_max: f64,
+    exit: f64,
+    a_max: f64,
+    j: f64,
+    dt: f64,
+) -> (f64, Option<f64>) {
+    let a = a.clamp(-a_max, a_max);
+    let lo = ((-a_max - a) / dt).max(-j);
+    let hi = ((a_max - a) / dt).min(j);
+    let fits = |u: f64| {
+        let (x, v1, a1) = travel(0.0, v, a, u, dt);
+        // never faster than the limit (or than now, above a lowered one)
+        v1 <= v_max.max(v) + 1e-12
+            && v1 + a1 * a1.abs() / (2.0 * j) <= v_max + 1e-12
+            && (distance.is_infinite() || braking_distance(v1, a1, exit, a_max, j) <= distance - x)
+    };
+    // at the speed limit: cruise, rather than dither about it
+    let cruise = -a / dt;
+    if (v - v_max).abs() < 1e-6 && (lo..=hi).contains(&cruise) && fits(cruise) {
+        return (0.0, Some(v_max));
+    }
+    (a + most_jerk(lo, hi, fits) * dt, None)
+}
+
+/// Each axis's share of the limits (unit norm) for a leg along the unit `line` begun at
+/// `velocity`: the line's, or the velocity's where that is more.
+fn shares(line: &Vector3<f64>, velocity: &Vector3<f64>) -> Vector3<f64> {
+    let speed = velocity.norm();
+    let mut share = Vector3::zeros();
+    for i in 0..3 {
+        let moving = if speed > 1e-9 {
+            velocity[i].abs() / speed
+        } else {
+            0.0
+        };
+        share[i] = line[i].abs().max(moving);
+    }
+    let n = share.norm();
+    if n > 1e-12 {
+        share /= n;
+    }
+    share
+}
+
+/// How far before `waypoint` a reference flying at `velocity` toward it (not accelerating)
+/// must be retargeted onto `next` (along the next leg, [`Trajectory::set_target_along`]) so
+/// that no axis of the next leg's frame runs past `next`'s coordinate: the velocity across the
+/// next leg (all of the old leg's at a right angle) brakes onto the next leg's line, and the
+/// climb of a leg that levels off onto its height, jerk-limited within the share of the limits
+/// the next leg gives them, over this lead. An axis the next leg reverses (along it, a turn of
+/// more than a right angle) has no coordinate to pass, and counts for nothing. 0 when no axis
+/// needs a lead. It is the jerk-aware start of a turn, as PX4's trajectory turns inside the
+/// acceptance radius rather than over the waypoint; the same at any heading.
+pub fn turn_lead(
+    waypoint: &Vector3<f64>,
+    velocity: &Vector3<f64>,
+    next: &Vector3<f64>,
+    limits: &Limits,
+) -> f64 {
+    // in the next leg's frame, the waypoint at its origin
+    let frame = heading_of(&(next - waypoint));
+    let velocity = &to_frame(frame, velocity);
+    let next = &to_frame(frame, &(next - waypoint));
+    let waypoint = &Vector3::zeros();
+    let speed = velocity.norm();
+    if speed < 1e-9 {
+        return 0.0;
+    }
+    let u = velocity / speed;
+    let j = limits.jerk();
+    let mut lead: f64 = 0.0;
+    // the shares depend a little on where the turn begins: settle them
+    for _ in 0..4 {
+        let start = waypoint - u * lead;
+        let to_next = next - start;
+        if to_next.norm() < 1e-9 {
+            return 0.0;
+        }
+        let share = shares(&(to_next / to_next.norm()), velocity);
+        let a_max = limits.acceleration_along(&share);
+        let mut need: f64 = 0.0;
+        for i in 0..3 {
+            if u[i].abs() < 1e-9 || share[i] < 1e-9 {
+                continue;
+            }
+            // how far past the waypoint along this axis the next target's coordinate is
+            let room = (next[i] - waypoint[i]) * u[i].signum();
+            if room < -1e-6 {
+                continue;
+            }
+            let brake =
+                braking_distance(velocity[i].abs(), 0.0, 0.0, a_max * share[i], j * share[i]);
+            need = need.max((brake - room) / u[i].abs());
+        }
+        lead = need.max(0.0);
+    }
+    lead
+}
+
+/// Where a reference at `position` moving at `velocity` (not accelerating) stops braking at
+/// the limits, jerk included.
 pub fn stopping_point(
     position: &Vector3<f64>,
     velocity: &Vector3<f64>,
     limits: &Limits,
 ) -> Vector3<f64> {
-    let h = velocity.xy();
-    let mut stop = *position;
-    let ah = limits.horizontal_acceleration.max(1e-3);
-    let av = limits.vertical_acceleration.max(1e-3);
-    let sh = h.norm() / (2.0 * ah);
-    stop.x += h.x * sh;
-    stop.y += h.y * sh;
-    stop.z += velocity.z * velocity.z.abs() / (2.0 * av);
-    stop
+    let speed = velocity.norm();
+    if speed < 1e-9 {
+        return *position;
+    }
+    let d = velocity / speed;
+    let a = limits.acceleration_along(&d);
+    position + d * braking_distance(speed, 0.0, 0.0, a, limits.jerk())
 }
 
 #[cfg(test)]
@@ -260,6 +511,20 @@ mod tests {
         }
     }
 
+    /// The acceleration changes by at most the jerk limit a step (the last step, which lands
+    /// on the target, may drop what is left of it).
+    fn check_jerk(samples: &[Sample], l: &Limits) {
+        check_jerk_within(samples, l.jerk * 1.001);
+    }
+
+    fn check_jerk_within(samples: &[Sample], limit: f64) {
+        let n = samples.len().saturating_sub(1);
+        for w in samples[..n].windows(2) {
+            let jerk = (w[1].acceleration - w[0].acceleration).norm() / DT;
+            assert!(jerk <= limit, "{jerk} m/s³ at {:?}", w[1]);
+        }
+    }
+
     #[test]
     fn a_long_leg_accelerates_cruises_and_brakes_onto_the_target_on_a_straight_line() {
         let l = Limits::default();
@@ -280,13 +545,17 @@ mod tests {
             .map(|s| s.velocity.norm())
             .fold(0.0, f64::max);
         assert!((peak - 5.0).abs() < 1e-9, "cruise {peak}");
-        // 100 m at 5 m/s with 3 m/s² ramps: 100/5 + 5/3 = 21.67 s
+        check_jerk(&samples, &l);
+        // 100 m at 5 m/s, each S-curve ramp 5/3 + 3/4 s long at half the speed on average:
+        // 100/5 + 5/3 + 3/4 = 22.42 s
         let time = samples.len() as f64 * DT;
-        assert!((time - 21.67).abs() < 0.05, "{time}");
+        assert!((time - 22.42).abs() < 0.05, "{time}");
         // no step in position or velocity anywhere
         // (the last step onto the target may drop a few steps' worth of speed)
         for w in samples.windows(2) {
-            assert!((w[1].position - w[0].position).norm() <= 5.0 * DT + 1e-9);
+            let step = (w[1].position - w[0].position).norm();
+            // (the step onto the cruise may be a micrometre a second faster)
+            assert!(step <= 5.0 * DT + 1e-8, "{step} {:?}", w[1]);
             assert!((w[1].velocity - w[0].velocity).norm() <= 3.0 * 3.0 * DT + 1e-9);
         }
     }
@@ -303,6 +572,13 @@ mod tests {
             let samples = fly(&mut t, 60.0);
             assert!(t.arrived(), "{target}");
             check_limits(&samples, &l);
+            check_jerk(&samples, &l);
+            assert!(
+                samples
+                    .iter()
+                    .all(|s| (s.position - target).dot(&target) <= 1e-9),
+                "no overshoot of {target}"
+            );
         }
         let mut t = Trajectory::new(
             Vector3::zeros(),
@@ -338,6 +614,8 @@ mod tests {
         assert!(t.arrived());
         assert_eq!(t.sample().position, target);
         check_limits(&samples, &l);
+        // the acceleration it has goes on into the new leg: no step in it either
+        check_jerk(&samples, &l);
         for w in samples.windows(2) {
             assert!((w[1].velocity - w[0].velocity).norm() <= 3.0 * 3.0 * DT + 1e-9);
         }
@@ -354,11 +632,22 @@ mod tests {
         );
         fly(&mut t, 5.0);
         let stop = t.stopping_point();
-        // 5 m/s at 3 m/s²: 25/6 m further
-        assert!((stop.x - t.sample().position.x - 25.0 / 6.0).abs() < 1e-9);
+        // 5 m/s at 3 m/s² and 4 m/s³: v²/2a + v a/2j = 25/6 + 15/8 m further
+        let further = stop.x - t.sample().position.x;
+        assert!(
+            (further - 25.0 / 6.0 - 15.0 / 8.0).abs() < 1e-5,
+            "{further}"
+        );
         t.set_target(stop);
         let samples = fly(&mut t, 10.0);
         assert!(t.arrived());
+        check_jerk(&samples, &l);
+        // braking starts at once: the acceleration ramps in at the jerk limit
+        assert!(
+            samples[0].acceleration.x < -0.5 * l.jerk * DT,
+            "{:?}",
+            samples[0]
+        );
         assert!(samples.iter().all(|s| s.velocity.x >= -1e-9), "no reversal");
         assert!(
             samples.iter().all(|s| s.position.x <= stop.x + 1e-9),
@@ -377,14 +666,16 @@ mod tests {
             samples.push(t.step(DT));
         }
         check_limits(&samples, &l);
-        // braking at 3 m/s² toward 1.5 m/s on the target
+        check_jerk(&samples, &l);
+        // the brake ends on the target at 1.5 m/s, its acceleration ramped out
         let left = (t.target() - t.sample().position).norm();
         let v = t.sample().velocity.norm();
-        let expected = (1.5f64.powi(2) + 2.0 * 3.0 * left).sqrt();
-        assert!(
-            (v - expected).abs() < 0.03,
-            "{v} m/s {left} m before, not {expected}"
-        );
+        let a = t.sample().acceleration.norm();
+        assert!((v - 1.5).abs() < 0.01, "{v} m/s {left} m before");
+        assert!(a < 0.2, "{a} m/s² {left} m before");
+        assert!(samples
+            .iter()
+            .all(|s| s.velocity.x >= 1.5 - 1e-6 || s.position.x < 10.0));
         // without it: at rest on the target; a new target (a reposition) is stopped on too
         let mut t = Trajectory::new(Vector3::zeros(), Vector3::zeros(), target, l);
         fly(&mut t, 30.0);
@@ -393,6 +684,100 @@ mod tests {
         t.set_target(Vector3::new(0.0, 10.0, 0.0));
         fly(&mut t, 30.0);
         assert!(t.arrived());
+    }
+
+    #[test]
+    fn past_its_target_at_speed_it_comes_back_and_stops_on_it() {
+        // a mission's corner the vehicle lagged: the reference on the waypoint at its corner
+        // speed is told to stop there instead
+        let l = Limits::default();
+        let target = Vector3::new(8.0, 0.0, -6.0);
+        let mut t = Trajectory::new(Vector3::new(0.0, 0.0, -6.0), Vector3::zeros(), target, l);
+        t.exit_speed = 0.87;
+        let mut samples = vec![];
+        while (t.target() - t.sample().position).norm() > 0.87 * DT + ARRIVAL_DISTANCE {
+            samples.push(t.step(DT));
+            assert!(samples.len() < 10_000);
+        }
+        t.exit_speed = 0.0;
+        samples.extend(fly(&mut t, 30.0));
+        assert!(t.arrived());
+        check_limits(&samples, &l);
+        check_jerk(&samples, &l);
+        // once past: 0.87 m/s braked at 4 m/s³ (no time to reach 3 m/s²): v sqrt(v/j) = 0.41 m
+        let far = samples.iter().map(|s| s.position.x).fold(0.0, f64::max) - 8.0;
+        assert!(far < 0.42, "{far} m past");
+    }
+
+    #[test]
+    fn turned_the_lead_before_a_right_angle_it_brakes_onto_the_next_line_not_past_it() {
+        let l = Limits::default();
+        let corner = Vector3::new(20.0, 0.0, -10.0);
+        let next = Vector3::new(20.0, 20.0, -10.0);
+        let v = 0.75f64.sqrt();
+        let lead = turn_lead(&corner, &Vector3::new(v, 0.0, 0.0), &next, &l);
+        // 0.87 m/s braked at the x axis's share of the jerk, 4/√2 m/s³ (no time to reach its
+        // share of the acceleration): v sqrt(v/j) = 0.48 m
+        let j = l.jerk / 2f64.sqrt();
+        assert!((lead - v * (v / j).sqrt()).abs() < 2e-3, "{lead}");
+        let start = corner - Vector3::new(lead, 0.0, 0.0);
+        let mut t = Trajectory::new(start, Vector3::new(v, 0.0, 0.0), next, l);
+        let samples = fly(&mut t, 30.0);
+        assert!(t.arrived());
+        check_limits(&samples, &l);
+        check_jerk(&samples, &l);
+        let past = samples.iter().map(|s| s.position.x).fold(0.0, f64::max) - corner.x;
+        assert!(past < 1e-3, "{past} m past the next leg's line");
+        // the legs need no lead where the next one goes on beyond the waypoint or straight
+        // back; one that turns back at a slant brakes what it has across the next leg
+        let straight = Vector3::new(40.0, 0.0, -10.0);
+        assert_eq!(
+            turn_lead(&corner, &Vector3::new(v, 0.0, 0.0), &straight, &l),
+            0.0
+        );
+        let back = Vector3::new(0.0, 0.0, -10.0);
+        assert_eq!(
+            turn_lead(&corner, &Vector3::new(v, 0.0, 0.0), &back, &l),
+            0.0
+        );
+        let slant = Vector3::new(0.0, 1.0, -10.0);
+        let lead = turn_lead(&corner, &Vector3::new(v, 0.0, 0.0), &slant, &l);
+        // (its 3° slant leaves 0.04 m/s across, braked within that axis's 5 % of the jerk)
+        assert!(lead > 0.3 && lead < 0.45, "{lead}");
+    }
+
+    #[test]
+    fn a_leg_begun_across_its_line_brakes_onto_that_line_at_any_heading() {
+        // the right-angle turn above, turned 30° off north: the same lead, and the reference
+        // brakes onto the next leg's line (not the chord from where it turns), then runs on it
+        let l = Limits::default();
+        let v = 0.75f64.sqrt();
+        let (s, c) = 30f64.to_radians().sin_cos();
+        let along = Vector3::new(c, s, 0.0);
+        let across = Vector3::new(-s, c, 0.0);
+        let corner = along * 20.0 + Vector3::new(0.0, 0.0, -10.0);
+        let next = corner + across * 20.0;
+        let lead = turn_lead(&corner, &(along * v), &next, &l);
+        let j = l.jerk / 2f64.sqrt();
+        assert!((lead - v * (v / j).sqrt()).abs() < 2e-3, "{lead}");
+        let mut t = Trajectory::new(corner - along * lead, along * v, next, l);
+        t.set_target_along(next, across);
+        let samples = fly(&mut t, 30.0);
+        assert!(t.arrived());
+        check_limits(&samples, &l);
+        check_jerk(&samples, &l);
+        let past = samples
+            .iter()
+            .map(|p| (p.position - corner).dot(&along))
+            .fold(f64::MIN, f64::max);
+        assert!(past < 1e-3, "{past} m past the next leg's line");
+        // 5 m on, it runs on that line
+        let off = samples
+            .iter()
+            .filter(|p| (p.position - corner).dot(&across) > 5.0)
+            .map(|p| (p.position - corner).dot(&along).abs())
+            .fold(0.0, f64::max);
+        assert!(off < 1e-3, "{off} m off the line");
     }
 
     #[test]

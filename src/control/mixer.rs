@@ -4,14 +4,136 @@
 //! collective thrust: roll/pitch are scaled only if they alone do not fit, yaw is scaled to the
 //! room they leave, and the collective is shifted last. The controller is told what was cut.
 
-use nalgebra::{DVector, Vector3, Vector4};
+use nalgebra::allocator::Allocator;
+use nalgebra::{DefaultAllocator, Dim, Dyn, OMatrix, OVector, Vector3, Vector4, U4};
 
 use super::{Saturation, ThrustTorque};
 use crate::model::{Allocation, Collective, Vehicle};
 
+/// The allocation in the mixer's own types: `D` rotors, `Dyn` for any number, `U4` for a
+/// quadrotor (on the stack: nothing is allocated per step).
+#[derive(Clone, Debug)]
+struct Maps<D: Dim>
+where
+    DefaultAllocator: Allocator<D> + Allocator<D, U4> + Allocator<U4, D>,
+{
+    /// M, 4×n.
+    forward: OMatrix<f64, U4, D>,
+    /// n×4.
+    inverse: OMatrix<f64, D, U4>,
+    /// None: every rotor the same Ω² (the collective per Ω² is `total_b`); else the Ω² per
+    /// newton of each rotor.
+    per_newton: Option<OVector<f64, D>>,
+    total_b: f64,
+}
+
+impl<D: Dim> Maps<D>
+where
+    DefaultAllocator: Allocator<D> + Allocator<D, U4> + Allocator<U4, D>,
+{
+    fn new(a: &Allocation, d: D) -> Self {
+        let n = a.rotor_count();
+        let (per_newton, total_b) = match &a.collective {
+            Collective::Uniform(total_b) => (None, *total_b),
+            Collective::Shaped(p) => (
+                Some(OVector::<f64, D>::from_iterator_generic(
+                    d,
+                    nalgebra::U1,
+                    p.iter().cloned(),
+                )),
+                0.0,
+            ),
+        };
+        assert_eq!(d.value(), n);
+        Self {
+            forward: OMatrix::<f64, U4, D>::from_iterator_generic(U4, d, a.forward.iter().cloned()),
+            inverse: OMatrix::<f64, D, U4>::from_iterator_generic(d, U4, a.inverse.iter().cloned()),
+            per_newton,
+            total_b,
+        }
+    }
+
+    /// The rotor speeds squared for `demand` within [0, `range`], what they achieve, and what
+    /// was cut (see [`Mixer::mix_rotors`]).
+    fn mix(
+        &self,
+        demand: &ThrustTorque,
+        range: f64,
+    ) -> (OVector<f64, D>, ThrustTorque, Saturation) {
+        let inv = &self.inverse;
+        let t = demand.torque;
+        let mut rp = inv * Vector4::new(0.0, t.x, t.y, 0.0);
+        let mut yaw = inv * Vector4::new(0.0, 0.0, 0.0, t.z);
+        let mut sat = Saturation::default();
+        let mut rp_scale = 1.0;
+        let mut yaw_scale = 1.0;
+        let w2 = match &self.per_newton {
+            None => {
+                // the collective adds the same Ω² to every rotor
+                let per_rotor_thrust = demand.thrust.max(0.0) / self.total_b;
+                if spread(&rp) > range {
+                    rp_scale = range / spread(&rp);
+                    rp *= rp_scale;
+                }
+                if spread(&(&rp + &yaw)) > range {
+                    // spread(rp + k·yaw) is convex in k
+                    yaw_scale = largest_fraction(|k| spread(&(&rp + &yaw * k)) <= range);
+                    yaw *= yaw_scale;
+                }
+                let shape = rp + yaw;
+                let (low, high) = (-shape.min(), range - shape.max());
+                let base = per_rotor_thrust.clamp(low, high.max(low));
+                sat.thrust_upper = per_rotor_thrust > high;
+                sat.thrust_lower = per_rotor_thrust < low || demand.thrust < 0.0;
+                (shape.add_scalar(base)).map(|x| x.clamp(0.0, range))
+            }
+            Some(per_newton) => {
+                // the collective moves along the torque-free direction: a shape fits when some
+                // thrust puts every rotor within [0, Ω_max²]
+                let fits = |shape: &OVector<f64, D>| {
+                    let (low, high) = thrust_bounds(shape, per_newton, range);
+                    low <= high
+                };
+                if !fits(&rp) {
+                    rp_scale = largest_fraction(|k| fits(&(&rp * k)));
+                    rp *= rp_scale;
+                }
+                if !fits(&(&rp + &yaw)) {
+                    yaw_scale = largest_fraction(|k| fits(&(&rp + &yaw * k)));
+                    yaw *= yaw_scale;
+                }
+                let shape = rp + yaw;
+                let (low, high) = thrust_bounds(&shape, per_newton, range);
+                let thrust = demand.thrust.max(0.0);
+                let k = thrust.clamp(low, high.max(low));
+                sat.thrust_upper = thrust > high;
+                sat.thrust_lower = thrust < low || demand.thrust < 0.0;
+                (shape + per_newton * k).map(|x| x.clamp(0.0, range))
+            }
+        };
+        let achieved_u = &self.forward * &w2;
+        let achieved = ThrustTorque {
+            thrust: achieved_u[0],
+            torque: Vector3::new(achieved_u[1], achieved_u[2], achieved_u[3]),
+        };
+        for axis in 0..3 {
+            let scale = if axis < 2 { rp_scale } else { yaw_scale };
+            if scale < 1.0 {
+                let want = demand.torque[axis];
+                sat.positive[axis] |= want > 0.0;
+                sat.negative[axis] |= want < 0.0;
+            }
+        }
+        (w2, achieved, sat)
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Mixer {
-    allocation: Allocation,
+    maps: Maps<Dyn>,
+    /// The same for a quadrotor, in 4×4 matrices: the same arithmetic in the same order (nalgebra
+    /// multiplies both column by column), so the same bits, without the heap.
+    quad: Option<Maps<U4>>,
     max_rotor_speed: f64,
 }
 
@@ -34,26 +156,27 @@ pub struct RotorMix {
     pub saturation: Saturation,
 }
 
-fn spread(v: &DVector<f64>) -> f64 {
+fn spread<D: Dim>(v: &OVector<f64, D>) -> f64
+where
+    DefaultAllocator: Allocator<D>,
+{
     v.max() - v.min()
 }
 
 /// Largest k in [0, 1] with `fits(k)`, by bisection (`fits` holds on an interval from 0).
 fn largest_fraction(fits: impl Fn(f64) -> bool) -> f64 {
-    let (mut lo, mut hi) = (0.0, 1.0);
-    for _ in 0..40 {
-        let mid = 0.5 * (lo + hi);
-        if fits(mid) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    lo
+    super::bisect_fitting(0.0, 1.0, 40, fits)
 }
 
 /// The collective thrusts k (N) for which `shape + k·per_newton` stays within [0, range].
-fn thrust_bounds(shape: &DVector<f64>, per_newton: &DVector<f64>, range: f64) -> (f64, f64) {
+fn thrust_bounds<D: Dim>(
+    shape: &OVector<f64, D>,
+    per_newton: &OVector<f64, D>,
+    range: f64,
+) -> (f64, f64)
+where
+    DefaultAllocator: Allocator<D>,
+{
     let mut bounds = (f64::NEG_INFINITY, f64::INFINITY);
     for (s, c) in shape.iter().zip(per_newton.iter()) {
         bounds.0 = bounds.0.max(-s / c);
@@ -64,103 +187,41 @@ fn thrust_bounds(shape: &DVector<f64>, per_newton: &DVector<f64>, range: f64) ->
 
 impl Mixer {
     pub fn new(vehicle: &Vehicle) -> Self {
+        let allocation = Allocation::new(vehicle);
+        let n = allocation.rotor_count();
         Self {
-            allocation: Allocation::new(vehicle),
+            maps: Maps::new(&allocation, Dyn(n)),
+            quad: (n == 4).then(|| Maps::new(&allocation, U4)),
             max_rotor_speed: vehicle.max_rotor_speed,
         }
     }
 
     pub fn rotor_count(&self) -> usize {
-        self.allocation.rotor_count()
+        self.maps.forward.ncols()
     }
 
     /// [`Mixer::mix_rotors`] for a quadrotor, the only vehicle the autopilot's output carries.
     pub fn mix(&self, demand: &ThrustTorque) -> MixerOutput {
-        let m = self.mix_rotors(demand);
-        let controls: [f64; 4] = m
-            .controls
-            .as_slice()
-            .try_into()
+        let quad = self
+            .quad
+            .as_ref()
             .expect("the autopilot's output carries four motors");
+        let (w2, achieved, saturation) = quad.mix(demand, self.max_rotor_speed.powi(2));
         MixerOutput {
-            controls,
-            achieved: m.achieved,
-            saturation: m.saturation,
+            controls: w2.map(|x| x.sqrt() / self.max_rotor_speed).into(),
+            achieved,
+            saturation,
         }
     }
 
     pub fn mix_rotors(&self, demand: &ThrustTorque) -> RotorMix {
-        let range = self.max_rotor_speed.powi(2);
-        let inv = &self.allocation.inverse;
-        let t = demand.torque;
-        let mut rp = inv * Vector4::new(0.0, t.x, t.y, 0.0);
-        let mut yaw = inv * Vector4::new(0.0, 0.0, 0.0, t.z);
-        let mut sat = Saturation::default();
-        let mut rp_scale = 1.0;
-        let mut yaw_scale = 1.0;
-        let w2 = match &self.allocation.collective {
-            Collective::Uniform(total_b) => {
-                // the collective adds the same Ω² to every rotor
-                let per_rotor_thrust = demand.thrust.max(0.0) / total_b;
-                if spread(&rp) > range {
-                    rp_scale = range / spread(&rp);
-                    rp *= rp_scale;
-                }
-                if spread(&(&rp + &yaw)) > range {
-                    // spread(rp + k·yaw) is convex in k
-                    yaw_scale = largest_fraction(|k| spread(&(&rp + &yaw * k)) <= range);
-                    yaw *= yaw_scale;
-                }
-                let shape = rp + yaw;
-                let (low, high) = (-shape.min(), range - shape.max());
-                let base = per_rotor_thrust.clamp(low, high.max(low));
-                sat.thrust_upper = per_rotor_thrust > high;
-                sat.thrust_lower = per_rotor_thrust < low || demand.thrust < 0.0;
-                (shape.add_scalar(base)).map(|x| x.clamp(0.0, range))
-            }
-            Collective::Shaped(per_newton) => {
-                // the collective moves along the torque-free direction: a shape fits when some
-                // thrust puts every rotor within [0, Ω_max²]
-                let fits = |shape: &DVector<f64>| {
-                    let (low, high) = thrust_bounds(shape, per_newton, range);
-                    low <= high
-                };
-                if !fits(&rp) {
-                    rp_scale = largest_fraction(|k| fits(&(&rp * k)));
-                    rp *= rp_scale;
-                }
-                if !fits(&(&rp + &yaw)) {
-                    yaw_scale = largest_fraction(|k| fits(&(&rp + &yaw * k)));
-                    yaw *= yaw_scale;
-                }
-                let shape = rp + yaw;
-                let (low, high) = thrust_bounds(&shape, per_newton, range);
-                let thrust = demand.thrust.max(0.0);
-                let k = thrust.clamp(low, high.max(low));
-                sat.thrust_upper = thrust > high;
-                sat.thrust_lower = thrust < low || demand.thrust < 0.0;
-                (shape + per_newton * k).map(|x| x.clamp(0.0, range))
-            }
-        };
-        let achieved_u = self.allocation.inputs_from_squares(&w2);
-        let achieved = ThrustTorque {
-            thrust: achieved_u[0],
-            torque: Vector3::new(achieved_u[1], achieved_u[2], achieved_u[3]),
-        };
-        for axis in 0..3 {
-            let scale = if axis < 2 { rp_scale } else { yaw_scale };
-            if scale < 1.0 {
-                let want = demand.torque[axis];
-                sat.positive[axis] |= want > 0.0;
-                sat.negative[axis] |= want < 0.0;
-            }
-        }
+        let (w2, achieved, saturation) = self.maps.mix(demand, self.max_rotor_speed.powi(2));
         // a thrust cut also limits the axes when the whole shape hits a bound
         let controls = w2.iter().map(|x| x.sqrt() / self.max_rotor_speed).collect();
         RotorMix {
             controls,
             achieved,
-            saturation: sat,
+            saturation,
         }
     }
 }

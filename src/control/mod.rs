@@ -102,6 +102,26 @@ pub trait Controller: Send {
     fn name(&self) -> &'static str;
 }
 
+/// Bisection between `ok`, where `fits` holds, and `bad`, where it does not (`fits` holds on
+/// the side of `ok` and not beyond some point), for `iterations` halvings: the last value found
+/// to fit.
+pub fn bisect_fitting(
+    mut ok: f64,
+    mut bad: f64,
+    iterations: u32,
+    fits: impl Fn(f64) -> bool,
+) -> f64 {
+    for _ in 0..iterations {
+        let mid = 0.5 * (ok + bad);
+        if fits(mid) {
+            ok = mid;
+        } else {
+            bad = mid;
+        }
+    }
+    ok
+}
+
 /// Wraps an angle into (−π, π].
 pub fn wrap_pi(a: f64) -> f64 {
     let mut x =

@@ -117,16 +117,53 @@ pub fn command_ack_for_id(
     frame
 }
 
+/// Where a MAVLink 2 frame's payload begins (an 8-bit system id): magic, len, incompat, compat,
+/// seq, sys, comp, id (3 bytes).
+const V2_PAYLOAD: usize = 10;
+
+/// Writes the checksum of one MAVLink 2 frame (`frame[..V2_PAYLOAD]` its header, the payload
+/// after it) from its header and payload, with the message's CRC_EXTRA.
+fn seal_v2(frame: &mut [u8]) {
+    let len = frame[1] as usize;
+    let id = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
+    let end = V2_PAYLOAD + len;
+    let crc = super::crc::calculate_crc(&frame[1..end], MavMessage::extra_crc(id));
+    frame[end..end + 2].copy_from_slice(&crc.to_le_bytes());
+}
+
 /// Writes `bytes` at `offset` into the payload of one MAVLink 2 frame and makes its checksum
 /// again (with the message's CRC_EXTRA), for fields the generated types cannot hold.
 pub fn patch_payload(frame: &mut [u8], offset: usize, bytes: &[u8]) {
-    // header: magic, len, incompat, compat, seq, sys, comp, id (3 bytes); then the payload
-    const PAYLOAD: usize = 10;
-    let len = frame[1] as usize;
-    let id = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
-    frame[PAYLOAD + offset..PAYLOAD + offset + bytes.len()].copy_from_slice(bytes);
-    let crc = mavlink::calculate_crc(&frame[1..PAYLOAD + len], MavMessage::extra_crc(id));
-    frame[PAYLOAD + len..PAYLOAD + len + 2].copy_from_slice(&crc.to_le_bytes());
+    frame[V2_PAYLOAD + offset..V2_PAYLOAD + offset + bytes.len()].copy_from_slice(bytes);
+    seal_v2(frame);
+}
+
+/// Decodes one CRC-checked frame (MAVLink 1, or 2 with an 8-bit system id) from its bytes, as
+/// [`decode_raw`] decodes it from its raw copy; None when it does not parse or has a 32-bit
+/// system id.
+fn decode_in_place(frame: &[u8], version: MavlinkVersion) -> Option<Decoded> {
+    let (sequence, system_id, component_id, id, payload_at) = match version {
+        MavlinkVersion::V1 => (frame[2], frame[3], frame[4], frame[5] as u32, 6),
+        MavlinkVersion::V2 if frame[2] & mavlink::consts::v2::IFLAG_SYSID32 == 0 => (
+            frame[4],
+            frame[5],
+            frame[6],
+            u32::from_le_bytes([frame[7], frame[8], frame[9], 0]),
+            V2_PAYLOAD,
+        ),
+        MavlinkVersion::V2 => return None,
+    };
+    let payload = &frame[payload_at..payload_at + frame[1] as usize];
+    let message = MavMessage::parse(version, id, payload).ok()?;
+    Some(Decoded {
+        header: MavHeader {
+            system_id: system_id.into(),
+            component_id,
+            sequence,
+        },
+        version,
+        message,
+    })
 }
 
 /// Decodes one CRC-checked raw frame; None when its payload does not parse.
@@ -144,22 +181,64 @@ pub fn decode_raw(raw: &MAVLinkMessageRaw) -> Option<Decoded> {
     })
 }
 
+/// One whole frame (`bytes`, as `next_frame` found it) copied into mavlink's raw frame of its
+/// version, for the generated parsers.
+fn raw_frame(bytes: &[u8], version: MavlinkVersion) -> MAVLinkMessageRaw {
+    match version {
+        MavlinkVersion::V1 => {
+            let mut r = mavlink::MAVLinkV1MessageRaw::new();
+            r.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
+            MAVLinkMessageRaw::V1(r)
+        }
+        MavlinkVersion::V2 => {
+            let mut r = mavlink::MAVLinkV2MessageRaw::new();
+            r.as_mut_slice()[..bytes.len()].copy_from_slice(bytes);
+            MAVLinkMessageRaw::V2(r)
+        }
+    }
+}
+
 /// Decodes every MAVLink 1 or 2 frame in `bytes`.
 pub fn decode_datagram(bytes: &[u8]) -> DecodedDatagram {
     decode_datagram_with(bytes, |_| {})
 }
 
+thread_local! {
+    /// A message list its reader gave back ([`recycle`]): the next datagram's, so that the
+    /// control loop's receive allocates nothing.
+    static SPARE: std::cell::Cell<Vec<Decoded>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
+/// Gives a datagram's message list back (emptied) for the next datagram this thread decodes.
+pub fn recycle(mut messages: Vec<Decoded>) {
+    messages.clear();
+    SPARE.with(|s| s.set(messages));
+}
+
 /// Decodes every frame in `bytes`, handing each CRC-checked frame's bytes to `frame` as well
 /// (the telemetry log keeps what arrived as it arrived).
 pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> DecodedDatagram {
-    let mut out = DecodedDatagram::default();
-    // the smallest read-ahead (one frame): `new` would zero 16 KiB for every datagram
-    let mut reader = mavlink::MavlinkReader::with_capacity(0, bytes);
-    while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
-        frame(match &raw {
-            MAVLinkMessageRaw::V1(r) => r.raw_bytes(),
-            MAVLinkMessageRaw::V2(r) => r.raw_bytes(),
-        });
+    let mut messages = SPARE.with(|s| s.take());
+    if messages.capacity() == 0 {
+        // a lockstep step's datagram: ODOMETRY, HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION
+        messages.reserve(4);
+    }
+    let mut out = DecodedDatagram {
+        messages,
+        ..DecodedDatagram::default()
+    };
+    let mut at = 0;
+    while let Some((start, len, version)) = next_frame(bytes, at) {
+        at = start + len;
+        let bytes = &bytes[start..at];
+        frame(bytes);
+        // the common case where the frame lies: copying it into a zeroed 280-byte buffer first
+        // cost more than the parse (the generated parsers zero-extend a truncated payload alike)
+        if let Some(d) = decode_in_place(bytes, version) {
+            out.messages.push(d);
+            continue;
+        }
+        let raw = raw_frame(bytes, version);
         match decode_raw(&raw) {
             Some(d) => out.messages.push(d),
             None => match (unknown_command(&raw), unknown_mission_item(&raw)) {
@@ -175,6 +254,59 @@ pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> Decod
         && out.unknown_commands.is_empty()
         && out.unknown_mission_items.is_empty();
     out
+}
+
+/// The next frame with a valid CRC in `bytes` from `at`: its start, length and version; None
+/// when no whole one is left. The rules of mavlink's `MavlinkReader` on a stream that ends with
+/// `bytes` (a candidate that fails is skipped by its magic byte only; an incomplete one ends
+/// the search), without the reader's buffer, which was allocated for every datagram.
+fn next_frame(bytes: &[u8], mut at: usize) -> Option<(usize, usize, MavlinkVersion)> {
+    use mavlink::consts::v2;
+    loop {
+        at += bytes
+            .get(at..)?
+            .iter()
+            .position(|&b| b == mavlink::MAV_STX || b == mavlink::MAV_STX_V2)?;
+        let c = &bytes[at..];
+        let v2 = c[0] == mavlink::MAV_STX_V2;
+        let flags = if v2 { *c.get(2)? } else { 0 };
+        let payload = *c.get(1)? as usize;
+        if flags & !v2::SUPPORTED_IFLAGS != 0 {
+            at += 1;
+            continue;
+        }
+        let sysid32 = flags & v2::IFLAG_SYSID32 != 0;
+        let header = match (v2, sysid32) {
+            (false, _) => mavlink::consts::v1::HEADER_SIZE,
+            (true, false) => v2::MIN_HEADER_SIZE,
+            (true, true) => v2::MIN_HEADER_SIZE + v2::SYSID32_EXTRA_HEADER_SIZE,
+        };
+        let signature = if flags & v2::IFLAG_SIGNED != 0 {
+            v2::SIGNATURE_SIZE
+        } else {
+            0
+        };
+        let checksum_at = 1 + header + payload;
+        let len = checksum_at + 2 + signature;
+        if c.len() < len {
+            return None;
+        }
+        let id = match (v2, sysid32) {
+            (false, _) => c[5] as u32,
+            (true, false) => u32::from_le_bytes([c[7], c[8], c[9], 0]),
+            (true, true) => u32::from_le_bytes([c[10], c[11], c[12], 0]),
+        };
+        let expected = u16::from_le_bytes([c[checksum_at], c[checksum_at + 1]]);
+        if super::crc::calculate_crc(&c[1..checksum_at], MavMessage::extra_crc(id)) == expected {
+            let version = if v2 {
+                MavlinkVersion::V2
+            } else {
+                MavlinkVersion::V1
+            };
+            return Some((at, len, version));
+        }
+        at += 1;
+    }
 }
 
 /// Cuts a byte stream (TCP) into whole frames: bytes go in as they arrive, the complete frames
@@ -236,9 +368,38 @@ impl StreamFramer {
 
 /// A MAVLink 2 frame of `message` from `header`.
 pub fn encode_v2(header: MavHeader, message: &MavMessage) -> Vec<u8> {
-    let mut buf = Vec::with_capacity(64);
-    mavlink::write_v2_msg(&mut buf, header, message).expect("writing to a Vec cannot fail");
-    buf
+    // one allocation of the frame's size (a Vec grown while writing took two)
+    frame_v2(header, message).raw_bytes().to_vec()
+}
+
+/// A MAVLink 2 frame on the stack (`raw_bytes()` is what goes on the wire): the control loop
+/// answers every step without allocating.
+pub fn frame_v2(header: MavHeader, message: &MavMessage) -> mavlink::MAVLinkV2MessageRaw {
+    let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+    if header.system_id > u8::MAX as u32 {
+        // a 32-bit system id has a longer header: mavlink's own serialiser
+        raw.serialize_message(header, message);
+        return raw;
+    }
+    // what `serialize_message` writes (no incompatibility or compatibility flags), with the
+    // checksum of `super::crc` (mavlink's costs four times as much)
+    let b = raw.as_mut_slice();
+    let len = message.ser(MavlinkVersion::V2, &mut b[V2_PAYLOAD..V2_PAYLOAD + 255]);
+    let [id0, id1, id2, _] = message.message_id().to_le_bytes();
+    b[..V2_PAYLOAD].copy_from_slice(&[
+        mavlink::MAV_STX_V2,
+        len as u8,
+        0,
+        0,
+        header.sequence,
+        header.system_id as u8,
+        header.component_id,
+        id0,
+        id1,
+        id2,
+    ]);
+    seal_v2(b);
+    raw
 }
 
 /// A MAVLink 1 frame (for tests that play a MAVLink 1 peer).
@@ -296,6 +457,176 @@ mod tests {
         let mut frame = encode_v2(header, &msg);
         patch_payload(&mut frame, 28, &id.to_le_bytes());
         frame
+    }
+
+    #[test]
+    fn a_message_list_given_back_serves_the_next_datagram() {
+        let bytes = encode_v2(header(1, 1, 0), &heartbeat());
+        let first = decode_datagram(&bytes).messages;
+        assert_eq!(first.len(), 1);
+        let at = first.as_ptr();
+        recycle(first);
+        let second = decode_datagram(&bytes).messages;
+        assert_eq!((second.as_ptr(), second.len()), (at, 1));
+    }
+
+    /// What mavlink's reader takes from a datagram: the frames' bytes, in order.
+    fn reader_frames(bytes: &[u8]) -> Vec<Vec<u8>> {
+        let mut reader = mavlink::MavlinkReader::new(bytes);
+        let mut out = Vec::new();
+        while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+            out.push(match &raw {
+                MAVLinkMessageRaw::V1(r) => r.raw_bytes().to_vec(),
+                MAVLinkMessageRaw::V2(r) => r.raw_bytes().to_vec(),
+            });
+        }
+        out
+    }
+
+    #[test]
+    fn datagrams_split_into_the_frames_mavlinks_reader_finds() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            // xorshift64*: a fixed sequence, no dependency
+            state ^= state >> 12;
+            state ^= state << 25;
+            state ^= state >> 27;
+            state.wrapping_mul(0x2545_F491_4F6C_DD1D)
+        };
+        let frames = [
+            encode_v2(header(1, 1, 7), &heartbeat()),
+            encode_v1(header(2, 1, 8), &heartbeat()),
+            encode_v2(
+                header(1, 1, 9),
+                &MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
+                    time_usec: 4000,
+                    controls: [0.25; 16],
+                    mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                    flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+                }),
+            ),
+        ];
+        let mut found = 0;
+        for case in 0..3000 {
+            let mut bytes = Vec::new();
+            for _ in 0..next() % 5 {
+                match next() % 6 {
+                    // a whole frame, one cut short, one with a byte flipped, noise, a lone magic
+                    0 | 1 => bytes.extend(&frames[(next() % 3) as usize]),
+                    2 => {
+                        let f = &frames[(next() % 3) as usize];
+                        bytes.extend(&f[..(next() as usize % f.len())]);
+                    }
+                    3 => {
+                        let mut f = frames[(next() % 3) as usize].clone();
+                        let k = next() as usize % f.len();
+                        f[k] ^= 1 << (next() % 8);
+                        bytes.extend(f);
+                    }
+                    4 => bytes.extend((0..next() % 40).map(|_| next() as u8)),
+                    _ => bytes.push(if next() % 2 == 0 { 0xFD } else { 0xFE }),
+                }
+            }
+            let mut ours = Vec::new();
+            decode_datagram_with(&bytes, |f| ours.push(f.to_vec()));
+            assert_eq!(ours, reader_frames(&bytes), "case {case}: {bytes:02x?}");
+            found += ours.len();
+        }
+        assert!(found > 1000, "{found}");
+    }
+
+    #[test]
+    fn frames_on_the_stack_are_the_bytes_mavlink_writes() {
+        let text = STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_INFO,
+            text: {
+                let mut t = [0u8; 50];
+                t[..5].copy_from_slice(b"hello");
+                t.into()
+            },
+            id: 0,
+            chunk_seq: 0,
+        };
+        let actuators = HIL_ACTUATOR_CONTROLS_DATA {
+            time_usec: 123_456,
+            controls: [0.5; 16],
+            mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+            flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+        };
+        for (i, m) in [
+            heartbeat(),
+            MavMessage::STATUSTEXT(text),
+            MavMessage::HIL_ACTUATOR_CONTROLS(actuators),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let h = header(1, 1, i as u8);
+            let mut want = Vec::new();
+            mavlink::write_v2_msg(&mut want, h, m).unwrap();
+            assert_eq!(frame_v2(h, m).raw_bytes(), &want[..]);
+            assert_eq!(encode_v2(h, m), want);
+        }
+    }
+
+    #[test]
+    fn frames_are_mavlinks_for_every_message_with_random_payloads() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut payload = [0u8; 255];
+        let mut checked = 0;
+        for id in 0..20_000u32 {
+            if MavMessage::default_message_from_id(id).is_none() {
+                continue;
+            }
+            for k in 0..20 {
+                rng.fill(&mut payload[..]);
+                let n = rng.random_range(0..=255);
+                let Ok(m) = MavMessage::parse(MavlinkVersion::V2, id, &payload[..n]) else {
+                    continue;
+                };
+                let h = MavHeader {
+                    // and once a 32-bit system id, which takes mavlink's own serialiser
+                    system_id: if k == 0 {
+                        70_000
+                    } else {
+                        rng.random::<u8>().into()
+                    },
+                    component_id: rng.random(),
+                    sequence: rng.random(),
+                };
+                let mut want = Vec::new();
+                mavlink::write_v2_msg(&mut want, h, &m).unwrap();
+                assert_eq!(frame_v2(h, &m).raw_bytes(), &want[..], "message {id}");
+                // and decoded where it lies as from mavlink's raw copy, in both versions
+                let mut v1 = Vec::new();
+                if id < 256 && h.system_id < 256 {
+                    mavlink::write_v1_msg(&mut v1, h, &m).unwrap();
+                }
+                for bytes in [&want, &v1] {
+                    let Some((_, len, version)) = next_frame(bytes, 0) else {
+                        continue;
+                    };
+                    let raw = raw_frame(&bytes[..len], version);
+                    let a = decode_in_place(bytes, version);
+                    let b = decode_raw(&raw);
+                    if h.system_id > 255 {
+                        assert!(a.is_none());
+                        continue;
+                    }
+                    let (a, b) = (a.expect("decodes"), b.expect("decodes"));
+                    assert_eq!((a.header, a.version), (b.header, b.version), "message {id}");
+                    // (bit for bit: NaN fields make the messages unequal to themselves)
+                    assert_eq!(
+                        frame_v2(h, &a.message).raw_bytes(),
+                        frame_v2(h, &b.message).raw_bytes(),
+                        "message {id}"
+                    );
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked > 2_000, "{checked}");
     }
 
     #[test]

@@ -2,8 +2,10 @@
 //! ground-station links with their telemetry.
 
 pub mod codec;
+pub mod crc;
 pub mod gcs;
 pub mod hil;
+pub mod shm;
 pub mod streams;
 pub mod telemetry;
 pub mod transport;

@@ -31,11 +31,21 @@ pub const LINK_BUDGET: f64 = 400.0;
 /// Wall time over which the simulation's speed is measured, s.
 const SPEED_WINDOW: f64 = 0.5;
 
+/// One stream: its message id, interval (µs of simulated time, 0 = off) and next due time (None
+/// until it has run).
+#[derive(Clone, Copy, Debug)]
+struct Stream {
+    id: u32,
+    interval: u64,
+    next_due: Option<u64>,
+}
+
 /// The streams of one link and their schedule.
 #[derive(Clone, Debug)]
 pub struct Streams {
-    intervals: BTreeMap<u32, u64>,
-    next_due: BTreeMap<u32, u64>,
+    /// In id order (a list searched by id: a map's lookups and inserts for every stream on every
+    /// call were most of the schedule's cost).
+    streams: Vec<Stream>,
     budget: f64,
     /// Simulated seconds per wall second, measured.
     speed: f64,
@@ -54,8 +64,14 @@ impl Default for Streams {
 impl Streams {
     pub fn new(budget: f64) -> Self {
         Self {
-            intervals: default_intervals(),
-            next_due: BTreeMap::new(),
+            streams: default_intervals()
+                .into_iter()
+                .map(|(id, interval)| Stream {
+                    id,
+                    interval,
+                    next_due: None,
+                })
+                .collect(),
             budget,
             speed: 1.0,
             window_start: None,
@@ -64,8 +80,13 @@ impl Streams {
         }
     }
 
+    fn find(&self, id: u32) -> Result<usize, usize> {
+        self.streams.binary_search_by_key(&id, |s| s.id)
+    }
+
+    #[cfg(test)] // (the tests read the schedule; the links ask `due` and `next_due`)
     pub fn interval(&self, id: u32) -> Option<u64> {
-        self.intervals.get(&id).copied()
+        self.find(id).ok().map(|k| self.streams[k].interval)
     }
 
     /// SET_MESSAGE_INTERVAL: `interval_us` < 0 stops the stream, 0 restores its default, else
@@ -78,19 +99,28 @@ impl Streams {
         } else {
             (interval_us as u64).clamp(1000, 100_000_000)
         };
-        self.intervals.insert(id, iv);
-        self.next_due.remove(&id);
+        let stream = Stream {
+            id,
+            interval: iv,
+            next_due: None,
+        };
+        match self.find(id) {
+            Ok(k) => self.streams[k] = stream,
+            Err(k) => self.streams.insert(k, stream),
+        }
     }
 
     /// Messages per simulated second the streams ask for.
     fn demand(&self) -> f64 {
-        self.intervals
-            .values()
-            .filter(|iv| **iv > 0)
-            .map(|iv| 1e6 / *iv as f64)
+        self.streams
+            .iter()
+            .map(|s| s.interval)
+            .filter(|iv| *iv > 0)
+            .map(|iv| 1e6 / iv as f64)
             .sum()
     }
 
+    #[cfg(test)]
     pub fn decimation(&self) -> f64 {
         self.decimation
     }
@@ -129,21 +159,41 @@ impl Streams {
         None
     }
 
+    /// When the next stream is due, simulated µs: 0 when one is on and not sent yet, u64::MAX
+    /// when none is on.
+    pub fn next_due(&self) -> u64 {
+        self.streams
+            .iter()
+            .filter(|s| s.interval > 0)
+            .map(|s| s.next_due.unwrap_or(0))
+            .min()
+            .unwrap_or(u64::MAX)
+    }
+
     /// The streams due at simulated time `sim_us` (wall clock `wall_s`, any origin), in id order,
     /// and a notice when decimation begins.
     pub fn due(&mut self, sim_us: u64, wall_s: f64) -> (Vec<u32>, Option<String>) {
         let notice = self.measure(sim_us, wall_s);
         let mut ids = Vec::new();
-        for (&id, &iv) in &self.intervals {
+        let decimation = self.decimation;
+        for s in &mut self.streams {
+            let iv = s.interval;
             if iv == 0 {
                 continue;
             }
-            let effective = (iv as f64 * self.decimation) as u64;
-            let due = self.next_due.get(&id).copied().unwrap_or(0);
-            // a due time further ahead than one interval: the clock went back (a new simulation)
-            if sim_us >= due || due > sim_us.saturating_add(effective) {
-                self.next_due.insert(id, sim_us.saturating_add(effective));
-                ids.push(id);
+            let effective = ((iv as f64 * decimation) as u64).max(1);
+            let due = s.next_due;
+            // none yet (just turned on), or further ahead than two intervals (what a fresh
+            // stream waits at most): the clock went back (a new simulation). It goes out now,
+            // and again a whole interval or more from now
+            let fresh = due.is_none_or(|d| d > sim_us.saturating_add(2 * effective));
+            if fresh || due.is_some_and(|d| sim_us >= d) {
+                // then on the multiples of the interval: streams of one rate fall due together
+                // on every link, so the links wake once for all of them rather than once each
+                let ahead = if fresh { 2 * effective - 1 } else { effective };
+                let next = sim_us.saturating_add(ahead) / effective;
+                s.next_due = Some(next.saturating_mul(effective));
+                ids.push(s.id);
             }
         }
         (ids, notice)
@@ -195,6 +245,31 @@ mod tests {
         let ratio = c[&30] as f64 / c[&1] as f64;
         assert!((ratio - 10.0).abs() < 1.0, "{c:?}");
         assert!((s.speed() - 300.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn links_started_apart_send_their_streams_at_the_same_instants() {
+        // two links polled every 4 ms, the second from 36 ms on: after each one's first
+        // message a stream falls due on the multiples of its interval on both
+        let (mut a, mut b) = (Streams::default(), Streams::default());
+        let (mut sent_a, mut sent_b) = (Vec::new(), Vec::new());
+        for k in 0..500u64 {
+            let t = k * 4000;
+            if a.due(t, t as f64 * 1e-6).0.contains(&30) {
+                sent_a.push(t);
+            }
+            if k >= 9 && b.due(t, t as f64 * 1e-6).0.contains(&30) {
+                sent_b.push(t);
+            }
+        }
+        // the first message at once, the next a whole interval or more later, on the grid
+        assert_eq!(&sent_b[..3], &[36_000, 100_000, 152_000]);
+        assert_eq!(&sent_a[..3], &[0, 52_000, 100_000]);
+        assert!(sent_a[1..].iter().all(|t| t % 50_000 <= 4000), "{sent_a:?}");
+        assert_eq!(sent_a[2..], sent_b[1..], "the 20 Hz ATTITUDE out of phase");
+        // the next due time is what the link waits for
+        assert_eq!(a.next_due(), 2_000_000);
+        assert_eq!(Streams::default().next_due(), 0);
     }
 
     #[test]

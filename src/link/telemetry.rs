@@ -1,5 +1,8 @@
 //! What the control loop tells the ground-station links, and the MAVLink messages made of it.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, Weak};
+
 use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
@@ -9,6 +12,53 @@ use crate::control::VehicleState;
 use crate::estimation::{EstimatorStatus, GpsInput};
 use crate::model::geodesy::GeoPoint;
 use crate::model::Euler;
+
+/// When the links next need a snapshot, in simulated time: each link keeps a slot set to when
+/// its next stream falls due. The control loop wakes the links with a snapshot only then or when
+/// the vehicle's state changed; otherwise it replaces the snapshot without waking them (a link
+/// woken by anything else reads the latest). It travels in the snapshot, the one thing the
+/// control loop and the links share from the start.
+#[derive(Clone, Debug, Default)]
+pub struct StreamDemand(Arc<Mutex<Vec<Weak<AtomicU64>>>>);
+
+/// One link's due time in a [`StreamDemand`], µs (u64::MAX: no stream on).
+#[derive(Debug)]
+pub struct DemandSlot(Arc<AtomicU64>);
+
+impl StreamDemand {
+    /// A new link's slot, due at once (its streams start with the first snapshot).
+    pub fn slot(&self) -> DemandSlot {
+        let slot = Arc::new(AtomicU64::new(0));
+        let mut slots = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        slots.retain(|w| w.strong_count() > 0);
+        slots.push(Arc::downgrade(&slot));
+        DemandSlot(slot)
+    }
+
+    /// The earliest due time of the links' slots, µs; None when no link has one (then every
+    /// snapshot wakes, as nobody said what it needs).
+    pub fn earliest(&self) -> Option<u64> {
+        let slots = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        slots
+            .iter()
+            .filter_map(|w| w.upgrade())
+            .map(|s| s.load(Ordering::Relaxed))
+            .min()
+    }
+}
+
+impl DemandSlot {
+    pub fn set(&self, due_us: u64) {
+        self.0.store(due_us, Ordering::Relaxed);
+    }
+}
+
+/// A channel, not state: two snapshots are alike whatever demand they carry.
+impl PartialEq for StreamDemand {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
 
 /// A copy of the vehicle's state for the links, taken by the control loop.
 #[derive(Clone, Debug, PartialEq)]
@@ -33,6 +83,8 @@ pub struct Snapshot {
     pub battery: crate::autopilot::battery::BatteryState,
     /// MISSION_CURRENT's numbers.
     pub mission: crate::commander::mission::MissionStatus,
+    /// When the links want the next one.
+    pub demand: StreamDemand,
 }
 
 impl Default for Snapshot {
@@ -52,6 +104,7 @@ impl Default for Snapshot {
             terminated: false,
             battery: Default::default(),
             mission: Default::default(),
+            demand: StreamDemand::default(),
         }
     }
 }
@@ -363,4 +416,26 @@ pub fn altitude(s: &Snapshot) -> MavMessage {
         altitude_terrain: f32::NAN,
         bottom_clearance: f32::NAN,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_demand_is_the_earliest_slot_of_the_links_still_there() {
+        let d = StreamDemand::default();
+        assert_eq!(d.earliest(), None);
+        let (a, b) = (d.slot(), d.clone().slot());
+        assert_eq!(d.earliest(), Some(0));
+        a.set(60_000);
+        b.set(40_000);
+        assert_eq!(d.earliest(), Some(40_000));
+        drop(b);
+        assert_eq!(d.earliest(), Some(60_000));
+        a.set(u64::MAX);
+        assert_eq!(d.earliest(), Some(u64::MAX));
+        drop(a);
+        assert_eq!(d.earliest(), None);
+    }
 }

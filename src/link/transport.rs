@@ -27,6 +27,21 @@ pub trait Transport {
     /// (adapted to how soon answers came lately); zero turns it off. Transports that cannot
     /// spin ignore it.
     fn set_spin(&mut self, _limit: Duration) {}
+    /// Datagrams this end dropped or refused below the MAVLink layer (shared memory: a full
+    /// ring, an oversized datagram, a slot no peer should write).
+    fn dropped_datagrams(&self) -> u64 {
+        0
+    }
+    /// When the last datagram `recv` returned arrived (None: this transport does not stamp
+    /// arrivals; the caller's own clock at the return is all there is).
+    fn last_arrival(&self) -> Option<Instant> {
+        None
+    }
+    /// Asks the transport to stamp arrivals from now on; true when it does (then
+    /// `last_arrival` answers, and a paced caller may take what came while it slept).
+    fn stamp_arrivals(&mut self) -> bool {
+        false
+    }
 }
 
 /// How long a receive busy-polls before it blocks: long enough to catch an answer that comes
@@ -46,6 +61,11 @@ impl SpinBudget {
             limit,
             budget: limit,
         }
+    }
+
+    /// The most any receive may spin (zero: spinning is off).
+    pub fn limit(&self) -> Duration {
+        self.limit
     }
 
     /// How long the next receive may spin.
@@ -74,6 +94,37 @@ pub struct UdpTransport {
     spin: SpinBudget,
     /// The SO_RCVTIMEO now set (None: not yet).
     read_timeout: Option<Duration>,
+    /// SO_TIMESTAMPNS is on: each datagram comes with the kernel's arrival time.
+    stamping: bool,
+    /// The last datagram's arrival (stamping) on this process's monotonic clock.
+    arrival: Option<Instant>,
+}
+
+/// Room for one SCM_TIMESTAMPNS control message (a timespec), aligned for cmsghdr.
+#[repr(C, align(8))]
+struct StampBuf([u8; 64]);
+
+/// The arrival time a datagram's SCM_TIMESTAMPNS gives (the realtime clock) on the monotonic
+/// clock, by how long ago it was: a step of the realtime clock between the two readings is the
+/// only error.
+fn arrival_instant(stamp: libc::timespec) -> Instant {
+    let now = Instant::now();
+    let real = clock_ns(libc::CLOCK_REALTIME) as i128;
+    let ago = (real - (stamp.tv_sec as i128 * 1_000_000_000 + stamp.tv_nsec as i128))
+        .clamp(0, 1_000_000_000_000) as u64;
+    now.checked_sub(Duration::from_nanos(ago)).unwrap_or(now)
+}
+
+/// A clock's reading, ns: CLOCK_REALTIME against SO_TIMESTAMPNS, CLOCK_MONOTONIC for the
+/// shared-memory slots' posting times.
+pub(crate) fn clock_ns(clock: libc::clockid_t) -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid timespec to fill
+    unsafe { libc::clock_gettime(clock, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// Waits this long or longer block in one `recvfrom` under SO_RCVTIMEO (one syscall per
@@ -150,6 +201,8 @@ impl UdpTransport {
             buf: vec![0; 65536],
             spin: SpinBudget::default(),
             read_timeout: None,
+            stamping: false,
+            arrival: None,
         })
     }
 
@@ -193,16 +246,20 @@ impl UdpTransport {
         let mut ss: libc::sockaddr_storage = unsafe { std::mem::zeroed() };
         let mut len = std::mem::size_of::<libc::sockaddr_storage>() as libc::socklen_t;
         let flags = if dont_wait { libc::MSG_DONTWAIT } else { 0 };
-        // SAFETY: the buffer and the address storage are ours and as long as said
-        let n = unsafe {
-            libc::recvfrom(
-                self.socket.as_raw_fd(),
-                self.buf.as_mut_ptr() as *mut libc::c_void,
-                self.buf.len(),
-                flags,
-                &mut ss as *mut _ as *mut libc::sockaddr,
-                &mut len,
-            )
+        let n = if self.stamping {
+            self.recv_stamped(&mut ss, &mut len, flags)
+        } else {
+            // SAFETY: the buffer and the address storage are ours and as long as said
+            unsafe {
+                libc::recvfrom(
+                    self.socket.as_raw_fd(),
+                    self.buf.as_mut_ptr() as *mut libc::c_void,
+                    self.buf.len(),
+                    flags,
+                    &mut ss as *mut _ as *mut libc::sockaddr,
+                    &mut len,
+                )
+            }
         };
         if n >= 0 {
             return match socket_addr_of(&ss) {
@@ -214,6 +271,51 @@ impl UdpTransport {
             std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted => Poll::Empty,
             _ => Poll::Failed,
         }
+    }
+
+    /// One recvmsg that also takes the datagram's SCM_TIMESTAMPNS into `arrival` (the
+    /// receive's own return time when the kernel gave none).
+    fn recv_stamped(
+        &mut self,
+        ss: &mut libc::sockaddr_storage,
+        len: &mut libc::socklen_t,
+        flags: libc::c_int,
+    ) -> isize {
+        use std::os::fd::AsRawFd;
+        let mut iov = libc::iovec {
+            iov_base: self.buf.as_mut_ptr() as *mut libc::c_void,
+            iov_len: self.buf.len(),
+        };
+        let mut control = StampBuf([0; 64]);
+        // SAFETY: a zeroed msghdr is valid; every pointer set below outlives the call
+        let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
+        msg.msg_name = ss as *mut _ as *mut libc::c_void;
+        msg.msg_namelen = *len;
+        msg.msg_iov = &mut iov;
+        msg.msg_iovlen = 1;
+        msg.msg_control = control.0.as_mut_ptr() as *mut libc::c_void;
+        msg.msg_controllen = control.0.len() as _;
+        // SAFETY: msg describes buffers of ours, as long as said
+        let n = unsafe { libc::recvmsg(self.socket.as_raw_fd(), &mut msg, flags) };
+        if n < 0 {
+            return n;
+        }
+        *len = msg.msg_namelen;
+        let mut arrival = None;
+        // SAFETY: the kernel filled msg_control with msg_controllen bytes of cmsghdrs, walked
+        // with the libc macros; a timespec is read unaligned from its data
+        unsafe {
+            let mut c = libc::CMSG_FIRSTHDR(&msg);
+            while !c.is_null() {
+                if (*c).cmsg_level == libc::SOL_SOCKET && (*c).cmsg_type == libc::SCM_TIMESTAMPNS {
+                    let t = std::ptr::read_unaligned(libc::CMSG_DATA(c) as *const libc::timespec);
+                    arrival = Some(arrival_instant(t));
+                }
+                c = libc::CMSG_NXTHDR(&msg, c);
+            }
+        }
+        self.arrival = Some(arrival.unwrap_or_else(Instant::now));
+        n
     }
 
     /// Blocks in one recvfrom for up to `wait` (a multiple of [`COARSE_WAIT`]).
@@ -308,6 +410,30 @@ impl Transport for UdpTransport {
         self.socket
             .local_addr()
             .expect("a bound socket has an address")
+    }
+
+    fn last_arrival(&self) -> Option<Instant> {
+        // (set only by a stamped receive)
+        self.arrival
+    }
+
+    fn stamp_arrivals(&mut self) -> bool {
+        use std::os::fd::AsRawFd;
+        if !self.stamping {
+            let on: libc::c_int = 1;
+            // SAFETY: an int option on our socket
+            let r = unsafe {
+                libc::setsockopt(
+                    self.socket.as_raw_fd(),
+                    libc::SOL_SOCKET,
+                    libc::SO_TIMESTAMPNS,
+                    (&on as *const libc::c_int).cast(),
+                    std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+                )
+            };
+            self.stamping = r == 0;
+        }
+        self.stamping
     }
 }
 
@@ -529,6 +655,36 @@ mod tests {
             let (ss, len) = sockaddr_of(a);
             assert!(len as usize <= std::mem::size_of::<libc::sockaddr_storage>());
             assert_eq!(socket_addr_of(&ss), Some(a));
+        }
+    }
+
+    #[test]
+    fn a_stamping_transport_gives_each_datagram_its_arrival_time() {
+        let mut t = UdpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        let sender = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let hb = super::super::codec::encode_v2(
+            super::super::codec::header(1, 1, 0),
+            &MavMessage::HEARTBEAT(Default::default()),
+        );
+        sender.send_to(&hb, t.local_addr()).unwrap();
+        assert!(t.recv(Duration::from_secs(10)).is_some());
+        assert_eq!(t.last_arrival(), None, "not stamping yet");
+        assert!(t.stamp_arrivals());
+        for _ in 0..3 {
+            let before = Instant::now();
+            sender.send_to(&hb, t.local_addr()).unwrap();
+            // the datagram waits in the socket: its stamp is when it came, not when it is taken
+            assert!(t.wait_readable(Duration::from_secs(10)));
+            let ready = Instant::now();
+            let (from, batch) = t.recv(Duration::from_secs(10)).expect("the datagram");
+            assert_eq!(
+                (from, batch.messages.len()),
+                (sender.local_addr().unwrap(), 1)
+            );
+            let at = t.last_arrival().expect("a stamp");
+            // the realtime-to-monotonic conversion is good to well under a millisecond
+            assert!(at + Duration::from_millis(1) >= before, "{before:?} {at:?}");
+            assert!(at <= ready + Duration::from_millis(1), "{ready:?} {at:?}");
         }
     }
 

@@ -158,6 +158,7 @@ pub const PARAMS: &[ParamDef] = &[
     float("MPC_XY_CRUISE", 5.0, 0.5, 20.0, "m/s", "Horizontal speed of a reposition, a return and a mission leg"),
     float("MPC_VEL_MANUAL", 10.0, 0.5, 20.0, "m/s", "Horizontal speed at full stick in POSCTL"),
     float("MPC_ACC_HOR", 3.0, 0.5, 15.0, "m/s²", "Horizontal acceleration limit of auto modes"),
+    float("MPC_JERK_AUTO", 4.0, 1.0, 80.0, "m/s³", "Jerk limit of auto modes: how fast the reference's acceleration may change (S-curve starts, brakes and corners)"),
     float("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "deg/s", "Yaw rate at full stick in POSCTL and ALTCTL"),
     float("RTL_RETURN_ALT", 60.0, 0.0, 1000.0, "m", "Return to launch: climb to this height above home first if lower"),
     float("RTL_DESCEND_ALT", 30.0, 2.0, 500.0, "m", "Return to launch: descend to this height above home over home, then land"),

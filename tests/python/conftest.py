@@ -2,10 +2,10 @@
 
 import ctypes
 import os
-import random
 import signal
 import socket
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +13,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink speaks MAVLink 1 unless told otherwise
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tools"))
+import host  # noqa: E402
 BIN_DIR = Path(os.environ.get("KESTREL_BIN_DIR", ROOT / "target" / "release"))
 
 
@@ -23,36 +25,11 @@ def binary(name: str) -> Path:
     return path
 
 
-_handed_out = set()
-
-
 def free_port(tcp: bool = True) -> int:
-    """A free loopback port (UDP, and TCP too unless told otherwise) for a process to bind.
-
-    Chosen at random below the kernel's ephemeral range, so that no socket bound to port 0 (ours,
-    pymavlink's, the autopilot's, another suite's) can take it between now and the process
-    binding it; two suites running side by side pick from some 10 000 ports independently. Use it
-    only for addresses a child process must bind itself: sockets the harness owns bind port 0."""
-    low = 20000
-    try:
-        low = min(low, int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0]) - 5000)
-    except (OSError, ValueError, IndexError):
-        pass
-    rng = random.SystemRandom()
-    for _ in range(1000):
-        port = rng.randrange(max(1024, low - 10000), low)
-        if port in _handed_out:
-            continue
-        kinds = [socket.SOCK_DGRAM, socket.SOCK_STREAM] if tcp else [socket.SOCK_DGRAM]
-        try:
-            for kind in kinds:
-                with socket.socket(socket.AF_INET, kind) as s:
-                    s.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        _handed_out.add(port)
-        return port
-    raise RuntimeError("no free loopback port")
+    """A free loopback port (UDP, and TCP too unless told otherwise) for a process to bind
+    (tools/host.py: picked below the ephemeral range, never handed out twice). Use it only for
+    addresses a child process must bind itself: sockets the harness owns bind port 0."""
+    return host.free_port(tcp=tcp)
 
 
 free_udp_port = free_port

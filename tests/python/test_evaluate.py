@@ -109,7 +109,9 @@ def test_scenarios_and_vehicles_are_valid_toml():
 def test_mission_metrics_of_a_square_flown_off_by_a_known_amount():
     import run_mission
     plan, _ = run_mission.shifted(run_mission.load(ROOT / scenarios.SQUARE_PLAN), run_mission.PLANT_HOME)
-    corners = [(0, 0), (20, 0), (20, 20), (0, 20), (0, 0)]
+    # the plan's own corners on the WGS-84 tangent plane (its file's 20 m are 19.997 m by 20.059 m there)
+    corners = [ne for ne in run_mission.legs_ne(plan, run_mission.PLANT_HOME) if ne is not None][:5]
+    assert corners[0] == (0.0, 0.0) and corners[2] == pytest.approx((20.0, 20.0), abs=0.1)
     # 5 m/s along each side, the north leg 0.3 m to the east of its segment, 10 m up
     t, x, y, vn, ve, reached, now = [], [], [], [], [], [(0, 0.0)], 0.0
     for k, ((n0, e0), (n1, e1)) in enumerate(zip(corners, corners[1:])):
@@ -177,7 +179,7 @@ def test_short_evaluation_and_campaign_on_a_local_dask_cluster(tmp_path):
         if r["scenario"] == "S6":
             m = r["mission"]
             # every corner reached, landed and disarmed; on ground truth each leg within 0.25 m
-            # of the planned segment (measured 0.07-0.10 m) at up to 5 m/s (MPC_XY_CRUISE)
+            # of the planned segment (measured 0.19-0.23 m: the corners are flown through at PX4's corner speed) at up to 5 m/s (MPC_XY_CRUISE)
             assert m["completed"] and m["corners_reached"] == m["corners"] == 4, m
             assert sorted(m["legs"]) == ["0->1", "1->2", "2->3", "3->4"], m["legs"]
             assert m["worst_leg_max_m"] < 0.25, m["legs"]
@@ -198,6 +200,14 @@ def test_short_evaluation_and_campaign_on_a_local_dask_cluster(tmp_path):
     assert png.startswith(b"\x89PNG") and len(png) > 20_000
     s1 = next(r for r in results if r["scenario"] == "S1")
     assert metrics.load_truth(out / "runs" / s1["name"] / "truth.csv")["time_s"][-1] == pytest.approx(75.0)
+    # flown under the simulation hold, a job is the same flight on every run: the same truth bytes
+    again = tmp_path / "again"
+    assert evaluate.main(["--out", str(again), "--scenarios", "S1,S6", "--sources", "truth", "--controllers", "pid",
+                          "--no-s7", "--workers", "2", "--quiet", "--no-plots"]) == 0
+    for r in results:
+        if r["controller"] == "pid":
+            first, second = (d / "runs" / r["name"] / "truth.csv" for d in (out, again))
+            assert first.read_bytes() == second.read_bytes(), f"{r['name']}: two truth logs"
 
     out = tmp_path / "campaign"
     code = evaluate.main(["--out", str(out), "--scenarios", "S1", "--sources", "truth", "--campaign", "2",

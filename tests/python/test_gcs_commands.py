@@ -5,6 +5,8 @@ failsafe, the battery, and the mission protocol's empty answers. Lockstep, the p
 seed; waits in simulated time."""
 
 import math
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +14,8 @@ from flight import (ARM, CAPABILITIES, CHANGE_SPEED, LAND, FRAME_GLOBAL, FRAME_G
                     MISSION_START, NAN, POSITION_ONLY, PREARM_CHECKS, REPOSITION, REQUEST_MESSAGE, RTL, SET_HOME,
                     SET_INTERVAL, SET_MODE, STORAGE, TAKEOFF, VELOCITY_ONLY, Joystick, Offboard, home, ne_between,
                     offset, position, statustexts_since, take_off)
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+import run_mission  # noqa: E402  (its KES_CMD_SIM_HOLD client)
 from sitl import (ACCEPTED, ARMED, DENIED, LANDING, MODES, ON_GROUND, PREARM_CHECK, TEMPORARILY_REJECTED,
                   UNSUPPORTED, Sitl, mode_name, protocol_version)
 
@@ -310,8 +314,11 @@ def test_takeoff_altitude_meanings(spawn, tmp_path, how):
 # --- go-to, change altitude, speed, pause -----------------------------------------------------------
 
 @pytest.mark.timeout(180)
-def test_reposition_goto_change_altitude_change_speed_and_pause(spawn, tmp_path):
-    sitl = Sitl(spawn, tmp_path, speed=FLIGHT_SPEED)
+@pytest.mark.parametrize("source", ["estimator", "truth"])
+def test_reposition_goto_change_altitude_change_speed_and_pause(spawn, tmp_path, source):
+    # flown on the estimator (as by default) and on ground truth (--truth: the reference and the
+    # controllers alone, without the estimate's lag)
+    sitl = Sitl(spawn, tmp_path, *(["--truth"] if source == "truth" else []), speed=FLIGHT_SPEED, truth_log=True)
     take_off(sitl, 5.0)
     lat0, lon0, home_alt = home(sitl)
     lat, lon, amsl, _ = position(sitl)
@@ -327,21 +334,27 @@ def test_reposition_goto_change_altitude_change_speed_and_pause(spawn, tmp_path)
     assert sitl.command(REPOSITION, -1, 1, 0, NAN, NAN, NAN, home_alt + 12.0) == ACCEPTED
     up = sitl.wait_global("at 12 m above home (change altitude)", lambda g: abs(g.relative_alt - 12000) < 300, sim_s=20.0)
     assert math.hypot(*ne_between(goal[0], goal[1], up.lat * 1e-7, up.lon * 1e-7)) < 1.5, "NaN lat/lon moved the vehicle"
-    # DO_CHANGE_SPEED 2 m/s ground speed, then a go-to 20 m east: no faster than 2 m/s (+10 %)
+    # DO_CHANGE_SPEED 2 m/s ground speed, then a go-to 20 m east, its top speed checked on the
+    # plant's truth at the end
     assert sitl.command(CHANGE_SPEED, 1, 2.0, -1) == ACCEPTED
     east = offset(goal[0], goal[1], 0.0, 20.0)
+    t_east = sitl.sim_ms / 1000.0
     assert sitl.command(REPOSITION, -1, 1, 0, NAN, east[0], east[1], home_alt + 12.0) == ACCEPTED
-    speeds = []
-    sitl.wait("within 1 m of the point 20 m east",
-              lambda m: m.get_type() == "LOCAL_POSITION_NED" and speeds.append(math.hypot(m.vx, m.vy)) is None
+    sitl.wait("within 1 m of the point 20 m east", lambda m: m.get_type() == "LOCAL_POSITION_NED"
               and math.hypot(*ne_between(east[0], east[1], *position_of(sitl))) < 1.0, sim_s=40.0)
-    assert 1.7 < max(speeds) < 2.3, f"top speed {max(speeds):.2f} m/s after DO_CHANGE_SPEED 2 (bound 15 %)"
-    # pause (all NaN, QGC's): stops where it is, mid-way
+    t_there = sitl.sim_ms / 1000.0
+    # pause (all NaN, QGC's): stops where it is, mid-way. The go-to back and the pause are sent
+    # while the simulation is held (KES_CMD_SIM_HOLD), 2 s of simulated time apart: at 20x a
+    # loaded machine could otherwise deliver the pause when the vehicle is nearly there
     back = offset(goal[0], goal[1], 0.0, 0.0)
+    held = run_mission.sim_hold(sitl, 0.0)
     assert sitl.command(CHANGE_SPEED, 1, -2, -1) == ACCEPTED  # -2: back to the default (MPC_XY_CRUISE)
     assert sitl.command(REPOSITION, -1, 1, 0, NAN, back[0], back[1], home_alt + 12.0) == ACCEPTED
-    sitl.wait_position("moving faster than 3 m/s", lambda p: math.hypot(p.vx, p.vy) > 3.0, sim_s=10.0)
+    run_mission.sim_hold(sitl, held + 2.0)
+    moving = sitl.last["LOCAL_POSITION_NED"]
+    assert math.hypot(moving.vx, moving.vy) > 3.0, f"2 s into the go-to back: {math.hypot(moving.vx, moving.vy):.2f} m/s"
     assert sitl.command(REPOSITION, -1, 1, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    assert sitl.command(run_mission.KES_CMD_SIM_HOLD, -1) == ACCEPTED
     t0 = sitl.sim_ms
     sitl.wait_position("stopped after the pause (below 0.2 m/s)", lambda p: math.hypot(p.vx, p.vy) < 0.2, sim_s=6.0)
     where = position(sitl)
@@ -350,6 +363,15 @@ def test_reposition_goto_change_altitude_change_speed_and_pause(spawn, tmp_path)
     sitl.wait_for(3.0)
     later = position(sitl)
     assert math.hypot(*ne_between(where[0], where[1], later[0], later[1])) < 0.5, "not holding after the pause"
+    # what the vehicle really flew on the go-to east (the plant's truth at every step): the
+    # jerk-limited reference (MPC_JERK_AUTO 4 m/s³) peaks at 2.02-2.04 m/s on ground truth and
+    # at 2.20-2.38 m/s on the estimator (the estimate's error on top), 30 runs each at a load
+    # average of 5-7 on 2 cores; the bounds leave that margin. (The reference stepping its
+    # acceleration 0 -> 3 m/s² had overshot to 2.23-2.33 and 2.42-2.55 m/s.)
+    sitl.proc.stop()
+    top = max(math.hypot(r["vn_mps"], r["ve_mps"]) for r in sitl.truth() if t_east <= r["time_s"] <= t_there)
+    bound = {"estimator": 2.45, "truth": 2.10}[source]
+    assert 1.8 < top < bound, f"true top speed {top:.2f} m/s after DO_CHANGE_SPEED 2 on the {source} (bound {bound})"
 
 
 def position_of(c):

@@ -1,10 +1,10 @@
-"""tools/run_mission.py: the square plan (and each other example plan: lawnmower, DO_JUMP loop, fenced)
+"""tools/run_mission.py: the square plan (and each other example plan: lawnmower, DO_JUMP loop, fenced, the square turned 30° off north)
 flown end to end on its own SITL at --speed max with a
 fixed seed (exit 0, every item reached, each leg within 1.5 m of its line by the plant's truth,
 the JSON report and the PNG written); flown twice with the same seed it gives the same truth log
 byte for byte, with another seed another; a QGC WPL 110 file read into the same items as the
 equivalent .plan; attached to a SITL someone else started (--connect), it flies the square,
-measures the legs from the truth that SITL's plant streams (within 1.0 m), says it was attached
+measures the legs from the truth that SITL's plant streams (within 1.5 m), says it was attached
 (no truth hash) and leaves that SITL running, landed and disarmed. And
 the control loop's simulation hold the runner drives (KES_CMD_SIM_HOLD): the clock stands while
 held, a command sent while held applies at exactly the held sample, a release runs on, a retry
@@ -31,14 +31,14 @@ import run_mission  # noqa: E402
 SQUARE = ROOT / "tools" / "missions" / "square.plan"
 
 
-def fly_square(tmp_path, seed, name="square", timeout=110, plan=SQUARE):
+def fly_square(tmp_path, seed, name="square", timeout=110, plan=SQUARE, extra=()):
     """tools/run_mission.py on a plan (the square) at --speed max: (report, output dir)."""
     out = tmp_path / name
     env = dict(os.environ)
     env.setdefault("KESTREL_BIN_DIR", str(ROOT / "target" / "release"))
     # --own-sitl: never attach to a SITL someone else runs on the default ports
     run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(plan), "--own-sitl", "--speed", "max",
-                          "--seed", str(seed), "--out", str(out)], capture_output=True, text=True, timeout=timeout,
+                          "--seed", str(seed), "--out", str(out), *extra], capture_output=True, text=True, timeout=timeout,
                          env=env, cwd=tmp_path)
     print(run.stdout[-4000:], run.stderr[-4000:])
     report = json.loads((out / "report.json").read_text()) if (out / "report.json").exists() else {}
@@ -61,7 +61,7 @@ def test_the_square_plan_is_flown_and_reported(tmp_path):
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.parametrize("name", ["lawnmower", "jump", "fenced"])
+@pytest.mark.parametrize("name", ["lawnmower", "jump", "fenced", "square_30deg"])
 def test_every_other_example_plan_is_flown_to_its_end_with_its_report_and_picture(tmp_path, name):
     plan = ROOT / "tools" / "missions" / f"{name}.plan"
     report, out = fly_square(tmp_path, 1, name=name, plan=plan)
@@ -126,6 +126,9 @@ def test_the_same_plan_and_seed_give_the_same_truth_log(tmp_path):
     # the same schedule in simulated time, the same flight
     assert (a["holds_s"], a["reached"], a["legs"]) == (b["holds_s"], b["reached"], b["legs"])
     assert c["truth_sha256"] != a["truth_sha256"]
+    # the same MAVLink frames through shared memory instead of loopback UDP: the same flight
+    d, _ = fly_square(tmp_path, 1, "d", extra=("--hil-transport", "shm"))
+    assert d["truth_sha256"] == a["truth_sha256"], (a, d)
 
 
 def test_the_runner_picks_its_own_sitl_a_given_address_or_the_api_port_of_the_instance():
@@ -171,8 +174,13 @@ def test_attached_to_a_running_sitl_the_runner_flies_measures_from_its_truth_and
     n = len(json.loads(SQUARE.read_text())["mission"]["items"])
     assert sorted({r["seq"] for r in report["reached"]}) == list(range(n)) and report["not_reached"] == []
     assert len(report["legs"]) == 4, report["legs"]
+    # flown on the estimate, measured on truth: the cross-track carries the receiver's error (σ 0.3 m
+    # per axis, correlated over 60 s, 0.64-0.96 m in 10 runs), so the bound is the own-SITL runs' 1.5 m;
+    # the corners' times come from the truth's nearest approach (a late MISSION_ITEM_REACHED made
+    # 1.06-2.05 m legs of the next leg's start)
+    assert report["reached_from"].startswith("the truth's nearest approach"), report["reached_from"]
     for name, leg in report["legs"].items():
-        assert leg["samples"] > 100 and leg["max_m"] < 1.0, (name, leg)
+        assert leg["samples"] > 100 and leg["max_m"] < 1.5, (name, leg)
     assert report["left"] == "landed, disarmed" and (out / "report.png").stat().st_size > 10_000
     # the SITL runs on, landed and disarmed
     assert sitl.proc.proc.poll() is None

@@ -1,7 +1,12 @@
 """One flight of the evaluation: `kestrel sitl --speed max` in lockstep, flown by a pymavlink
 ground station with the harness of tests/python/sitl.py (every wait bounded in simulated and in
 wall time; commands resent as ground stations resend them; the process group killed at the end
-whatever happens), then measured from the plant's truth log."""
+whatever happens), then measured from the plant's truth log.
+
+The flight starts held (`--start-held`) and is driven by the simulation hold (KES_CMD_SIM_HOLD,
+as tools/run_mission.py drives it): parameters, arming, takeoff and landing are sent while the
+simulation stands at a sample and apply at exactly that sample, so a job gives the same truth
+log bytes on every run, however loaded the machine."""
 
 import contextlib
 import io
@@ -20,6 +25,7 @@ sys.path.insert(0, str(ROOT / "tests" / "python"))
 sys.path.insert(0, str(ROOT / "tools"))  # run_mission: the mission runner's plan reading, upload and legs
 os.environ.setdefault("MAVLINK20", "1")
 
+import run_mission as rm  # noqa: E402
 from conftest import Process  # noqa: E402
 from sitl import Sitl  # noqa: E402
 
@@ -107,7 +113,7 @@ def _fly_once(job, run_dir, instance):
     sc = job.scenario
     (run_dir / "scenario.toml").write_text(sc.toml)
     args = ["--controller", job.controller, "--seed", str(job.seed), "--scenario", str(run_dir / "scenario.toml"),
-            "--duration", f"{sc.duration:g}", "--instance", str(instance)]
+            "--duration", f"{sc.duration:g}", "--instance", str(instance), "--start-held"]
     if job.source == "truth":
         args.append("--truth")
     plant = list(sc.plant_args) + list(job.plant_args)
@@ -122,7 +128,10 @@ def _fly_once(job, run_dir, instance):
     try:
         with contextlib.redirect_stdout(console):
             sitl = Sitl(spawner, run_dir, *args, truth_log=True)
-            sitl.wait_ready(sim_limit_s=40)
+            # beats on the wall clock, as a ground station's: they must not (and do not) change the flight
+            sitl.heartbeat_wall_s = 1.0
+            sitl.wait_heartbeat()
+            held = rm.sim_hold(sitl, 0.0)  # --start-held: held at the second sample
             assert sitl.set_param("MIS_TAKEOFF_ALT", sc.takeoff_alt).param_value == sc.takeoff_alt
             assert sitl.set_param("COM_DISARM_PRFLT", 0.0).param_value == 0.0
             for name, value in job.params:
@@ -130,9 +139,9 @@ def _fly_once(job, run_dir, instance):
                 echo = sitl.set_param(name, float(value)).param_value
                 assert echo == struct.unpack("<f", struct.pack("<f", float(value)))[0], f"{name} refused: {echo}"
             if sc.kind == "mission":
-                mission = _fly_mission(sitl, sc)
+                mission = _fly_mission(sitl, sc, held)
             else:
-                t_ack, t_land = _fly_takeoff_and_event(sitl, sc)
+                t_ack, t_land = _fly_takeoff_and_event(sitl, sc, held)
             texts = list(sitl.texts)
     finally:
         with contextlib.redirect_stdout(console):
@@ -140,12 +149,10 @@ def _fly_once(job, run_dir, instance):
         (run_dir / "console.txt").write_text(console.getvalue())
     truth = metrics.load_truth(run_dir / "truth.csv")
     if sc.kind == "mission":
-        import run_mission
-
         # the autopilot's log has each item's simulated time exactly; the client's clock lags
         # the simulation at --speed max
         log = run_dir / "sitl.log"
-        exact = run_mission.logged_reached(log.read_text(errors="replace")) if log.exists() else []
+        exact = rm.logged_reached(log.read_text(errors="replace")) if log.exists() else []
         if exact:
             mission["reached"] = exact
         out = {"t_ack": mission["t0"], "t_land": mission["t_end"], "statustexts": texts[-20:],
@@ -173,25 +180,38 @@ def _fly_once(job, run_dir, instance):
     return out
 
 
-def _fly_takeoff_and_event(sitl, sc):
-    """Arm, take off and fly the scenario to its end (S5: land and disarm; the others: until the
-    plant's --duration ends the SITL). Returns the takeoff ACK's and the LAND ACK's simulated
-    times (NaN: no landing)."""
-    assert sitl.command(ARM, 1) == 0, "arming refused"
+def _step(sitl):
+    """Moves a held simulation on to the k-th next chance (a hold every HOLD_STEP_S s)."""
+    return lambda k: rm.sim_hold(sitl, k * rm.HOLD_STEP_S, sim_s=rm.HOLD_STEP_S)
+
+
+def _fly_takeoff_and_event(sitl, sc, held):
+    """From a hold: arm at the first chance the autopilot accepts, take off at that sample, and
+    fly the scenario to its end (S5: hold 36 s on, land there, hold on the disarm; the others:
+    run free until the plant's --duration ends the SITL). Returns the takeoff's and the
+    landing's simulated times (NaN: no landing), exact: the samples the commands applied at."""
+    step, k = _step(sitl), 0
+    while sitl.command(ARM, 1) != 0:
+        k += 1
+        if k * rm.HOLD_STEP_S > rm.READY_LIMIT_S:
+            raise RuntimeError(f"not ready to arm within {rm.READY_LIMIT_S:g} s: " + "; ".join(sitl.texts[-3:]))
+        held = step(k)
     assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == 0, "takeoff refused"
-    t_ack = sitl.sim_ms / 1000.0
+    t_ack = held
     t_land = math.nan
     if sc.kind == "flight":
-        sitl.wait_until(t_ack + 36.0)
+        t_land = rm.sim_hold(sitl, t_ack + 36.0, sim_s=36.0)
         assert sitl.command(LAND) == 0, "land refused"
-        t_land = sitl.sim_ms / 1000.0
-        sitl.wait_disarmed(40.0)
+        end = rm.sim_hold(sitl, t_land + 40.0, rm.HOLD_ON_DISARMED, sim_s=40.0)
+        if end >= t_land + 40.0 - 1e-3:
+            raise RuntimeError("not disarmed within 40 s of the landing: " + "; ".join(sitl.texts[-3:]))
     else:
         if t_ack + SETTLE_BEFORE_EVENT_S > sc.event_time:
-            raise EventTooEarly(f"takeoff ACK at {t_ack:.2f} s: too late for the event at {sc.event_time:g} s")
-        # the plant's --duration ends both processes: wait for that, bounded in wall
-        # time (the truth log then says whether the whole record was flown)
-        deadline = time.monotonic() + sitl.wall_bound(sc.duration - sitl.sim_ms / 1000.0 + 5.0)
+            raise EventTooEarly(f"takeoff at {t_ack:.2f} s: too late for the event at {sc.event_time:g} s")
+        rm.sim_hold(sitl, -1.0)  # run free: the plant's --duration ends both processes
+        # wait for that, bounded in wall time (the truth log then says whether the whole
+        # record was flown)
+        deadline = time.monotonic() + sitl.wall_bound(sc.duration - t_ack + 5.0)
         while sitl.proc.proc.poll() is None:
             if time.monotonic() > deadline:
                 sitl.fail("the end of the record", 0, deadline, f"not at {sc.duration:g} s of simulated time")
@@ -201,43 +221,15 @@ def _fly_takeoff_and_event(sitl, sc):
     return t_ack, t_land
 
 
-def _fly_mission(sitl, sc):
-    """S6: upload the plan (the mission runner's upload), AUTO.MISSION, arm, wait until the last
-    positional item is reached and the vehicle disarmed (bounded by the runner's budget for the
-    plan). Returns the plan, the (seq, simulated s) of each MISSION_ITEM_REACHED, the arming and
-    end times and the battery's charge drawn."""
-    import run_mission as rm
-
+def _fly_mission(sitl, sc, held):
+    """S6, from a hold, as tools/run_mission.py flies its own SITL (`fly_held`). Returns the plan,
+    the (seq, simulated s) of each MISSION_ITEM_REACHED, the arming and end times and the
+    battery's charge drawn."""
     plan, _ = rm.shifted(rm.load(ROOT / sc.plan), rm.PLANT_HOME)
-    for kind, name in ((rm.MISSION, "items"), (rm.FENCE, "fence"), (rm.RALLY, "rally")):
-        if plan[name] or kind == rm.MISSION:
-            result = rm.upload(sitl, plan[name], kind)
-            assert result == 0, f"upload of the {name} refused: MAV_MISSION_RESULT {result}"
-    reached, state = [], {"armed": False, "disarmed": False}
-
-    def watch(m):
-        t = m.get_type()
-        if t == "MISSION_ITEM_REACHED":
-            reached.append((int(m.seq), sitl.sim_ms / 1000.0))
-        elif t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != 6:
-            armed = bool(m.base_mode & 128)
-            state["disarmed"] = state["disarmed"] or (state["armed"] and not armed)
-            state["armed"] = state["armed"] or armed
-
-    sitl.watchers.append(watch)
-    b0 = sitl.fresh(BATTERY_STATUS, "BATTERY_STATUS")
-    assert sitl.set_mode("AUTO.MISSION") is not None, "AUTO.MISSION refused: " + "; ".join(sitl.texts[-3:])
-    assert sitl.command(ARM, 1) == 0, "arming refused: " + "; ".join(sitl.texts[-3:])
-    t0 = sitl.sim_ms / 1000.0
-    items = plan["items"]
-    last_nav = max(k for k, it in enumerate(items) if it["command"] in rm.POSITIONAL | {rm.RETURN})
-    budget = rm.sim_budget(plan, rm.legs_ne(plan, rm.PLANT_HOME))
-    sitl.wait("the end of the mission (the last item reached, disarmed)",
-              lambda _m: state["disarmed"] and any(s == last_nav for s, _ in reached), sim_s=budget)
-    t_end = sitl.sim_ms / 1000.0
-    b1 = sitl.fresh(BATTERY_STATUS, "BATTERY_STATUS")
+    flown = rm.fly_held(sitl, plan, held)
+    b0, b1 = flown["battery"]
     volts = [v / 1000.0 for b in (b0, b1) for v in b.voltages[:1] if 0 < v < 65535]
     mah = b1.current_consumed - max(b0.current_consumed, 0) if b1.current_consumed >= 0 else math.nan
-    return {"plan": plan, "reached": reached, "t0": t0, "t_end": t_end, "mAh": float(mah),
+    return {"plan": plan, "reached": flown["reached"], "t0": flown["t0"], "t_end": flown["t_end"], "mAh": float(mah),
             "volts": sum(volts) / len(volts) if volts else math.nan,
-            "corners": [k for k, it in enumerate(items) if it["command"] == rm.WAYPOINT]}
+            "corners": [k for k, it in enumerate(plan["items"]) if it["command"] == rm.WAYPOINT]}

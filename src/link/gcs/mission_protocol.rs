@@ -380,6 +380,12 @@ impl Protocol {
         self.upload.is_some()
     }
 
+    /// When `tick` has work for `link` next (the upload's request is due again), if ever.
+    pub fn deadline(&self, link: usize) -> Option<Instant> {
+        let u = self.upload.as_ref().filter(|u| u.peer.link == link)?;
+        Some(u.asked + ITEM_TIMEOUT)
+    }
+
     /// Stores a completed list (the control loop has it now) and tells its client.
     pub fn commit(&mut self, peer: Peer, kind: MissionKind, items: Vec<MissionItem>) -> Vec<Out> {
         let k = kind.index();

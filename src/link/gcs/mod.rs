@@ -209,6 +209,8 @@ pub struct GcsLink {
     params: Params,
     to_control: SyncSender<ToControl>,
     snapshot: Snapshot,
+    /// The streams' schedule; the control loop wakes the link with a snapshot when the earliest
+    /// is due (`next_stream_due`).
     streams: Streams,
     started: Instant,
     last_heartbeat: Option<Instant>,
@@ -731,6 +733,7 @@ impl GcsLink {
                 let known = heartbeat::message(id, &self.snapshot, self.config.system_id)
                     != Available::Unknown;
                 let result = if known {
+                    // due at once when on, not due at all when off
                     self.streams.set_interval(id, interval_us);
                     MavResult::MAV_RESULT_ACCEPTED
                 } else {
@@ -923,6 +926,16 @@ impl GcsLink {
         }
     }
 
+    /// When this link's next stream is due, simulated µs (u64::MAX: none is on).
+    pub fn next_stream_due(&self) -> u64 {
+        self.streams.next_due()
+    }
+
+    /// The simulated time of the snapshot this link has, µs.
+    pub fn snapshot_time(&self) -> u64 {
+        self.snapshot.time_us
+    }
+
     /// The control loop's latest state: what changed is said at once, then the streams due.
     pub fn on_snapshot(&mut self, s: Snapshot, now: Instant) {
         let first = self.snapshot.time_us == 0 && s.time_us > 0;
@@ -1044,6 +1057,20 @@ impl GcsLink {
         }
     }
 
+    /// When [`tick`](Self::tick) has work next: the next heartbeat, or the mission upload's
+    /// retry.
+    pub fn next_tick(&self) -> Instant {
+        let beat = self
+            .last_heartbeat
+            .map_or(self.started, |t| t + Duration::from_secs(1));
+        let upload = self
+            .missions
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .deadline(self.index);
+        upload.map_or(beat, |u| u.min(beat))
+    }
+
     /// The wall clock's work: the heartbeat every second (a GCS measures link loss in its own
     /// time), and Kestrel's name with the first one.
     pub fn tick(&mut self, now: Instant) {
@@ -1128,6 +1155,60 @@ mod tests {
             param6: p[5],
             param7: p[6],
         })
+    }
+
+    #[test]
+    fn the_link_says_when_its_next_stream_is_due_as_its_streams_schedule_them() {
+        let (mut l, _rx) = link();
+        let start = Instant::now();
+        let gcs: SocketAddr = "127.0.0.1:14550".parse().unwrap();
+        let interval = |id: f32, us: f32| {
+            frame(&command(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [id, us, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ))
+        };
+        assert_eq!(l.next_stream_due(), 0);
+        let (mut streamed_at, mut decimated) = (0, false);
+        for k in 1..4000u64 {
+            let t = k * 4000;
+            // real time, then 10x (decimated), then real time again
+            let wall_us = match k {
+                ..1500 => t,
+                1500..3000 => 1500 * 4000 + (k - 1500) * 400,
+                _ => 1500 * 4000 + 1500 * 400 + (k - 3000) * 4000,
+            };
+            let now = start + Duration::from_micros(wall_us);
+            match k {
+                700 => l.on_bytes(&interval(30.0, 10_000.0), gcs, now),
+                900 => l.on_bytes(&interval(32.0, -1.0), gcs, now),
+                1100 => l.on_bytes(&interval(32.0, 0.0), gcs, now),
+                3500 => l.on_bytes(&interval(31.0, 3_000.0), gcs, now),
+                _ => {}
+            }
+            sent(&mut l);
+            let due = l.next_stream_due();
+            let s = Snapshot {
+                time_us: t,
+                ..Snapshot::default()
+            };
+            // what the streams would send (some not yet available: no GPS, no home)
+            let wall = now.saturating_duration_since(l.started).as_secs_f64();
+            let mut streams = l.streams.clone();
+            let streamed = !streams.due(t, wall).0.is_empty();
+            // a lower decimation brings streams forward that were scheduled further apart: they
+            // go out at the next snapshot that wakes the link (never later than scheduled)
+            let sooner = streams.decimation() < l.streams.decimation();
+            l.on_snapshot(s, now);
+            assert!(
+                streamed == (t >= due) || streamed && sooner,
+                "at {t} µs, due {due}, streamed {streamed}"
+            );
+            streamed_at += streamed as u32;
+            decimated |= l.streams.decimation() > 1.5;
+        }
+        assert!(decimated);
+        assert!(streamed_at > 500, "{streamed_at}");
     }
 
     #[test]

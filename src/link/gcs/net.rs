@@ -1,6 +1,6 @@
 //! The links' shell: one tokio task per link on a small single-threaded runtime of its own
-//! thread. A task waits on its socket, the control loop's replies and telemetry, and a 100 ms
-//! tick at once, hands each event to its `GcsLink`, and sends what that queued — never blocking
+//! thread. A task waits on its socket, the control loop's replies and telemetry, and its clock's
+//! next work (a heartbeat, a retry) at once, hands each event to its `GcsLink`, and sends what that queued — never blocking
 //! (a full socket or connection queue drops the frame and counts it).
 
 use std::collections::HashMap;
@@ -16,8 +16,12 @@ use super::{GcsLink, LinkCounters, ToLink, MAX_TCP_CLIENTS};
 use crate::link::codec::StreamFramer;
 use crate::link::telemetry::Snapshot;
 
-/// How often a task looks at the stop flag and the wall clock.
-const TICK: Duration = Duration::from_millis(100);
+/// A task sleeps until its link's wall-clock work is due (the next heartbeat, a mission
+/// upload's retry), at most this long (it looks at the stop flag then): a fixed 100 ms tick
+/// woke the thread 10 times a second per link.
+const MAX_SLEEP: Duration = Duration::from_secs(1);
+/// A tick comes at least this long after the last one (the clock's work moves its time on).
+const MIN_TICK: Duration = Duration::from_millis(1);
 /// Frames queued for one TCP client at most; beyond, dropped (a stalled client must not hold
 /// the link).
 const TCP_QUEUE: usize = 512;
@@ -92,9 +96,23 @@ pub fn spawn(
         .name("links".into())
         .spawn(move || {
             runtime.block_on(async move {
+                // one waiter on the control loop's snapshots, which wakes the link tasks from
+                // this thread: with each task waiting on it, one snapshot woke the thread once
+                // per task
+                let (woken_tx, woken) = watch::channel(());
+                if let Some(t) = tasks.first() {
+                    let mut upstream = t.telemetry.clone();
+                    tokio::spawn(async move {
+                        while upstream.changed().await.is_ok() {
+                            upstream.borrow_and_update();
+                            woken_tx.send_replace(());
+                        }
+                        // woken_tx goes: the links see the telemetry closed
+                    });
+                }
                 let mut handles = Vec::new();
                 for t in tasks {
-                    handles.push(tokio::spawn(run(t, stop.clone())));
+                    handles.push(tokio::spawn(run(t, woken.clone(), stop.clone())));
                 }
                 let mut out = Vec::new();
                 for h in handles {
@@ -107,13 +125,24 @@ pub fn spawn(
         })
 }
 
-async fn run(t: LinkTask, stop: Arc<AtomicBool>) -> GcsLink {
+/// A link's view of the snapshots: the latest (read when it wakes) and the signal that one was
+/// sent to wake the links.
+struct Telemetry {
+    latest: watch::Receiver<Snapshot>,
+    woken: watch::Receiver<()>,
+}
+
+async fn run(t: LinkTask, woken: watch::Receiver<()>, stop: Arc<AtomicBool>) -> GcsLink {
     let LinkTask {
         link,
         socket,
         replies,
         telemetry,
     } = t;
+    let telemetry = Telemetry {
+        latest: telemetry,
+        woken,
+    };
     match socket {
         Socket::Udp(s) => match tokio::net::UdpSocket::from_std(s) {
             Ok(s) => run_udp(link, s, replies, telemetry, stop).await,
@@ -132,6 +161,16 @@ async fn run(t: LinkTask, stop: Arc<AtomicBool>) -> GcsLink {
     }
 }
 
+/// Brings the link up to the latest snapshot before it answers a client: the control loop
+/// replaces it without waking the links when no stream is due, so what the link holds may be
+/// older (offboard setpoints are converted with it, requested messages made of it).
+fn refresh(link: &mut GcsLink, telemetry: &Telemetry, now: Instant) {
+    if telemetry.latest.borrow().time_us != link.snapshot_time() {
+        let s = telemetry.latest.borrow().clone();
+        link.on_snapshot(s, now);
+    }
+}
+
 /// What woke a task.
 enum Event {
     Reply(ToLink),
@@ -145,17 +184,17 @@ enum Event {
 async fn common(
     replies: &mut mpsc::UnboundedReceiver<ToLink>,
     replies_open: bool,
-    telemetry: &mut watch::Receiver<Snapshot>,
+    telemetry: &mut Telemetry,
     telemetry_open: bool,
-    tick: &mut tokio::time::Interval,
+    tick_at: Instant,
 ) -> Event {
     tokio::select! {
         biased;
         m = replies.recv(), if replies_open => m.map_or(Event::RepliesClosed, Event::Reply),
-        r = telemetry.changed(), if telemetry_open => {
+        r = telemetry.woken.changed(), if telemetry_open => {
             if r.is_ok() { Event::Snapshot } else { Event::TelemetryClosed }
         }
-        _ = tick.tick() => Event::Tick,
+        _ = tokio::time::sleep_until(tick_at.into()) => Event::Tick,
     }
 }
 
@@ -163,7 +202,7 @@ async fn common(
 fn on_event(
     link: &mut GcsLink,
     e: Event,
-    telemetry: &mut watch::Receiver<Snapshot>,
+    telemetry: &mut Telemetry,
     open: &mut (bool, bool),
     stop: &AtomicBool,
 ) -> bool {
@@ -176,7 +215,8 @@ fn on_event(
         }
         Event::RepliesClosed => open.0 = false,
         Event::Snapshot => {
-            let s = telemetry.borrow_and_update().clone();
+            telemetry.woken.borrow_and_update();
+            let s = telemetry.latest.borrow_and_update().clone();
             link.on_snapshot(s, now);
         }
         Event::TelemetryClosed => open.1 = false,
@@ -187,29 +227,47 @@ fn on_event(
             link.tick(now);
         }
     }
-    true
+    // both closed: the control loop has ended (it holds the senders), and the stop flag is set
+    // right after; nothing is left to do (waiting for the flag cost up to one sleep)
+    open.0 || open.1
 }
 
-fn ticker() -> tokio::time::Interval {
-    let mut tick = tokio::time::interval(TICK);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    tick
+/// When the link's next tick is to come: when its clock's work is due, within
+/// [`MAX_SLEEP`] from now and after [`MIN_TICK`] from the last tick.
+struct Ticker {
+    last: Option<Instant>,
+}
+
+impl Ticker {
+    fn next(&self, link: &GcsLink) -> Instant {
+        let at = link.next_tick().min(Instant::now() + MAX_SLEEP);
+        self.last.map_or(at, |t| at.max(t + MIN_TICK))
+    }
 }
 
 async fn run_udp(
     mut link: GcsLink,
     socket: tokio::net::UdpSocket,
     mut replies: mpsc::UnboundedReceiver<ToLink>,
-    mut telemetry: watch::Receiver<Snapshot>,
+    mut telemetry: Telemetry,
     stop: Arc<AtomicBool>,
 ) -> GcsLink {
     let mut buf = vec![0u8; 65536];
-    let mut tick = ticker();
+    let mut datagrams = Vec::new();
+    // the first tick after the first turn of the runtime (before it, the socket is not known
+    // to be writable and the first heartbeat would be dropped)
+    let mut ticker = Ticker {
+        last: Some(Instant::now()),
+    };
     let mut open = (true, true);
+    let demand = telemetry.latest.borrow().demand.slot();
     loop {
         tokio::select! {
             biased;
-            e = common(&mut replies, open.0, &mut telemetry, open.1, &mut tick) => {
+            e = common(&mut replies, open.0, &mut telemetry, open.1, ticker.next(&link)) => {
+                if matches!(e, Event::Tick) {
+                    ticker.last = Some(Instant::now());
+                }
                 if !on_event(&mut link, e, &mut telemetry, &mut open, &stop) {
                     break;
                 }
@@ -217,17 +275,57 @@ async fn run_udp(
             r = socket.recv_from(&mut buf) => {
                 // ICMP errors from a peer that went away surface here: nothing was received
                 if let Ok((n, from)) = r {
-                    link.on_bytes(&buf[..n], from, Instant::now());
+                    let now = Instant::now();
+                    refresh(&mut link, &telemetry, now);
+                    link.on_bytes(&buf[..n], from, now);
                 }
             }
         }
-        for (to, frame) in link.out.drain(..) {
-            if socket.try_send_to(&frame, to).is_err() {
-                link.counters.send_failures += 1;
+        for (to, bytes, frames) in pack(link.out.drain(..), &mut datagrams) {
+            if socket.try_send_to(bytes, to).is_err() {
+                link.counters.send_failures += frames;
             }
         }
+        demand.set(link.next_stream_due());
     }
     link
+}
+
+/// Frames to one peer go out packed into datagrams of at most this many bytes, as PX4 packs
+/// its messages: one system call, and one wake-up of the receiver, per datagram rather than per
+/// frame. Below the Ethernet MTU, so that a remote ground station's path does not fragment them.
+const MAX_DATAGRAM: usize = 1200;
+
+/// The frames each peer is sent, in their order, packed into datagrams: (peer, bytes, frames in
+/// them). `datagrams` keeps the buffers from one event to the next.
+fn pack(
+    out: impl Iterator<Item = (SocketAddr, Vec<u8>)>,
+    datagrams: &mut Vec<(SocketAddr, Vec<u8>, u64)>,
+) -> impl Iterator<Item = (SocketAddr, &[u8], u64)> {
+    let mut used = 0;
+    for (to, frame) in out {
+        // the peer's last datagram, if this frame still fits in it
+        let open = datagrams[..used]
+            .iter()
+            .rposition(|(t, _, _)| *t == to)
+            .filter(|&i| datagrams[i].1.len() + frame.len() <= MAX_DATAGRAM);
+        let i = open.unwrap_or_else(|| {
+            if used == datagrams.len() {
+                datagrams.push((to, Vec::with_capacity(MAX_DATAGRAM), 0));
+            }
+            let d = &mut datagrams[used];
+            d.0 = to;
+            d.1.clear();
+            d.2 = 0;
+            used += 1;
+            used - 1
+        });
+        datagrams[i].1.extend_from_slice(&frame);
+        datagrams[i].2 += 1;
+    }
+    datagrams[..used]
+        .iter()
+        .map(|(to, bytes, frames)| (*to, &bytes[..], *frames))
 }
 
 /// What a TCP client's reader tells its link.
@@ -240,24 +338,36 @@ async fn run_tcp(
     mut link: GcsLink,
     listener: tokio::net::TcpListener,
     mut replies: mpsc::UnboundedReceiver<ToLink>,
-    mut telemetry: watch::Receiver<Snapshot>,
+    mut telemetry: Telemetry,
     stop: Arc<AtomicBool>,
 ) -> GcsLink {
-    let mut tick = ticker();
+    // the first tick after the first turn of the runtime (before it, the socket is not known
+    // to be writable and the first heartbeat would be dropped)
+    let mut ticker = Ticker {
+        last: Some(Instant::now()),
+    };
     let mut open = (true, true);
     // each client's reader hands whole frames over this (bounded: a flooding client waits)
     let (in_tx, mut in_rx) = mpsc::channel::<(SocketAddr, FromClient)>(256);
     let mut writers: HashMap<SocketAddr, mpsc::Sender<Vec<u8>>> = HashMap::new();
+    let demand = telemetry.latest.borrow().demand.slot();
     loop {
         tokio::select! {
             biased;
-            e = common(&mut replies, open.0, &mut telemetry, open.1, &mut tick) => {
+            e = common(&mut replies, open.0, &mut telemetry, open.1, ticker.next(&link)) => {
+                if matches!(e, Event::Tick) {
+                    ticker.last = Some(Instant::now());
+                }
                 if !on_event(&mut link, e, &mut telemetry, &mut open, &stop) {
                     break;
                 }
             }
             Some((from, m)) = in_rx.recv() => match m {
-                FromClient::Bytes(b) => link.on_bytes(&b, from, Instant::now()),
+                FromClient::Bytes(b) => {
+                    let now = Instant::now();
+                    refresh(&mut link, &telemetry, now);
+                    link.on_bytes(&b, from, now);
+                }
                 FromClient::Closed => {
                     writers.remove(&from);
                     link.disconnected(from);
@@ -311,6 +421,42 @@ async fn run_tcp(
                 _ => link.counters.send_failures += 1,
             }
         }
+        demand.set(link.next_stream_due());
     }
     link
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_peer_s_frames_go_in_order_in_datagrams_of_at_most_the_limit() {
+        let (a, b): (SocketAddr, SocketAddr) = (
+            "127.0.0.1:14550".parse().unwrap(),
+            "127.0.0.1:14540".parse().unwrap(),
+        );
+        let mut datagrams = Vec::new();
+        // a broadcast's frames alternate between the peers; 30 frames of 100 bytes each
+        let out: Vec<_> = (0..30u8)
+            .flat_map(|k| [(a, vec![k; 100]), (b, vec![k; 100])])
+            .collect();
+        let got: Vec<_> = pack(out.into_iter(), &mut datagrams)
+            .map(|(to, bytes, n)| (to, bytes.to_vec(), n))
+            .collect();
+        for peer in [a, b] {
+            let mine: Vec<_> = got.iter().filter(|d| d.0 == peer).collect();
+            assert!(mine.iter().all(|d| d.1.len() <= MAX_DATAGRAM));
+            assert_eq!(mine.iter().map(|d| d.2).collect::<Vec<_>>(), [12, 12, 6]);
+            let bytes: Vec<u8> = mine.iter().flat_map(|d| d.1.clone()).collect();
+            let want: Vec<u8> = (0..30u8).flat_map(|k| vec![k; 100]).collect();
+            assert_eq!(bytes, want);
+        }
+        // the next event's frames reuse the buffers, and only its own go out
+        let again: Vec<_> = pack([(b, vec![7u8; 10])].into_iter(), &mut datagrams)
+            .map(|(to, bytes, n)| (to, bytes.to_vec(), n))
+            .collect();
+        assert_eq!(again, [(b, vec![7u8; 10], 1)]);
+        assert_eq!(pack(std::iter::empty(), &mut datagrams).count(), 0);
+    }
 }

@@ -1,21 +1,21 @@
 //! The telemetry log (.tlog) of the ground-station links, as QGroundControl and MAVProxy write
 //! it and pymavlink's `mavlogdump.py` reads it: each MAVLink frame sent or received, after an
-//! 8-byte big-endian timestamp (µs since the Unix epoch). The links hand frames to a writer
-//! thread through a bounded queue (full: the frame is counted and dropped, the link never
-//! waits); a write error ends the log with one error line, never the link, and so does the
-//! size limit (a client flooding the link at 10 000 messages/s writes 0.4 MB/s).
+//! 8-byte big-endian timestamp (µs since the Unix epoch). The links append frames to a bounded
+//! buffer that a writer thread takes in batches (full: the frame is counted and dropped, the
+//! link never waits); a write error ends the log with one error line, never the link, and so
+//! does the size limit (a client flooding the link at 10 000 messages/s writes 0.4 MB/s).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::Arc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-/// Frames waiting for the writer at most.
-const QUEUE: usize = 8192;
-/// The writer flushes at least this often (a crash loses at most this much).
-const FLUSH_EVERY: Duration = Duration::from_millis(500);
+/// Bytes of records waiting for the writer at most (8 192 of the largest frames).
+const QUEUE_BYTES: usize = 8192 * (8 + 280);
+/// The writer takes what was logged this often, in one write and flush (so it wakes at most
+/// 4 times a second; a crash loses at most this much, where it lost up to 500 ms before).
+const BATCH_EVERY: Duration = Duration::from_millis(250);
 /// A log stops at this size, bytes (about a day of a ground station's ordinary traffic).
 pub const MAX_BYTES: u64 = 512 << 20;
 
@@ -90,11 +90,63 @@ pub fn stamp(unix_s: u64) -> String {
     )
 }
 
-/// The links' end of the log: cheap to clone, never blocks.
+/// The links' end of the log: cheap to clone, never blocks. Frames go into one shared buffer
+/// that the writer takes whole every [`BATCH_EVERY`], so it wakes a few times a second, not once
+/// per frame; the last clone dropped ends the log and waits until it is on disk (the process
+/// exits right after the links).
 #[derive(Clone, Debug)]
 pub struct Tlog {
-    tx: SyncSender<Vec<u8>>,
-    dropped: Arc<AtomicU64>,
+    shared: Arc<Shared>,
+    _writer: Arc<WriterHandle>,
+}
+
+/// What the links and the writer share.
+#[derive(Debug)]
+struct Shared {
+    queue: Mutex<Queue>,
+    /// The writer waits on this for the first frame of a batch and for the end.
+    wake: Condvar,
+    dropped: AtomicU64,
+    /// The log stops at this size, bytes.
+    limit: u64,
+}
+
+#[derive(Debug, Default)]
+struct Queue {
+    /// Records logged and not yet taken by the writer.
+    buf: Vec<u8>,
+    /// Bytes of all records accepted so far.
+    accepted: u64,
+    /// The next record would pass the size limit: the log ends with what it holds.
+    full: bool,
+    /// The writer stopped (a write error or the limit): frames are only counted.
+    stopped: bool,
+    /// Every link's end is gone: the writer writes what is left and ends.
+    closed: bool,
+    /// The writer sleeps until a frame comes (only then does a frame wake it).
+    idle: bool,
+}
+
+/// Ends the log when the last [`Tlog`] goes: tells the writer and waits for it.
+#[derive(Debug)]
+struct WriterHandle {
+    shared: Arc<Shared>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for WriterHandle {
+    fn drop(&mut self) {
+        lock(&self.shared).closed = true;
+        self.shared.wake.notify_one();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The queue, also after a panic elsewhere (it holds only bytes and flags).
+fn lock(shared: &Shared) -> std::sync::MutexGuard<'_, Queue> {
+    shared.queue.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl Tlog {
@@ -112,76 +164,110 @@ impl Tlog {
             .write(true)
             .create_new(true)
             .open(&path)?;
-        let (tx, rx) = sync_channel(QUEUE);
-        let shown = path.clone();
-        std::thread::Builder::new()
+        let log = Self::start(
+            std::io::BufWriter::with_capacity(1 << 16, file),
+            path.clone(),
+            MAX_BYTES,
+        )?;
+        Ok((log, path))
+    }
+
+    /// A log written to `out` by a thread of its own, stopping at `limit` bytes.
+    fn start(out: impl Write + Send + 'static, path: PathBuf, limit: u64) -> std::io::Result<Tlog> {
+        let shared = Arc::new(Shared {
+            queue: Mutex::default(),
+            wake: Condvar::new(),
+            dropped: AtomicU64::new(0),
+            limit,
+        });
+        let theirs = shared.clone();
+        let thread = std::thread::Builder::new()
             .name("tlog".into())
-            .spawn(move || {
-                write_log(
-                    std::io::BufWriter::with_capacity(1 << 16, file),
-                    rx,
-                    &shown,
-                    MAX_BYTES,
-                )
-            })?;
-        Ok((
-            Tlog {
-                tx,
-                dropped: Arc::new(AtomicU64::new(0)),
-            },
-            path,
-        ))
+            .spawn(move || write_log(out, &theirs, &path))?;
+        Ok(Tlog {
+            shared: shared.clone(),
+            _writer: Arc::new(WriterHandle {
+                shared,
+                thread: Some(thread),
+            }),
+        })
     }
 
     /// Logs one frame now.
     pub fn frame(&self, frame: &[u8]) {
-        match self.tx.try_send(record(now_us(), frame)) {
-            Ok(()) => {}
-            // full, or the writer stopped after an error: counted, the link goes on
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.dropped.fetch_add(1, Ordering::Relaxed);
-            }
+        let time_us = now_us();
+        let mut q = lock(&self.shared);
+        let len = (8 + frame.len()) as u64;
+        if !q.full && !q.stopped && q.accepted + len > self.shared.limit {
+            q.full = true;
+        }
+        // full, beyond the queue's bound, or the writer stopped after an error: counted, the
+        // link goes on
+        if q.full || q.stopped || q.buf.len() + len as usize > QUEUE_BYTES {
+            self.shared.dropped.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        q.accepted += len;
+        q.buf.extend_from_slice(&time_us.to_be_bytes());
+        q.buf.extend_from_slice(frame);
+        if std::mem::take(&mut q.idle) {
+            drop(q);
+            self.shared.wake.notify_one();
         }
     }
 
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.shared.dropped.load(Ordering::Relaxed)
     }
 }
 
-fn write_log(mut out: impl Write, rx: Receiver<Vec<u8>>, path: &Path, limit: u64) {
-    let fail = |e: std::io::Error| {
-        log::error!("tlog {}: {e}; telemetry log stopped", path.display());
+/// The writer: takes the whole buffer, writes and flushes it, sleeps out the batch period (or
+/// until the links are gone), again; sleeps without a timeout while nothing is logged.
+fn write_log(mut out: impl Write, shared: &Shared, path: &Path) {
+    let stop = |e: Option<std::io::Error>| {
+        lock(shared).stopped = true;
+        if let Some(e) = e {
+            log::error!("tlog {}: {e}; telemetry log stopped", path.display());
+        }
     };
-    let mut written = 0u64;
+    let mut batch = Vec::new();
     loop {
-        match rx.recv_timeout(FLUSH_EVERY) {
-            Ok(r) => {
-                written += r.len() as u64;
-                if written > limit {
-                    let _ = out.flush();
-                    log::warn!(
-                        "tlog {}: {} MiB reached; telemetry log stopped",
-                        path.display(),
-                        limit >> 20
-                    );
-                    return;
-                }
-                if let Err(e) = out.write_all(&r) {
-                    return fail(e);
-                }
+        let (closed, full) = {
+            let mut q = lock(shared);
+            while q.buf.is_empty() && !q.closed && !q.full {
+                q.idle = true;
+                q = shared.wake.wait(q).unwrap_or_else(|e| e.into_inner());
             }
-            Err(RecvTimeoutError::Timeout) => {
-                if let Err(e) = out.flush() {
-                    return fail(e);
-                }
-            }
-            Err(RecvTimeoutError::Disconnected) => {
-                if let Err(e) = out.flush() {
-                    fail(e);
-                }
-                return;
-            }
+            q.idle = false;
+            std::mem::swap(&mut q.buf, &mut batch);
+            (q.closed, q.full)
+        };
+        if let Err(e) = out.write_all(&batch).and_then(|()| out.flush()) {
+            return stop(Some(e));
+        }
+        batch.clear();
+        if full {
+            log::warn!(
+                "tlog {}: {} MiB reached; telemetry log stopped",
+                path.display(),
+                shared.limit >> 20
+            );
+            return stop(None);
+        }
+        if closed {
+            return;
+        }
+        let until = Instant::now() + BATCH_EVERY;
+        let mut q = lock(shared);
+        while !q.closed {
+            let Some(left) = until.checked_duration_since(Instant::now()) else {
+                break;
+            };
+            q = shared
+                .wake
+                .wait_timeout(q, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
         }
     }
 }
@@ -249,33 +335,69 @@ mod tests {
                 Ok(())
             }
         }
-        let (tx, rx) = sync_channel(4);
-        let t = Tlog {
-            tx,
-            dropped: Arc::new(AtomicU64::new(0)),
-        };
-        let w = std::thread::spawn(move || write_log(Full, rx, Path::new("full"), MAX_BYTES));
+        let t = Tlog::start(Full, "full".into(), MAX_BYTES).unwrap();
         t.frame(&frame);
-        w.join().unwrap();
+        for _ in 0..100 {
+            if lock(&t.shared).stopped {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
         for _ in 0..5 {
             t.frame(&frame);
         }
         assert_eq!(t.dropped(), 5);
     }
 
+    /// A `Write` whose bytes the test reads after the log has ended.
+    #[derive(Clone, Default)]
+    struct Shared(Arc<Mutex<Vec<u8>>>);
+    impl Write for Shared {
+        fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(b);
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn the_last_end_dropped_waits_until_every_frame_is_written() {
+        let out = Shared::default();
+        let log = Tlog::start(out.clone(), "batched".into(), MAX_BYTES).unwrap();
+        let other = log.clone();
+        for k in 0..1000u32 {
+            log.frame(&k.to_le_bytes());
+        }
+        drop(log);
+        other.frame(b"last");
+        // no waiting for the batch period: the drop ends the log at once, and only then returns
+        let started = Instant::now();
+        drop(other);
+        assert!(started.elapsed() < BATCH_EVERY, "{:?}", started.elapsed());
+        let bytes = out.0.lock().unwrap().clone();
+        assert_eq!(bytes.len(), 1000 * 12 + 12);
+        assert_eq!(&bytes[bytes.len() - 4..], b"last");
+        assert_eq!(&bytes[8 + 12 * 999..12 * 1000], &999u32.to_le_bytes());
+    }
+
     #[test]
     fn the_log_stops_at_its_size_limit_with_whole_records() {
-        let (tx, rx) = sync_channel(16);
-        let w = std::thread::spawn(move || {
-            let mut out = Vec::new();
-            write_log(&mut out, rx, Path::new("capped"), 25);
-            out
-        });
+        let out = Shared::default();
+        let log = Tlog::start(out.clone(), "capped".into(), 25).unwrap();
         for k in 0..10u8 {
-            tx.send(vec![k; 10]).unwrap();
+            log.frame(&[k; 2]);
         }
-        drop(tx);
-        // two 10-byte records fit in 25 bytes, the third would not: the log ends after two
-        assert_eq!(w.join().unwrap(), [vec![0u8; 10], vec![1u8; 10]].concat());
+        assert_eq!(log.dropped(), 8);
+        drop(log);
+        // two 10-byte records fit in 25 bytes, the third would not: the log ends after two, and
+        // what came after is counted as dropped
+        let bytes = out.0.lock().unwrap().clone();
+        assert_eq!(bytes.len(), 20);
+        assert_eq!(
+            (&bytes[8..10], &bytes[18..20]),
+            (&[0u8; 2][..], &[1u8; 2][..])
+        );
     }
 }
