@@ -189,7 +189,7 @@ def main():
     ap.add_argument("--rest", type=float, default=60.0, help="simulated seconds per instance side by side")
     ap.add_argument("--instances", type=lambda s: [int(x) for x in s.split(",")], default=[1, 2, 4])
     ap.add_argument("--pin", help="kestrel sitl --pin CPU|auto|none (both processes on one CPU; "
-                    "kestrel's default: auto, the CPU it starts on at --speed max)")
+                    "kestrel's default: auto, at --speed max the CPU after the one its caller last ran on)")
     ap.add_argument("--spin-us", type=int, help="kestrel --spin-us (busy-poll before blocking, unpaced)")
     ap.add_argument("--hil-transport", type=lambda v: v.split(","), default=[None],
                     help="kestrel sitl --hil-transport: udp (kestrel's default), shm (shared memory), or "
