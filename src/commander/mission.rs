@@ -28,16 +28,19 @@ const MIN_CORNER_SPEED: f64 = 0.3;
 /// reference into the turn by more the faster it flies it (half of PX4's 1 m default keeps a
 /// right angle at 0.87 m/s).
 const MAX_CORNER_RADIUS: f64 = 0.5;
-/// The most of a waypoint's acceptance radius the reference may turn ahead of it (its
-/// [`turn_lead`]): the vehicle, a little behind the reference, is still within the radius
-/// when the turn begins.
+/// The most of a waypoint's acceptance radius the reference may cut inside the corner: its
+/// [`turn_lead`] times the turn's sine (the lead itself from a right angle on), so that at a
+/// right angle the vehicle, a little behind the reference, is still within the radius when the
+/// turn begins, and a shallow turn, whose small velocity across the next leg brakes over a
+/// longer lead, is still flown at PX4's corner speed.
 const MAX_LEAD_SHARE: f64 = 0.5;
 /// Instantaneous items (DO_*) handled in one step at most (a DO_JUMP loop without a
 /// position item between must not hang the loop).
 const MAX_ITEMS_PER_STEP: usize = 64;
 
 /// A waypoint flown through: the vehicle within this radius of it (m) when the reference's turn
-/// begins, and the waypoint (local NED).
+/// begins (the acceptance radius, and a lead past [`MAX_LEAD_SHARE`] of it), and the waypoint
+/// (local NED).
 type Pass = (f64, Vector3<f64>);
 
 /// How a waypoint is flown through (see [`Commander::corner`]).
@@ -439,8 +442,11 @@ impl Commander {
     /// turns onto the next leg the lead before the waypoint ([`turn_lead`]), at v, and brakes
     /// onto the next leg's line rather than past it. The turn begins about where PX4's circle
     /// does (0.48 m before a right angle's waypoint at 0.87 m/s and 4 m/s³; the circle's
-    /// tangent point is r = 0.5 m before it) and keeps inside the corner, as PX4's. A lead over
-    /// [`MAX_LEAD_SHARE`] of the radius lowers v until it fits.
+    /// tangent point is r = 0.5 m before it) and keeps inside the corner, as PX4's. A lead that
+    /// would cut the corner by more than [`MAX_LEAD_SHARE`] of the radius (the lead times the
+    /// turn's sine, the lead itself from a right angle on), or that would begin the turn in the
+    /// leg's first half, lowers v until it fits: a 1° kink (a survey line's degE7 rounding)
+    /// passes at the cruise speed, its turn begun about 5.6 m ahead and cutting it by 0.1 m.
     fn corner(&self, n: usize, from: Vector3<f64>, at: Vector3<f64>) -> Option<Corner> {
         let item = self.mission.items[n];
         if item.command != cmd::NAV_WAYPOINT || item.params[0] > 0.0 {
@@ -462,8 +468,14 @@ impl Commander {
             .sqrt()
             .min(limits.horizontal_speed);
         let u = a.normalize();
+        let cut_per_lead = if turn < std::f64::consts::FRAC_PI_2 {
+            turn.sin()
+        } else {
+            1.0
+        };
+        let most_lead = (MAX_LEAD_SHARE * radius / cut_per_lead.max(1e-9)).min(a.norm() / 2.0);
         let mut lead = turn_lead(&at, &(u * v), &to, &limits);
-        while lead > MAX_LEAD_SHARE * radius && v >= MIN_CORNER_SPEED {
+        while lead > most_lead && v >= MIN_CORNER_SPEED {
             v *= 0.95;
             lead = turn_lead(&at, &(u * v), &to, &limits);
         }
@@ -511,7 +523,9 @@ impl Commander {
             }
             path.exit_speed = c.speed;
         }
-        Some((c.radius, t))
+        // the vehicle may lag the turn's start by what it may at a lead of MAX_LEAD_SHARE
+        let lagging = c.radius + (c.lead - MAX_LEAD_SHARE * c.radius).max(0.0);
+        Some((lagging, t))
     }
 
     /// Begins the current item; true when it is done at once (DO items) and the next follows.
@@ -870,6 +884,61 @@ mod tests {
             toy.handle(&mut c, Request::MissionStart { first: Some(0) }),
             Outcome::Accepted
         );
+    }
+
+    /// A line north with a turn of `degrees` at 20 m, on to 40 m further, flown: (the lowest
+    /// speed of the vehicle until the turn's waypoint is reached, m/s; the worst distance from
+    /// the two legs, m; the items reached).
+    fn fly_a_turn(degrees: f64) -> (f64, f64, Vec<u16>) {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let (sin, cos) = degrees.to_radians().sin_cos();
+        let bend = Vector3::new(20.0, 0.0, -10.0);
+        let end = bend + Vector3::new(cos, sin, 0.0) * 40.0;
+        c.set_mission(MissionKind::Mission, vec![wp(20.0, 0.0), wp(end.x, end.y)], &toy.state);
+        assert_eq!(
+            toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
+            Outcome::Accepted
+        );
+        let distance_to = |p: Vector3<f64>, a: Vector3<f64>, b: Vector3<f64>| {
+            let d = (b - a).normalize();
+            let t = (p - a).dot(&d).clamp(0.0, (b - a).norm());
+            (p - a - d * t).norm()
+        };
+        let (mut slowest, mut worst) = (f64::INFINITY, 0.0f64);
+        let start = Vector3::new(0.0, 0.0, -10.0);
+        for _ in 0..(60.0 / super::super::toy::DT) as usize {
+            toy.step(&mut c);
+            let p = toy.state.position;
+            worst = worst.max(distance_to(p, start, bend).min(distance_to(p, bend, end)));
+            if c.mission.reached.is_empty() && p.x > 10.0 {
+                slowest = slowest.min(toy.state.velocity.norm());
+            }
+            if c.mode != FlightMode::Mission {
+                break;
+            }
+        }
+        (slowest, worst, reached(&mut c))
+    }
+
+    #[test]
+    fn a_shallow_turn_is_flown_through_at_px4_s_corner_speed_not_braked_to_a_walk() {
+        // PX4's speed at a waypoint, sqrt(a/2 · r · tan(α/2)) with r 0.5 m, α = 180° − turn,
+        // within the cruise speed; the reference's turn may cut the corner by half the 1 m
+        // acceptance radius (its lead times the turn's sine), so a shallow turn, whose small
+        // velocity across the next leg brakes over a long lead, is not slowed for it (before:
+        // any turn of 0.001-45° passed at 0.9-1.0 m/s, as if it were a right angle)
+        for (degrees, at_least) in [(1.0, 4.9), (5.0, 4.0), (10.0, 2.8), (30.0, 1.4)] {
+            let (slowest, worst, items) = fly_a_turn(degrees);
+            assert_eq!(items, vec![0, 1], "{degrees}°");
+            assert!(slowest > at_least, "{degrees}°: {slowest} m/s");
+            // the cut inside the corner, and the vehicle's lag behind the reference
+            assert!(worst < 0.3, "{degrees}°: {worst} m off the legs");
+        }
+        // straight on: the cruise speed throughout
+        let (slowest, _, items) = fly_a_turn(0.0);
+        assert_eq!(items, vec![0, 1]);
+        assert!(slowest > 4.99, "{slowest}");
     }
 
     #[test]
