@@ -202,15 +202,16 @@ fn over_shared_memory_sitl_runs_paced_and_unpaced_and_leaves_no_mapping_behind()
         assert!(status.success(), "{}", tail(&err));
         assert!(err.contains("on shared memory"), "{}", tail(&err));
         assert!(err.contains("simulated time     4.000 s"), "{}", tail(&err));
-        // nothing dropped, lost or resent; unpaced, every sample answered once after a boot of
-        // one sample (paced, the boot runs on the wall clock and may take a sample more)
-        assert!(err.contains("transport drops 0"), "{}", tail(&err));
+        // nothing lost or resent; unpaced, nothing dropped and every sample answered once after
+        // a boot of one sample (paced, the boot runs on the wall clock and may take a sample
+        // more, and its samples fill the ring if the autopilot takes more than 13 ms to start)
         assert!(
             err.contains("missed periods 0, resent samples 0)"),
             "{}",
             tail(&err)
         );
         if speed == "max" {
+            assert!(err.contains("transport drops 0"), "{}", tail(&err));
             assert!(
                 err.contains("actuator messages  1000 (stale 0, late 0,"),
                 "{}",

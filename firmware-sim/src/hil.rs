@@ -908,6 +908,9 @@ impl<T: Transport> HilSession<T> {
     fn run_lockstep(&mut self, first: ControlsVerdict, stop: &AtomicBool) {
         let mut answer = Some(first);
         let mut sent_at: Option<Instant> = None;
+        // the transport's drops before the last send: over shared memory a sample is lost only
+        // when it is dropped (a full ring), and only then resent
+        let mut drops_before_send = 0;
         let mut last_answer: Option<Instant> = None;
         // paced, over a transport that stamps arrivals (shared memory; UDP with the kernel's
         // SO_TIMESTAMPNS), the plant wakes once per period: it sleeps to the next sample's time
@@ -932,6 +935,7 @@ impl<T: Transport> HilSession<T> {
                 self.sleep_until(self.due_at(self.sim.time_us()));
                 // before the send: the answer may come before the sample's last frame is out
                 sent_at = Some(Instant::now());
+                drops_before_send = self.transport.dropped_datagrams();
                 self.send_pending();
             }
             let pending_t = self.sim.time_us();
@@ -942,10 +946,15 @@ impl<T: Transport> HilSession<T> {
             while answer.is_none() && !stop.load(Ordering::Relaxed) {
                 let now = Instant::now();
                 if now >= deadline {
-                    // a datagram may have been lost; over TCP nothing is, and a duplicate
-                    // would only be refused (PX4's vehicle_imu rejects a repeated stamp)
-                    if self.config.transport == TransportKind::Udp {
+                    // a datagram may have been lost over UDP, and over shared memory when the
+                    // transport dropped or refused one since the send; over TCP nothing is, and a
+                    // duplicate would only be refused (PX4's vehicle_imu rejects a repeated stamp)
+                    let dropped = self.transport.dropped_datagrams() != drops_before_send;
+                    if self.config.transport == TransportKind::Udp
+                        || (self.config.transport == TransportKind::Shm && dropped)
+                    {
                         self.counters.resent_samples += 1;
+                        drops_before_send = self.transport.dropped_datagrams();
                         self.send_pending();
                     }
                     break;

@@ -84,15 +84,33 @@ unsafe impl Sync for Mapping {}
 
 impl Mapping {
     fn map(path: &Path, create: bool) -> std::io::Result<Self> {
-        use std::os::fd::AsRawFd;
-        let size = std::mem::size_of::<Layout>();
+        use std::os::unix::fs::OpenOptionsExt;
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
             .create_new(create)
+            // the HIL traffic is this user's: nobody else reads or writes it
+            .mode(0o600)
             .open(path)?;
+        let mapped = Self::map_file(&file, path, create);
+        if mapped.is_err() && create {
+            // a file this call made and could not map is not left behind
+            let _ = std::fs::remove_file(path);
+        }
+        mapped
+    }
+
+    fn map_file(file: &std::fs::File, path: &Path, create: bool) -> std::io::Result<Self> {
+        use std::os::fd::AsRawFd;
+        let size = std::mem::size_of::<Layout>();
         if create {
-            file.set_len(size as u64)?;
+            // every page allocated now: a full /dev/shm is an error here, not a SIGBUS at the
+            // first write to a page later in the run (a sparse file on tmpfs)
+            // SAFETY: a valid fd; offset and length in range
+            let r = unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, size as libc::off_t) };
+            if r != 0 {
+                return Err(std::io::Error::from_raw_os_error(r));
+            }
         } else if file.metadata()?.len() != size as u64 {
             return Err(std::io::Error::new(
                 std::io::ErrorKind::InvalidData,
@@ -509,10 +527,29 @@ mod tests {
         p.send_to(SHM_PEER, &heartbeat());
         a.recv(Duration::from_millis(100)).unwrap();
         assert!(!path.exists());
-        // and a file that is not a mapping is refused
+        // and a file that is not a mapping is refused, by its size or, the right size, by its
+        // magic word
         std::fs::write(&path, b"not a mapping").unwrap();
-        assert!(ShmTransport::attach(&path, Side::Plant).is_err());
+        let e = ShmTransport::attach(&path, Side::Plant).err().unwrap();
+        assert!(e.to_string().contains("(size)"), "{e}");
+        std::fs::write(&path, vec![0u8; std::mem::size_of::<Layout>()]).unwrap();
+        let e = ShmTransport::attach(&path, Side::Plant).err().unwrap();
+        assert!(e.to_string().contains("(magic)"), "{e}");
+        // a path that exists is not taken over, nor removed
+        assert!(ShmTransport::create(&path, Side::Autopilot).is_err());
+        assert!(path.exists());
         std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn a_new_mapping_is_the_user_s_alone() {
+        use std::os::unix::fs::PermissionsExt;
+        let path = std::env::temp_dir().join(format!("kestrel-shm-mode-{}", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let _a = ShmTransport::create(&path, Side::Autopilot).unwrap();
+        let meta = std::fs::metadata(&path).unwrap();
+        assert_eq!(meta.permissions().mode() & 0o777, 0o600);
+        assert_eq!(meta.len() as usize, std::mem::size_of::<Layout>());
     }
 
     #[test]
