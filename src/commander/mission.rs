@@ -431,8 +431,9 @@ impl Commander {
         }
     }
 
-    /// How waypoint `n` at `at`, its leg begun at `from`, is flown through: (corner speed m/s,
-    /// acceptance radius m, lead m) when it holds for no time and a waypoint follows. The
+    /// How waypoint `n` at `at`, its leg begun at `from`, is flown through (its [`Corner`]:
+    /// speed, acceptance radius, lead, the next waypoint) when it holds for no time and a
+    /// waypoint follows. The
     /// speed is PX4's multicopter speed at a waypoint (TrajectoryConstraints,
     /// `computeMaxSpeedInWaypoint`: a circle tangent to both legs within the acceptance radius
     /// r, at MPC_XY_TRAJ_P's half of the horizontal acceleration), v = sqrt(a/2 · r ·
@@ -1001,7 +1002,7 @@ mod tests {
         for v in &corner_speeds {
             assert!((v - 0.75f64.sqrt()).abs() < 0.02, "{corner_speeds:?}");
         }
-        assert!(worst < 0.15, "cross-track {worst}");
+        assert!(worst < 0.1, "cross-track {worst}");
         // outside by at most the travel of the step in which the turn begins (0.87 m/s × 4 ms)
         assert!(outside < 0.0035, "{outside} m outside the square");
         assert!(

@@ -216,7 +216,6 @@ impl Mixer {
 
     pub fn mix_rotors(&self, demand: &ThrustTorque) -> RotorMix {
         let (w2, achieved, saturation) = self.maps.mix(demand, self.max_rotor_speed.powi(2));
-        // a thrust cut also limits the axes when the whole shape hits a bound
         let controls = w2.iter().map(|x| x.sqrt() / self.max_rotor_speed).collect();
         RotorMix {
             controls,
@@ -351,6 +350,8 @@ mod tests {
                 let out = m.mix(&demand);
                 let (controls, u) = old_mix(&v, &demand);
                 assert_eq!(out.controls, controls, "{demand:?}");
+                // the 4×4 path and the general one: the same bits
+                assert_eq!(m.mix_rotors(&demand).controls, controls.to_vec(), "{demand:?}");
                 assert_eq!(out.achieved.thrust, u[0]);
                 assert_eq!(out.achieved.torque, Vector3::new(u[1], u[2], u[3]));
             }

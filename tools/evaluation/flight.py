@@ -34,7 +34,6 @@ from .scenarios import NOMINAL, vehicle_toml  # noqa: E402
 
 NAN = float("nan")
 ARM, TAKEOFF, LAND = 400, 22, 21
-BATTERY_STATUS = 147
 SETTLE_BEFORE_EVENT_S = 15.0  # the takeoff must have this long to settle before the event
 PLOT_RATE_HZ = 50.0  # the time series kept in the result, for plots
 
