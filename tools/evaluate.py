@@ -67,14 +67,19 @@ def make_client(args):
 
 def run_jobs(jobs, out, client, keep_logs=True, quiet=False):
     """Every job as a dask task (one flight each, on its own instance number and ports); a list of
-    result dicts in the jobs' order."""
+    result dicts in the jobs' order. With more than one worker the flights' process pairs are
+    left to the kernel's scheduler (`--pin none`): kestrel's `auto` pins a pair beside its
+    caller's CPU, and two workers last run on one CPU put their flights on the other (on 2
+    cores, 2026-12-22: 87-107 flights a minute on 2 workers with `auto`, 98-135 unpinned, 73-88
+    on 1 worker with `auto`); the flights are the same either way (lockstep)."""
     from dask.distributed import as_completed
     from tqdm import tqdm
 
+    pin = "none" if len(client.scheduler_info().get("workers", {})) > 1 else "auto"
     futures = {}
     for i, job in enumerate(jobs):
         f = client.submit(fly, job, str(Path(out) / "runs" / job.name), instance=1 + i % 250, keep_log=keep_logs,
-                          key=f"flight-{i}-{job.name}", pure=False)
+                          pin=pin, key=f"flight-{i}-{job.name}", pure=False)
         futures[f] = i
     results = [None] * len(jobs)
     bar = tqdm(total=len(jobs), unit="flight", disable=quiet, dynamic_ncols=True)

@@ -79,9 +79,9 @@ def _series(truth, t0):
     return out
 
 
-def fly(job, run_dir, instance=0, keep_log=True, attempts=2):
-    """Flies `job` (scenarios.Job) in run_dir; returns a dict of its figures (never raises: a
-    failed flight has ok False and the error)."""
+def fly(job, run_dir, instance=0, keep_log=True, attempts=2, pin="auto"):
+    """Flies `job` (scenarios.Job) in run_dir, its processes placed by `kestrel sitl --pin pin`;
+    returns a dict of its figures (never raises: a failed flight has ok False and the error)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     result = {"name": job.name, "scenario": job.scenario.key, "kind": job.scenario.kind, "controller": job.controller,
@@ -91,7 +91,7 @@ def fly(job, run_dir, instance=0, keep_log=True, attempts=2):
     wall0 = time.monotonic()
     for attempt in range(1, attempts + 1):
         try:
-            result.update(_fly_once(job, run_dir, instance))
+            result.update(_fly_once(job, run_dir, instance, pin))
             result["ok"] = True
             break
         except EventTooEarly as e:
@@ -108,11 +108,11 @@ def fly(job, run_dir, instance=0, keep_log=True, attempts=2):
     return result
 
 
-def _fly_once(job, run_dir, instance):
+def _fly_once(job, run_dir, instance, pin):
     sc = job.scenario
     (run_dir / "scenario.toml").write_text(sc.toml)
     args = ["--controller", job.controller, "--seed", str(job.seed), "--scenario", str(run_dir / "scenario.toml"),
-            "--duration", f"{sc.duration:g}", "--instance", str(instance), "--start-held"]
+            "--duration", f"{sc.duration:g}", "--instance", str(instance), "--start-held", "--pin", pin]
     if job.source == "truth":
         args.append("--truth")
     plant = list(sc.plant_args) + list(job.plant_args)
