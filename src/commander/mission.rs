@@ -896,7 +896,11 @@ mod tests {
         let (sin, cos) = degrees.to_radians().sin_cos();
         let bend = Vector3::new(20.0, 0.0, -10.0);
         let end = bend + Vector3::new(cos, sin, 0.0) * 40.0;
-        c.set_mission(MissionKind::Mission, vec![wp(20.0, 0.0), wp(end.x, end.y)], &toy.state);
+        c.set_mission(
+            MissionKind::Mission,
+            vec![wp(20.0, 0.0), wp(end.x, end.y)],
+            &toy.state,
+        );
         assert_eq!(
             toy.handle(&mut c, Request::SetMode(FlightMode::Mission)),
             Outcome::Accepted

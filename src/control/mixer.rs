@@ -351,7 +351,11 @@ mod tests {
                 let (controls, u) = old_mix(&v, &demand);
                 assert_eq!(out.controls, controls, "{demand:?}");
                 // the 4×4 path and the general one: the same bits
-                assert_eq!(m.mix_rotors(&demand).controls, controls.to_vec(), "{demand:?}");
+                assert_eq!(
+                    m.mix_rotors(&demand).controls,
+                    controls.to_vec(),
+                    "{demand:?}"
+                );
                 assert_eq!(out.achieved.thrust, u[0]);
                 assert_eq!(out.achieved.torque, Vector3::new(u[1], u[2], u[3]));
             }
