@@ -106,6 +106,10 @@ pub struct Trajectory {
     /// The leg's unit direction in its frame, from where the reference was when it got the
     /// target.
     line: Vector3<f64>,
+    /// The unit direction the target is passed along at the exit speed, in the leg's frame: the
+    /// leg's own (`set_target_along`'s), not the chord from where a turn began, so that the
+    /// across axis stops on the leg's line.
+    exit_line: Vector3<f64>,
     /// Each axis's share of the limits for the leg (unit norm): the line's, or the velocity's
     /// where that is more (a retargeted reference turning). Fixed for the leg, so that each
     /// axis brakes within limits that stay what it planned with.
@@ -129,6 +133,7 @@ impl Trajectory {
             exit_speed: 0.0,
             heading: (1.0, 0.0),
             line: Vector3::zeros(),
+            exit_line: Vector3::zeros(),
             share: Vector3::zeros(),
         };
         t.plan_axes(target - position);
@@ -145,6 +150,12 @@ impl Trajectory {
             to_go / distance
         } else {
             Vector3::zeros()
+        };
+        let along = to_frame(self.heading, &direction);
+        self.exit_line = if along.norm() > 1e-9 {
+            along / along.norm()
+        } else {
+            self.line
         };
         self.share = shares(&self.line, &to_frame(self.heading, &self.velocity));
     }
@@ -215,7 +226,8 @@ impl Trajectory {
             let cruise = l.speed_along(&self.line) * self.line.abs();
             let turn = l.speed_along(&share) * share;
             let a_max = l.acceleration_along(&share);
-            let exit = self.exit_speed.max(0.0).min(l.speed_along(&self.line)) * self.line;
+            let exit =
+                self.exit_speed.max(0.0).min(l.speed_along(&self.exit_line)) * self.exit_line;
             for i in 0..3 {
                 if share[i] < 1e-9 {
                     continue;
@@ -778,6 +790,37 @@ mod tests {
             .map(|p| (p.position - corner).dot(&along).abs())
             .fold(0.0, f64::max);
         assert!(off < 1e-3, "{off} m off the line");
+    }
+
+    #[test]
+    fn a_leg_begun_across_its_line_with_a_corner_speed_at_its_end_still_brakes_onto_the_line() {
+        // the turn above, on a short leg whose end is itself flown through: the exit velocity
+        // runs along the leg, not along the chord from where the turn began (which would carry
+        // the across axis over the line at the exit speed's share)
+        let l = Limits::default();
+        let v = 0.75f64.sqrt();
+        let along = Vector3::new(1.0, 0.0, 0.0);
+        let across = Vector3::new(0.0, 1.0, 0.0);
+        let corner = along * 20.0 + Vector3::new(0.0, 0.0, -10.0);
+        let next = corner + across * 3.0;
+        let lead = turn_lead(&corner, &(along * v), &next, &l);
+        let mut t = Trajectory::new(corner - along * lead, along * v, next, l);
+        t.set_target_along(next, across);
+        t.exit_speed = v;
+        let mut past: f64 = 0.0;
+        for _ in 0..(10.0 / DT) as usize {
+            let p = t.step(DT).position;
+            past = past.max((p - corner).dot(&along));
+            if (p - corner).dot(&across) >= 3.0 - 1e-3 {
+                break;
+            }
+        }
+        assert!(
+            (t.sample().velocity.norm() - v).abs() < 0.05,
+            "{:?}",
+            t.sample()
+        );
+        assert!(past < 1e-3, "{past} m past the leg's line");
     }
 
     #[test]
