@@ -764,9 +764,16 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     let mut plant_status = None;
     let result = std::thread::scope(|scope| {
         let autopilot = scope.spawn(|| {
-            let r = run_autopilot(args, stop.clone(), hil_link);
-            let _ = ended_tx.send(Ended::Autopilot);
-            r
+            // sent when the autopilot returns and when it panics alike: otherwise the wait
+            // below would last as long as the plant, which in lockstep waits for it forever
+            struct SaysEnded<'a>(&'a std::sync::mpsc::Sender<Ended>);
+            impl Drop for SaysEnded<'_> {
+                fn drop(&mut self) {
+                    let _ = self.0.send(Ended::Autopilot);
+                }
+            }
+            let _ended = SaysEnded(&ended_tx);
+            run_autopilot(args, stop.clone(), hil_link)
         });
         // stop when the plant ends (a --duration ran out, or it failed): at once, waking the
         // control loop from its wait with an empty datagram

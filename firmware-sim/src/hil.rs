@@ -620,19 +620,21 @@ impl<T: Transport> HilSession<T> {
     }
 
     /// Takes one batch from the transport and sorts it; its actuator messages, as
-    /// (time_usec, verdict), are left in `self.actuators` (kept from batch to batch: nothing is
-    /// allocated per step).
+    /// (time_usec, verdict), are left in `self.actuators` (kept from batch to batch), and the
+    /// batch's message list goes back to the decoder for the next one: nothing is allocated
+    /// per step.
     fn handle(&mut self, from: SocketAddr, batch: DecodedDatagram) {
         self.actuators.clear();
         if batch.garbage {
             self.counters.garbage_datagrams += 1;
         }
         self.counters.bad_frames += batch.bad_frames as u64;
+        let mut messages = batch.messages;
         for Decoded {
             header,
             version,
             message,
-        } in batch.messages
+        } in messages.drain(..)
         {
             if version == MavlinkVersion::V1 {
                 self.counters.mavlink1_refused += 1;
@@ -686,6 +688,7 @@ impl<T: Transport> HilSession<T> {
                 _ => self.counters.unhandled_messages += 1,
             }
         }
+        kestrel::link::codec::recycle(messages);
     }
 
     /// PX4 asks its simulator for HIL_STATE_QUATERNION with SET_MESSAGE_INTERVAL; Kestrel's
