@@ -437,6 +437,20 @@ impl Transport for UdpTransport {
     }
 }
 
+/// The longest a TCP send may wait for a peer that does not read (its socket buffers full):
+/// then the peer is dropped, as a full UDP socket drops a datagram, and the loop goes on.
+const TCP_WRITE_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// Sends `bytes` on `stream` within [`TCP_WRITE_TIMEOUT`]; false (and the stream shut down, so
+/// that its reader ends too) when the peer did not take them.
+fn send_or_drop(stream: &mut TcpStream, bytes: &[u8]) -> bool {
+    if stream.write_all(bytes).is_ok() {
+        return true;
+    }
+    let _ = stream.shutdown(std::net::Shutdown::Both);
+    false
+}
+
 /// A TCP server taking one autopilot at a time, as PX4's simulators serve it.
 pub struct TcpTransport {
     local: SocketAddr,
@@ -467,6 +481,9 @@ impl TcpTransport {
                         continue; // dropped: closed
                     }
                     let _ = stream.set_nodelay(true);
+                    if stream.set_write_timeout(Some(TCP_WRITE_TIMEOUT)).is_err() {
+                        continue;
+                    }
                     let Ok(reader) = stream.try_clone() else {
                         continue;
                     };
@@ -521,7 +538,7 @@ impl Transport for TcpTransport {
     fn send_to(&mut self, peer: SocketAddr, bytes: &[u8]) {
         let mut slot = self.active.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((p, stream)) = slot.as_mut() {
-            if *p == peer && stream.write_all(bytes).is_err() {
+            if *p == peer && !send_or_drop(stream, bytes) {
                 *slot = None;
             }
         }
@@ -559,6 +576,9 @@ impl TcpClientTransport {
                         Ok(s) => {
                             retry = Duration::from_millis(5);
                             let _ = s.set_nodelay(true);
+                            if s.set_write_timeout(Some(TCP_WRITE_TIMEOUT)).is_err() {
+                                continue;
+                            }
                             let Ok(reader) = s.try_clone() else { continue };
                             *slot.lock().unwrap_or_else(|e| e.into_inner()) = Some(s);
                             read_stream(reader, server, &tx);
@@ -588,7 +608,7 @@ impl Transport for TcpClientTransport {
     fn send_to(&mut self, _peer: SocketAddr, bytes: &[u8]) {
         let mut slot = self.stream.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(s) = slot.as_mut() {
-            if s.write_all(bytes).is_err() {
+            if !send_or_drop(s, bytes) {
                 *slot = None;
             }
         }
@@ -604,6 +624,46 @@ mod tests {
     use super::*;
 
     const US: Duration = Duration::from_micros(1);
+
+    #[test]
+    fn a_tcp_peer_that_does_not_read_is_dropped_within_the_write_timeout_not_waited_for() {
+        let server = TcpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        let address = server.local_addr();
+        let silent = TcpStream::connect(address).unwrap();
+        let peer = silent.local_addr().unwrap();
+        let taken = |server: &TcpTransport, who: SocketAddr| {
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while server.active.lock().unwrap().as_ref().map(|a| a.0) != Some(who) {
+                assert!(Instant::now() < deadline, "the connection was not taken");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        };
+        taken(&server, peer);
+        // sends until the loopback buffers are full and the write times out (about 1 s), in a
+        // thread of its own: a send that blocks for good fails the test instead of hanging it
+        let (done, finished) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut server = server;
+            let chunk = vec![0u8; 1 << 16];
+            let mut sent = 0usize;
+            while server.active.lock().unwrap().is_some() && sent < 1 << 30 {
+                server.send_to(peer, &chunk);
+                sent += chunk.len();
+            }
+            let _ = done.send((server, sent));
+        });
+        let (server, sent) = finished
+            .recv_timeout(Duration::from_secs(30))
+            .expect("a send to a peer that does not read blocked for 30 s");
+        assert!(
+            server.active.lock().unwrap().is_none(),
+            "{sent} bytes taken"
+        );
+        // and the slot is free for the next autopilot
+        let next = TcpStream::connect(address).unwrap();
+        taken(&server, next.local_addr().unwrap());
+        drop(silent);
+    }
 
     #[test]
     fn the_spin_follows_the_answers_within_its_limit_and_stops_for_a_stalled_peer() {
