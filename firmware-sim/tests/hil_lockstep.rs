@@ -40,11 +40,15 @@ fn unpaced_the_first_sample_waits_for_its_answer_then_the_clock_runs_with_the_ve
     }
     assert_eq!(times[0], 4000);
     assert!(times.windows(2).all(|w| w[1] - w[0] == 4000), "{times:?}");
+    let last_at = std::time::Instant::now();
     let second_at = second_at.unwrap();
     assert!(second_at - started >= wait, "the first sample waited");
-    // 48 periods of 4 ms after the second sample, at real-time pace ("max" boots at real time)
-    let wall = second_at.elapsed().as_secs_f64();
-    assert!(wall > 0.19, "{wall} s");
+    // at real-time pace from the wait's end ("max" boots at real time): the 50th sample is sent
+    // 48 periods of 4 ms after the second, so it cannot arrive before the wait and those 192 ms
+    // (a bound from below that load cannot break: the second sample's arrival, which a loaded
+    // test thread sees late while the plant keeps to its schedule, is not the reference)
+    let wall = (last_at - started).as_secs_f64();
+    assert!(wall >= wait.as_secs_f64() + 0.192, "{wall} s");
     let session = plant.finish();
     // a vehicle starting in the air waited: no physics, it did not fall
     assert!(session.sim.time_us() >= 50 * 4000);

@@ -260,17 +260,45 @@ pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> Decod
 /// when no whole one is left. The rules of mavlink's `MavlinkReader` on a stream that ends with
 /// `bytes` (a candidate that fails is skipped by its magic byte only; an incomplete one ends
 /// the search), without the reader's buffer, which was allocated for every datagram.
-fn next_frame(bytes: &[u8], mut at: usize) -> Option<(usize, usize, MavlinkVersion)> {
+fn next_frame(bytes: &[u8], at: usize) -> Option<(usize, usize, MavlinkVersion)> {
+    match scan(bytes, at) {
+        Scan::Frame(at, len, version) => Some((at, len, version)),
+        Scan::Incomplete(_) | Scan::Nothing => None,
+    }
+}
+
+/// What [`scan`] found.
+enum Scan {
+    /// A frame with a valid CRC: its start, length and version.
+    Frame(usize, usize, MavlinkVersion),
+    /// A candidate from here on that the bytes end before (a stream waits for the rest).
+    Incomplete(usize),
+    /// No magic byte left.
+    Nothing,
+}
+
+/// [`next_frame`]'s search, saying where an incomplete candidate begins.
+fn scan(bytes: &[u8], mut at: usize) -> Scan {
     use mavlink::consts::v2;
     loop {
-        at += bytes
-            .get(at..)?
-            .iter()
-            .position(|&b| b == mavlink::MAV_STX || b == mavlink::MAV_STX_V2)?;
+        let Some(k) = bytes.get(at..).and_then(|rest| {
+            rest.iter()
+                .position(|&b| b == mavlink::MAV_STX || b == mavlink::MAV_STX_V2)
+        }) else {
+            return Scan::Nothing;
+        };
+        at += k;
         let c = &bytes[at..];
         let v2 = c[0] == mavlink::MAV_STX_V2;
-        let flags = if v2 { *c.get(2)? } else { 0 };
-        let payload = *c.get(1)? as usize;
+        let flags = match (v2, c.get(2)) {
+            (false, _) => 0,
+            (true, Some(&f)) => f,
+            (true, None) => return Scan::Incomplete(at),
+        };
+        let Some(&payload) = c.get(1) else {
+            return Scan::Incomplete(at);
+        };
+        let payload = payload as usize;
         if flags & !v2::SUPPORTED_IFLAGS != 0 {
             at += 1;
             continue;
@@ -289,7 +317,7 @@ fn next_frame(bytes: &[u8], mut at: usize) -> Option<(usize, usize, MavlinkVersi
         let checksum_at = 1 + header + payload;
         let len = checksum_at + 2 + signature;
         if c.len() < len {
-            return None;
+            return Scan::Incomplete(at);
         }
         let id = match (v2, sysid32) {
             (false, _) => c[5] as u32,
@@ -303,32 +331,22 @@ fn next_frame(bytes: &[u8], mut at: usize) -> Option<(usize, usize, MavlinkVersi
             } else {
                 MavlinkVersion::V1
             };
-            return Some((at, len, version));
+            return Scan::Frame(at, len, version);
         }
         at += 1;
     }
 }
 
-/// Cuts a byte stream (TCP) into whole frames: bytes go in as they arrive, the complete frames
-/// come out, a partial one waits for the rest. Bytes before a magic byte are dropped, so the
-/// buffer never holds more than one frame's worth (at most 280 bytes).
+/// Cuts a byte stream (TCP) into whole frames by the rules of a datagram's ([`next_frame`], as
+/// mavlink's reader: a candidate whose CRC fails, or whose flags are unknown, is skipped by its
+/// magic byte only, so a stray magic byte in junk does not swallow the frame after it): bytes go
+/// in as they arrive, the frames with a valid CRC come out, an incomplete candidate waits for the
+/// rest. The buffer never holds more than one candidate's worth (at most 280 bytes).
 #[derive(Debug, Default)]
 pub struct StreamFramer {
     pending: Vec<u8>,
-    /// Bytes dropped while looking for a frame start.
+    /// Bytes dropped: junk before a frame, and candidates that were not frames.
     pub skipped: u64,
-}
-
-/// The whole length of the frame starting at `b[0]` (a magic byte), once its header is in.
-fn frame_len(b: &[u8]) -> Option<usize> {
-    match b.first()? {
-        0xFE => Some(8 + *b.get(1)? as usize),
-        0xFD => {
-            let signed = *b.get(2)? & 0x01 != 0;
-            Some(12 + *b.get(1)? as usize + if signed { 13 } else { 0 })
-        }
-        _ => None,
-    }
 }
 
 impl StreamFramer {
@@ -338,27 +356,22 @@ impl StreamFramer {
         self.pending.extend_from_slice(bytes);
         let mut start = 0;
         loop {
-            let rest = &self.pending[start..];
-            match rest.iter().position(|&b| b == 0xFD || b == 0xFE) {
-                Some(0) => {}
-                Some(k) => {
-                    self.skipped += k as u64;
-                    start += k;
-                    continue;
+            match scan(&self.pending, start) {
+                Scan::Frame(at, len, _) => {
+                    self.skipped += (at - start) as u64;
+                    out.extend_from_slice(&self.pending[at..at + len]);
+                    start = at + len;
                 }
-                None => {
-                    self.skipped += rest.len() as u64;
+                Scan::Incomplete(at) => {
+                    self.skipped += (at - start) as u64;
+                    start = at;
+                    break;
+                }
+                Scan::Nothing => {
+                    self.skipped += (self.pending.len() - start) as u64;
                     start = self.pending.len();
                     break;
                 }
-            }
-            let rest = &self.pending[start..];
-            match frame_len(rest) {
-                Some(n) if rest.len() >= n => {
-                    out.extend_from_slice(&rest[..n]);
-                    start += n;
-                }
-                _ => break,
             }
         }
         self.pending.drain(..start);
@@ -676,6 +689,34 @@ mod tests {
             assert_eq!(ids, vec![1, 2, 3], "pieces of {piece}");
             assert_eq!(framer.skipped, 4);
             assert!(framer.pending.is_empty());
+        }
+    }
+
+    #[test]
+    fn a_stray_magic_byte_in_a_stream_does_not_swallow_the_frames_after_it() {
+        // as mavlink's reader reads them (it gives 2 and 20): a v1 candidate of 16 bytes and a
+        // v2 one of 255 with unknown flags, both over real frames, fail and are skipped by one
+        // byte; before, the stream was cut at their declared lengths (1 and 19 came out)
+        for (junk, n) in [(&[0xFEu8, 0x10][..], 2u8), (&[0xFD, 0xFF, 0x80][..], 20)] {
+            let mut stream = junk.to_vec();
+            for i in 0..n {
+                stream.extend(encode_v2(header(1, 1, i), &heartbeat()));
+            }
+            let mut reader = mavlink::MavlinkReader::new(&stream[..]);
+            let mut by_reader = 0;
+            while reader.read_any_raw_message::<MavMessage>().is_ok() {
+                by_reader += 1;
+            }
+            assert_eq!(by_reader, n);
+            for piece in [1, 5, stream.len()] {
+                let mut framer = StreamFramer::default();
+                let mut got = 0;
+                for chunk in stream.chunks(piece) {
+                    got += decode_datagram(&framer.push(chunk)).messages.len();
+                }
+                assert_eq!(got, n as usize, "{junk:02x?} in pieces of {piece}");
+                assert!(framer.pending.is_empty());
+            }
         }
     }
 
