@@ -33,6 +33,10 @@ use crate::truth_stream::TruthStream;
 pub const PLANT_SYSTEM_ID: u8 = 1;
 pub const PLANT_COMPONENT_ID: u8 = 51;
 
+/// At most this many datagrams already queued are taken in one go, so that a flood on the
+/// HIL port cannot hold the plant's clock (the rest wait for the next period).
+const MAX_QUEUED_TAKEN: usize = 256;
+
 /// How fast simulated time runs against the wall clock.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Speed {
@@ -799,7 +803,10 @@ impl<T: Transport> HilSession<T> {
     /// verdict, if any.
     fn take_queued(&mut self) -> Option<ControlsVerdict> {
         let mut first = None;
-        while let Some((from, batch)) = self.transport.recv(Duration::ZERO) {
+        for _ in 0..MAX_QUEUED_TAKEN {
+            let Some((from, batch)) = self.transport.recv(Duration::ZERO) else {
+                break;
+            };
             self.handle(from, batch);
             if let Some(&(_, v)) = self.actuators.first() {
                 first = first.or(Some(v));
@@ -993,11 +1000,20 @@ impl<T: Transport> HilSession<T> {
             let due = self
                 .due_at(sent_t + self.sim.period_us())
                 .unwrap_or_else(Instant::now);
-            // until the next period is due; unpaced (`--speed max`), at least what already came
-            while let Some((from, batch)) = self
-                .transport
-                .recv(due.saturating_duration_since(Instant::now()))
-            {
+            // until the next period is due; unpaced (`--speed max`), at least what already came,
+            // but no more than MAX_QUEUED_TAKEN past due: a flood must not stop the clock
+            let mut past_due = 0;
+            loop {
+                let left = due.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    past_due += 1;
+                    if past_due > MAX_QUEUED_TAKEN {
+                        break;
+                    }
+                }
+                let Some((from, batch)) = self.transport.recv(left) else {
+                    break;
+                };
                 self.handle(from, batch);
                 for i in 0..self.actuators.len() {
                     let (t, verdict) = self.actuators[i];

@@ -299,3 +299,57 @@ fn odometry_only_when_asked_and_before_its_sample_in_float() {
     let sent = session.counters.odometry_messages;
     assert!((35..=45).contains(&sent), "{sent} ODOMETRY sent");
 }
+
+/// A HIL link whose peer never stops sending: every receive has an actuator message at once.
+struct Flood(kestrel::link::codec::DecodedDatagram);
+
+const FLOODER: std::net::SocketAddr = std::net::SocketAddr::V4(std::net::SocketAddrV4::new(
+    std::net::Ipv4Addr::LOCALHOST,
+    14999,
+));
+
+impl kestrel::link::transport::Transport for Flood {
+    fn recv(
+        &mut self,
+        _timeout: std::time::Duration,
+    ) -> Option<(std::net::SocketAddr, kestrel::link::codec::DecodedDatagram)> {
+        Some((FLOODER, self.0.clone()))
+    }
+    fn send_to(&mut self, _peer: std::net::SocketAddr, _bytes: &[u8]) {}
+    fn local_addr(&self) -> std::net::SocketAddr {
+        FLOODER
+    }
+}
+
+#[test]
+fn a_flood_on_the_hil_port_cannot_hold_the_clock_lockstep_or_free_running() {
+    use kestrel::mavlink::dialects::common::{MavMessage, HIL_ACTUATOR_CONTROLS_DATA};
+    let frame = kestrel::link::codec::encode_v2(
+        kestrel::link::codec::header(1, 1, 0),
+        &MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA::default()),
+    );
+    let datagram = kestrel::link::codec::decode_datagram(&frame);
+    assert_eq!(datagram.messages.len(), 1);
+    for lockstep in [true, false] {
+        let flood = Flood(datagram.clone());
+        let (done, finished) = std::sync::mpsc::channel();
+        // in a thread of its own: a plant the flood holds fails the test instead of hanging it
+        std::thread::spawn(move || {
+            let config = firmware_sim::hil::HilConfig {
+                lockstep,
+                speed: firmware_sim::hil::Speed::Max,
+                truth_addr: None,
+                duration: Some(1.0),
+                ..Default::default()
+            };
+            let mut session =
+                firmware_sim::hil::HilSession::new(ideal(EIGHT_METRES_UP), flood, config);
+            session.run(&std::sync::atomic::AtomicBool::new(false));
+            let _ = done.send(session.sim.time());
+        });
+        let t = finished
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .unwrap_or_else(|_| panic!("lockstep {lockstep}: the flood held the clock for 60 s"));
+        assert!(t >= 1.0 - 1e-9, "lockstep {lockstep}: {t} s");
+    }
+}
