@@ -586,12 +586,18 @@ fn spawn_plant(
         cmd.arg("--duration").arg(d.to_string());
     }
     cmd.args(&sitl.plant_args);
-    // the plant dies with us, even if we are killed
+    // the plant dies with us, even if we are killed (the signal is tied to this thread, the
+    // main one, which lives as long as the run)
     #[cfg(target_os = "linux")]
     unsafe {
         use std::os::unix::process::CommandExt;
-        cmd.pre_exec(|| {
+        let parent = libc::getpid();
+        cmd.pre_exec(move || {
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            // killed between fork and prctl: the signal will never come, so do not start
+            if libc::getppid() != parent {
+                return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+            }
             Ok(())
         });
     }
