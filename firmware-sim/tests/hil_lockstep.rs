@@ -3,6 +3,7 @@
 
 mod common;
 use common::*;
+use firmware_sim::hil::{HilConfig, HilSession, Speed, Transport};
 use firmware_sim::sim::{SimConfig, Simulator};
 use kestrel::mavlink::dialects::common::HIL_SENSOR_DATA;
 
@@ -308,7 +309,7 @@ const FLOODER: std::net::SocketAddr = std::net::SocketAddr::V4(std::net::SocketA
     14999,
 ));
 
-impl kestrel::link::transport::Transport for Flood {
+impl Transport for Flood {
     fn recv(
         &mut self,
         _timeout: std::time::Duration,
@@ -323,33 +324,34 @@ impl kestrel::link::transport::Transport for Flood {
 
 #[test]
 fn a_flood_on_the_hil_port_cannot_hold_the_clock_lockstep_or_free_running() {
+    use kestrel::link::codec::{decode_datagram, encode_v2, header};
     use kestrel::mavlink::dialects::common::{MavMessage, HIL_ACTUATOR_CONTROLS_DATA};
-    let frame = kestrel::link::codec::encode_v2(
-        kestrel::link::codec::header(1, 1, 0),
+    let frame = encode_v2(
+        header(1, 1, 0),
         &MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA::default()),
     );
-    let datagram = kestrel::link::codec::decode_datagram(&frame);
+    let datagram = decode_datagram(&frame);
     assert_eq!(datagram.messages.len(), 1);
     for lockstep in [true, false] {
-        let flood = Flood(datagram.clone());
-        let (done, finished) = std::sync::mpsc::channel();
+        let config = HilConfig {
+            lockstep,
+            speed: Speed::Max,
+            truth_addr: None,
+            duration: Some(1.0),
+            ..Default::default()
+        };
+        let mut session = HilSession::new(ideal(EIGHT_METRES_UP), Flood(datagram.clone()), config);
         // in a thread of its own: a plant the flood holds fails the test instead of hanging it
-        std::thread::spawn(move || {
-            let config = firmware_sim::hil::HilConfig {
-                lockstep,
-                speed: firmware_sim::hil::Speed::Max,
-                truth_addr: None,
-                duration: Some(1.0),
-                ..Default::default()
-            };
-            let mut session =
-                firmware_sim::hil::HilSession::new(ideal(EIGHT_METRES_UP), flood, config);
+        let plant = std::thread::spawn(move || {
             session.run(&std::sync::atomic::AtomicBool::new(false));
-            let _ = done.send(session.sim.time());
+            session.sim.time()
         });
-        let t = finished
-            .recv_timeout(std::time::Duration::from_secs(60))
-            .unwrap_or_else(|_| panic!("lockstep {lockstep}: the flood held the clock for 60 s"));
+        let deadline = Deadline::new(WAIT, "a flooded plant to run its 1 s");
+        while !plant.is_finished() {
+            deadline.check();
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let t = plant.join().expect("the plant's thread panicked");
         assert!(t >= 1.0 - 1e-9, "lockstep {lockstep}: {t} s");
     }
 }
