@@ -300,6 +300,11 @@ impl Autopilot {
         self.controller.get().name()
     }
 
+    /// The flying controller's integrators with their bounds.
+    pub fn integrators(&self) -> Vec<crate::control::Integrator> {
+        self.controller.get().integrators()
+    }
+
     pub fn uses_truth(&self) -> bool {
         self.step_params.truth
     }

@@ -10,7 +10,7 @@
 use nalgebra::{DMatrix, DVector, SMatrix, SVector, Vector3};
 
 use super::riccati::{discretise, dlqr_gain, RiccatiError};
-use super::{wrap_pi, Controller, Saturation, Setpoint, ThrustTorque, VehicleState};
+use super::{wrap_pi, Controller, Integrator, Saturation, Setpoint, ThrustTorque, VehicleState};
 use crate::model::linear::{hover_linearisation, idx, INPUTS, STATES};
 use crate::model::rotation::{euler_rates, Euler};
 use crate::model::Vehicle;
@@ -21,6 +21,9 @@ use crate::params::Params;
 pub const POSITION_ERROR_LIMIT: f64 = 1.0;
 /// The collective never drops below this fraction of the weight: torque authority needs thrust.
 pub const MIN_THRUST_RATIO: f64 = 0.3;
+
+/// Bounds of the servo's integrals of the x, y, z (m·s) and ψ (rad·s) errors.
+pub const INTEGRATOR_LIMITS: [f64; 4] = [2.0, 2.0, 2.0, 1.0];
 
 /// The largest tilt an acceleration feed-forward asks for, rad.
 pub const MAX_FEED_FORWARD_TILT: f64 = 0.6;
@@ -329,6 +332,9 @@ pub struct LqrController {
     pub limits: LqrLimits,
     /// The last step's bounds were active: (tilt or roll/pitch rate, yaw rate).
     limited: (bool, bool),
+    /// The last step's collective was held up at MIN_THRUST_RATIO (a saturation the mixer
+    /// does not see).
+    at_floor: bool,
 }
 
 impl LqrController {
@@ -342,6 +348,7 @@ impl LqrController {
             saturation: Saturation::default(),
             limits: LqrLimits::default(),
             limited: (false, false),
+            at_floor: false,
         })
     }
 
@@ -386,16 +393,20 @@ impl Controller for LqrController {
     fn update(&mut self, state: &VehicleState, setpoint: &Setpoint, dt: f64) -> ThrustTorque {
         let x = self.error_state(state, setpoint);
         // ξ̇ = r − y = −e for x, y, z, ψ; held while the mixer saturates (anti-windup)
-        let blocked = self.saturation.thrust_upper || self.saturation.thrust_lower;
+        let blocked = self.saturation.thrust_upper || self.saturation.thrust_lower || self.at_floor;
+        if setpoint.ground_contact {
+            // pressed into the ground: nothing to integrate, what was integrated bleeds
+            self.integral *= super::ground_bleed(dt);
+        }
         let errors = [x[idx::X], x[idx::Y], x[idx::Z], x[idx::YAW]];
-        let limits = [2.0, 2.0, 2.0, 1.0];
+        let limits = INTEGRATOR_LIMITS;
         // integrate only near the setpoint (conditional integration): far away the servo
         // would wind up on errors the proportional part is already removing. The vertical one
         // is never frozen for good: beyond its band it integrates the error bounded to the
         // band, so an offset the feed-forward leaves is always removed
         let near = [0.5, 0.5, 0.5, 0.3];
         for k in 0..4 {
-            if setpoint.feed_forward_only {
+            if setpoint.feed_forward_only || setpoint.ground_contact {
                 break;
             }
             let far = errors[k].abs() > near[k];
@@ -442,9 +453,9 @@ impl Controller for LqrController {
         let scale = self.hover_thrust / weight;
         // the vertical acceleration feed-forward: m·(−a_z) more collective
         let feed_forward = -self.mass * setpoint.acceleration.z;
-        let thrust = scale
-            * (weight + bounded.collective + feed_forward).max(MIN_THRUST_RATIO * weight)
-            / tilt;
+        let collective = weight + bounded.collective + feed_forward;
+        self.at_floor = collective < MIN_THRUST_RATIO * weight;
+        let thrust = scale * collective.max(MIN_THRUST_RATIO * weight) / tilt;
         ThrustTorque {
             thrust,
             torque: bounded.torque,
@@ -459,6 +470,7 @@ impl Controller for LqrController {
         self.integral = SVector::zeros();
         self.saturation = Saturation::default();
         self.limited = (false, false);
+        self.at_floor = false;
     }
 
     fn set_hover_thrust(&mut self, thrust: f64) {
@@ -469,6 +481,17 @@ impl Controller for LqrController {
 
     fn name(&self) -> &'static str {
         "lqr"
+    }
+
+    fn integrators(&self) -> Vec<Integrator> {
+        let names = ["x", "y", "z", "yaw"];
+        (0..4)
+            .map(|k| Integrator {
+                name: names[k],
+                value: self.integral[k],
+                bound: INTEGRATOR_LIMITS[k],
+            })
+            .collect()
     }
 }
 

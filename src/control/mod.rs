@@ -52,6 +52,10 @@ pub struct Setpoint {
     /// The position and velocity loops step aside (their integrators held, not applied): the
     /// acceleration feed-forward alone sets tilt and collective (offboard attitude setpoints).
     pub feed_forward_only: bool,
+    /// The vehicle rests on the ground while the setpoint asks it lower (the land detector's
+    /// ground contact, in any mode): every integrator bleeds instead of winding against the
+    /// ground, as PX4's controllers reset theirs in ground contact.
+    pub ground_contact: bool,
 }
 
 impl Setpoint {
@@ -64,6 +68,7 @@ impl Setpoint {
             vertical_velocity: None,
             max_thrust: None,
             feed_forward_only: false,
+            ground_contact: false,
         }
     }
 }
@@ -85,6 +90,23 @@ pub struct Saturation {
     pub thrust_lower: bool,
 }
 
+/// How fast the integrators bleed in ground contact: e-folding time, s.
+pub const GROUND_BLEED_TIME: f64 = 0.2;
+
+/// The factor an integrator keeps over `dt` in ground contact.
+pub fn ground_bleed(dt: f64) -> f64 {
+    (-dt.max(0.0) / GROUND_BLEED_TIME).exp()
+}
+
+/// One integrator of a controller and the bound it is clamped to (for the envelope's checks and
+/// the logs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Integrator {
+    pub name: &'static str,
+    pub value: f64,
+    pub bound: f64,
+}
+
 /// Every controller: from state and setpoint to thrust and torques.
 pub trait Controller: Send {
     /// One control step of `dt` seconds. `state` in SI units (NED, FRD); returns u1 in N and
@@ -100,6 +122,8 @@ pub trait Controller: Send {
     fn set_hover_thrust(&mut self, _thrust: f64) {}
     /// A name for logs.
     fn name(&self) -> &'static str;
+    /// Every integrator with its bound (|value| never exceeds it).
+    fn integrators(&self) -> Vec<Integrator>;
 }
 
 /// Bisection between `ok`, where `fits` holds, and `bad`, where it does not (`fits` holds on

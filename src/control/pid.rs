@@ -8,13 +8,16 @@
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
-use super::{Controller, Saturation, Setpoint, ThrustTorque, VehicleState};
+use super::{Controller, Integrator, Saturation, Setpoint, ThrustTorque, VehicleState};
 use crate::model::Vehicle;
 use crate::params::Params;
 
 /// Bound of the vertical velocity integrator, m/s² (half of g: with the hover-thrust estimate
 /// it only trims what the estimate leaves).
 pub const Z_INTEGRATOR_LIMIT: f64 = 5.0;
+
+/// Bound of each horizontal velocity integrator, m/s².
+pub const XY_INTEGRATOR_LIMIT: f64 = 3.0;
 
 /// The cascade's gains and limits.
 #[derive(Clone, Debug, PartialEq)]
@@ -143,6 +146,20 @@ impl RateController {
         rates_sp: &Vector3<f64>,
         dt: f64,
     ) -> Vector3<f64> {
+        self.update_on(gains, j, rates, rates_sp, false, dt)
+    }
+
+    /// `update`, told whether the vehicle is in ground contact (the ground holds the attitude:
+    /// the integrators bleed instead of winding against it).
+    pub fn update_on(
+        &mut self,
+        gains: &PidGains,
+        j: &Vector3<f64>,
+        rates: &Vector3<f64>,
+        rates_sp: &Vector3<f64>,
+        ground_contact: bool,
+        dt: f64,
+    ) -> Vector3<f64> {
         let error = rates_sp - rates;
         // derivative of the measurement, low-passed at ~30 Hz
         let accel = match self.last_rates {
@@ -152,7 +169,13 @@ impl RateController {
         self.last_rates = Some(*rates);
         let alpha = (dt / (dt + 1.0 / (2.0 * std::f64::consts::PI * 30.0))).clamp(0.0, 1.0);
         self.filtered_accel += (accel - self.filtered_accel) * alpha;
+        if ground_contact {
+            self.integral *= super::ground_bleed(dt);
+        }
         for axis in 0..3 {
+            if ground_contact {
+                break;
+            }
             let step = gains.rate_i[axis] * error[axis] * dt;
             // stop integrating toward the side the mixer could not deliver
             let blocked = (step > 0.0 && self.saturation.positive[axis])
@@ -169,6 +192,11 @@ impl RateController {
 
     pub fn set_saturation(&mut self, s: &Saturation) {
         self.saturation = *s;
+    }
+
+    /// The three rate integrators (roll, pitch, yaw), rad/s².
+    pub fn integral(&self) -> Vector3<f64> {
+        self.integral
     }
 
     pub fn reset(&mut self) {
@@ -194,6 +222,8 @@ pub struct PidCascade {
     rate: RateController,
     saturation: Saturation,
     horizontal_limited: bool,
+    /// The last setpoint's ground contact (the rate loop runs outside `outer`).
+    ground_contact: bool,
 }
 
 impl PidCascade {
@@ -212,6 +242,7 @@ impl PidCascade {
             rate: RateController::default(),
             saturation: Saturation::default(),
             horizontal_limited: false,
+            ground_contact: false,
         }
     }
 
@@ -256,6 +287,9 @@ impl PidCascade {
         let effective_mass = self.hover_thrust / self.gravity;
         let mut force = (accel_sp - Vector3::new(0.0, 0.0, self.gravity)) * effective_mass;
         let min_up = 0.1 * self.hover_thrust;
+        // the floor on the collective is a saturation too: integrating further down there
+        // would only wind (a target below the ground)
+        let at_floor = force.z > -min_up;
         force.z = force.z.min(-min_up);
         let max_xy = -force.z * g.tilt_max.tan();
         let f_xy = force.xy().norm();
@@ -267,16 +301,21 @@ impl PidCascade {
         // anti-windup: integrate only where the output was not limited, and only near the
         // setpoint (a manoeuvre's large errors are the proportional term's to remove)
         let step = i.component_mul(&vel_err) * dt;
-        if !self.horizontal_limited && vel_err.xy().norm() < 0.5 && !sp.feed_forward_only {
-            self.velocity_integral.x = (self.velocity_integral.x + step.x).clamp(-3.0, 3.0);
-            self.velocity_integral.y = (self.velocity_integral.y + step.y).clamp(-3.0, 3.0);
+        if sp.ground_contact {
+            // pressed into the ground: nothing to integrate, what was integrated bleeds
+            self.velocity_integral *= super::ground_bleed(dt);
+        } else if !self.horizontal_limited && vel_err.xy().norm() < 0.5 && !sp.feed_forward_only {
+            let limit = XY_INTEGRATOR_LIMIT;
+            self.velocity_integral.x = (self.velocity_integral.x + step.x).clamp(-limit, limit);
+            self.velocity_integral.y = (self.velocity_integral.y + step.y).clamp(-limit, limit);
         }
         // the vertical integrator is bounded, never frozen for good: a large error is
         // integrated at a bounded rate (as if it were 0.5 m/s), so an offset that persists is
         // always removed. NED: negative step.z asks for more upward thrust
         let step_z = g.z_vel_i * vel_err.z.clamp(-0.5, 0.5) * dt;
         let z_blocked = (step_z < 0.0 && self.saturation.thrust_upper)
-            || (step_z > 0.0 && self.saturation.thrust_lower)
+            || (step_z > 0.0 && (self.saturation.thrust_lower || at_floor))
+            || sp.ground_contact
             // a commanded climb or descent is the feed-forward's and P's: the drag it meets
             // must not wind into the hover integrator (it would overshoot at the top)
             || sp.velocity.z.abs() > 0.1
@@ -309,9 +348,14 @@ impl PidCascade {
         rates_sp.x = rates_sp.x.clamp(-g.roll_rate_max, g.roll_rate_max);
         rates_sp.y = rates_sp.y.clamp(-g.roll_rate_max, g.roll_rate_max);
         rates_sp.z = rates_sp.z.clamp(-g.yaw_rate_max, g.yaw_rate_max);
-        let torque = self
-            .rate
-            .update(g, &self.inertia, &state.body_rates, &rates_sp, dt);
+        let torque = self.rate.update_on(
+            g,
+            &self.inertia,
+            &state.body_rates,
+            &rates_sp,
+            self.ground_contact,
+            dt,
+        );
         ThrustTorque { thrust, torque }
     }
 
@@ -329,6 +373,7 @@ impl PidCascade {
 
 impl Controller for PidCascade {
     fn update(&mut self, state: &VehicleState, setpoint: &Setpoint, dt: f64) -> ThrustTorque {
+        self.ground_contact = setpoint.ground_contact;
         self.outer_elapsed += dt;
         if self.outer_elapsed >= self.gains.outer_period - 1e-9 {
             let outer_dt = if self.outer_elapsed.is_finite() {
@@ -369,6 +414,7 @@ impl Controller for PidCascade {
             rate: RateController::default(),
             saturation: Saturation::default(),
             horizontal_limited: false,
+            ground_contact: false,
         };
     }
 
@@ -380,6 +426,44 @@ impl Controller for PidCascade {
 
     fn name(&self) -> &'static str {
         "pid"
+    }
+
+    fn integrators(&self) -> Vec<Integrator> {
+        let v = self.velocity_integral;
+        let r = self.rate.integral();
+        let rate = self.gains.rate_integrator_limit;
+        vec![
+            Integrator {
+                name: "velocity_x",
+                value: v.x,
+                bound: XY_INTEGRATOR_LIMIT,
+            },
+            Integrator {
+                name: "velocity_y",
+                value: v.y,
+                bound: XY_INTEGRATOR_LIMIT,
+            },
+            Integrator {
+                name: "velocity_z",
+                value: v.z,
+                bound: Z_INTEGRATOR_LIMIT,
+            },
+            Integrator {
+                name: "roll_rate",
+                value: r.x,
+                bound: rate,
+            },
+            Integrator {
+                name: "pitch_rate",
+                value: r.y,
+                bound: rate,
+            },
+            Integrator {
+                name: "yaw_rate",
+                value: r.z,
+                bound: rate,
+            },
+        ]
     }
 }
 
