@@ -7,6 +7,22 @@ flown track over the plan, top view, and the altitude profile).
     tools/run_mission.py FILE [--own-sitl | --connect ADDR] [--instance N] [--truth-addr ADDR|none]
                          [--speed max|N] [--seed N] [--controller pid|lqr] [--out DIR]
 
+The report goes to --out DIR, else to runs/STEM-HASH/ in the current folder (STEM the plan file's
+name without its suffix, HASH 8 hex digits of the SHA-256 of its full path): one folder per plan
+file, so a/square.plan and b/square.plan never overwrite each other's report.
+
+A plan the runner cannot read or cannot send is refused before any SITL starts, in one line on
+stderr naming the file and the problem, exit status 2: a file that is no UTF-8 text, empty, not
+JSON, or not a QGC plan (not an object, fileType not "Plan", no mission.items list, an item that is
+no SimpleItem), or an item (named by its index in the plan and its command) with a command or
+frame MISSION_ITEM_INT cannot carry, a parameter that is no number, +-Infinity or beyond float32,
+a coordinate that is NaN (Python's json reads NaN and Infinity; QGroundControl writes null for
+"not set", and NaN in params 1-4 is taken as that), a latitude or longitude out of range, a
+positional item without an altitude or without a position (TAKEOFF and LAND may have none: where
+the vehicle is); also a plan with no items, or one whose points leave that range when shifted to
+the vehicle's home. An item Kestrel does not fly is the autopilot's to refuse, at the upload
+(exit 1).
+
 Why a Python tool and not `kestrel mission`: the report needs matplotlib for its picture and
 reuses the test harness (tests/python/sitl.py: `kestrel sitl` on free ports, every wait bounded
 in simulated time and in wall time, commands resent as ground stations resend them, the process
@@ -53,7 +69,8 @@ landed and disarmed (a landing where it is, if it flies) and the SITL running (t
 "left"). It beats as a companion computer (HEARTBEAT type ONBOARD_CONTROLLER, to stay a peer of
 the link), not as a ground station, so its leaving never trips the data-link-loss failsafe.
 
-Exit status 0 only if the mission completed.
+Exit status 0 only if the mission completed; 2 for a plan refused (or a bad argument, or no
+Kestrel answering at --connect), 1 for any other end.
 """
 
 import argparse
@@ -73,6 +90,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 os.environ.setdefault("MAVLINK20", "1")
 
 from flight import ne_between, offset  # noqa: E402  (the WGS-84 tangent plane of the plant and the autopilot)
+from pymavlink import mavutil  # noqa: E402
 
 NAN = float("nan")
 PLANT_HOME = (47.397742, 8.545594, 488.0)  # the plant's home (README, sensor table): the truth log's origin
@@ -95,6 +113,78 @@ ACCEPTED, IN_PROGRESS, CANCELLED = 0, 5, 6  # MAV_RESULT
 
 
 # --- reading plans (pure functions) ----------------------------------------------------------------
+#
+# A plan is refused before anything starts (no SITL, no socket) when the runner cannot read it or
+# cannot send what it says: PlanError, one line naming the problem (and the item: its index in
+# the plan and its command), which main() prints after the file's name and exits 2 on. What the
+# runner can send but Kestrel does not fly (an unknown command, a frame it has no use for, a
+# parameter out of its range) is the autopilot's to refuse at the upload (MISSION_ACK).
+
+class PlanError(ValueError):
+    """A plan the runner refuses: one line, without the file's name."""
+
+
+LAT_MAX, LON_MAX = 90.0, 180.0
+F32_MAX = 3.4028234663852886e38  # MISSION_ITEM_INT's params and z are float32
+MAX_ITEMS = 65535  # MISSION_COUNT's count is a uint16
+HERE_COMMANDS = (TAKEOFF, LAND)  # a global position of NaN (or 0, 0) here means where the vehicle is
+
+
+def _show(v, width=40):
+    """A JSON value as the plan spells it, cut to `width` characters (one line: JSON escapes newlines)."""
+    try:
+        s = json.dumps(v, default=str)
+    except (ValueError, TypeError, RecursionError):
+        s = type(v).__name__
+    return s if len(s) <= width else s[:width - 3] + "..."
+
+
+def _kind(v):
+    """What a JSON value is, in JSON's words."""
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null",
+            int: "a number", float: "a number"}.get(type(v), type(v).__name__)
+
+
+def _is_num(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _number(where, what, v, null_ok=True, nan_ok=False):
+    """A JSON value that must be a number the runner can send (float32): a float. JSON's null is
+    NaN, "not set", as QGroundControl writes it (e.g. a yaw left to the vehicle); a NaN (which
+    Python's json reads and writes) is that too where `nan_ok` (a parameter, MAVLink's "not set"),
+    else refused (a coordinate or an altitude: QGroundControl writes null). ±Infinity is refused
+    everywhere: no parameter of a plan means it."""
+    if v is None and null_ok:
+        return NAN
+    if not _is_num(v):
+        raise PlanError(f"{where}: {what} is {_kind(v)} ({_show(v)}), not a number")
+    if isinstance(v, float) and math.isnan(v) and nan_ok:
+        return NAN
+    if isinstance(v, float) and not math.isfinite(v):
+        raise PlanError(f"{where}: {what} is {_show(v)}, not a finite number")
+    if abs(v) > F32_MAX:
+        raise PlanError(f"{where}: {what} {_show(v)} cannot be sent (beyond float32)")
+    return float(v)
+
+
+def _whole(v, lo, hi):
+    """A JSON whole number within [lo, hi] as an int, else None."""
+    if not _is_num(v) or (isinstance(v, float) and not (math.isfinite(v) and v.is_integer())):
+        return None
+    return int(v) if lo <= v <= hi else None
+
+
+def command_name(command):
+    e = mavutil.mavlink.enums["MAV_CMD"].get(command)
+    return e.name.removeprefix("MAV_CMD_") if e is not None and not e.name.endswith("ENUM_END") else None
+
+
+def item_label(k, command, what="item"):
+    """How a refusal names an item: its index in the plan (as uploaded: PX4's sequence) and its command."""
+    name = command_name(command)
+    return f"{what} {k} (command {command}{' ' + name if name else ''})"
+
 
 def _f(v):
     return NAN if v is None else float(v)
@@ -107,66 +197,257 @@ def make_item(command, frame, params, autocontinue=True, jump_id=0):
                 autocontinue=bool(autocontinue), jump_id=int(jump_id))
 
 
+def _param_name(n, positional):
+    return {5: "latitude (param 5)", 6: "longitude (param 6)", 7: "altitude (param 7)"}.get(n, f"param {n}") \
+        if positional else f"param {n}"
+
+
+def _simple_item(k, it):
+    """Item k of a .plan's mission.items, checked as it is written: a SimpleItem whose command,
+    frame and params MISSION_ITEM_INT can carry."""
+    if not isinstance(it, dict):
+        raise PlanError(f"item {k}: {_kind(it)}, not an object")
+    typ = it.get("type", "SimpleItem")
+    if typ != "SimpleItem":
+        # a ComplexItem (survey, corridor scan, structure scan) is QGroundControl's to turn into
+        # waypoints; the runner does not
+        raise PlanError(f"item {k}: type {_show(typ)} (the runner flies only SimpleItem)")
+    if "command" not in it:
+        raise PlanError(f"item {k}: no command")
+    command = _whole(it["command"], 0, 65535)
+    if command is None:
+        raise PlanError(f"item {k}: command {_show(it['command'])} cannot be sent (a whole number 0-65535)")
+    where = item_label(k, command)
+    frame = _whole(it.get("frame", REL), 0, 255)
+    if frame is None:
+        raise PlanError(f"{where}: frame {_show(it.get('frame'))} cannot be sent (a whole number 0-255)")
+    params = it.get("params", [])
+    if not isinstance(params, list):
+        raise PlanError(f"{where}: params is {_kind(params)}, not a list")
+    if len(params) > 7:
+        raise PlanError(f"{where}: {len(params)} params (7 at most)")
+    positional = command in POSITIONAL
+    # a positional item's params 5-7 are its coordinates: NaN there is refused, null is "not set"
+    vals = [_number(where, _param_name(n, positional), v, nan_ok=not (positional and n >= 5))
+            for n, v in enumerate(params, 1)]
+    auto = it.get("autoContinue", True)
+    if not (isinstance(auto, bool) or auto in (0, 1)):
+        raise PlanError(f"{where}: autoContinue is {_show(auto)}, not true or false")
+    jump_id = 0 if it.get("doJumpId") is None else _whole(it["doJumpId"], 0, 2 ** 31 - 1)
+    if jump_id is None:
+        raise PlanError(f"{where}: doJumpId {_show(it.get('doJumpId'))} is not a whole number 0 or more")
+    return make_item(command, frame, vals, auto, jump_id)
+
+
+def _section(data, key):
+    """An optional top-level object of the plan (geoFence, rallyPoints): {} when absent or null."""
+    v = data.get(key)
+    if v is None:
+        return {}
+    if not isinstance(v, dict):
+        raise PlanError(f"{key} is {_kind(v)}, not an object")
+    return v
+
+
+def _list(v, where):
+    if v is None:
+        return []
+    if not isinstance(v, list):
+        raise PlanError(f"{where} is {_kind(v)}, not a list")
+    return v
+
+
+def _point(where, p, n_min, n_max):
+    """[lat, lon(, alt)] as written in a fence or rally list: finite numbers."""
+    if not isinstance(p, list) or not n_min <= len(p) <= n_max:
+        want = f"[latitude, longitude{', altitude' if n_max > 2 else ''}]"
+        raise PlanError(f"{where}: {_show(p)} is not {want}")
+    return [_number(where, name, v, null_ok=False) for name, v in zip(("latitude", "longitude", "altitude"), p)]
+
+
 def parse_plan_json(data):
-    """A QGroundControl .plan (its JSON, parsed): dict(home, items, fence, rally)."""
-    mission = data.get("mission", {})
-    home = mission.get("plannedHomePosition") or [NAN, NAN, NAN]
-    items = []
-    for it in mission.get("items", []):
-        if it.get("type", "SimpleItem") != "SimpleItem":
-            raise ValueError(f"unsupported plan item type {it.get('type')!r} (only SimpleItem)")
-        items.append(make_item(it["command"], it.get("frame", REL), it.get("params", []),
-                               it.get("autoContinue", True), it.get("doJumpId", 0)))
+    """A QGroundControl .plan (its JSON, parsed): dict(home, items, fence, rally). PlanError if it
+    is no QGC plan (not an object, fileType not "Plan", no mission or no list of items, an item
+    that is no SimpleItem) or holds what the runner cannot send (a command or frame out of
+    MISSION_ITEM_INT's range, a parameter that is no number, ±Infinity or beyond float32, a
+    coordinate that is NaN)."""
+    if not isinstance(data, dict):
+        raise PlanError(f"not a QGC plan: the top level is {_kind(data)}, not an object")
+    if not data:
+        raise PlanError("not a QGC plan: an empty object (no fileType, no mission)")
+    if data.get("fileType") != "Plan":
+        got = "no fileType" if "fileType" not in data else f"fileType {_show(data['fileType'])}"
+        raise PlanError(f'not a QGC plan: {got}, not "Plan"')
+    mission = data.get("mission")
+    if not isinstance(mission, dict):
+        raise PlanError("not a QGC plan: no mission" if mission is None else
+                        f"not a QGC plan: mission is {_kind(mission)}, not an object")
+    if "items" not in mission:
+        raise PlanError("not a QGC plan: no mission.items")
+    if not isinstance(mission["items"], list):
+        raise PlanError(f"not a QGC plan: mission.items is {_kind(mission['items'])}, not a list")
+    home = mission.get("plannedHomePosition")
+    if home is None:
+        home = [NAN, NAN, NAN]
+    elif not isinstance(home, list) or len(home) != 3:
+        raise PlanError(f"plannedHomePosition {_show(home)} is not [latitude, longitude, altitude]")
+    else:
+        home = [_number("plannedHomePosition", name, v) for name, v in zip(("latitude", "longitude", "altitude"), home)]
+    items = [_simple_item(k, it) for k, it in enumerate(mission["items"])]
     # QGC writes a DO_JUMP's target as the target's doJumpId; PX4 numbers items by sequence
     ids = {it["jump_id"]: k for k, it in enumerate(items) if it["jump_id"]}
     for it in items:
-        if it["command"] == DO_JUMP and ids and int(it["p"][0]) in ids:
-            it["p"][0] = float(ids[int(it["p"][0])])
+        target = it["p"][0]
+        if it["command"] == DO_JUMP and math.isfinite(target) and target.is_integer() and int(target) in ids:
+            it["p"][0] = float(ids[int(target)])
     fence = []
-    gf = data.get("geoFence", {}) or {}
-    for poly in gf.get("polygons", []):
-        pts = poly.get("polygon", [])
+    gf = _section(data, "geoFence")
+    for k, poly in enumerate(_list(gf.get("polygons"), "geoFence.polygons")):
+        where = f"geoFence polygon {k}"
+        if not isinstance(poly, dict):
+            raise PlanError(f"{where}: {_kind(poly)}, not an object")
+        pts = [_point(f"{where} vertex {j}", p, 2, 2) for j, p in enumerate(_list(poly.get("polygon"), f"{where}'s polygon"))]
         cmd = POLY_IN if poly.get("inclusion", True) else POLY_OUT
         for lat, lon in pts:
             fence.append(make_item(cmd, GLOBAL, [len(pts), 0, 0, 0, lat, lon, 0]))
-    for circ in gf.get("circles", []):
+    for k, circ in enumerate(_list(gf.get("circles"), "geoFence.circles")):
+        where = f"geoFence circle {k}"
+        if not isinstance(circ, dict):
+            raise PlanError(f"{where}: {_kind(circ)}, not an object")
         c = circ.get("circle", circ)
+        if not isinstance(c, dict) or "center" not in c or "radius" not in c:
+            raise PlanError(f"{where}: no center and radius")
+        lat, lon = _point(f"{where}'s center", c["center"], 2, 2)
+        radius = _number(where, "radius", c["radius"], null_ok=False)
         cmd = CIRCLE_IN if circ.get("inclusion", True) else CIRCLE_OUT
-        fence.append(make_item(cmd, GLOBAL, [c["radius"], 0, 0, 0, c["center"][0], c["center"][1], 0]))
-    rally = [make_item(RALLY_POINT, REL, [0, 0, 0, 0, p[0], p[1], p[2] if len(p) > 2 else 0])
-             for p in (data.get("rallyPoints", {}) or {}).get("points", [])]
-    return dict(home=[_f(v) for v in home], items=items, fence=fence, rally=rally)
+        fence.append(make_item(cmd, GLOBAL, [radius, 0, 0, 0, lat, lon, 0]))
+    rally = []
+    for k, p in enumerate(_list(_section(data, "rallyPoints").get("points"), "rallyPoints.points")):
+        lat, lon, *alt = _point(f"rally point {k}", p, 2, 3)
+        rally.append(make_item(RALLY_POINT, REL, [0, 0, 0, 0, lat, lon, alt[0] if alt else 0]))
+    return dict(home=home, items=items, fence=fence, rally=rally)
 
 
 def parse_wpl(text):
     """A `QGC WPL 110` file: line 0 (after the header) is home, skipped (PX4 numbers no home), so
-    each item's number, and a DO_JUMP's target, is one less than in the file."""
-    lines = [ln for ln in text.splitlines() if ln.strip()]
-    if not lines or not lines[0].startswith("QGC WPL"):
-        raise ValueError("not a QGC WPL file (no 'QGC WPL 110' header)")
+    each item's number, and a DO_JUMP's target, is one less than in the file. `nan` is a value
+    not set (as QGroundControl writes it); PlanError for a line the runner cannot read."""
+    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip()]
+    if not lines or not lines[0][1].startswith("QGC WPL"):
+        raise PlanError("not a QGC WPL file (no 'QGC WPL 110' header)")
     home, items = [NAN, NAN, NAN], []
-    for ln in lines[1:]:
+    for n, ln in lines[1:]:
         f = ln.split("\t") if "\t" in ln else ln.split()
         if len(f) < 12:
-            raise ValueError(f"short WPL line: {ln!r}")
-        seq, current, frame, command = int(f[0]), int(f[1]), int(f[2]), int(f[3])
-        vals = [float(v) for v in f[4:11]]
+            raise PlanError(f"line {n}: {len(f)} fields, not 12: {_show(ln)}")
+        def field(k, kind):
+            try:
+                return kind(f[k])
+            except ValueError:
+                what = "a whole number" if kind is int else "a number"
+                raise PlanError(f"line {n}: field {k + 1} {_show(f[k])} is not {what}") from None
+
+        seq, frame, command, auto = (field(k, int) for k in (0, 2, 3, 11))
+        vals = [field(k, float) for k in range(4, 11)]
+        for k, v in enumerate(vals, 1):
+            if math.isinf(v):
+                raise PlanError(f"line {n}: param {k} is {v}, not a finite number")
+            if abs(v) > F32_MAX:
+                raise PlanError(f"line {n}: param {k} {v:g} cannot be sent (beyond float32)")
         if seq == 0:
             home = [vals[4], vals[5], vals[6]]
             continue
-        it = make_item(command, frame, vals, int(f[11]) != 0)
+        if not 0 <= command <= 65535 or not 0 <= frame <= 255:
+            raise PlanError(f"line {n}: command {command} or frame {frame} cannot be sent (0-65535, 0-255)")
+        it = make_item(command, frame, vals, auto != 0)
         if command == DO_JUMP:
             it["p"][0] -= 1  # a WPL jump target counts the home line; PX4's numbering has none
         items.append(it)
     return dict(home=home, items=items, fence=[], rally=[])
 
 
-def load(path):
-    path = Path(path)
-    text = path.read_text()
+def _check_item(where, it, positional):
+    """One parsed item against what the runner sends (MISSION_ITEM_INT, upload()): params within
+    float32 or NaN; in a global frame a latitude within ±90 and a longitude within ±180 (degE7 in
+    an int32); and for a positional item an altitude, and a position (TAKEOFF and LAND may have
+    none, NaN or 0, 0: where the vehicle is)."""
+    for n, v in enumerate(it["p"] + [it["lat"], it["lon"], it["z"]], 1):
+        if not math.isnan(v) and not abs(v) <= F32_MAX:
+            raise PlanError(f"{where}: {_param_name(n, positional)} {v:g} cannot be sent (not a finite float32)")
+    lat, lon = it["lat"], it["lon"]
+    glob = it["frame"] in GLOBAL_FRAMES
+    if positional:
+        if math.isnan(it["z"]):
+            raise PlanError(f"{where}: no altitude (param 7)")
+        here = it["command"] in HERE_COMMANDS and (math.isnan(lat) and math.isnan(lon) or lat == 0 and lon == 0)
+        if glob and not here:
+            if math.isnan(lat) or math.isnan(lon):
+                raise PlanError(f"{where}: no {'latitude (param 5)' if math.isnan(lat) else 'longitude (param 6)'}")
+            if lat == 0 and lon == 0:
+                raise PlanError(f"{where}: latitude and longitude 0, 0 (no position)")
+    if glob:
+        if not math.isnan(lat) and not abs(lat) <= LAT_MAX:
+            raise PlanError(f"{where}: {_param_name(5, positional)} {lat:g} out of range (-90 to 90)")
+        if not math.isnan(lon) and not abs(lon) <= LON_MAX:
+            raise PlanError(f"{where}: {_param_name(6, positional)} {lon:g} out of range (-180 to 180)")
+
+
+def check_plan(plan, context=""):
+    """PlanError unless the runner can fly `plan` (parsed, of either file form): a mission item
+    at least, each list short enough for MISSION_COUNT, the home's position within range, every
+    item sendable (_check_item). `context` goes before the problem (e.g. the shift to a home)."""
+    pre = f"{context}: " if context else ""
+    if not plan["items"]:
+        raise PlanError(f"{pre}no mission items")
+    for name in ("items", "fence", "rally"):
+        if len(plan[name]) > MAX_ITEMS:
+            raise PlanError(f"{pre}{len(plan[name])} {name} ({MAX_ITEMS} at most)")
+    h = plan["home"]
+    if len(h) != 3 or math.isnan(h[0]) != math.isnan(h[1]) or any(math.isinf(v) for v in h) \
+            or not (math.isnan(h[0]) or abs(h[0]) <= LAT_MAX and abs(h[1]) <= LON_MAX):
+        raise PlanError(f"{pre}home {_show(h)}: not a latitude, longitude and altitude in range")
+    for k, it in enumerate(plan["items"]):
+        try:
+            _check_item(item_label(k, it["command"]), it, it["command"] in POSITIONAL)
+        except PlanError as e:
+            raise PlanError(pre + str(e)) from None
+    for name, what in (("fence", "fence item"), ("rally", "rally point")):
+        for k, it in enumerate(plan[name]):
+            try:
+                _check_item(item_label(k, it["command"], what), it, True)
+            except PlanError as e:
+                raise PlanError(pre + str(e)) from None
+    return plan
+
+
+def read_plan(data):
+    """A plan file's bytes as a checked plan: a `QGC WPL 110` file or a QGroundControl .plan
+    (JSON). PlanError, one line, for bytes that are no text, no file at all (empty), not JSON,
+    not a QGC plan, or a plan the runner cannot send (parse_plan_json, parse_wpl, check_plan)."""
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise PlanError(f"not text: byte {e.start} (0x{data[e.start]:02x}) is not UTF-8") from None
+    if not text.strip():
+        raise PlanError("empty file" if not text else "empty file (only white space)")
     if text.lstrip().startswith("QGC WPL"):
-        return parse_wpl(text)
-    return parse_plan_json(json.loads(text))
+        return check_plan(parse_wpl(text))
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise PlanError(f"not JSON (line {e.lineno}, column {e.colno}: {e.msg})") from None
+    except RecursionError:
+        raise PlanError("not a QGC plan: JSON nested too deep") from None
+    return check_plan(parse_plan_json(obj))
+
+
+def load(path):
+    """The plan in the file at `path` (read_plan); PlanError if it cannot be read."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise PlanError(f"cannot read it: {e.strerror or e}") from None
+    return read_plan(data)
 
 
 def shifted(plan, home):
@@ -207,6 +488,15 @@ def legs_ne(plan, home):
 
 # --- flying -------------------------------------------------------------------------------------
 
+def item_xyz(i):
+    """MISSION_ITEM_INT's x, y (degE7 in a global frame, NaN as 0; 0 in any other) and z (0 for
+    NaN or in frame MISSION). check_plan keeps them within int32 and float32."""
+    glob = i["frame"] in GLOBAL_FRAMES
+    deg = lambda v: round(v * 1e7) if glob and not math.isnan(v) else 0
+    z = 0.0 if i["frame"] == FRAME_MISSION or math.isnan(i["z"]) else i["z"]
+    return deg(i["lat"]), deg(i["lon"]), z
+
+
 def upload(c, items, kind):
     """MISSION_COUNT, then MISSION_ITEM_INT for each MISSION_REQUEST(_INT); the MISSION_ACK type."""
     if not items and kind != MISSION:
@@ -219,11 +509,8 @@ def upload(c, items, kind):
         if msg.get_type() == "MISSION_ACK":
             return msg.type
         i = items[msg.seq]
-        glob = i["frame"] in GLOBAL_FRAMES and not math.isnan(i["lat"])
-        x, y = (round(i["lat"] * 1e7), round(i["lon"] * 1e7)) if glob else (0, 0)
-        z = 0.0 if i["frame"] == FRAME_MISSION or math.isnan(i["z"]) else i["z"]
         c.m.mav.mission_item_int_send(c.target_system, 1, msg.seq, i["frame"], i["command"], 0,
-                                      int(i["autocontinue"]), *i["p"], x, y, z, kind)
+                                      int(i["autocontinue"]), *i["p"], *item_xyz(i), kind)
 
 
 def arm_in_mission(c, step, last=None):
@@ -715,6 +1002,7 @@ def fly_attached(plan0, c, args):
             ref = tuple(ph)  # the plan's home: not shifted by the truth's 1e-7 degree steps
         home = ref
         plan, off = shifted(plan0, home)
+        check_plan(plan, "shifted to the vehicle's home")  # far from its own home, a plan may not shift in range
         rep.update(plan=plan, home=list(home), off=off)
         origin_ne = (0.0, 0.0, 0.0) if origin is None else (
             *ne_between(home[0], home[1], origin.latitude * 1e-7, origin.longitude * 1e-7),
@@ -912,6 +1200,14 @@ def plot(plan, rep, truth, png, home=PLANT_HOME, label="flown (truth)"):
     plt.close(fig)
 
 
+def default_out(src):
+    """The report's folder for the plan file `src` without --out: runs/STEM-HASH (see --out)."""
+    import hashlib
+    src = Path(src)
+    digest = hashlib.sha256(str(src.resolve()).encode("utf-8", "surrogateescape")).hexdigest()[:8]
+    return Path("runs") / f"{src.stem}-{digest}"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("file")
@@ -920,7 +1216,12 @@ def main(argv=None):
     ap.add_argument("--controller", choices=["pid", "lqr"], default=None, help="own SITL: pid (default) or lqr")
     ap.add_argument("--hil-transport", choices=["udp", "shm"], default=None,
                     help="own SITL: the link between plant and autopilot, udp (default) or shm (shared memory, faster)")
-    ap.add_argument("--out", type=Path)
+    ap.add_argument("--out", type=Path, metavar="DIR",
+                    help="the folder for report.json, report.png (and console.txt when the mission did not "
+                    "complete); default runs/STEM-HASH/ in the current folder: STEM the plan file's name "
+                    "without its suffix, HASH 8 hex digits of the SHA-256 of the file's full path (symlinks "
+                    "resolved), so two plans of the same name in different folders never overwrite each "
+                    "other's report, and a plan flown again replaces its own")
     ap.add_argument("--instance", type=int, help="instance i: attach to 127.0.0.1:14580+i, truth on 19410+i; "
                     "or start the own SITL as instance i")
     ap.add_argument("--own-sitl", action="store_true", help="always start an own SITL (deterministic), never attach")
@@ -931,13 +1232,19 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.own_sitl and args.connect:
         ap.error("--own-sitl and --connect exclude each other")
-    how, where = choose(args)
-    i = args.instance or 0
-    truth_addr = parse_addr(args.truth_addr) if args.truth_addr else ("127.0.0.1", TRUTH_PORT + i)
+    try:
+        how, where = choose(args)
+        i = args.instance or 0
+        truth_addr = parse_addr(args.truth_addr) if args.truth_addr else ("127.0.0.1", TRUTH_PORT + i)
+    except ValueError as e:
+        ap.error(str(e))
     src = Path(args.file)
-    plan0 = load(src)
-    out = args.out or Path("runs") / src.stem
-    out.mkdir(parents=True, exist_ok=True)
+    # a plan the runner cannot fly is refused in one line (exit 2) before any SITL or socket
+    try:
+        plan0 = load(src)
+    except PlanError as e:
+        print(f"run_mission: {src}: {e}", file=sys.stderr)
+        return 2
     wall0 = time.monotonic()
     c = None
     if how != "own":
@@ -952,6 +1259,26 @@ def main(argv=None):
                 print(f"no Kestrel answered on {args.connect} within {PROBE_WALL_S:g} s", file=sys.stderr)
                 return 2
     attached = c is not None
+    if not attached:
+        # its own SITL: the plan goes to the plant's home, known before the SITL starts (attached,
+        # fly_attached checks it where the vehicle stands)
+        plan, off = shifted(plan0, PLANT_HOME)
+        try:
+            check_plan(plan, "shifted to the plant's home")
+        except PlanError as e:
+            print(f"run_mission: {src}: {e}", file=sys.stderr)
+            return 2
+    out = args.out or default_out(src)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"run_mission: {out}: cannot make the report's folder: {e.strerror or e}", file=sys.stderr)
+        if attached:
+            with contextlib.redirect_stdout(io.StringIO()):
+                c.close()
+            if c.truth_sock is not None:
+                c.truth_sock.close()
+        return 2
     if attached:
         print(f"attached to the SITL at {where[1]}:{where[2]} ({'listening' if where[0] == 'in' else 'talking to it'}); "
               "the flight is not deterministic", file=sys.stderr)
@@ -972,7 +1299,6 @@ def main(argv=None):
             if rep["track"] == "truth":  # (only with a flight: "t0" in rep)
                 rep["reached"], rep["reached_shift_s"] = nearest_approach(plan, rep["reached"], truth, home)
         else:
-            plan, off = shifted(plan0, PLANT_HOME)
             home = list(PLANT_HOME)
             rep = fly(plan, args, Path(work))
             truth_path = Path(work) / "truth.csv"
