@@ -68,6 +68,8 @@ fn commander_config(p: &Params, gravity: f64) -> CommanderConfig {
         disarm_after_land: g("COM_DISARM_LAND"),
         disarm_preflight: g("COM_DISARM_PRFLT"),
         max_altitude_above_home: g("GF_MAX_VER_DIST"),
+        max_distance_from_home: g("GF_MAX_HOR_DIST"),
+        ground_margin: g("KES_GND_MARGIN"),
         land_detector: LandDetectorConfig {
             max_vertical_speed: g("LNDMC_Z_VEL_MAX"),
             max_horizontal_speed: g("LNDMC_XY_VEL_MAX"),
@@ -552,8 +554,8 @@ impl Autopilot {
     /// An offboard setpoint from a link (its arrival restarts COM_OF_LOSS_T), stamped with
     /// the simulated time.
     pub fn offboard_setpoint(&mut self, setpoint: &crate::commander::OffboardSetpoint) {
-        let now = self.commander.time;
-        self.commander.offboard.receive(*setpoint, now);
+        let state = self.state();
+        self.commander.receive_offboard(*setpoint, &state);
     }
 
     /// A MANUAL_CONTROL sample from a link (its arrival restarts COM_RC_LOSS_T).

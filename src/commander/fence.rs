@@ -8,7 +8,7 @@ use nalgebra::{Vector2, Vector3};
 use super::failsafe::Action;
 use super::mission::local_target;
 use super::mission_items::{cmd, MissionItem};
-use super::Commander;
+use super::{Commander, Envelope};
 use crate::control::VehicleState;
 use crate::model::geodesy::GeoPoint;
 
@@ -157,6 +157,10 @@ pub fn breach(zones: &[Zone], p: &Vector3<f64>) -> Option<String> {
         .map(|k| format!("inside exclusion zone {k}"))
 }
 
+/// How far past GF_MAX_HOR_DIST or GF_MAX_VER_DIST the vehicle may be before it is a breach,
+/// m (a target on the limit may overshoot it by that much).
+pub const VEHICLE_BREACH_MARGIN: f64 = 0.5;
+
 /// GF_ACTION as a failsafe action.
 pub fn fence_action(gf_action: i32) -> Action {
     match gf_action {
@@ -172,15 +176,30 @@ impl Commander {
     /// The fence check of one step: a breach while flying is said and acted on once (again
     /// only after the vehicle was back inside).
     pub fn fence_check(&mut self, state: &VehicleState) {
-        let Some(o) = self.mission.origin else {
-            return;
-        };
-        if self.mission.fence.is_empty() || !self.armed || self.landed() {
+        if !self.armed || self.landed() {
             self.fence_breached = false;
             return;
         }
-        let zones = self.fence_zones.get(&self.mission.fence, &o);
-        match breach(zones, &state.position) {
+        // GF_MAX_HOR_DIST and GF_MAX_VER_DIST (past the overshoot a target on the limit may
+        // have), then the uploaded fence
+        let home = self.home_local(state);
+        let limits = Envelope {
+            ground_margin: f64::INFINITY,
+            max_height: self.config.max_altitude_above_home
+                + VEHICLE_BREACH_MARGIN * self.config.max_altitude_above_home.signum(),
+            max_distance: self.config.max_distance_from_home
+                + VEHICLE_BREACH_MARGIN * self.config.max_distance_from_home.signum(),
+        };
+        let mut why = limits
+            .breach_of_vehicle(&state.position, &home)
+            .map(|b| b.to_string());
+        if why.is_none() && !self.mission.fence.is_empty() {
+            if let Some(o) = self.mission.origin {
+                let zones = self.fence_zones.get(&self.mission.fence, &o);
+                why = breach(zones, &state.position);
+            }
+        }
+        match why {
             Some(why) if !self.fence_breached => {
                 self.fence_breached = true;
                 let action = fence_action(self.config.fence_action);

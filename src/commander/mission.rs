@@ -536,6 +536,20 @@ impl Commander {
         let target = self.mission.targets.get(n).copied().flatten();
         let here = self.reference(state).0;
         let p = item.params;
+        // checked at upload against the home of then; checked again against today's (a
+        // landing's altitude is not flown: only where it is)
+        let place = match item.command {
+            cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME | cmd::NAV_LOITER_UNLIM | cmd::NAV_TAKEOFF => {
+                target
+            }
+            cmd::NAV_LAND => target.map(|t| Vector3::new(t.x, t.y, self.home_z(state))),
+            _ => None,
+        };
+        if let Some(Err(e)) = place.map(|t| self.envelope_check(&t, state)) {
+            self.say(format!("Mission item {n} refused: {e}"));
+            self.brake_and_hold(state);
+            return false;
+        }
         match item.command {
             cmd::NAV_WAYPOINT | cmd::NAV_LOITER_TIME | cmd::NAV_LOITER_UNLIM => {
                 let Some(t) = target else {
@@ -698,11 +712,13 @@ impl Commander {
                 return self.idle_on_ground(dt);
             }
             if !self.begin_item(state, landed) {
-                if self.mode != FlightMode::Mission {
+                match self.mode {
+                    FlightMode::Mission => break,
                     // the mission handed over (NAV_RETURN_TO_LAUNCH)
-                    return self.rtl_step(state, landed, dt);
+                    FlightMode::ReturnToLaunch => return self.rtl_step(state, landed, dt),
+                    // an item outside the envelope: holding
+                    _ => return self.mode_setpoint(state, landed, dt),
                 }
-                break;
             }
         }
         if self.mission.phase == Phase::Start {

@@ -3,6 +3,7 @@
 //! the land detector and automatic disarm. Pure: commands and state in, setpoints and messages
 //! out. Each concern has its own file; this one holds the state and the step.
 
+pub mod envelope;
 pub mod failsafe;
 pub mod failure_detector;
 pub mod fence;
@@ -24,6 +25,7 @@ use crate::autopilot::battery::BatteryWarning;
 use crate::control::{Setpoint, VehicleState};
 use crate::estimation::EstimatorStatus;
 use crate::model::geodesy::GeoPoint;
+pub use envelope::{Breach, Envelope};
 pub use failure_detector::{Failure, FailureConfig, FailureDetector, FailureInput};
 pub use inputs::{HomeRequest, ManualInput, OffboardSetpoint, Reposition};
 pub use land_detector::{LandDetector, LandDetectorConfig, LandInput};
@@ -185,6 +187,10 @@ pub struct CommanderConfig {
     pub disarm_preflight: f64,
     /// GF_MAX_VER_DIST: the highest target above home a takeoff may have, m; 0 disables.
     pub max_altitude_above_home: f64,
+    /// GF_MAX_HOR_DIST: the farthest target from home, m; 0 disables.
+    pub max_distance_from_home: f64,
+    /// KES_GND_MARGIN: how far below home a target may lie, m.
+    pub ground_margin: f64,
     /// LNDMC_*.
     pub land_detector: LandDetectorConfig,
     /// FD_* and the ESC check.
@@ -226,6 +232,8 @@ impl Default for CommanderConfig {
             disarm_after_land: 1.0,
             disarm_preflight: 10.0,
             max_altitude_above_home: 120.0,
+            max_distance_from_home: 0.0,
+            ground_margin: 0.0,
             land_detector: LandDetectorConfig::default(),
             failure: FailureConfig::default(),
             cruise_speed: 5.0,
@@ -248,17 +256,40 @@ impl Default for CommanderConfig {
     }
 }
 
-/// Checks a target's height above home against GF_MAX_VER_DIST (`limit`, m; 0 disables), as
-/// PX4's geofence does. For takeoff, reposition and mission targets alike; the error names the
-/// limit first (so it stays in the first 50-byte STATUSTEXT chunk) and reads well after
-/// "Takeoff denied: " (or "Reposition denied: ").
-pub fn altitude_limit_check(target_above_home: f64, limit: f64) -> Result<(), String> {
-    if limit > 0.0 && (target_above_home > limit || target_above_home.is_nan()) {
-        return Err(format!(
-            "GF_MAX_VER_DIST {limit:.0} m exceeded: {target_above_home:.1} m above home"
-        ));
+/// A setpoint whose target is this close above home (or below it) asks for the ground: the
+/// vehicle descends onto it at MPC_LAND_SPEED and the land detector takes over, m.
+pub const GROUND_TARGET_HEIGHT: f64 = 0.1;
+/// ... once the vehicle is this low above home, m.
+pub const GROUND_APPROACH_HEIGHT: f64 = 1.5;
+/// The position error's weight in the descent a setpoint asks for, 1/s (MPC_Z_P's default):
+/// the land detector's "commanded to descend" does not depend on the controller.
+pub const DESCENT_POSITION_GAIN: f64 = 1.0;
+/// A setpoint asks to climb when its target is this far above the vehicle, m, or it asks for
+/// an upward speed or acceleration beyond these (m/s, m/s²).
+pub const CLIMB_TARGET_ABOVE: f64 = 0.3;
+pub const CLIMB_SPEED: f64 = 0.1;
+pub const CLIMB_ACCELERATION: f64 = 0.5;
+
+/// The descent speed a setpoint asks for at `state`, m/s (down positive): its vertical velocity,
+/// or its velocity feed-forward and position error.
+pub fn descent_demand(sp: &Setpoint, state: &VehicleState) -> f64 {
+    sp.vertical_velocity
+        .unwrap_or(sp.velocity.z + DESCENT_POSITION_GAIN * (sp.position.z - state.position.z))
+}
+
+/// Whether a setpoint asks the vehicle up off the ground.
+pub fn climb_demanded(sp: &Setpoint, state: &VehicleState) -> bool {
+    if sp.feed_forward_only {
+        return sp.acceleration.z < -CLIMB_ACCELERATION;
     }
-    Ok(())
+    match sp.vertical_velocity {
+        Some(v) => v < -CLIMB_SPEED,
+        None => {
+            state.position.z - sp.position.z > CLIMB_TARGET_ABOVE
+                || sp.velocity.z < -CLIMB_SPEED
+                || sp.acceleration.z < -CLIMB_ACCELERATION
+        }
+    }
 }
 
 /// Where the vertical reference of a takeoff (or of the stop that ends one) is: a trapezoid in
@@ -296,6 +327,12 @@ pub struct Commander {
     /// Airborne since arming: a landing outside LAND (POSCTL, offboard) disarms after
     /// COM_DISARM_LAND, as PX4 does in every mode.
     flew: bool,
+    /// The last setpoint asked to descend (the land detector's "commanded down", any mode).
+    asks_down: bool,
+    /// Offboard setpoints ignored for a position outside the envelope.
+    pub ignored_setpoints: u64,
+    /// The last offboard setpoint was ignored (the next good one ends the STATUSTEXT's silence).
+    ignoring_setpoints: bool,
     /// Messages for STATUSTEXT, taken by the link.
     pub messages: Vec<String>,
     /// Simulated time, s (the sum of the steps): offboard and manual inputs age on it.
@@ -346,6 +383,9 @@ impl Commander {
             landed_for: 0.0,
             armed_idle_for: 0.0,
             flew: false,
+            asks_down: false,
+            ignored_setpoints: 0,
+            ignoring_setpoints: false,
             messages: Vec::new(),
             time: 0.0,
             path: None,
@@ -467,10 +507,8 @@ impl Commander {
                         return Outcome::Denied(why);
                     }
                 }
-                if let Err(e) = altitude_limit_check(
-                    self.home_z(state) - target_z,
-                    self.config.max_altitude_above_home,
-                ) {
+                let target = Vector3::new(state.position.x, state.position.y, target_z);
+                if let Err(e) = self.envelope_check(&target, state) {
                     let why = format!("Takeoff denied: {e}");
                     self.say(why.clone());
                     return Outcome::Denied(why);
@@ -624,6 +662,26 @@ impl Commander {
         }
     }
 
+    /// An offboard setpoint from a link, at the current `state`: a position outside the
+    /// envelope is ignored (counted; said once until a good one comes), as if it never came.
+    pub fn receive_offboard(&mut self, setpoint: OffboardSetpoint, state: &VehicleState) {
+        if let OffboardSetpoint::Trajectory {
+            position: Some(p), ..
+        } = setpoint
+        {
+            if let Err(e) = self.envelope_check(&p, state) {
+                self.ignored_setpoints += 1;
+                if !self.ignoring_setpoints {
+                    self.ignoring_setpoints = true;
+                    self.say(format!("Offboard setpoint ignored: {e}"));
+                }
+                return;
+            }
+        }
+        self.ignoring_setpoints = false;
+        self.offboard.receive(setpoint, self.time);
+    }
+
     /// Forgets a pending takeoff (disarmed) or the climb of one (armed); true if there was one.
     fn cancel_takeoff(&mut self) -> bool {
         let had = self.pending_takeoff.take().is_some() || self.climb.take().is_some();
@@ -635,10 +693,35 @@ impl Commander {
 
     /// Home's z in local NED: where the vehicle is while disarmed (arming sets home there).
     fn home_z(&self, state: &VehicleState) -> f64 {
+        self.home_local(state).z
+    }
+
+    /// Home in local NED: where the vehicle is while disarmed (arming sets home there).
+    pub(super) fn home_local(&self, state: &VehicleState) -> Vector3<f64> {
         match (self.armed, self.home) {
-            (true, Some(h)) => h.z,
-            _ => state.position.z,
+            (true, Some(h)) => h,
+            _ => state.position,
         }
+    }
+
+    /// The envelope the parameters set.
+    pub fn envelope(&self) -> Envelope {
+        let c = &self.config;
+        Envelope {
+            ground_margin: c.ground_margin,
+            max_height: c.max_altitude_above_home,
+            max_distance: c.max_distance_from_home,
+        }
+    }
+
+    /// Checks a target (local NED) against the envelope around home: the one check every
+    /// target passes (takeoff, reposition, mission items, offboard positions).
+    pub fn envelope_check(
+        &self,
+        target: &Vector3<f64>,
+        state: &VehicleState,
+    ) -> Result<envelope::Resolved, Breach> {
+        self.envelope().check(target, &self.home_local(state))
     }
 
     /// Where a takeoff to `altitude` AMSL (None: MIS_TAKEOFF_ALT above home) ends, local NED z.
@@ -765,7 +848,8 @@ impl Commander {
     ) {
         let target_z = self.takeoff_target_z(altitude, state, origin);
         let above = self.home_z(state) - target_z;
-        if let Err(e) = altitude_limit_check(above, self.config.max_altitude_above_home) {
+        let target = Vector3::new(state.position.x, state.position.y, target_z);
+        if let Err(e) = self.envelope_check(&target, state) {
             // checked when it was requested; the limit (or home) changed since
             self.set_mode(FlightMode::Hold);
             self.say(format!("Takeoff cancelled: {e}"));
@@ -795,7 +879,9 @@ impl Commander {
                 horizontal_speed: state.velocity.xy().norm(),
                 rotation: state.body_rates.norm(),
                 thrust_ratio,
-                descending: self.armed && self.landing() && self.climb.is_none(),
+                descending: self.armed
+                    && self.climb.is_none()
+                    && (self.landing() || self.asks_down),
             },
             dt,
         );
@@ -805,9 +891,6 @@ impl Commander {
         if was_landed && !landed {
             // liftoff: the first second must show the expected attitude response
             self.failure_detector.start_takeoff_check();
-        }
-        if !self.landing() || self.climb.is_some() {
-            self.contact_for = 0.0;
         }
         self.watchdogs(state);
         if let Some(c) = &mut self.climb {
@@ -841,6 +924,12 @@ impl Commander {
             self.leaving_ground = false;
             self.flew = true;
         }
+        let sp = self.mode_setpoint(state, landed, dt);
+        self.ground_guard(sp, state, landed, dt)
+    }
+
+    /// What the mode asks for this step (None: idle on the ground, or disarmed).
+    fn mode_setpoint(&mut self, state: &VehicleState, landed: bool, dt: f64) -> Option<Setpoint> {
         match self.mode {
             FlightMode::Land => self.land_step(state, landed, dt),
             FlightMode::ReturnToLaunch => self.rtl_step(state, landed, dt),
@@ -848,7 +937,6 @@ impl Commander {
             FlightMode::Offboard => {
                 // from the ground too: a companion takes off by its setpoints
                 self.leaving_ground = landed;
-                self.armed_idle_for = 0.0;
                 let (hover, g) = (self.hover_thrust, self.config.gravity);
                 Some(self.offboard.setpoint(state, hover, g, dt))
             }
@@ -861,7 +949,6 @@ impl Commander {
                     return self.idle_on_ground(dt);
                 }
                 self.leaving_ground = landed;
-                self.armed_idle_for = 0.0;
                 let limits = self.manual_limits();
                 Some(if self.mode == FlightMode::Position {
                     self.manual.position_mode(state, &limits, dt)
@@ -874,7 +961,6 @@ impl Commander {
                 if landed {
                     return self.idle_on_ground(dt);
                 }
-                self.armed_idle_for = 0.0;
                 if let Some(path) = &mut self.path {
                     let s = path.step(dt);
                     if path.arrived() {
@@ -890,6 +976,53 @@ impl Commander {
                 Some(Setpoint::hold(self.hold_position, self.hold_yaw))
             }
         }
+    }
+
+    /// The ground under every mode's setpoint, as PX4's land detector and position controller
+    /// treat it whatever the mode: a target at or below the ground is descended onto at
+    /// MPC_LAND_SPEED; a descent the ground stops is ground contact, where the collective winds
+    /// down and the integrators bleed; landed, a setpoint that does not ask to climb idles and
+    /// disarms after COM_DISARM_LAND.
+    fn ground_guard(
+        &mut self,
+        sp: Option<Setpoint>,
+        state: &VehicleState,
+        landed: bool,
+        dt: f64,
+    ) -> Option<Setpoint> {
+        let Some(mut sp) = sp.filter(|_| self.armed) else {
+            self.asks_down = false;
+            self.contact_for = 0.0;
+            return None;
+        };
+        let home_z = self.home_z(state);
+        let low = home_z - state.position.z < GROUND_APPROACH_HEIGHT;
+        if !sp.feed_forward_only
+            && sp.vertical_velocity.is_none()
+            && home_z - sp.position.z <= GROUND_TARGET_HEIGHT
+            && low
+        {
+            sp.vertical_velocity = Some(self.config.land_speed);
+        }
+        let down = !sp.feed_forward_only
+            && descent_demand(&sp, state) >= 0.9 * self.config.land_speed.max(0.1);
+        self.asks_down = down;
+        if landed && !climb_demanded(&sp, state) {
+            self.contact_for = 0.0;
+            self.leaving_ground = false;
+            return self.idle_on_ground(dt);
+        }
+        if down && self.land_detector.ground_contact {
+            self.contact_for += dt;
+        } else {
+            self.contact_for = 0.0;
+        }
+        self.armed_idle_for = 0.0;
+        sp.ground_contact = down && self.land_detector.ground_contact;
+        if let Some(c) = self.thrust_ceiling() {
+            sp.max_thrust = Some(sp.max_thrust.map_or(c, |m| m.min(c)));
+        }
+        Some(sp)
     }
 
     /// Armed on the ground: idle, and disarm after COM_DISARM_PRFLT without a takeoff, or
@@ -920,19 +1053,13 @@ impl Commander {
         } else {
             self.landed_for = 0.0;
         }
-        // on the ground the collective winds down, whatever the controller asks
-        if self.land_detector.ground_contact {
-            self.contact_for += dt;
-        } else {
-            self.contact_for = 0.0;
-        }
+        // (on the ground the collective winds down, whatever the controller asks: ground_guard)
         let height = self.home.map(|h| h.z - state.position.z).unwrap_or(0.0);
         let blend = ((height - 1.5) / 3.0).clamp(0.0, 1.0);
         let speed =
             self.config.land_speed + (self.config.descent_speed - self.config.land_speed) * blend;
         let mut sp = Setpoint::hold(self.hold_position, self.hold_yaw);
         sp.vertical_velocity = Some(speed);
-        sp.max_thrust = self.thrust_ceiling();
         Some(sp)
     }
 }

@@ -4,7 +4,7 @@
 use super::inputs::{HomeRequest, Reposition};
 use super::manual::heading;
 use super::trajectory::Trajectory;
-use super::{altitude_limit_check, Commander, FlightMode, Outcome, Request};
+use super::{Commander, FlightMode, Outcome, Request};
 use crate::control::VehicleState;
 use crate::estimation::EstimatorStatus;
 use crate::model::geodesy::GeoPoint;
@@ -133,12 +133,8 @@ impl Commander {
             target.z = o.altitude - altitude;
         }
         let home_z = self.home.map_or(state.position.z, |h| h.z);
-        if let Err(e) = altitude_limit_check(home_z - target.z, self.config.max_altitude_above_home)
-        {
-            return self.refuse("Reposition", &e, false);
-        }
-        if !target.iter().all(|x| x.is_finite()) {
-            return self.refuse("Reposition", "not a position", false);
+        if let Err(e) = self.envelope_check(&target, state) {
+            return self.refuse("Reposition", &e.to_string(), false);
         }
         let mut limits = self.auto_limits();
         if let Some(v) = r.ground_speed.filter(|v| v.is_finite() && *v > 0.0) {

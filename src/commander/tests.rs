@@ -515,11 +515,7 @@ fn a_new_takeoff_during_the_climb_retargets_it_without_a_jump() {
 
 #[test]
 fn the_altitude_limit_bounds_takeoff_targets() {
-    assert_eq!(altitude_limit_check(120.0, 120.0), Ok(()));
-    assert_eq!(altitude_limit_check(9_000.0, 0.0), Ok(()), "0 disables it");
-    let e = altitude_limit_check(120.5, 120.0).unwrap_err();
-    assert!(e.contains("GF_MAX_VER_DIST") && e.contains("120"), "{e}");
-    assert!(altitude_limit_check(f64::NAN, 120.0).is_err());
+    // (the envelope's own limits are tested in envelope.rs)
 
     // in flight at 10 m, a takeoff to 10 000 m AMSL is denied and changes nothing
     let mut c = Commander::default();

@@ -144,7 +144,9 @@ pub const PARAMS: &[ParamDef] = &[
     float("KES_FD_TKO_T", 1.0, 0.0, 5.0, "s", "ESC check: for this long after liftoff the attitude must respond to the commanded torque as the model predicts, or the motors stop; 0 disables"),
     float("COM_DISARM_LAND", 1.0, 0.0, 20.0, "s", "Disarm this long after a landing is detected"),
     float("COM_DISARM_PRFLT", 10.0, 0.0, 60.0, "s", "Disarm when armed on the ground without taking off this long"),
-    float("GF_MAX_VER_DIST", 120.0, 0.0, 10000.0, "m", "Maximum vertical distance the vehicle can be from home: a takeoff target above it is denied (0 disables)"),
+    float("GF_MAX_VER_DIST", 120.0, 0.0, 10000.0, "m", "Maximum vertical distance the vehicle can be from home: a target above it (takeoff, reposition, mission item, offboard position) is refused, and flying above it is a geofence breach (GF_ACTION); 0 disables"),
+    float("GF_MAX_HOR_DIST", 0.0, 0.0, 1e6, "m", "Maximum horizontal distance the vehicle can be from home: a target beyond it is refused, and flying beyond it is a geofence breach (GF_ACTION); 0 disables"),
+    float("KES_GND_MARGIN", 0.0, 0.0, 1000.0, "m", "How far below home's altitude a target may lie (ground lower than home); a target lower still is refused. A target at or below the ground lands there"),
     int("GF_ACTION", 2.0, 0.0, 5.0, "Geofence breach action: 0 none, 1 warning, 2 Hold, 3 Return, 4 terminate, 5 Land (PX4's values)"),
     // what a ground station reads to call the vehicle set up (QGroundControl's Setup view)
     int("SYS_AUTOSTART", 22100.0, 0.0, 9999999.0, "Airframe id: 22100 is Kestrel's SITL quadrotor (the vehicle itself comes from --vehicle)"),

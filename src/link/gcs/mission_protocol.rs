@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::common::*;
 use num_traits::{FromPrimitive, ToPrimitive};
 
+use crate::commander::envelope::{Breach, Envelope};
 use crate::commander::mission_items::{cmd, frame, MissionItem, MissionKind};
+use crate::model::geodesy::GeoPoint;
 
 /// An item not received this long is asked for again (PX4: 250 ms; a loaded machine needs more).
 pub const ITEM_TIMEOUT: Duration = Duration::from_millis(500);
@@ -45,6 +47,8 @@ pub enum Out {
     },
     /// MISSION_SET_CURRENT: for the commander.
     SetCurrent(u16),
+    /// A refusal's reason for a STATUSTEXT (MISSION_ACK carries only a code).
+    Say(String),
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -65,6 +69,58 @@ pub struct Protocol {
     /// Changes with each accepted list (MISSION_COUNT's and MISSION_ACK's opaque_id).
     ids: [u32; 3],
     upload: Option<Upload>,
+    /// The flight envelope around home, when home is known (the link sets it from its
+    /// parameters and the vehicle's home before each message): mission and rally positions
+    /// outside it are refused at upload.
+    pub envelope: Option<(Envelope, GeoPoint)>,
+}
+
+/// The commands whose x, y, z are a place the vehicle flies to.
+fn flies_to(kind: MissionKind, command: u16) -> bool {
+    match kind {
+        MissionKind::Mission => matches!(
+            command,
+            cmd::NAV_WAYPOINT | cmd::NAV_LOITER_UNLIM | cmd::NAV_LOITER_TIME | cmd::NAV_TAKEOFF
+        ),
+        MissionKind::Rally => command == cmd::NAV_RALLY_POINT,
+        MissionKind::Fence => false,
+    }
+}
+
+/// Checks item `seq`'s place against the envelope around `home`: the refusal's result and
+/// its words ("Mission item 3 refused: 478.3 m below home").
+pub fn envelope_check(
+    kind: MissionKind,
+    seq: u16,
+    item: &MissionItem,
+    envelope: &Envelope,
+    home: &GeoPoint,
+) -> Result<(), (MavMissionResult, String)> {
+    use MavMissionResult::*;
+    if !flies_to(kind, item.command) || !frame::global(item.frame) {
+        return Ok(());
+    }
+    let altitude = if frame::relative(item.frame) {
+        home.altitude + item.z as f64
+    } else {
+        item.z as f64
+    };
+    let target = GeoPoint {
+        latitude: item.x as f64 * 1e-7,
+        longitude: item.y as f64 * 1e-7,
+        altitude,
+    };
+    envelope.check_geo(&target, home).map(|_| ()).map_err(|b| {
+        let result = match b {
+            Breach::BeyondFence { .. } => MAV_MISSION_INVALID_PARAM5_X,
+            _ => MAV_MISSION_INVALID_PARAM7,
+        };
+        let label = match kind {
+            MissionKind::Rally => "Rally point",
+            _ => "Mission item",
+        };
+        (result, format!("{label} {seq} refused: {b}"))
+    })
 }
 
 pub fn mission_type(kind: MissionKind) -> MavMissionType {
@@ -557,6 +613,14 @@ impl Protocol {
         }
         if let Err(result) = check_item(u.kind, &item.item, u.count) {
             return self.fail(result);
+        }
+        if let Some((envelope, home)) = &self.envelope {
+            if let Err((result, why)) = envelope_check(u.kind, item.seq, &item.item, envelope, home)
+            {
+                let mut out = self.fail(result);
+                out.push(Out::Say(why));
+                return out;
+            }
         }
         u.float = item.float;
         u.items.push(item.item);

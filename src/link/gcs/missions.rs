@@ -12,8 +12,10 @@ use mavlink::dialects::common::*;
 use super::mission_protocol::{Out, Peer, Protocol};
 use super::statustext::Cause;
 use super::{GcsLink, ToControl};
+use crate::commander::envelope::Envelope;
 use crate::commander::mission::MissionStatus;
 use crate::commander::mission_items::{self, MissionItem, MissionKind};
+use crate::model::geodesy::GeoPoint;
 
 /// The targets of a mission-protocol message, for the "is it for us" check.
 #[allow(deprecated)]
@@ -109,8 +111,26 @@ impl GcsLink {
             system: sender.0,
             component: sender.1,
         };
-        let out = self.protocol().on_message(msg, peer, now);
+        let envelope = self.upload_envelope();
+        let out = {
+            let mut protocol = self.protocol();
+            protocol.envelope = envelope;
+            protocol.on_message(msg, peer, now)
+        };
         self.mission_out(out, now);
+    }
+
+    /// The envelope an upload is checked against: the parameters' limits around the vehicle's
+    /// home (none before home is known: the commander checks each item again when it starts).
+    fn upload_envelope(&self) -> Option<(Envelope, GeoPoint)> {
+        let (_, home) = self.snapshot.home?;
+        let g = |n: &str| self.params.get(n) as f64;
+        let envelope = Envelope {
+            ground_margin: g("KES_GND_MARGIN"),
+            max_height: g("GF_MAX_VER_DIST"),
+            max_distance: g("GF_MAX_HOR_DIST"),
+        };
+        Some((envelope, home))
     }
 
     /// A mission item the dialect cannot decode (its command or frame unknown): its upload
@@ -170,6 +190,9 @@ impl GcsLink {
                         }
                     };
                     self.mission_out(more, now);
+                }
+                Out::Say(text) => {
+                    self.status_text(MavSeverity::MAV_SEVERITY_WARNING, &text, Cause::Link, now)
                 }
                 Out::SetCurrent(seq) => {
                     let reply = super::Reply {
