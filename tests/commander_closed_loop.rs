@@ -201,7 +201,7 @@ fn return_to_launch(controller: f32) {
     let t = f.run(30.0, |f| {
         (f.position() - Vector3::new(25.0, -15.0, -10.0)).norm() < 0.3 && f.velocity().norm() < 0.2
     });
-    assert!(t < 30.0, "reposition: at {}", f.position());
+    assert!(t < 30.0, "reposition: at {} {:?}", f.position(), f.said);
     assert_eq!(f.request(Request::ReturnToLaunch), Outcome::Accepted);
     let mut peak: f64 = 0.0;
     let mut landing = false;

@@ -183,12 +183,18 @@ impl Commander {
         // GF_MAX_HOR_DIST and GF_MAX_VER_DIST (past the overshoot a target on the limit may
         // have), then the uploaded fence
         let home = self.home_local(state);
+        // (0 disables a limit, and stays 0)
+        let past = |limit: f64| {
+            if limit > 0.0 {
+                limit + VEHICLE_BREACH_MARGIN
+            } else {
+                0.0
+            }
+        };
         let limits = Envelope {
             ground_margin: f64::INFINITY,
-            max_height: self.config.max_altitude_above_home
-                + VEHICLE_BREACH_MARGIN * self.config.max_altitude_above_home.signum(),
-            max_distance: self.config.max_distance_from_home
-                + VEHICLE_BREACH_MARGIN * self.config.max_distance_from_home.signum(),
+            max_height: past(self.config.max_altitude_above_home),
+            max_distance: past(self.config.max_distance_from_home),
         };
         let mut why = limits
             .breach_of_vehicle(&state.position, &home)

@@ -1004,6 +1004,9 @@ impl Commander {
         {
             sp.vertical_velocity = Some(self.config.land_speed);
         }
+        if !sp.feed_forward_only {
+            self.limit_velocity(&mut sp);
+        }
         let down = !sp.feed_forward_only
             && descent_demand(&sp, state) >= 0.9 * self.config.land_speed.max(0.1);
         self.asks_down = down;
@@ -1023,6 +1026,24 @@ impl Commander {
             sp.max_thrust = Some(sp.max_thrust.map_or(c, |m| m.min(c)));
         }
         Some(sp)
+    }
+
+    /// The velocity reference within MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP and MPC_Z_VEL_MAX_DN,
+    /// whatever asked for it (an offboard stream, a trajectory, the sticks).
+    fn limit_velocity(&self, sp: &mut Setpoint) {
+        let c = &self.config;
+        let (xy_max, up, down) = (
+            c.max_horizontal_speed.max(0.1),
+            c.up_speed.max(0.1),
+            c.descent_speed.max(0.1),
+        );
+        let xy = sp.velocity.xy().norm();
+        if xy > xy_max {
+            sp.velocity.x *= xy_max / xy;
+            sp.velocity.y *= xy_max / xy;
+        }
+        sp.velocity.z = sp.velocity.z.clamp(-up, down);
+        sp.vertical_velocity = sp.vertical_velocity.map(|v| v.clamp(-up, down));
     }
 
     /// Armed on the ground: idle, and disarm after COM_DISARM_PRFLT without a takeoff, or

@@ -560,3 +560,155 @@ fn the_altitude_limit_bounds_takeoff_targets() {
     c.config.max_altitude_above_home = 0.0;
     assert_eq!(handle(&mut c, takeoff_to(500.0), &toy), Outcome::Accepted);
 }
+
+/// The flight envelope and the ground in every mode, on the commander's toy plant.
+mod envelope {
+    use nalgebra::Vector3;
+
+    use crate::commander::toy::{Toy, DT};
+    use crate::commander::*;
+
+    #[test]
+    fn the_envelope_refuses_targets_below_the_ground_above_the_ceiling_and_beyond_the_distance() {
+        let mut c = Commander::default();
+        c.config.max_distance_from_home = 50.0;
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let hold = toy.state.position;
+        // the COMMAND_INT frame 0 (AMSL) with z = 10: 478 m below a home at 488 m
+        let low = Request::Reposition(Reposition {
+            altitude: Some(10.0),
+            ..Reposition::default()
+        });
+        assert_eq!(
+            toy.handle(&mut c, low),
+            Outcome::Denied("478.0 m below home".into())
+        );
+        assert_eq!(
+            c.messages.last().unwrap(),
+            "Reposition denied: 478.0 m below home"
+        );
+        let far = GeoPoint::default().offset(&Vector3::new(60.0, 0.0, -10.0));
+        let out = toy.handle(
+            &mut c,
+            Request::Reposition(Reposition {
+                latitude: Some(far.latitude),
+                longitude: Some(far.longitude),
+                ..Reposition::default()
+            }),
+        );
+        assert!(
+            matches!(&out, Outcome::Denied(w) if w.starts_with("GF_MAX_HOR_DIST 50 m exceeded")),
+            "{out:?}"
+        );
+        toy.run(&mut c, 5.0, |_, _| false);
+        assert!((toy.state.position - hold).norm() < 1e-9, "moved");
+        // KES_GND_MARGIN lets a target lie that far below home
+        c.config.ground_margin = 5.0;
+        let below = Request::Reposition(Reposition {
+            altitude: Some(GeoPoint::default().altitude - 4.0),
+            ..Reposition::default()
+        });
+        assert_eq!(toy.handle(&mut c, below), Outcome::Accepted);
+    }
+
+    #[test]
+    fn a_target_at_or_below_the_ground_lands_there_and_disarms_in_hold_and_offboard() {
+        for offboard in [false, true] {
+            let mut c = Commander::default();
+            c.config.ground_margin = 3.0;
+            let mut toy = Toy::flying_at(&mut c, 5.0);
+            let target = Vector3::new(3.0, 0.0, 2.0); // 2 m below home: within the margin
+            if offboard {
+                let sp = OffboardSetpoint::Trajectory {
+                    position: Some(target),
+                    velocity: None,
+                    acceleration: None,
+                    yaw: None,
+                    yaw_rate: None,
+                };
+                c.receive_offboard(sp, &toy.state);
+                assert_eq!(
+                    toy.handle(&mut c, Request::SetMode(FlightMode::Offboard)),
+                    Outcome::Accepted
+                );
+            } else {
+                let p = GeoPoint::default().offset(&target);
+                let r = Request::Reposition(Reposition {
+                    latitude: Some(p.latitude),
+                    longitude: Some(p.longitude),
+                    altitude: Some(p.altitude),
+                    ..Reposition::default()
+                });
+                assert_eq!(toy.handle(&mut c, r), Outcome::Accepted);
+            }
+            let mut touchdown = None;
+            let mut t = 0.0;
+            // (one offboard setpoint: its stream's loss is COM_OF_LOSS_T's, 1 s, which only
+            // holds; the toy lands within it)
+            toy.run(&mut c, 60.0, |c, toy| {
+                t += DT;
+                if touchdown.is_none() && toy.state.position.z >= 0.0 {
+                    touchdown = Some(t);
+                }
+                !c.armed
+            });
+            let touchdown = touchdown.expect("never touched down");
+            assert!(!c.armed, "offboard {offboard}: {:?}", c.messages);
+            assert_eq!(c.landed_state(), LandedState::OnGround);
+            assert!(c.messages.iter().any(|m| m == "Landed: disarmed"));
+            // contact, maybe landed, landed, COM_DISARM_LAND: within 3 s of touching down
+            assert!(
+                t - touchdown < 3.0,
+                "disarmed {:.2} s after touchdown",
+                t - touchdown
+            );
+        }
+    }
+
+    #[test]
+    fn an_offboard_position_outside_the_envelope_is_ignored_and_said_once() {
+        let mut c = Commander::default();
+        let toy = Toy::flying_at(&mut c, 5.0);
+        let at = |z: f64| OffboardSetpoint::Trajectory {
+            position: Some(Vector3::new(0.0, 0.0, z)),
+            velocity: None,
+            acceleration: None,
+            yaw: None,
+            yaw_rate: None,
+        };
+        c.messages.clear();
+        for _ in 0..10 {
+            c.receive_offboard(at(50.0), &toy.state);
+        }
+        c.receive_offboard(at(f64::NAN), &toy.state);
+        assert_eq!(c.ignored_setpoints, 11);
+        assert_eq!(c.messages, ["Offboard setpoint ignored: 50.0 m below home"]);
+        assert!(c.offboard.last.is_none());
+        c.receive_offboard(at(-3.0), &toy.state);
+        assert!(c.offboard.last.is_some());
+        c.receive_offboard(at(-500.0), &toy.state);
+        assert_eq!(c.messages.len(), 2, "{:?}", c.messages);
+    }
+
+    #[test]
+    fn flying_beyond_gf_max_hor_dist_takes_the_geofence_action() {
+        let mut c = Commander::default();
+        let mut toy = Toy::flying_at(&mut c, 10.0);
+        let p = GeoPoint::default().offset(&Vector3::new(30.0, 0.0, -10.0));
+        let r = Request::Reposition(Reposition {
+            latitude: Some(p.latitude),
+            longitude: Some(p.longitude),
+            ..Reposition::default()
+        });
+        assert_eq!(toy.handle(&mut c, r), Outcome::Accepted);
+        toy.run(&mut c, 30.0, |_, _| false);
+        c.config.max_distance_from_home = 20.0;
+        c.config.fence_action = 5; // Land
+        c.fence_check(&toy.state);
+        assert_eq!(c.mode, FlightMode::Land, "{:?}", c.messages);
+        assert!(c
+            .messages
+            .iter()
+            .any(|m| m.starts_with("Geofence breached: GF_MAX_HOR_DIST 20 m exceeded: 30 m")));
+    }
+}
