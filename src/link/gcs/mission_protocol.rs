@@ -742,6 +742,63 @@ mod tests {
             .collect()
     }
 
+    #[test]
+    fn an_upload_outside_the_envelope_is_refused_naming_the_item() {
+        let home = GeoPoint::default();
+        let envelope = Envelope {
+            ground_margin: 0.0,
+            max_height: 120.0,
+            max_distance: 1000.0,
+        };
+        let mut pr = Protocol {
+            envelope: Some((envelope, home)),
+            ..Protocol::default()
+        };
+        let p = peer(14550);
+        // item 1 at 10 m AMSL: 478 m below a home at 488 m
+        let mut low = waypoint(1, 473_977_420);
+        low.frame = MavFrame::MAV_FRAME_GLOBAL;
+        let out = upload(
+            &mut pr,
+            p,
+            &[
+                waypoint(0, 473_977_420),
+                low.clone(),
+                waypoint(2, 473_977_420),
+            ],
+        );
+        assert_eq!(acks(&out), [MAV_MISSION_INVALID_PARAM7]);
+        let said: Vec<_> = out
+            .iter()
+            .filter_map(|o| match o {
+                Out::Say(t) => Some(t.as_str()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(said, ["Mission item 1 refused: 478.0 m below home"]);
+        assert!(
+            pr.list(MissionKind::Mission).is_empty(),
+            "the old list stays"
+        );
+        // 0.02 degrees north: 2.2 km, beyond GF_MAX_HOR_DIST
+        let out = upload(&mut pr, p, &[waypoint(0, 473_977_420 + 200_000)]);
+        assert_eq!(acks(&out), [MAV_MISSION_INVALID_PARAM5_X]);
+        // above the ceiling, relative to home
+        let mut high = waypoint(0, 473_977_420);
+        high.z = 130.0;
+        assert_eq!(
+            acks(&upload(&mut pr, p, &[high])),
+            [MAV_MISSION_INVALID_PARAM7]
+        );
+        // inside: accepted; without a home nothing is checked here (the commander checks
+        // each item when it starts)
+        let out = upload(&mut pr, p, &[waypoint(0, 473_977_420)]);
+        assert_eq!(acks(&out), [MAV_MISSION_ACCEPTED]);
+        pr.envelope = None;
+        low.seq = 0;
+        assert_eq!(acks(&upload(&mut pr, p, &[low])), [MAV_MISSION_ACCEPTED]);
+    }
+
     /// Uploads `items` from `p` and commits what completes.
     fn upload(pr: &mut Protocol, p: Peer, items: &[MISSION_ITEM_INT_DATA]) -> Vec<Out> {
         let now = Instant::now();
