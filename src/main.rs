@@ -3,7 +3,7 @@
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode};
+use std::process::{Child, Command, ExitCode, Stdio};
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::sync_channel;
@@ -44,11 +44,18 @@ enum Cmd {
 
 #[derive(Args, Debug, Clone)]
 struct AutopilotArgs {
-    /// Instance i: adds i to the HIL, API and local GCS ports and to the system id.
-    #[arg(long, default_value_t = 0, global = true)]
+    /// Instance i: adds i to the HIL, API, local GCS and TCP ports and to the system id
+    /// (i + 1): 0-253; up to 46125 (19410+i, the highest port, is then 65535) with --sysid or
+    /// MAV_SYS_ID from --params.
+    #[arg(
+        long,
+        default_value_t = 0,
+        global = true,
+        allow_negative_numbers = true
+    )]
     instance: u16,
     /// MAVLink system id (1-254); default: MAV_SYS_ID from --params, else instance + 1.
-    #[arg(long, value_name = "ID", global = true)]
+    #[arg(long, value_name = "ID", global = true, allow_negative_numbers = true)]
     sysid: Option<u8>,
     /// The simulator's HIL address (default 127.0.0.1:4560+i).
     #[arg(long, value_name = "ADDR", global = true)]
@@ -93,7 +100,13 @@ struct AutopilotArgs {
     #[arg(long, global = true)]
     truth: bool,
     /// Loop rate the LQR is first designed for, Hz (redesigned for the plant's actual rate).
-    #[arg(long, default_value_t = 250.0, value_name = "HZ", global = true)]
+    #[arg(
+        long,
+        default_value_t = 250.0,
+        value_name = "HZ",
+        global = true,
+        allow_negative_numbers = true
+    )]
     rate: f64,
     /// Hold the simulation after its first step until a ground station releases it with
     /// KES_CMD_SIM_HOLD (deterministic scripted runs: nothing moves before the script is ready).
@@ -103,7 +116,7 @@ struct AutopilotArgs {
     /// blocks, µs (adapted to how soon the answers come, never longer; `sitl` passes it to the
     /// plant too). Default 0, but 50 over shared memory with `--pin none`; on one CPU it is
     /// never used (README, Performance).
-    #[arg(long, value_name = "US", global = true)]
+    #[arg(long, value_name = "US", global = true, allow_negative_numbers = true)]
     spin_us: Option<u64>,
     /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
@@ -118,23 +131,28 @@ enum HilTransport {
 
 #[derive(Args, Debug, Clone)]
 struct SitlArgs {
-    /// Simulated seconds per wall second, or "max".
-    #[arg(long, default_value = "1")]
+    /// Simulated seconds per wall second (above 0, at most 10000), or "max".
+    #[arg(
+        long,
+        default_value = "1",
+        value_name = "FACTOR|max",
+        allow_negative_numbers = true
+    )]
     speed: String,
     /// Seed of the plant's noise and turbulence.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
     seed: u64,
     /// Scenario TOML for the plant.
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
-    /// Truth log (CSV) the plant writes.
+    /// Truth log (CSV) the plant writes (its folder must exist).
     #[arg(long, value_name = "FILE")]
     truth_log: Option<PathBuf>,
     /// Where the plant streams ground truth ("none" to stop it).
     #[arg(long, value_name = "ADDR|none")]
     truth_addr: Option<String>,
     /// Stop after this many simulated seconds.
-    #[arg(long, value_name = "SECONDS")]
+    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
     duration: Option<f64>,
     /// Run both processes, and all their threads, on one CPU (lockstep then hands the core back
     /// and forth instead of waking the other process on another core): a CPU number, "auto"
@@ -153,10 +171,124 @@ struct SitlArgs {
     plant_args: Vec<String>,
 }
 
+/// A default address with the instance added to its port ([`check_args`] keeps it in range).
 fn offset(addr: &str, i: u16) -> SocketAddr {
     let mut a: SocketAddr = addr.parse().expect("a literal address");
-    a.set_port(a.port() + i);
+    a.set_port(a.port().saturating_add(i));
     a
+}
+
+/// The highest default port an instance adds to: the truth stream's 19410+i (`kestrel sitl`).
+const HIGHEST_PORT_BASE: u16 = 19410;
+/// The highest instance whose ports all fit in a u16 (46125; with --sysid or MAV_SYS_ID from
+/// the parameter file: without them the system id, instance + 1, stops it at 253).
+const MAX_INSTANCE: u16 = u16::MAX - HIGHEST_PORT_BASE;
+/// The largest speed factor the plant takes (firmware-sim's `Speed`).
+const MAX_SPEED: f64 = 10_000.0;
+
+/// Why a command failed: its one-line message, and its exit status.
+#[derive(Debug, PartialEq)]
+enum Failure {
+    /// A flag's value refused before anything started: exit 2, as clap's own usage errors.
+    Usage(String),
+    /// A failure while starting or running (the plant died, the autopilot panicked): exit 1.
+    Run(String),
+}
+
+impl Failure {
+    fn code(&self) -> u8 {
+        match self {
+            Failure::Usage(_) => 2,
+            Failure::Run(_) => 1,
+        }
+    }
+
+    fn message(&self) -> &str {
+        match self {
+            Failure::Usage(m) | Failure::Run(m) => m,
+        }
+    }
+}
+
+/// The flags both commands share that the autopilot's own checks ([`build_autopilot`]) do
+/// not see: checked before a socket or a log is opened.
+fn check_args(args: &AutopilotArgs) -> Result<(), String> {
+    if args.instance > MAX_INSTANCE {
+        return Err(format!(
+            "--instance must be at most {MAX_INSTANCE} (its highest port, {HIGHEST_PORT_BASE}+i, \
+             must fit in 65535), got {}",
+            args.instance
+        ));
+    }
+    match args.tcp_gcs.as_deref() {
+        None | Some("none") => {}
+        Some(a) => {
+            a.parse::<SocketAddr>()
+                .map_err(|_| format!("--tcp-gcs must be host:port or none, got {a}"))?;
+        }
+    }
+    Ok(())
+}
+
+/// `--speed`: a factor in (0, MAX_SPEED], or "max".
+fn check_speed(speed: &str) -> Result<(), String> {
+    if speed == "max" {
+        return Ok(());
+    }
+    match speed.parse::<f64>() {
+        Ok(f) if f > 0.0 && f <= MAX_SPEED => Ok(()),
+        Ok(f) if f > MAX_SPEED => Err(format!(
+            "--speed must be at most {MAX_SPEED} or max, got {speed}"
+        )),
+        _ => Err(format!(
+            "--speed must be a positive number or max, got {speed}"
+        )),
+    }
+}
+
+/// What `sitl` hands the plant and understands itself, checked before anything starts (the
+/// plant checks them again, and the rest).
+fn check_sitl_args(args: &AutopilotArgs, sitl: &SitlArgs) -> Result<(), String> {
+    check_speed(&sitl.speed)?;
+    if let Some(d) = sitl.duration {
+        if !(d.is_finite() && d > 0.0) {
+            let d = if d.is_nan() {
+                "nan".into()
+            } else {
+                d.to_string()
+            };
+            return Err(format!(
+                "--duration must be a positive number of seconds, got {d}"
+            ));
+        }
+    }
+    match sitl.truth_addr.as_deref() {
+        None | Some("none") => {}
+        Some(a) => {
+            a.parse::<SocketAddr>()
+                .map_err(|_| format!("--truth-addr must be host:port or none, got {a}"))?;
+        }
+    }
+    if let Some(log) = &sitl.truth_log {
+        let dir = log
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        if log.is_dir() {
+            return Err(format!("--truth-log {} is a folder", log.display()));
+        }
+        if !dir.is_dir() {
+            return Err(format!(
+                "--truth-log {}: there is no folder {}",
+                log.display(),
+                dir.display()
+            ));
+        }
+    }
+    if args.tcp && sitl.hil_transport == HilTransport::Shm {
+        return Err("--tcp and --hil-transport shm exclude each other".into());
+    }
+    Ok(())
 }
 
 /// The parameter file's values (a missing file: the defaults, and it is created on the first
@@ -220,10 +352,16 @@ fn system_id(args: &AutopilotArgs, file: &Params) -> Result<u8, String> {
         Some(0 | 255) => Err("--sysid must be in 1..=254".into()),
         Some(id) => Ok(id),
         None if from_file != 1 => Ok(from_file),
-        None => u8::try_from(args.instance + 1)
+        None => u8::try_from(u32::from(args.instance) + 1)
             .ok()
             .filter(|id| *id < 255)
-            .ok_or_else(|| "--instance must be below 254".to_string()),
+            .ok_or_else(|| {
+                format!(
+                    "--instance {} needs --sysid (or MAV_SYS_ID in --params): the system id, \
+                     instance + 1, must be at most 254",
+                    args.instance
+                )
+            }),
     }
 }
 
@@ -237,11 +375,36 @@ struct HilLink {
     spin: std::time::Duration,
 }
 
-/// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else).
+/// What a run of the autopilot left: its telemetry log, and how many samples of the plant it
+/// took (None while the control loop runs, so also after a panic in it).
+#[derive(Debug, Default)]
+struct RunInfo {
+    tlog: Option<PathBuf>,
+    samples: Option<u64>,
+}
+
+/// A run that failed before the plant's first sample (a plant that refused its flags or could
+/// not write its truth log, a link that could not open) keeps no telemetry log: it would hold
+/// a few heartbeats of nothing.
+fn discard_unused_tlog(info: &RunInfo) {
+    if let (Some(path), Some(0)) = (&info.tlog, info.samples) {
+        match std::fs::remove_file(path) {
+            Ok(()) => log::info!(
+                "telemetry log {} removed: the run failed before the plant's first sample",
+                path.display()
+            ),
+            Err(e) => log::warn!("cannot remove the telemetry log {}: {e}", path.display()),
+        }
+    }
+}
+
+/// Runs the autopilot until Ctrl-C (or until `stop` is set by someone else); `info` tells what
+/// it left.
 fn run_autopilot(
     args: &AutopilotArgs,
     stop: Arc<AtomicBool>,
     hil_link: HilLink,
+    info: &mut RunInfo,
 ) -> Result<(), String> {
     let (mut autopilot, mut persist) = build_autopilot(args)?;
     // the mission, fence and rally points persist beside the parameter file
@@ -316,6 +479,8 @@ fn run_autopilot(
     let tlog = match Tlog::create(&args.log_dir, i) {
         Ok((log, path)) => {
             log::info!("telemetry log {}", path.display());
+            info.tlog = Some(path);
+            info.samples = Some(0);
             Some(log)
         }
         Err(e) => {
@@ -405,7 +570,9 @@ fn run_autopilot(
         to_links,
         telemetry,
     };
-    let summary = if args.tcp {
+    // unknown while the loop runs (a panic in it leaves the log)
+    info.samples = None;
+    let (summary, samples) = if args.tcp {
         let mut l = ControlLoop::new(
             autopilot,
             TcpClientTransport::connect(hil),
@@ -416,7 +583,7 @@ fn run_autopilot(
         );
         l.start_held = args.start_held;
         l.run(&stop);
-        l.counters.to_string()
+        (l.counters.to_string(), l.counters.sensor_messages)
     } else if let Some(mut transport) = hil_link.shm {
         transport.set_spin(hil_link.spin);
         let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
@@ -426,7 +593,7 @@ fn run_autopilot(
         if dropped > 0 {
             log::warn!("shared-memory link: {dropped} datagrams dropped or refused");
         }
-        l.counters.to_string()
+        (l.counters.to_string(), l.counters.sensor_messages)
     } else {
         let mut transport = match hil_link.bound {
             Some(t) => {
@@ -446,8 +613,9 @@ fn run_autopilot(
         let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
         l.start_held = args.start_held;
         l.run(&stop);
-        l.counters.to_string()
+        (l.counters.to_string(), l.counters.sensor_messages)
     };
+    info.samples = Some(samples);
     stop.store(true, Ordering::Relaxed);
     eprintln!("kestrel summary\n{summary}");
     for (name, counters) in links_thread.join().unwrap_or_default() {
@@ -586,6 +754,8 @@ fn spawn_plant(
         cmd.arg("--duration").arg(d.to_string());
     }
     cmd.args(&sitl.plant_args);
+    // through us: its last word is what `sitl` says when it fails
+    cmd.stderr(Stdio::piped());
     // the plant dies with us, even if we are killed (the signal is tied to this thread, the
     // main one, which lives as long as the run)
     #[cfg(target_os = "linux")]
@@ -709,27 +879,144 @@ enum Ended {
     Autopilot,
 }
 
-fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<(), String> {
-    // check our own configuration before starting anything
-    build_autopilot(args)?;
-    let plant = find_plant()?;
-    let shm_wanted = sitl.hil_transport == HilTransport::Shm;
-    let Placement { cpu, spin_us } = placement(&sitl.pin, &sitl.speed, shm_wanted, args.spin_us)?;
-    if let Some(cpu) = cpu {
-        pin_to(cpu)?;
+/// What the plant's stderr says about why it stopped: clap's "error: ..." line (a flag it
+/// refused), a panic's message, else its last "firmware-sim: ..." line (its own failures are
+/// one such line, its last).
+#[derive(Debug, Default)]
+struct PlantWords {
+    refused: Option<String>,
+    panic: Option<String>,
+    in_panic: bool,
+    last: Option<String>,
+}
+
+impl PlantWords {
+    fn read(&mut self, line: &str) {
+        if std::mem::take(&mut self.in_panic) {
+            self.panic
+                .get_or_insert_with(|| format!("panicked: {line}"));
+        } else if let Some(e) = line.strip_prefix("error: ") {
+            self.refused.get_or_insert_with(|| e.to_string());
+        } else if line.starts_with("thread '") && line.contains(" panicked at ") {
+            self.in_panic = true;
+        } else if let Some(m) = line.strip_prefix("firmware-sim: ") {
+            self.last = Some(m.to_string());
+        }
     }
+
+    fn message(self) -> Option<String> {
+        self.refused.or(self.panic).or(self.last)
+    }
+}
+
+/// Copies the plant's stderr to ours, line by line; at its end (the plant's exit) gives what
+/// it said about why it stopped.
+fn relay_plant_stderr(
+    pipe: std::process::ChildStderr,
+) -> std::io::Result<std::sync::mpsc::Receiver<Option<String>>> {
+    let (tx, rx) = sync_channel(1);
+    std::thread::Builder::new()
+        .name("plant-stderr".into())
+        .spawn(move || {
+            use std::io::{BufRead, Write};
+            let mut reader = std::io::BufReader::new(pipe);
+            let mut words = PlantWords::default();
+            let mut line = Vec::new();
+            while matches!(reader.read_until(b'\n', &mut line), Ok(n) if n > 0) {
+                let _ = std::io::stderr().write_all(&line);
+                words.read(String::from_utf8_lossy(&line).trim_end());
+                line.clear();
+            }
+            let _ = tx.send(words.message());
+        })?;
+    Ok(rx)
+}
+
+/// A signal's name ("SIGKILL"), for the common ones.
+fn signal_name(signal: i32) -> Option<&'static str> {
+    Some(match signal {
+        libc::SIGHUP => "SIGHUP",
+        libc::SIGINT => "SIGINT",
+        libc::SIGQUIT => "SIGQUIT",
+        libc::SIGILL => "SIGILL",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGFPE => "SIGFPE",
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGPIPE => "SIGPIPE",
+        libc::SIGTERM => "SIGTERM",
+        _ => return None,
+    })
+}
+
+/// The failure a plant's exit is, if it is one, with what the plant said: its exit status 2 is
+/// a flag it refused (a usage error, ours too), any other a failure, as is a signal.
+fn plant_failure(
+    status: &std::io::Result<std::process::ExitStatus>,
+    said: Option<String>,
+) -> Option<Failure> {
+    use std::os::unix::process::ExitStatusExt;
+    let status = match status {
+        Ok(s) if s.success() => return None,
+        Ok(s) => s,
+        Err(e) => return Some(Failure::Run(format!("cannot wait for firmware-sim: {e}"))),
+    };
+    let why = said.map(|w| format!(": {w}")).unwrap_or_default();
+    Some(match (status.code(), status.signal()) {
+        (Some(2), _) => Failure::Usage(format!("firmware-sim refused its flags{why}")),
+        (Some(code), _) => Failure::Run(format!("firmware-sim failed (exit status {code}){why}")),
+        (None, Some(signal)) => Failure::Run(format!(
+            "firmware-sim was killed by signal {signal}{}",
+            signal_name(signal)
+                .map(|n| format!(" ({n})"))
+                .unwrap_or_default()
+        )),
+        (None, None) => Failure::Run(format!("firmware-sim ended: {status}")),
+    })
+}
+
+/// `kestrel sitl`: the flags checked, the plant started beside the autopilot, both run until
+/// Ctrl-C, the plant's end (--duration) or a failure of either.
+fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<(), Failure> {
+    // check our own configuration, and what we hand the plant, before starting anything
+    check_args(args).map_err(Failure::Usage)?;
+    check_sitl_args(args, sitl).map_err(Failure::Usage)?;
+    build_autopilot(args).map_err(Failure::Usage)?;
+    let shm_wanted = sitl.hil_transport == HilTransport::Shm;
+    let Placement { cpu, spin_us } =
+        placement(&sitl.pin, &sitl.speed, shm_wanted, args.spin_us).map_err(Failure::Usage)?;
+    let plant = find_plant().map_err(Failure::Run)?;
+    if let Some(cpu) = cpu {
+        pin_to(cpu).map_err(Failure::Usage)?;
+    }
+    let mut info = RunInfo::default();
+    let result = run_sitl(args, sitl, stop, &plant, spin_us, &mut info);
+    if result.is_err() {
+        discard_unused_tlog(&info);
+    }
+    result
+}
+
+/// The two processes of `sitl`, started and awaited.
+fn run_sitl(
+    args: &AutopilotArgs,
+    sitl: &SitlArgs,
+    stop: Arc<AtomicBool>,
+    plant: &Path,
+    spin_us: u64,
+    info: &mut RunInfo,
+) -> Result<(), Failure> {
     // on one CPU the transports do not spin (UdpTransport::set_spin; shared memory spins only
     // while the peer posts from another CPU)
     // UDP: our end of the simulator link is bound first and the plant told to send there, so
     // that neither waits for the other's first datagram
-    let shm_path = shm_wanted.then(|| ShmTransport::fresh_path(args.instance));
+    let shm_path =
+        (sitl.hil_transport == HilTransport::Shm).then(|| ShmTransport::fresh_path(args.instance));
     let shm = match &shm_path {
-        Some(_) if args.tcp => {
-            return Err("--tcp and --hil-transport shm exclude each other".into())
-        }
         Some(path) => Some(
             ShmTransport::create(path, Side::Autopilot)
-                .map_err(|e| format!("cannot create {}: {e}", path.display()))?,
+                .map_err(|e| Failure::Run(format!("cannot create {}: {e}", path.display())))?,
         ),
         None => None,
     };
@@ -739,12 +1026,23 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
     } else {
         Some(
             UdpTransport::bind("127.0.0.1:0".parse().expect("literal"))
-                .map_err(|e| format!("cannot open the simulator link: {e}"))?,
+                .map_err(|e| Failure::Run(format!("cannot open the simulator link: {e}")))?,
         )
     };
     let ours = bound.as_ref().map(|t| t.local_addr());
-    let mut child = spawn_plant(&plant, args, sitl, ours, shm_path.as_deref(), spin_us)?;
+    let mut child =
+        spawn_plant(plant, args, sitl, ours, shm_path.as_deref(), spin_us).map_err(Failure::Run)?;
     let pid = child.id();
+    // the plant's stderr comes through us: copied as it comes, and its last word kept
+    let plant_said = child.stderr.take().map(relay_plant_stderr);
+    let plant_said = match plant_said {
+        Some(Ok(rx)) => Some(rx),
+        Some(Err(e)) => {
+            log::warn!("sitl: the plant's stderr is not read: {e}");
+            None
+        }
+        None => None,
+    };
     log::info!(
         "sitl: plant pid {pid} ({}); ground stations: UDP {} (QGroundControl listens there) or TCP {}, MAVSDK UDP {}",
         plant.display(),
@@ -761,12 +1059,13 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
         .spawn(move || {
             let _ = plant_tx.send(Ended::Plant(child.wait()));
         })
-        .map_err(|e| format!("cannot watch the plant: {e}"))?;
+        .map_err(|e| Failure::Run(format!("cannot watch the plant: {e}")))?;
     let hil_link = HilLink {
         bound,
         shm,
         spin: std::time::Duration::from_micros(spin_us),
     };
+    // the plant's end, and whether we were stopping already (Ctrl-C reaches it too)
     let mut plant_status = None;
     let result = std::thread::scope(|scope| {
         let autopilot = scope.spawn(|| {
@@ -779,29 +1078,40 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
                 }
             }
             let _ended = SaysEnded(&ended_tx);
-            run_autopilot(args, stop.clone(), hil_link)
+            run_autopilot(args, stop.clone(), hil_link, info)
         });
         // stop when the plant ends (a --duration ran out, or it failed): at once, waking the
         // control loop from its wait with an empty datagram
         if let Ok(Ended::Plant(status)) = ended.recv() {
-            if !status.as_ref().is_ok_and(|s| s.success()) && !stop.load(Ordering::Relaxed) {
-                log::error!("sitl: firmware-sim exited with {status:?}");
-            }
-            stop.store(true, Ordering::SeqCst);
+            let stopping = stop.swap(true, Ordering::SeqCst);
             if let (Some(addr), Ok(sock)) = (ours, std::net::UdpSocket::bind("127.0.0.1:0")) {
                 let _ = sock.send_to(&[], addr);
             }
             if let Some(w) = &shm_waker {
                 w.wake();
             }
-            plant_status = Some(status);
+            plant_status = Some((status, stopping));
         }
         autopilot
             .join()
             .unwrap_or_else(|_| Err("the autopilot thread panicked".into()))
     });
-    if plant_status.is_some() {
-        return result;
+    let result = result.map_err(Failure::Run);
+    // what the plant said, once its stderr has ended (it has exited, or is about to)
+    let plant_said = |wait: std::time::Duration| {
+        plant_said
+            .as_ref()
+            .and_then(|rx| rx.recv_timeout(wait).ok())
+            .flatten()
+    };
+    if let Some((status, stopping)) = plant_status {
+        let said = plant_said(std::time::Duration::from_secs(2));
+        return match plant_failure(&status, said) {
+            // a plant that fails on its own ends the run with its failure; one that ends as we
+            // stop (Ctrl-C reached it too) does not
+            Some(failure) if !stopping => Err(failure),
+            _ => result,
+        };
     }
     // the autopilot stopped first (Ctrl-C reached the plant too: same process group); give
     // the plant a moment to print its summary
@@ -809,15 +1119,21 @@ fn sitl(args: &AutopilotArgs, sitl: &SitlArgs, stop: Arc<AtomicBool>) -> Result<
         libc::kill(pid as i32, libc::SIGINT);
     }
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    let mut plant_ended = false;
     while let Some(left) = deadline.checked_duration_since(std::time::Instant::now()) {
         if let Ok(Ended::Plant(_)) = ended.recv_timeout(left) {
-            return result;
+            plant_ended = true;
+            break;
         }
     }
-    unsafe {
-        libc::kill(pid as i32, libc::SIGKILL);
+    if !plant_ended {
+        unsafe {
+            libc::kill(pid as i32, libc::SIGKILL);
+        }
+        let _ = ended.recv_timeout(std::time::Duration::from_secs(2));
     }
-    let _ = ended.recv_timeout(std::time::Duration::from_secs(2));
+    // its last lines (the summary) copied before we exit
+    plant_said(std::time::Duration::from_secs(1));
     result
 }
 
@@ -844,31 +1160,46 @@ fn main() -> ExitCode {
         return ExitCode::from(1);
     }
     let result = match &cli.command {
-        None | Some(Cmd::Run) => {
-            let spin = std::time::Duration::from_micros(cli.autopilot.spin_us.unwrap_or(0));
-            run_autopilot(
-                &cli.autopilot,
-                stop,
-                HilLink {
-                    spin,
-                    ..Default::default()
-                },
-            )
-        }
+        None | Some(Cmd::Run) => run(&cli.autopilot, stop),
         Some(Cmd::Sitl(s)) => sitl(&cli.autopilot, s, stop),
         Some(Cmd::Params) => {
             print!("{}", kestrel::params::markdown());
             Ok(())
         }
-        Some(Cmd::Lqr) => build_autopilot(&cli.autopilot).and_then(|(ap, _)| lqr_json(&ap)),
+        Some(Cmd::Lqr) => build_autopilot(&cli.autopilot)
+            .map_err(Failure::Usage)
+            .and_then(|(ap, _)| lqr_json(&ap).map_err(Failure::Run)),
     };
+    // 0: a clean stop; 1: a failure while running; 2: a usage error (README, Exit statuses)
     match result {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("kestrel: {e}");
-            ExitCode::from(2)
+        Err(failure) => {
+            eprintln!("kestrel: {}", failure.message());
+            ExitCode::from(failure.code())
         }
     }
+}
+
+/// `kestrel` (run): the autopilot against a simulator already running.
+fn run(args: &AutopilotArgs, stop: Arc<AtomicBool>) -> Result<(), Failure> {
+    check_args(args).map_err(Failure::Usage)?;
+    build_autopilot(args).map_err(Failure::Usage)?;
+    let spin = std::time::Duration::from_micros(args.spin_us.unwrap_or(0));
+    let mut info = RunInfo::default();
+    let result = run_autopilot(
+        args,
+        stop,
+        HilLink {
+            spin,
+            ..Default::default()
+        },
+        &mut info,
+    )
+    .map_err(Failure::Run);
+    if result.is_err() {
+        discard_unused_tlog(&info);
+    }
+    result
 }
 
 fn lqr_json(ap: &Autopilot) -> Result<(), String> {
@@ -909,6 +1240,158 @@ fn lqr_json(ap: &Autopilot) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("kestrel").chain(args.iter().copied()))
+    }
+
+    fn sitl_of(cli: &Cli) -> &SitlArgs {
+        match &cli.command {
+            Some(Cmd::Sitl(s)) => s,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn sitl_checks_what_it_hands_the_plant() {
+        let check = |args: &[&str]| {
+            let cli = parse(&[&["sitl"], args].concat()).expect("clap takes it");
+            check_sitl_args(&cli.autopilot, sitl_of(&cli))
+        };
+        for speed in ["max", "1", "0.5", "10000"] {
+            assert_eq!(check(&["--speed", speed]), Ok(()), "{speed}");
+        }
+        for speed in ["0", "-1", "abc", "nan", "", "-0"] {
+            assert_eq!(
+                check(&["--speed", speed]),
+                Err(format!(
+                    "--speed must be a positive number or max, got {speed}"
+                ))
+            );
+        }
+        for speed in ["1e9", "inf", "10001"] {
+            assert!(check(&["--speed", speed])
+                .unwrap_err()
+                .contains("at most 10000"));
+        }
+        for d in ["nan", "-1", "0", "inf"] {
+            assert_eq!(
+                check(&["--duration", d]),
+                Err(format!(
+                    "--duration must be a positive number of seconds, got {d}"
+                ))
+            );
+        }
+        assert!(check(&["--truth-addr", "nowhere"]).is_err());
+        assert_eq!(check(&["--truth-addr", "none"]), Ok(()));
+        assert!(check(&["--truth-log", "/nonexistent-kestrel/t.csv"])
+            .unwrap_err()
+            .contains("no folder /nonexistent-kestrel"));
+        assert_eq!(check(&["--truth-log", "t.csv"]), Ok(()));
+        assert!(check(&["--tcp", "--hil-transport", "shm"]).is_err());
+    }
+
+    #[test]
+    fn the_instance_keeps_the_system_id_and_the_ports_in_range() {
+        let id = |args: &[&str]| {
+            let cli = parse(args).unwrap();
+            check_args(&cli.autopilot)?;
+            system_id(&cli.autopilot, &Params::default())
+        };
+        assert_eq!(id(&["--instance", "0"]), Ok(1));
+        assert_eq!(id(&["--instance", "253"]), Ok(254));
+        assert!(id(&["--instance", "254"])
+            .unwrap_err()
+            .contains("needs --sysid"));
+        assert_eq!(id(&["--instance", "254", "--sysid", "7"]), Ok(7));
+        assert_eq!(id(&["--instance", "46125", "--sysid", "7"]), Ok(7));
+        assert!(id(&["--instance", "46126", "--sysid", "7"])
+            .unwrap_err()
+            .contains("at most 46125"));
+        // 65535 + 1 wrapped to system id 0 in a release build
+        assert!(id(&["--instance", "65535", "--sysid", "7"]).is_err());
+        assert!(id(&["--instance", "65535"]).is_err());
+        assert_eq!(
+            offset("127.0.0.1:19410", MAX_INSTANCE).port(),
+            u16::MAX,
+            "the highest port fits"
+        );
+    }
+
+    #[test]
+    fn a_negative_number_is_a_value_not_a_flag() {
+        let cli = parse(&["sitl", "--speed", "-1", "--duration", "-2"]).unwrap();
+        assert_eq!(sitl_of(&cli).speed, "-1");
+        assert_eq!(sitl_of(&cli).duration, Some(-2.0));
+        // refused by its type, as a value
+        let e = parse(&["--instance", "-1"]).unwrap_err();
+        assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{e}");
+    }
+
+    #[test]
+    fn the_plant_s_end_is_a_failure_with_its_own_words() {
+        use std::os::unix::process::ExitStatusExt;
+        let ended = |raw: i32| Ok(std::process::ExitStatus::from_raw(raw));
+        assert_eq!(plant_failure(&ended(0), None), None);
+        assert_eq!(
+            plant_failure(
+                &ended(2 << 8),
+                Some("unexpected argument '--x' found".into())
+            ),
+            Some(Failure::Usage(
+                "firmware-sim refused its flags: unexpected argument '--x' found".into()
+            ))
+        );
+        let f = plant_failure(&ended(1 << 8), Some("cannot write the truth log x".into()));
+        assert_eq!(f.as_ref().map(Failure::code), Some(1));
+        assert!(f
+            .unwrap()
+            .message()
+            .ends_with(": cannot write the truth log x"));
+        assert_eq!(
+            plant_failure(&ended(libc::SIGKILL), Some("first answer".into())),
+            Some(Failure::Run(
+                "firmware-sim was killed by signal 9 (SIGKILL)".into()
+            ))
+        );
+        // what it says: clap's error line, a panic's message, else its last line of its own
+        let mut words = PlantWords::default();
+        for line in [
+            "firmware-sim: DraganFlyer on UDP 127.0.0.1:4560; waiting for an autopilot",
+            "firmware-sim: cannot write the truth log /proc/x: No such file or directory",
+        ] {
+            words.read(line);
+        }
+        assert_eq!(
+            words.message().as_deref(),
+            Some("cannot write the truth log /proc/x: No such file or directory")
+        );
+        let mut words = PlantWords::default();
+        for line in [
+            "error: invalid value '0' for '--speed <FACTOR|max>': '0' is not a speed",
+            "",
+            "For more information, try '--help'.",
+        ] {
+            words.read(line);
+        }
+        assert_eq!(
+            words.message().as_deref(),
+            Some("invalid value '0' for '--speed <FACTOR|max>': '0' is not a speed")
+        );
+        let mut words = PlantWords::default();
+        for line in [
+            "firmware-sim: first answer at 0.004 s of simulated time: lockstep from here",
+            "thread 'main' (42) panicked at firmware-sim/src/hil.rs:1:1:",
+            "index out of bounds",
+            "note: run with `RUST_BACKTRACE=1`",
+        ] {
+            words.read(line);
+        }
+        assert_eq!(
+            words.message().as_deref(),
+            Some("panicked: index out of bounds")
+        );
+    }
 
     #[test]
     fn auto_puts_the_pair_beside_its_caller() {

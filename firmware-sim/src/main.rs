@@ -21,8 +21,18 @@ use kestrel::model::Vehicle;
 ///
 /// A flag given twice takes its last value, so `kestrel sitl --vehicle A -- --vehicle B` flies
 /// the autopilot's model A on a plant B (model-mismatch studies).
+///
+/// Exit status: 0 a clean stop (Ctrl-C, SIGTERM, --duration reached), 1 a failure (a socket
+/// or the truth log that cannot be opened), 2 a usage error (a flag or file refused); each
+/// failure is one line on stderr, "firmware-sim: ...".
 #[derive(Parser, Debug)]
-#[command(name = "firmware-sim", version, args_override_self = true)]
+#[command(
+    name = "firmware-sim",
+    version,
+    args_override_self = true,
+    // `--speed -1` is a speed refused, not an unknown flag
+    allow_negative_numbers = true
+)]
 struct Cli {
     /// Vehicle TOML file (default: the thesis's DraganFlyer).
     #[arg(long, value_name = "FILE")]
@@ -215,6 +225,15 @@ fn serve<T: Transport>(
     transport: T,
     hil: HilConfig,
 ) -> Result<(), String> {
+    // first: a log that cannot be written starts nothing (and one is created only once the
+    // link is open)
+    let truth_log = match &cli.truth_log {
+        Some(path) => Some(
+            std::fs::File::create(path)
+                .map_err(|e| format!("cannot write the truth log {}: {e}", path.display()))?,
+        ),
+        None => None,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
@@ -240,18 +259,24 @@ fn serve<T: Transport>(
     ));
     let paced = matches!(hil.speed, Speed::Factor(_));
     let mut session = HilSession::new(sim, transport, hil);
-    if let Some(path) = &cli.truth_log {
-        let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if let (Some(path), Some(file)) = (&cli.truth_log, truth_log) {
         session
             .log_truth_to(Box::new(std::io::BufWriter::new(file)))
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(|e| format!("cannot write the truth log {}: {e}", path.display()))?;
     }
     if paced {
         precise_sleeps();
     }
     session.run(&stop);
-    eprint!("{}", session.summary());
+    say(&session.summary());
     Ok(())
+}
+
+/// To stderr, whatever becomes of it (`kestrel sitl` reads it through a pipe: gone with
+/// kestrel, a write must not panic).
+fn say(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stderr().write_all(text.as_bytes());
 }
 
 /// Paced, the plant sleeps to each sample's deadline: Linux lets a normal thread's timer fire up
@@ -268,43 +293,41 @@ fn precise_sleeps() {
     }
 }
 
+/// Exit status 2: a flag or a file refused (clap's own usage errors exit 2 too).
+const USAGE: u8 = 2;
+/// Exit status 1: a failure while starting or running.
+const FAILED: u8 = 1;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let (sim_config, hil) = match build(&cli) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("firmware-sim: {e}");
-            return ExitCode::from(2);
+    match start(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err((code, e)) => {
+            say(&format!("firmware-sim: {e}\n"));
+            ExitCode::from(code)
         }
-    };
-    let sim = match Simulator::new(sim_config) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("firmware-sim: {e}");
-            return ExitCode::from(2);
-        }
-    };
+    }
+}
+
+/// Checks the flags, opens the truth log and the link, serves until the end.
+fn start(cli: &Cli) -> Result<(), (u8, String)> {
+    let (sim_config, hil) = build(cli).map_err(|e| (USAGE, e))?;
+    let sim = Simulator::new(sim_config).map_err(|e| (USAGE, e.to_string()))?;
     let result = match hil.transport {
         TransportKind::Udp => UdpTransport::bind(hil.bind)
             .map_err(|e| format!("cannot listen on UDP {}: {e}", hil.bind))
-            .and_then(|t| serve(&cli, sim, t, hil)),
+            .and_then(|t| serve(cli, sim, t, hil)),
         TransportKind::Tcp => TcpTransport::bind(hil.bind)
             .map_err(|e| format!("cannot listen on TCP {}: {e}", hil.bind))
-            .and_then(|t| serve(&cli, sim, t, hil)),
+            .and_then(|t| serve(cli, sim, t, hil)),
         TransportKind::Shm => {
             let path = cli.shm.clone().expect("Shm comes from --shm");
             ShmTransport::attach(&path, Side::Plant)
                 .map_err(|e| format!("cannot attach to {}: {e}", path.display()))
-                .and_then(|t| serve(&cli, sim, t, hil))
+                .and_then(|t| serve(cli, sim, t, hil))
         }
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("firmware-sim: {e}");
-            ExitCode::from(1)
-        }
-    }
+    result.map_err(|e| (FAILED, e))
 }
 
 #[cfg(test)]
@@ -325,5 +348,24 @@ mod tests {
         .unwrap();
         assert_eq!(cli.vehicle, Some(PathBuf::from("b.toml")));
         assert_eq!(cli.seed, 3);
+    }
+
+    #[test]
+    fn a_negative_number_is_a_value_refused_not_an_unknown_flag() {
+        let parse = |args: &[&str]| {
+            Cli::try_parse_from(std::iter::once("firmware-sim").chain(args.iter().copied()))
+        };
+        let e = parse(&["--speed", "-1"]).unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+        assert_eq!(e.kind(), clap::error::ErrorKind::ValueValidation, "{e}");
+        assert!(e.to_string().contains("'-1' is not a speed"), "{e}");
+        // clap takes it; the checks refuse it, with the flag named
+        let cli = parse(&["--duration", "-1"]).unwrap();
+        let e = build(&cli).unwrap_err();
+        assert!(e.contains("--duration -1: must be a positive"), "{e}");
+        let cli = parse(&["--duration", "nan"]).unwrap();
+        assert!(build(&cli).is_err());
+        assert!(parse(&["--speed", "0"]).is_err());
+        assert!(parse(&["--speed", "inf"]).is_err());
     }
 }

@@ -43,6 +43,9 @@ pub enum Failure {
     /// |roll| (rad) beyond FD_FAIL_R for FD_FAIL_R_TTRI.
     Roll(f64),
     Pitch(f64),
+    /// A tumble: the tilt of the body's z axis (rad) beyond the smaller of the two limits,
+    /// with roll and pitch each within its own (roll 50°, pitch 50°: a tilt of 66°).
+    Tilt(f64),
     /// The ESC check after liftoff: the correlation of the angular acceleration with the
     /// command (−1..1), or the tilt (rad) that exceeded half the limits.
     AttitudeResponse(f64),
@@ -50,29 +53,66 @@ pub enum Failure {
 }
 
 impl Failure {
-    /// The STATUSTEXT (the cause first: it must fit the first 50-byte chunk).
+    /// The STATUSTEXT (the cause first: it must fit the first 50-byte chunk): the value that
+    /// exceeded the limit, and the limit, in degrees ("Flight termination: roll 61.0 >
+    /// FD_FAIL_R 60"; at most 50 bytes for any angle and limit up to 180°).
     pub fn text(&self, config: &FailureConfig) -> String {
-        match self {
-            Failure::Roll(r) => format!(
-                "Flight termination: roll {:.0} deg > FD_FAIL_R {:.0}",
-                r.to_degrees(),
-                config.max_roll.to_degrees()
-            ),
-            Failure::Pitch(p) => format!(
-                "Flight termination: pitch {:.0} deg > FD_FAIL_P {:.0}",
-                p.to_degrees(),
-                config.max_pitch.to_degrees()
-            ),
+        let (what, value, name, limit) = match *self {
+            Failure::Roll(r) => ("roll", r, "FD_FAIL_R", config.max_roll),
+            Failure::Pitch(p) => ("pitch", p, "FD_FAIL_P", config.max_pitch),
+            Failure::Tilt(t) => {
+                let (name, limit) = tumble_limit(config);
+                ("tilt", t, name, limit)
+            }
             Failure::AttitudeResponse(c) => {
-                format!("ESC check failed: response {c:.2}, motors off")
+                return format!("ESC check failed: response {c:.2}, motors off")
             }
             Failure::TakeoffTilt(t) => {
-                format!(
+                return format!(
                     "ESC check failed: tilt {:.0} deg, motors off",
                     t.to_degrees()
                 )
             }
+        };
+        let limit = limit_deg(limit);
+        format!(
+            "Flight termination: {what} {} > {name} {limit}",
+            beyond(value.to_degrees(), &limit)
+        )
+    }
+}
+
+/// A limit (rad) in degrees as the parameter holds it: "60", "45.5".
+fn limit_deg(limit: f64) -> String {
+    let deg = (limit.to_degrees() * 10.0).round() / 10.0;
+    if deg == deg.round() {
+        format!("{deg:.0}")
+    } else {
+        format!("{deg:.1}")
+    }
+}
+
+/// An angle (deg) beyond `limit` as printed: one decimal, two when one would print it at the
+/// limit (60.03 beyond 60: "60.03", not "60.0").
+fn beyond(value: f64, limit: &str) -> String {
+    let one = format!("{value:.1}");
+    match (one.parse::<f64>(), limit.parse::<f64>()) {
+        (Ok(shown), Ok(limit)) if shown <= limit => format!("{value:.2}"),
+        _ => one,
+    }
+}
+
+/// The limit a tumble's tilt is held to: the smaller of the enabled FD_FAIL_R and FD_FAIL_P
+/// (with both enabled; else none), and its name.
+fn tumble_limit(c: &FailureConfig) -> (&'static str, f64) {
+    if c.max_roll > 0.0 && c.max_pitch > 0.0 {
+        if c.max_roll <= c.max_pitch {
+            ("FD_FAIL_R", c.max_roll)
+        } else {
+            ("FD_FAIL_P", c.max_pitch)
         }
+    } else {
+        ("FD_FAIL_R", f64::INFINITY)
     }
 }
 
@@ -176,28 +216,29 @@ impl FailureDetector {
         let beyond_roll = c.max_roll > 0.0 && roll.abs() > c.max_roll;
         let beyond_pitch = c.max_pitch > 0.0 && pitch.abs() > c.max_pitch;
         // (with both limits enabled: disabling one leaves that axis free)
-        let smaller = if c.max_roll > 0.0 && c.max_pitch > 0.0 {
-            c.max_roll.min(c.max_pitch)
-        } else {
-            f64::INFINITY
-        };
+        let (_, smaller) = tumble_limit(&c);
         let tilt = (roll.cos() * pitch.cos()).clamp(-1.0, 1.0).acos();
         // and a tumble that swings back and forth across the limit (a controller righting a
         // flipped vehicle and overshooting) must not restart the clock on every swing: within
         // the limits this timer runs down at the rate it ran up, instead of resetting
-        if beyond_roll || beyond_pitch || tilt > smaller {
+        let excursion = beyond_roll || beyond_pitch || tilt > smaller;
+        if excursion {
             self.either_for += dt;
         } else {
             self.either_for = (self.either_for - dt).max(0.0);
         }
-        if self.either_for >= c.roll_time.max(c.pitch_time) - 1e-9 {
-            return Some(
-                if beyond_roll || (!beyond_pitch && roll.abs() >= pitch.abs()) {
-                    Failure::Roll(roll.abs())
-                } else {
+        // what is beyond its limit on this step is what is reported (the larger excess when
+        // both are); a tilt beyond the smaller limit with roll and pitch each within its own is
+        // a tilt: it was reported as the larger of the two ("roll 52 deg > FD_FAIL_R 60")
+        if excursion && self.either_for >= c.roll_time.max(c.pitch_time) - 1e-9 {
+            return Some(match (beyond_roll, beyond_pitch) {
+                (true, true) if pitch.abs() - c.max_pitch > roll.abs() - c.max_roll => {
                     Failure::Pitch(pitch.abs())
-                },
-            );
+                }
+                (true, _) => Failure::Roll(roll.abs()),
+                (false, true) => Failure::Pitch(pitch.abs()),
+                (false, false) => Failure::Tilt(tilt),
+            });
         }
         self.takeoff_check(input, roll, pitch, motor_time_constant, dt)
     }
@@ -305,11 +346,20 @@ mod tests {
         assert!((0..100)
             .find_map(|_| d.update(&back, 0.02, 0.004))
             .is_some());
-        // 50° of roll with 50° of pitch is a 66° tilt: a failure too
+        // 50° of roll with 50° of pitch is a 66° tilt: a failure too, said as the tilt (it was
+        // "roll 50 deg > FD_FAIL_R 60")
         let mut d = FailureDetector::new(FailureConfig::default());
-        assert!((0..100)
+        let failure = (0..100)
             .find_map(|_| d.update(&tilted(50.0, 50.0), 0.02, 0.004))
-            .is_some());
+            .expect("a 66° tilt is a failure");
+        assert!(
+            matches!(failure, Failure::Tilt(t) if (t.to_degrees() - 65.6).abs() < 0.1),
+            "{failure:?}"
+        );
+        assert_eq!(
+            failure.text(&d.config),
+            "Flight termination: tilt 65.6 > FD_FAIL_R 60"
+        );
         // a swing back and forth across the limit (0.2 s beyond, 0.1 s within) adds up
         let mut d = FailureDetector::new(FailureConfig::default());
         let mut t = 0.0;
@@ -332,6 +382,74 @@ mod tests {
         for _ in 0..1000 {
             assert_eq!(d.update(&tilted(0.0, 80.0), 0.02, 0.004), None);
         }
+    }
+
+    /// The value and the limit a termination text names ("... roll 61.0 > FD_FAIL_R 60").
+    fn value_and_limit(text: &str) -> (f64, f64) {
+        let (left, right) = text.split_once(" > ").expect(text);
+        let value = left.rsplit(' ').next().unwrap().parse().expect(text);
+        let limit = right.rsplit(' ').next().unwrap().parse().expect(text);
+        (value, limit)
+    }
+
+    #[test]
+    fn a_termination_names_a_value_beyond_the_limit_it_names() {
+        let tilted = |r: f64, p: f64| FailureInput {
+            attitude: UnitQuaternion::from_euler_angles(r.to_radians(), p.to_radians(), 0.0),
+            ..level()
+        };
+        let configs = [
+            FailureConfig::default(),
+            FailureConfig {
+                max_roll: 45.5f64.to_radians(),
+                max_pitch: 30f64.to_radians(),
+                pitch_time: 0.5,
+                ..FailureConfig::default()
+            },
+            FailureConfig {
+                max_roll: 179.5f64.to_radians(),
+                max_pitch: 179.5f64.to_radians(),
+                ..FailureConfig::default()
+            },
+        ];
+        let mut terminations = 0;
+        for config in configs {
+            for roll in (-180..=180).step_by(5) {
+                for pitch in (-87..=87).step_by(3) {
+                    let mut d = FailureDetector::new(config);
+                    let Some(f) = (0..200)
+                        .find_map(|_| d.update(&tilted(roll as f64, pitch as f64), 0.02, 0.004))
+                    else {
+                        continue;
+                    };
+                    terminations += 1;
+                    let text = f.text(&config);
+                    assert!(text.len() <= 50, "one STATUSTEXT chunk: {text}");
+                    let (value, limit) = value_and_limit(&text);
+                    let exact = match f {
+                        Failure::Roll(a) | Failure::Pitch(a) | Failure::Tilt(a) => a.to_degrees(),
+                        _ => panic!("{f:?}"),
+                    };
+                    assert!(
+                        exact > limit && (value - exact).abs() <= 0.05,
+                        "{text}: {exact}"
+                    );
+                    // (an angle on the limit, read back from the quaternion a hair beyond it,
+                    // prints as "60.00")
+                    assert!(
+                        value > limit || exact - limit < 0.005,
+                        "roll {roll}, pitch {pitch}: {text}"
+                    );
+                    let named = if text.contains("FD_FAIL_R") {
+                        config.max_roll
+                    } else {
+                        config.max_pitch
+                    };
+                    assert!((limit - named.to_degrees()).abs() < 0.05, "{text}");
+                }
+            }
+        }
+        assert!(terminations > 2000, "{terminations}");
     }
 
     /// A body whose roll answers the commanded angular acceleration with `sign`, under a PD
@@ -377,6 +495,8 @@ mod tests {
             Failure::AttitudeResponse(-0.999),
             Failure::TakeoffTilt(3.0),
             Failure::Pitch(3.1),
+            Failure::Roll(std::f64::consts::PI),
+            Failure::Tilt(std::f64::consts::PI),
         ] {
             assert!(
                 f.text(&FailureConfig::default()).len() <= 50,
