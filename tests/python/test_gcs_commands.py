@@ -6,6 +6,7 @@ seed; waits in simulated time."""
 
 import math
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -278,6 +279,30 @@ def test_bad_and_unknown_commands_are_refused_and_change_nothing(spawn, tmp_path
     assert not hb(sitl).base_mode & ARMED
     # COMMAND_INT: an unknown frame's takeoff is refused, a relative one is read as such (below)
     assert sitl.command_int(TAKEOFF, 99, 0, 0, 0, NAN, 0, 0, 10.0) in (DENIED, UNSUPPORTED)
+
+
+def test_a_field_that_breaks_its_rule_is_denied_with_a_statustext_naming_it(spawn, tmp_path):
+    """Issue 18, item 4: every field of every command has its rule (docs/PORTS-AND-MESSAGES.md
+    "Field rules"). NAV_TAKEOFF's param4 (yaw) at +inf used to be accepted and ignored: now the
+    takeoff is DENIED before anything acts on it, one STATUSTEXT names the field, and nothing
+    changes; so for a COMMAND_INT latitude beyond 90 degrees. The same takeoff with a NaN yaw
+    (MAVSDK's) is accepted."""
+    sitl = ready(spawn, tmp_path)
+    before = hb(sitl)
+    since = len(sitl.texts)
+    assert sitl.command(TAKEOFF, 0, 0, 0, math.inf, NAN, NAN, NAN) == DENIED
+    text = sitl.wait_text("naming NAV_TAKEOFF's param4", lambda t: "param4" in t, since=since)
+    assert text.startswith("Takeoff denied: param4 Yaw inf"), text
+    assert len(text.encode()) <= 50, f"{text!r}: more than one STATUSTEXT chunk"
+    since = len(sitl.texts)
+    time.sleep(1.1)  # these texts share one rate limit: one a second of wall time
+    assert sitl.command_int(TAKEOFF, FRAME_GLOBAL_RELATIVE_ALT, 0, 0, 0, NAN, 950_000_000, 0, 10.0) == DENIED
+    text = sitl.wait_text("naming COMMAND_INT's x", lambda t: t.startswith("Takeoff denied: x Latitude"), since=since)
+    assert "950000000" in text, text
+    after = hb(sitl)
+    assert not after.base_mode & ARMED and after.custom_mode == before.custom_mode, after
+    assert not [t for t in sitl.texts[since:] if t.startswith("Takeoff to")], statustexts_since(sitl, since)
+    assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
 
 
 @pytest.mark.parametrize("how", ["long-relative", "long-amsl", "int-relative", "int-global"])

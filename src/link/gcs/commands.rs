@@ -1,6 +1,7 @@
-//! COMMAND_LONG and COMMAND_INT: what each asks, checked before anything acts on it (NaN, range,
-//! frames), and the memory of recent commands that answers a retry without running it twice.
-//! Pure: the vehicle's home and the clock come in.
+//! COMMAND_LONG and COMMAND_INT: what each asks, its fields held to their rules
+//! (`command_rules`, one table for every command) before anything acts on it, and the memory of
+//! recent commands that answers a retry without running it twice. Pure: the vehicle's home and
+//! the clock come in.
 
 // GET_HOME_POSITION and the *_INT frames are superseded in MAVLink, yet MAVProxy, QGC and MAVSDK
 // send them
@@ -10,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{MavCmd, MavFrame, MavResult};
 
+use super::command_rules::{self, Breach, ALTITUDE_MAX, ALTITUDE_MIN};
 use crate::commander::{FlightMode, HomeRequest, Reposition, Request};
 use crate::model::geodesy::GeoPoint;
 
@@ -67,6 +69,8 @@ pub enum Action {
     /// Accepted, nothing to do (DO_CHANGE_SPEED with "no change").
     Accept,
     Refuse(MavResult),
+    /// A field broke its rule: DENIED, and a STATUSTEXT names the field.
+    Denied(Breach),
 }
 
 /// Kestrel's command that holds the simulation (MAV_CMD_USER_1): param1 the simulated time to
@@ -87,26 +91,18 @@ pub enum SimHoldRequest {
     Hold { at_us: u64, events: u32 },
 }
 
-/// KES_CMD_SIM_HOLD's parameters: the time to the millisecond (param1 is a float: whole
-/// milliseconds keep a hold asked twice on the same sample), +inf only with an event.
+/// KES_CMD_SIM_HOLD's parameters, their rules held: the time to the millisecond (param1 is a
+/// float: whole milliseconds keep a hold asked twice on the same sample), +inf with an event.
 fn sim_hold(p: &[f32; 7]) -> Action {
-    let events = match p[1] {
-        e if e.is_nan() => 0,
-        e => match whole(e, (HOLD_ON_DISARMED | HOLD_ON_MISSION_COMPLETE) as f64) {
-            Some(bits) => bits,
-            None => return DENIED,
-        },
-    };
+    let events = if p[1].is_nan() { 0 } else { p[1] as u32 };
     let t = p[0];
     if t.is_nan() || t < 0.0 {
         return Action::SimHold(SimHoldRequest::Release);
     }
     let at_us = if t.is_infinite() {
-        if events == 0 {
-            return DENIED;
-        }
         u64::MAX
     } else {
+        // at most 1e9 s (its rule): 1e15 us
         (t as f64 * 1e3).round() as u64 * 1000
     };
     Action::SimHold(SimHoldRequest::Hold { at_us, events })
@@ -125,39 +121,22 @@ const LATER: Action = Action::Refuse(MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
 
 /// An altitude AMSL a vehicle can be asked for, m.
 fn plausible_altitude(a: f64) -> bool {
-    a.is_finite() && (-500.0..=10_000.0).contains(&a)
+    a.is_finite() && (ALTITUDE_MIN as f64..=ALTITUDE_MAX as f64).contains(&a)
 }
 
-fn finite(x: f32) -> Option<f64> {
-    x.is_finite().then_some(x as f64)
-}
-
-/// A whole number in `range`, else None.
-fn whole(x: f32, max: f64) -> Option<u32> {
-    (x.is_finite() && x >= 0.0 && (x as f64) <= max && x.fract() == 0.0).then_some(x as u32)
-}
-
-/// The horizontal position of a command (params 5/6 in degrees, or COMMAND_INT's x/y in
-/// degE7, INT32_MAX meaning "not given"): Ok(None) when not given, Err when out of range.
-fn horizontal(c: &CommandIn) -> Result<Option<(f64, f64)>, ()> {
-    let (lat, lon) = match c.int {
-        Some(i) if i.x == i32::MAX || i.y == i32::MAX => return Ok(None),
-        Some(i) => (i.x as f64 * 1e-7, i.y as f64 * 1e-7),
-        None => match (finite(c.params[4]), finite(c.params[5])) {
-            (Some(lat), Some(lon)) => (lat, lon),
-            _ if c.params[4].is_nan() && c.params[5].is_nan() => return Ok(None),
-            _ => return Err(()),
-        },
-    };
-    if lat.abs() <= 90.0 && lon.abs() <= 180.0 {
-        Ok(Some((lat, lon)))
-    } else {
-        Err(())
+/// The horizontal position of a command whose rules hold (params 5/6 in degrees, or
+/// COMMAND_INT's x/y in degE7, both INT32_MAX meaning "not given"): None when not given.
+fn horizontal(c: &CommandIn) -> Option<(f64, f64)> {
+    match c.int {
+        Some(i) if i.x == i32::MAX && i.y == i32::MAX => None,
+        Some(i) => Some((i.x as f64 * 1e-7, i.y as f64 * 1e-7)),
+        None if c.params[4].is_nan() || c.params[5].is_nan() => None,
+        None => Some((c.params[4] as f64, c.params[5] as f64)),
     }
 }
 
-/// The altitude of a command, AMSL: param7 (COMMAND_LONG: AMSL; COMMAND_INT: by its frame,
-/// relative ones from home). Ok(None) for NaN.
+/// The altitude of a command whose rules hold, AMSL: param7 (COMMAND_LONG: AMSL; COMMAND_INT:
+/// by its frame, relative ones from home, which must be known). Ok(None) for NaN.
 fn altitude(c: &CommandIn, ctx: &Context) -> Result<Option<f64>, Action> {
     let z = c.params[6];
     if z.is_nan() {
@@ -178,17 +157,27 @@ fn altitude(c: &CommandIn, ctx: &Context) -> Result<Option<f64>, Action> {
     }
 }
 
-/// What `c` asks.
+/// What `c` asks. Its fields are held to their rules first (`command_rules::check`): one that
+/// breaks its rule is DENIED, the refusal naming it (`Action::Denied`). What passes is read
+/// here; a valid value Kestrel does not serve is UNSUPPORTED.
 pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
     use MavCmd::*;
+    let Some(rules) = command_rules::rules(c.command) else {
+        return UNSUPPORTED;
+    };
+    if let Err(breach) = command_rules::check(rules, c, ctx) {
+        return Action::Denied(breach);
+    }
     let p = c.params;
+    // a NaN the rules allow in a bit mask or enum means 0
+    let int_or_0 = |x: f32| if x.is_nan() { 0 } else { x as u32 };
     match c.command {
         MAV_CMD_COMPONENT_ARM_DISARM => {
             let force = p[1] == 21196.0;
-            match p[0] {
-                1.0 => Action::Forward(Request::Arm { force }),
-                0.0 => Action::Forward(Request::Disarm { force }),
-                _ => DENIED,
+            if p[0] == 1.0 {
+                Action::Forward(Request::Arm { force })
+            } else {
+                Action::Forward(Request::Disarm { force })
             }
         }
         MAV_CMD_NAV_TAKEOFF => match altitude(c, ctx) {
@@ -200,59 +189,52 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
         MAV_CMD_DO_LAND_START => Action::Forward(Request::Land),
         MAV_CMD_NAV_RETURN_TO_LAUNCH => Action::Forward(Request::ReturnToLaunch),
         MAV_CMD_DO_REPOSITION => {
-            let Ok(position) = horizontal(c) else {
-                return DENIED;
-            };
+            let position = horizontal(c);
             let altitude = match altitude(c, ctx) {
                 Ok(a) => a,
                 Err(a) => return a,
             };
             let ground_speed = match p[0] {
                 s if s.is_nan() || s == -1.0 => None,
-                s if s.is_finite() && s > 0.0 && s <= 100.0 => Some(s as f64),
-                _ => return DENIED,
+                s => Some(s as f64),
             };
-            let yaw = match p[3] {
-                y if y.is_nan() => None,
-                y if y.is_finite() => Some((y as f64).to_radians()),
-                _ => return DENIED,
-            };
-            // MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (bit 0 of param2)
-            let change_mode = p[1].is_finite() && (p[1] as u32) & 1 == 1;
+            // rad, as MAVLink and PX4 read it (MAVSDK's goto_location sends radians)
+            let yaw = (!p[3].is_nan()).then_some(p[3] as f64);
+            let flags = int_or_0(p[1]);
+            // MAV_DO_REPOSITION_FLAGS_RELATIVE_YAW: a yaw from the current heading
+            if flags & 2 != 0 && yaw.is_some() {
+                return UNSUPPORTED;
+            }
             Action::Forward(Request::Reposition(Reposition {
                 latitude: position.map(|(lat, _)| lat),
                 longitude: position.map(|(_, lon)| lon),
                 altitude,
                 yaw,
                 ground_speed,
-                change_mode,
+                // MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+                change_mode: flags & 1 != 0,
             }))
         }
         MAV_CMD_DO_CHANGE_SPEED => {
             // param1 speed type: 0 airspeed, 1 ground speed (a multicopter treats both alike);
             // 2, 3 climb and descent speeds are not served
-            match whole(p[0], 3.0) {
-                Some(0 | 1) => {}
-                Some(_) => return UNSUPPORTED,
-                None if p[0].is_nan() => {}
-                None => return DENIED,
+            if matches!(int_or_0(p[0]), 2 | 3) {
+                return UNSUPPORTED;
             }
             match p[1] {
                 -1.0 => Action::Accept,
                 -2.0 => Action::Forward(Request::ChangeSpeed { ground_speed: None }),
-                s if s.is_finite() && s > 0.0 && s <= 100.0 => {
-                    Action::Forward(Request::ChangeSpeed {
-                        ground_speed: Some(s as f64),
-                    })
-                }
-                _ => DENIED,
+                s => Action::Forward(Request::ChangeSpeed {
+                    ground_speed: Some(s as f64),
+                }),
             }
         }
         MAV_CMD_DO_SET_HOME => {
             if p[0] == 1.0 {
                 return Action::Forward(Request::SetHome(HomeRequest::Current));
             }
-            let Ok(Some((latitude, longitude))) = horizontal(c) else {
+            // with p1 0 the rules ask for the position and the altitude
+            let Some((latitude, longitude)) = horizontal(c) else {
                 return DENIED;
             };
             match altitude(c, ctx) {
@@ -269,53 +251,40 @@ pub fn parse(c: &CommandIn, ctx: &Context) -> Action {
         }
         // the older form of REQUEST_MESSAGE(HOME_POSITION), answered the same way
         MAV_CMD_GET_HOME_POSITION => Action::RequestMessage(242),
-        MAV_CMD_MISSION_START => match p[0] {
-            f if f.is_nan() => Action::Forward(Request::MissionStart { first: None }),
-            f => match whole(f, u16::MAX as f64) {
-                Some(first) => Action::Forward(Request::MissionStart {
-                    first: Some(first as u16),
-                }),
-                None => DENIED,
-            },
-        },
-        MAV_CMD_DO_SET_MISSION_CURRENT => match whole(p[0], u16::MAX as f64) {
-            Some(seq) => Action::Forward(Request::SetMissionCurrent { seq: seq as u16 }),
-            None => DENIED,
-        },
+        MAV_CMD_MISSION_START => Action::Forward(Request::MissionStart {
+            first: (!p[0].is_nan()).then_some(p[0] as u16),
+        }),
+        MAV_CMD_DO_SET_MISSION_CURRENT => {
+            if p[0] < 0.0 {
+                // -1: reset the mission without changing the item (Kestrel resets with a change)
+                return UNSUPPORTED;
+            }
+            Action::Forward(Request::SetMissionCurrent { seq: p[0] as u16 })
+        }
         MAV_CMD_DO_SET_MODE => {
-            // base mode: the custom-mode flag must be set (PX4 reads its own custom modes only)
-            let custom = p[0].is_finite() && (p[0] as u32) & 1 == 1;
-            match (custom, whole(p[1], 255.0)) {
-                (true, Some(main)) => {
-                    let sub = whole(p[2], 255.0).unwrap_or(0);
-                    match FlightMode::from_px4(main, sub) {
-                        Some(mode) => Action::Forward(Request::SetMode(mode)),
-                        None => UNSUPPORTED,
-                    }
-                }
-                _ => DENIED,
+            // the rules ask for the custom-mode flag (PX4 reads its own custom modes only)
+            let (main, sub) = (p[1] as u32, int_or_0(p[2]));
+            match FlightMode::from_px4(main, sub) {
+                Some(mode) => Action::Forward(Request::SetMode(mode)),
+                None => UNSUPPORTED,
             }
         }
-        MAV_CMD_REQUEST_MESSAGE => match whole(p[0], 16_777_215.0) {
-            Some(id) => Action::RequestMessage(id),
-            None => DENIED,
-        },
-        #[allow(deprecated)]
+        MAV_CMD_REQUEST_MESSAGE => Action::RequestMessage(p[0] as u32),
         MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => Action::RequestMessage(148),
-        MAV_CMD_SET_MESSAGE_INTERVAL => match (whole(p[0], 16_777_215.0), finite(p[1])) {
-            (Some(id), Some(interval_us)) if interval_us >= -1.0 => {
-                Action::SetMessageInterval { id, interval_us }
-            }
-            _ => DENIED,
+        MAV_CMD_SET_MESSAGE_INTERVAL => Action::SetMessageInterval {
+            id: p[0] as u32,
+            interval_us: p[1] as f64,
         },
-        MAV_CMD_PREFLIGHT_STORAGE => match whole(p[0], 2.0) {
-            Some(0) => Action::Storage(Storage::Read),
-            Some(1) => Action::Storage(Storage::Write),
-            Some(2) => Action::Storage(Storage::ResetToDefaults),
-            _ => DENIED,
+        MAV_CMD_PREFLIGHT_STORAGE => match p[0] as u32 {
+            0 => Action::Storage(Storage::Read),
+            1 => Action::Storage(Storage::Write),
+            2 => Action::Storage(Storage::ResetToDefaults),
+            // sensor calibrations and "all" (Kestrel has no calibration to keep apart)
+            _ => UNSUPPORTED,
         },
         MAV_CMD_RUN_PREARM_CHECKS => Action::RunPrearmChecks,
         KES_CMD_SIM_HOLD => sim_hold(&p),
+        // every command of the rule table is read above (`what_the_clients_send_is_still_accepted`)
         _ => UNSUPPORTED,
     }
 }
@@ -449,6 +418,7 @@ impl RetryMemory {
 
 #[cfg(test)]
 mod tests {
+    use super::super::command_rules::Slot;
     use super::*;
 
     const NAN: f32 = f32::NAN;
@@ -462,12 +432,30 @@ mod tests {
         }
     }
 
+    /// A COMMAND_INT as the link builds it: params[4..6] hold x and y as floats.
     fn int(command: MavCmd, params: [f32; 7], frame: MavFrame, x: i32, y: i32) -> CommandIn {
+        let mut params = params;
+        params[4] = x as f32;
+        params[5] = y as f32;
         CommandIn {
             command,
             params,
             int: Some(IntArgs { frame, x, y }),
             confirmation: None,
+        }
+    }
+
+    /// DENIED for a field that broke its rule, the refusal naming `.0`.
+    #[derive(Debug)]
+    struct DeniedAt(Slot);
+
+    fn denied_at(slot: Slot) -> DeniedAt {
+        DeniedAt(slot)
+    }
+
+    impl PartialEq<DeniedAt> for Action {
+        fn eq(&self, other: &DeniedAt) -> bool {
+            matches!(self, Action::Denied(b) if b.slot == other.0)
         }
     }
 
@@ -487,7 +475,7 @@ mod tests {
         );
         assert_eq!(
             parse(&long(MAV_CMD_COMPONENT_ARM_DISARM, [NAN; 7]), &ctx),
-            DENIED
+            denied_at(Slot::Param(0))
         );
         assert_eq!(
             parse(&long(MAV_CMD_NAV_TAKEOFF, [NAN; 7]), &ctx),
@@ -511,7 +499,7 @@ mod tests {
                 ),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(6))
         );
         // COMMAND_INT relative to home: needs home
         let rel = int(
@@ -538,7 +526,7 @@ mod tests {
             0,
             0,
         );
-        assert_eq!(parse(&local, &home), DENIED);
+        assert_eq!(parse(&local, &home), denied_at(Slot::Frame));
         assert_eq!(
             parse(
                 &long(MAV_CMD_DO_SET_MODE, [1.0, 4.0, 5.0, 0.0, 0.0, 0.0, 0.0]),
@@ -559,7 +547,7 @@ mod tests {
                 &long(MAV_CMD_DO_SET_MODE, [0.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0]),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(0))
         );
         assert_eq!(
             parse(
@@ -602,10 +590,11 @@ mod tests {
             panic!()
         };
         assert_eq!((r.latitude, r.longitude, r.altitude), (None, None, None));
-        // change altitude, relative frame, with a speed and a yaw
+        // change altitude, relative frame, with a speed and a yaw (rad, as MAVLink and PX4
+        // read it and MAVSDK's goto_location sends it)
         let alt = int(
             R,
-            [5.0, 0.0, 0.0, 90.0, 0.0, 0.0, 10.0],
+            [5.0, 0.0, 0.0, std::f32::consts::FRAC_PI_2, 0.0, 0.0, 10.0],
             MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
             i32::MAX,
             i32::MAX,
@@ -617,22 +606,27 @@ mod tests {
             (r.latitude, r.altitude, r.ground_speed, r.change_mode),
             (None, Some(498.0), Some(5.0), false)
         );
-        assert!((r.yaw.unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        assert!((r.yaw.unwrap() - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
+        // a yaw of 90 is degrees sent where radians belong
+        assert_eq!(
+            parse(&long(R, [-1.0, 1.0, 0.0, 90.0, NAN, NAN, NAN]), &home),
+            denied_at(Slot::Param(3))
+        );
         // out of range
         assert_eq!(
             parse(
                 &int(R, [NAN; 7], MavFrame::MAV_FRAME_GLOBAL, 950_000_000, 0),
                 &home
             ),
-            DENIED
+            denied_at(Slot::Param(4))
         );
         assert_eq!(
             parse(&long(R, [NAN, 0.0, 0.0, NAN, 47.0, NAN, NAN]), &home),
-            DENIED
+            denied_at(Slot::Param(5))
         );
         assert_eq!(
             parse(&long(R, [-5.0, 0.0, 0.0, NAN, NAN, NAN, NAN]), &home),
-            DENIED
+            denied_at(Slot::Param(0))
         );
     }
 
@@ -646,7 +640,7 @@ mod tests {
             MAV_CMD_DO_CHANGE_SPEED,
             [1.0, NAN, -1.0, 0.0, 0.0, 0.0, 0.0],
         );
-        assert_eq!(parse(&nan_speed, &ctx), DENIED);
+        assert_eq!(parse(&nan_speed, &ctx), denied_at(Slot::Param(1)));
         assert_eq!(
             parse(&long(MAV_CMD_DO_LAND_START, [NAN; 7]), &ctx),
             Action::Forward(Request::Land)
@@ -691,7 +685,7 @@ mod tests {
                 ),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(1))
         );
         assert_eq!(
             parse(
@@ -726,14 +720,14 @@ mod tests {
                 &long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, NAN, NAN, NAN]),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(4))
         );
         assert_eq!(
             parse(
                 &long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, 0.0, 91.0, 8.5, 500.0]),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(4))
         );
         assert_eq!(
             parse(
@@ -747,7 +741,7 @@ mod tests {
                 &long(MAV_CMD_MISSION_START, [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(0))
         );
         assert_eq!(
             parse(
@@ -761,7 +755,7 @@ mod tests {
         );
         assert_eq!(
             parse(&long(MAV_CMD_REQUEST_MESSAGE, [NAN; 7]), &ctx),
-            DENIED
+            denied_at(Slot::Param(0))
         );
         assert_eq!(
             parse(
@@ -784,7 +778,7 @@ mod tests {
                 ),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(1))
         );
         assert_eq!(
             parse(
@@ -804,7 +798,7 @@ mod tests {
                 ),
                 &ctx
             ),
-            DENIED
+            denied_at(Slot::Param(0))
         );
         assert_eq!(
             parse(&long(MAV_CMD_GET_HOME_POSITION, [0.0; 7]), &ctx),
@@ -854,9 +848,9 @@ mod tests {
         assert_eq!(hold(-1.0, 0.0), Action::SimHold(Release));
         assert_eq!(hold(NAN, 0.0), Action::SimHold(Release));
         // a hold at no time and on nothing, unknown events
-        assert_eq!(hold(f32::INFINITY, 0.0), DENIED);
-        assert_eq!(hold(1.0, 4.0), DENIED);
-        assert_eq!(hold(1.0, 0.5), DENIED);
+        assert_eq!(hold(f32::INFINITY, 0.0), denied_at(Slot::Param(0)));
+        assert_eq!(hold(1.0, 4.0), denied_at(Slot::Param(1)));
+        assert_eq!(hold(1.0, 0.5), denied_at(Slot::Param(1)));
         // COMMAND_INT reads the same params
         let c = int(
             KES_CMD_SIM_HOLD,
@@ -872,6 +866,867 @@ mod tests {
                 events: HOLD_ON_MISSION_COMPLETE
             })
         );
+    }
+
+    /// Issue 18, item 4: fields that cannot be right were accepted and ignored; each is now
+    /// DENIED naming the field.
+    #[test]
+    fn every_field_the_issue_names_is_refused_naming_it() {
+        use MavCmd::*;
+        let home = Context {
+            home_altitude: Some(488.0),
+        };
+        let bad = [f32::INFINITY, f32::NEG_INFINITY, 1e38];
+        // NAV_TAKEOFF param1..param6, from MAVProxy's `takeoff 10` and MAVSDK's all-NaN takeoff
+        for base in [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10.0], [NAN; 7]] {
+            for k in 0..6 {
+                for v in bad {
+                    let mut p = base;
+                    p[k] = v;
+                    let a = parse(&long(MAV_CMD_NAV_TAKEOFF, p), &home);
+                    assert_eq!(a, denied_at(Slot::Param(k)), "param{} = {v}", k + 1);
+                    let Action::Denied(b) = a else { unreachable!() };
+                    let text = b.to_string();
+                    assert!(
+                        text.starts_with(&format!("Takeoff denied: param{} ", k + 1)),
+                        "{text}"
+                    );
+                }
+            }
+        }
+        // COMMAND_INT x/y beyond ±90/±180 degE7, or only one of them "not given"
+        let takeoff = |x: i32, y: i32| {
+            int(
+                MAV_CMD_NAV_TAKEOFF,
+                [NAN, 0.0, 0.0, NAN, 0.0, 0.0, 10.0],
+                MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                x,
+                y,
+            )
+        };
+        for (x, y, slot) in [
+            (950_000_000, 0, 4),
+            (-900_000_001, 0, 4),
+            (i32::MIN, 0, 4),
+            (0, 1_800_000_001, 5),
+            (0, i32::MIN, 5),
+            (i32::MAX, 85_455_940, 4),
+            (473_977_420, i32::MAX, 5),
+            // NaN's bits sent as an integer (PX4 refuses it too)
+            (0x7ff8_0000, 0x7ff8_0000, 4),
+        ] {
+            let a = parse(&takeoff(x, y), &home);
+            assert_eq!(a, denied_at(Slot::Param(slot)), "x {x}, y {y}");
+            let Action::Denied(b) = a else { unreachable!() };
+            let name = if slot == 4 {
+                "x Latitude"
+            } else {
+                "y Longitude"
+            };
+            assert!(b.to_string().contains(name), "{b}");
+        }
+        assert_eq!(
+            parse(&takeoff(i32::MAX, i32::MAX), &home),
+            Action::Forward(Request::Takeoff {
+                altitude: Some(498.0)
+            })
+        );
+        // DO_REPOSITION yaw 1e38 (only its finiteness was checked) and flags 1e38 (saturated
+        // to a mask with CHANGE_MODE set)
+        let r = MAV_CMD_DO_REPOSITION;
+        let yaw = long(r, [-1.0, 1.0, 0.0, 1e38, NAN, NAN, NAN]);
+        assert_eq!(parse(&yaw, &home), denied_at(Slot::Param(3)));
+        let yaw_int = int(
+            r,
+            [-1.0, 1.0, 0.0, 1e38, 0.0, 0.0, 500.0],
+            MavFrame::MAV_FRAME_GLOBAL_INT,
+            473_977_420,
+            85_455_940,
+        );
+        assert_eq!(parse(&yaw_int, &home), denied_at(Slot::Param(3)));
+        for flags in [1e38, -1.0, 0.5, 4.0, f32::INFINITY] {
+            let c = long(r, [-1.0, flags, 0.0, NAN, NAN, NAN, NAN]);
+            assert_eq!(parse(&c, &home), denied_at(Slot::Param(1)), "flags {flags}");
+        }
+        // DO_SET_MODE base mode 1e38 (`as u32` saturated to all bits, custom flag included),
+        // and a sub mode 1e38 (read as 0)
+        let mode = |p: [f32; 3]| {
+            parse(
+                &long(MAV_CMD_DO_SET_MODE, [p[0], p[1], p[2], 0.0, 0.0, 0.0, 0.0]),
+                &home,
+            )
+        };
+        assert_eq!(mode([1e38, 4.0, 3.0]), denied_at(Slot::Param(0)));
+        assert_eq!(mode([1.0, 4.0, 1e38]), denied_at(Slot::Param(2)));
+        assert_eq!(mode([1.0, 4.5, 3.0]), denied_at(Slot::Param(1)));
+        // ARM with param2 inf (read as "not forced"), and an unused field at 1e38
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, f32::INFINITY, 0.0, 0.0, 0.0, 0.0, 0.0]
+                ),
+                &home
+            ),
+            denied_at(Slot::Param(1))
+        );
+        assert_eq!(
+            parse(
+                &long(
+                    MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1e38]
+                ),
+                &home
+            ),
+            denied_at(Slot::Param(6))
+        );
+        // a takeoff in a local frame, whatever its altitude (NaN passed before)
+        let local = int(
+            MAV_CMD_NAV_TAKEOFF,
+            [NAN; 7],
+            MavFrame::MAV_FRAME_LOCAL_NED,
+            0,
+            0,
+        );
+        assert_eq!(parse(&local, &home), denied_at(Slot::Frame));
+        // what a refusal says
+        let Action::Denied(b) = parse(&yaw, &home) else {
+            unreachable!()
+        };
+        assert_eq!(
+            b.to_string(),
+            "Reposition denied: param4 Yaw 1e38 not in ±6.2831855"
+        );
+        let Action::Denied(b) = parse(&takeoff(950_000_000, 0), &home) else {
+            unreachable!()
+        };
+        assert_eq!(
+            b.to_string(),
+            "Takeoff denied: x Latitude 950000000 not in ±900000000"
+        );
+        let Action::Denied(b) = parse(&local, &home) else {
+            unreachable!()
+        };
+        assert_eq!(
+            b.to_string(),
+            "Takeoff denied: frame LOCAL_NED not a global frame (0, 3, 5, 6)"
+        );
+    }
+
+    /// Valid values Kestrel does not serve: UNSUPPORTED, not DENIED.
+    #[test]
+    fn valid_values_kestrel_does_not_serve_are_unsupported() {
+        use MavCmd::*;
+        let ctx = Context::default();
+        for c in [
+            long(
+                MAV_CMD_PREFLIGHT_STORAGE,
+                [3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            long(
+                MAV_CMD_PREFLIGHT_STORAGE,
+                [4.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            long(
+                MAV_CMD_DO_SET_MISSION_CURRENT,
+                [-1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            long(MAV_CMD_DO_REPOSITION, [-1.0, 3.0, 0.0, 0.5, NAN, NAN, NAN]),
+            long(
+                MAV_CMD_DO_CHANGE_SPEED,
+                [3.0, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+        ] {
+            assert_eq!(parse(&c, &ctx), UNSUPPORTED, "{c:?}");
+        }
+        // RELATIVE_YAW without a yaw changes nothing
+        assert!(matches!(
+            parse(
+                &long(MAV_CMD_DO_REPOSITION, [-1.0, 3.0, 0.0, NAN, NAN, NAN, NAN]),
+                &ctx
+            ),
+            Action::Forward(Request::Reposition(_))
+        ));
+    }
+
+    /// What QGroundControl, MAVSDK, MAVProxy, pymavlink and the test clients send (tests/python
+    /// and the tools) is accepted, also with any placeholder clients put in the empty fields.
+    #[test]
+    fn what_the_clients_send_is_still_accepted() {
+        use MavCmd::*;
+        use MavFrame::*;
+        let home = Context {
+            home_altitude: Some(488.0),
+        };
+        let (lat, lon) = (473_977_420, 85_455_940);
+        let cases = [
+            (
+                "MAVSDK arm",
+                long(
+                    MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, NAN, NAN, NAN, NAN, NAN, NAN],
+                ),
+            ),
+            (
+                "MAVSDK kill",
+                long(
+                    MAV_CMD_COMPONENT_ARM_DISARM,
+                    [0.0, 21196.0, NAN, NAN, NAN, NAN, NAN],
+                ),
+            ),
+            (
+                "pymavlink arm",
+                long(
+                    MAV_CMD_COMPONENT_ARM_DISARM,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            ("MAVSDK takeoff", long(MAV_CMD_NAV_TAKEOFF, [NAN; 7])),
+            (
+                "MAVProxy takeoff 10",
+                long(MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10.0]),
+            ),
+            (
+                "QGC takeoff",
+                long(MAV_CMD_NAV_TAKEOFF, [-1.0, 0.0, 0.0, NAN, NAN, NAN, 498.0]),
+            ),
+            (
+                "tests' takeoff",
+                long(MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, NAN, NAN, NAN, NAN]),
+            ),
+            (
+                "takeoff, relative",
+                int(
+                    MAV_CMD_NAV_TAKEOFF,
+                    [0.0, 0.0, 0.0, NAN, 0.0, 0.0, 6.0],
+                    MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                    0,
+                    0,
+                ),
+            ),
+            (
+                "takeoff, AMSL",
+                int(
+                    MAV_CMD_NAV_TAKEOFF,
+                    [0.0, 0.0, 0.0, NAN, 0.0, 0.0, 494.0],
+                    MAV_FRAME_GLOBAL,
+                    0,
+                    0,
+                ),
+            ),
+            ("MAVSDK land", long(MAV_CMD_NAV_LAND, [NAN; 7])),
+            (
+                "tests' land",
+                long(MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, NAN, NAN, NAN, NAN]),
+            ),
+            ("pymavlink land", long(MAV_CMD_NAV_LAND, [0.0; 7])),
+            ("MAVProxy land", long(MAV_CMD_DO_LAND_START, [0.0; 7])),
+            ("MAVProxy rtl", long(MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7])),
+            ("RTL, NaN", long(MAV_CMD_NAV_RETURN_TO_LAUNCH, [NAN; 7])),
+            (
+                "QGC go-to",
+                int(
+                    MAV_CMD_DO_REPOSITION,
+                    [-1.0, 1.0, 0.0, NAN, 0.0, 0.0, 500.0],
+                    MAV_FRAME_GLOBAL,
+                    lat,
+                    lon,
+                ),
+            ),
+            (
+                "MAVSDK goto_location",
+                int(
+                    MAV_CMD_DO_REPOSITION,
+                    [NAN, 1.0, NAN, 0.0, 0.0, 0.0, 496.0],
+                    MAV_FRAME_GLOBAL_INT,
+                    lat,
+                    lon,
+                ),
+            ),
+            (
+                "MAVSDK goto_location, yaw 270",
+                int(
+                    MAV_CMD_DO_REPOSITION,
+                    [NAN, 1.0, NAN, 4.712389, 0.0, 0.0, 496.0],
+                    MAV_FRAME_GLOBAL_INT,
+                    lat,
+                    lon,
+                ),
+            ),
+            (
+                "QGC pause",
+                long(MAV_CMD_DO_REPOSITION, [-1.0, 1.0, 0.0, NAN, NAN, NAN, NAN]),
+            ),
+            (
+                "QGC change altitude",
+                long(
+                    MAV_CMD_DO_REPOSITION,
+                    [-1.0, 1.0, 0.0, NAN, NAN, NAN, 500.0],
+                ),
+            ),
+            (
+                "tests' go-to",
+                long(
+                    MAV_CMD_DO_REPOSITION,
+                    [-1.0, 1.0, 0.0, NAN, 47.39, 8.54, 500.0],
+                ),
+            ),
+            (
+                "go-to, altitude kept",
+                long(
+                    MAV_CMD_DO_REPOSITION,
+                    [-1.0, 1.0, 0.0, NAN, 47.39, 8.54, NAN],
+                ),
+            ),
+            (
+                "pymavlink go-to",
+                int(
+                    MAV_CMD_DO_REPOSITION,
+                    [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 10.0],
+                    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    lat,
+                    lon,
+                ),
+            ),
+            (
+                "MAVSDK set_current_speed",
+                long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, 5.0, -1.0, 0.0, NAN, NAN, NAN],
+                ),
+            ),
+            (
+                "tests' speed",
+                long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, 2.0, -1.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "speed back to the default",
+                long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, -2.0, -1.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "speed, no change",
+                long(
+                    MAV_CMD_DO_CHANGE_SPEED,
+                    [1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "home here",
+                long(MAV_CMD_DO_SET_HOME, [1.0, 0.0, 0.0, NAN, NAN, NAN, NAN]),
+            ),
+            (
+                "home at",
+                long(MAV_CMD_DO_SET_HOME, [0.0, 0.0, 0.0, NAN, 47.5, 8.5, 490.0]),
+            ),
+            (
+                "QGC home at",
+                int(
+                    MAV_CMD_DO_SET_HOME,
+                    [0.0, 0.0, 0.0, NAN, 0.0, 0.0, 490.0],
+                    MAV_FRAME_GLOBAL,
+                    lat,
+                    lon,
+                ),
+            ),
+            ("MAVProxy home", long(MAV_CMD_GET_HOME_POSITION, [0.0; 7])),
+            ("QGC mission start", long(MAV_CMD_MISSION_START, [0.0; 7])),
+            (
+                "tests' mission start",
+                long(MAV_CMD_MISSION_START, [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            ),
+            (
+                "mission item",
+                long(
+                    MAV_CMD_DO_SET_MISSION_CURRENT,
+                    [2.0, NAN, NAN, NAN, NAN, NAN, NAN],
+                ),
+            ),
+            (
+                "pymavlink mode",
+                long(MAV_CMD_DO_SET_MODE, [1.0, 4.0, 5.0, 0.0, 0.0, 0.0, 0.0]),
+            ),
+            (
+                "MAVProxy long DO_SET_MODE 1 4 3",
+                long(MAV_CMD_DO_SET_MODE, [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0]),
+            ),
+            (
+                "MAVSDK hold, armed",
+                long(MAV_CMD_DO_SET_MODE, [129.0, 4.0, 3.0, NAN, NAN, NAN, NAN]),
+            ),
+            (
+                "MAVSDK offboard, HITL armed",
+                long(MAV_CMD_DO_SET_MODE, [161.0, 6.0, 0.0, NAN, NAN, NAN, NAN]),
+            ),
+            (
+                "run_mission's mode",
+                long(MAV_CMD_DO_SET_MODE, [1.0, 4.0, 4.0, 0.0, 0.0, 0.0, 0.0]),
+            ),
+            (
+                "QGC request",
+                long(
+                    MAV_CMD_REQUEST_MESSAGE,
+                    [300.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "MAVSDK request",
+                long(
+                    MAV_CMD_REQUEST_MESSAGE,
+                    [148.0, NAN, NAN, NAN, NAN, NAN, NAN],
+                ),
+            ),
+            (
+                "MAVSDK capabilities",
+                long(
+                    MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                    [1.0, NAN, NAN, NAN, NAN, NAN, NAN],
+                ),
+            ),
+            (
+                "tests' capabilities",
+                long(
+                    MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "interval",
+                long(
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    [147.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "MAVSDK's interval (1e6 / 3 Hz)",
+                long(
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    [33.0, 333_333.34, NAN, NAN, NAN, NAN, 0.0],
+                ),
+            ),
+            (
+                "interval off",
+                long(
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    [30.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "interval default",
+                long(
+                    MAV_CMD_SET_MESSAGE_INTERVAL,
+                    [30.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            ("storage read", long(MAV_CMD_PREFLIGHT_STORAGE, [0.0; 7])),
+            (
+                "storage write",
+                long(
+                    MAV_CMD_PREFLIGHT_STORAGE,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "storage reset",
+                long(
+                    MAV_CMD_PREFLIGHT_STORAGE,
+                    [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            ("prearm checks", long(MAV_CMD_RUN_PREARM_CHECKS, [0.0; 7])),
+            (
+                "run_mission's hold",
+                long(KES_CMD_SIM_HOLD, [5.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            ),
+            (
+                "run free",
+                long(KES_CMD_SIM_HOLD, [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            ),
+            (
+                "hold on an event",
+                long(
+                    KES_CMD_SIM_HOLD,
+                    [f32::INFINITY, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                ),
+            ),
+            (
+                "hold by COMMAND_INT",
+                int(
+                    KES_CMD_SIM_HOLD,
+                    [5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                    MAV_FRAME_GLOBAL,
+                    0,
+                    0,
+                ),
+            ),
+        ];
+        let accepted =
+            |c: &CommandIn| !matches!(parse(c, &home), Action::Refuse(_) | Action::Denied(_));
+        let mut served = std::collections::HashSet::new();
+        for (what, c) in cases {
+            assert!(accepted(&c), "{what}: {:?}", parse(&c, &home));
+            served.insert(c.command as u32);
+            let rules = command_rules::rules(c.command).unwrap();
+            for (i, f) in rules.params.iter().enumerate() {
+                if f.rule != command_rules::Rule::Unused {
+                    continue;
+                }
+                for filler in [0.0, -1.0, 1.0, NAN, 65_535.0] {
+                    let mut other = c;
+                    other.params[i] = filler;
+                    if let Some(a) = other.int.as_mut().filter(|_| i == 4 || i == 5) {
+                        let n = if filler.is_nan() {
+                            i32::MAX
+                        } else {
+                            filler as i32
+                        };
+                        other.params[i] = n as f32;
+                        *(if i == 4 { &mut a.x } else { &mut a.y }) = n;
+                    }
+                    assert!(accepted(&other), "{what} with {filler} in param{}", i + 1);
+                }
+            }
+        }
+        // every command of the table has a client's form here
+        assert_eq!(served.len(), command_rules::COMMANDS.len());
+    }
+
+    /// An independent reading of each rule, for the property test.
+    fn obeys_independently(
+        rules: &command_rules::CommandRules,
+        c: &CommandIn,
+        ctx: &Context,
+        slot: Slot,
+    ) -> bool {
+        use command_rules::{FrameRule, Nan, Rule};
+        let i = match slot {
+            Slot::Frame => {
+                return rules.frame == FrameRule::NotRead
+                    || c.int
+                        .is_none_or(|a| [0, 3, 5, 6].contains(&(a.frame as u32)))
+            }
+            Slot::Param(i) => i,
+        };
+        let v = c.params[i];
+        let nan_ok = |n: Nan| n != Nan::Refused;
+        let listed = |l: &[(f32, &str)]| l.iter().any(|(s, _)| *s == v);
+        match (rules.params[i].rule, c.int) {
+            (Rule::Unused, Some(a)) if i == 4 || i == 5 => {
+                let n = if i == 4 { a.x } else { a.y };
+                n == i32::MAX || (-65_535..=65_535).contains(&n)
+            }
+            (Rule::Latitude { .. }, Some(a)) => {
+                (a.x, a.y) == (i32::MAX, i32::MAX) || (-900_000_000..=900_000_000).contains(&a.x)
+            }
+            (Rule::Longitude { .. }, Some(a)) => {
+                (a.x, a.y) == (i32::MAX, i32::MAX)
+                    || (-1_800_000_000..=1_800_000_000).contains(&a.y)
+            }
+            // NaN: not given, unless the other coordinate is
+            (Rule::Latitude { .. }, None) => {
+                (v.is_nan() && !(-180.0..=180.0).contains(&c.params[5]))
+                    || (-90.0..=90.0).contains(&v)
+            }
+            (Rule::Longitude { .. }, None) => {
+                (v.is_nan() && !(-90.0..=90.0).contains(&c.params[4]))
+                    || (-180.0..=180.0).contains(&v)
+            }
+            (Rule::Altitude { nan }, _) if v.is_nan() => nan_ok(nan),
+            (Rule::Altitude { .. }, _) => {
+                let frame = c.int.map(|a| a.frame as u32);
+                match (frame, ctx.home_altitude) {
+                    (None | Some(0 | 5), _) => (-500.0..=10_000.0).contains(&v),
+                    (Some(3 | 6), Some(h)) => (-500.0..=10_000.0).contains(&(v as f64 + h)),
+                    _ => (-10_500.0..=10_500.0).contains(&v),
+                }
+            }
+            (Rule::Unused, _) => v.is_nan() || (-65_535.0..=65_535.0).contains(&v),
+            (_, _) if v.is_nan() => match rules.params[i].rule {
+                Rule::Number { nan, .. }
+                | Rule::Whole { nan, .. }
+                | Rule::OneOf { nan, .. }
+                | Rule::Bits { nan, .. } => nan_ok(nan),
+                _ => unreachable!(),
+            },
+            (
+                Rule::Number {
+                    min,
+                    max,
+                    above_min,
+                    special,
+                    ..
+                },
+                _,
+            ) => listed(special) || ((min < v || (!above_min && min == v)) && v <= max),
+            (
+                Rule::Whole {
+                    min, max, special, ..
+                },
+                _,
+            ) => listed(special) || (v.round() == v && min <= v && v <= max),
+            (Rule::OneOf { values, .. }, _) => listed(values),
+            (Rule::Bits { known, .. }, _) => {
+                let mask: u32 = known.iter().map(|(b, _)| b).sum();
+                v.round() == v && (0.0..=mask as f32).contains(&v) && (v as u32) & !mask == 0
+            }
+        }
+    }
+
+    /// Thousands of generated commands, every command of the table with the values clients and
+    /// attackers send: never a panic; either DENIED naming a field that breaks its rule, or
+    /// every field obeys its rule and what is acted on is sound.
+    #[test]
+    fn generated_commands_are_refused_naming_a_field_or_obey_every_rule() {
+        use command_rules::{CommandRules, Nan, Rule, COMMANDS};
+        use num_traits::FromPrimitive;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(18);
+        let frames: Vec<MavFrame> = (0..64).filter_map(MavFrame::from_u32).collect();
+        assert!(frames.len() > 15);
+        let global: Vec<MavFrame> = frames
+            .iter()
+            .copied()
+            .filter(|f| command_rules::global_frame(*f))
+            .collect();
+        let pool = [
+            NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e38,
+            -1e38,
+            f32::MAX,
+            -f32::MAX,
+            f32::MIN_POSITIVE,
+            -0.0,
+            0.0,
+            1.0,
+            -1.0,
+        ];
+        let int_pool = [
+            i32::MIN,
+            i32::MAX,
+            i32::MAX - 1,
+            0,
+            1,
+            -1,
+            0x7ff8_0000,
+            900_000_001,
+            -1_800_000_001,
+        ];
+        let homes = [None, Some(488.0), Some(-450.0), Some(9_900.0)];
+        let in_rule = |rng: &mut rand_chacha::ChaCha8Rng, rule: Rule| -> f32 {
+            let nan = |n: Nan| n != Nan::Refused;
+            match rule {
+                Rule::Unused => [0.0, -1.0, 1.0, NAN, rng.random_range(-70_000.0..70_000.0)]
+                    [rng.random_range(0..5)],
+                Rule::Number {
+                    min,
+                    max,
+                    special,
+                    nan: n,
+                    ..
+                } => match rng.random_range(0..10) {
+                    0 if !special.is_empty() => special[rng.random_range(0..special.len())].0,
+                    1 if nan(n) => NAN,
+                    2 => min,
+                    3 => max,
+                    _ => rng.random_range(min..=max),
+                },
+                Rule::Whole {
+                    min,
+                    max,
+                    special,
+                    nan: n,
+                } => match rng.random_range(0..10) {
+                    0 if !special.is_empty() => special[rng.random_range(0..special.len())].0,
+                    1 if nan(n) => NAN,
+                    2 => rng.random_range(min..=max) + 0.5,
+                    // small numbers: the modes, items and ids that exist
+                    3..=5 => rng.random_range(min as i64..=min as i64 + 8) as f32,
+                    _ => rng.random_range(min as i64..=max as i64) as f32,
+                },
+                Rule::OneOf { values, nan: n } => match rng.random_range(0..10) {
+                    0 if nan(n) => NAN,
+                    1 => values.len() as f32 + 17.0,
+                    _ => values[rng.random_range(0..values.len())].0,
+                },
+                Rule::Bits { known, nan: n } => match rng.random_range(0..10) {
+                    0 if nan(n) => NAN,
+                    1 => 1024.0,
+                    _ => known
+                        .iter()
+                        .filter(|_| rng.random_bool(0.5))
+                        .map(|(b, _)| *b as f32)
+                        .sum(),
+                },
+                Rule::Latitude { .. } => match rng.random_range(0..8) {
+                    0 => NAN,
+                    _ => rng.random_range(-95.0..95.0),
+                },
+                Rule::Longitude { .. } => match rng.random_range(0..8) {
+                    0 => NAN,
+                    _ => rng.random_range(-185.0..185.0),
+                },
+                Rule::Altitude { .. } => match rng.random_range(0..8) {
+                    0 => NAN,
+                    _ => rng.random_range(-600.0..10_100.0),
+                },
+            }
+        };
+        let in_rule_e7 = |rng: &mut rand_chacha::ChaCha8Rng, rule: Rule| -> i32 {
+            match rule {
+                Rule::Latitude { .. } => rng.random_range(-920_000_000..920_000_000),
+                Rule::Longitude { .. } => rng.random_range(-1_850_000_000..1_850_000_000),
+                _ => rng.random_range(-70_000..70_000),
+            }
+        };
+        let sound = |c: &CommandIn, a: &Action| -> bool {
+            let alt = |a: Option<f64>| a.is_none_or(|a| (-500.0..=10_000.0).contains(&a));
+            match *a {
+                Action::Forward(Request::Takeoff { altitude }) => alt(altitude),
+                Action::Forward(Request::Reposition(r)) => {
+                    r.latitude.is_some() == r.longitude.is_some()
+                        && r.latitude.is_none_or(|l| l.abs() <= 90.0)
+                        && r.longitude.is_none_or(|l| l.abs() <= 180.0)
+                        && alt(r.altitude)
+                        && r.yaw
+                            .is_none_or(|y| y.abs() <= std::f32::consts::TAU as f64)
+                        && r.ground_speed.is_none_or(|s| s > 0.0 && s <= 100.0)
+                        && r.change_mode == (!c.params[1].is_nan() && c.params[1] as u32 & 1 == 1)
+                }
+                Action::Forward(Request::ChangeSpeed { ground_speed }) => {
+                    ground_speed.is_none_or(|s| s > 0.0 && s <= 100.0)
+                }
+                Action::Forward(Request::SetHome(HomeRequest::At(g))) => {
+                    g.latitude.abs() <= 90.0 && g.longitude.abs() <= 180.0 && alt(Some(g.altitude))
+                }
+                Action::Forward(Request::Arm { .. }) => c.params[0] == 1.0,
+                Action::Forward(Request::Disarm { .. }) => c.params[0] == 0.0,
+                Action::RequestMessage(id) => id <= 16_777_215,
+                Action::SetMessageInterval { id, interval_us } => {
+                    id <= 16_777_215 && (interval_us == -1.0 || (0.0..=2e9).contains(&interval_us))
+                }
+                Action::SimHold(SimHoldRequest::Hold { at_us, events }) => {
+                    events & !3 == 0
+                        && if at_us == u64::MAX {
+                            events != 0
+                        } else {
+                            at_us <= 1_000_000_000_000_000
+                        }
+                }
+                _ => true,
+            }
+        };
+        let mut outcomes = std::collections::HashMap::<u32, (u32, u32)>::new();
+        let n = 40_000;
+        for k in 0..n {
+            let rules: &CommandRules = &COMMANDS[rng.random_range(0..COMMANDS.len())];
+            let mut params = [0f32; 7];
+            for (i, f) in rules.params.iter().enumerate() {
+                params[i] = if rng.random_bool(0.35) {
+                    pool[rng.random_range(0..pool.len())]
+                } else {
+                    in_rule(&mut rng, f.rule)
+                };
+            }
+            let int = rng.random_bool(0.5).then(|| {
+                let frame = if rng.random_bool(0.5) {
+                    global[rng.random_range(0..global.len())]
+                } else {
+                    frames[rng.random_range(0..frames.len())]
+                };
+                let mut xy = [4, 5].map(|i| {
+                    if rng.random_bool(0.3) {
+                        int_pool[rng.random_range(0..int_pool.len())]
+                    } else {
+                        in_rule_e7(&mut rng, rules.params[i].rule)
+                    }
+                });
+                if rng.random_bool(0.1) {
+                    xy = [i32::MAX; 2];
+                }
+                IntArgs {
+                    frame,
+                    x: xy[0],
+                    y: xy[1],
+                }
+            });
+            if let Some(a) = int {
+                params[4] = a.x as f32;
+                params[5] = a.y as f32;
+            }
+            let c = CommandIn {
+                command: rules.command,
+                params,
+                int,
+                confirmation: Some(0),
+            };
+            let ctx = Context {
+                home_altitude: homes[rng.random_range(0..homes.len())],
+            };
+            let a = std::panic::catch_unwind(|| parse(&c, &ctx))
+                .unwrap_or_else(|_| panic!("#{k}: parse panicked on {c:?} with {ctx:?}"));
+            let slots = std::iter::once(Slot::Frame).chain((0..7).map(Slot::Param));
+            let all_obey = slots
+                .clone()
+                .all(|s| obeys_independently(rules, &c, &ctx, s));
+            let across = rules.also.and_then(|also| (also.check)(&c));
+            let e = outcomes.entry(c.command as u32).or_default();
+            match a {
+                Action::Denied(b) => {
+                    e.1 += 1;
+                    assert_eq!(b.command, c.command);
+                    // the field named breaks its own rule, or a rule across fields
+                    let own = !obeys_independently(rules, &c, &ctx, b.slot);
+                    let cross = b.why.is_some() && across.is_some_and(|(s, _)| s == b.slot);
+                    assert!(own || cross, "#{k}: {b} for {c:?} with {ctx:?}");
+                    // and it is the first that does
+                    for s in slots.take_while(|s| *s != b.slot) {
+                        assert!(obeys_independently(rules, &c, &ctx, s), "#{k}: {b}, {s:?}");
+                    }
+                    let text = b.to_string();
+                    assert!(text.starts_with(&format!("{} denied: ", rules.title)));
+                    assert!(text.contains(&command_rules::slot_name(b.slot, int.is_some())));
+                }
+                Action::Refuse(r) => {
+                    e.0 += 1;
+                    assert!(all_obey && across.is_none(), "#{k}: {r:?} for {c:?}");
+                    match r {
+                        MavResult::MAV_RESULT_UNSUPPORTED => {}
+                        // a relative altitude without home
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED => assert!(
+                            ctx.home_altitude.is_none()
+                                && int.is_some_and(|i| [3, 6].contains(&(i.frame as u32)))
+                                && !c.params[6].is_nan(),
+                            "#{k}: {c:?}"
+                        ),
+                        r => panic!("#{k}: {r:?} naming no field for {c:?} with {ctx:?}"),
+                    }
+                }
+                a => {
+                    e.0 += 1;
+                    assert!(
+                        all_obey && across.is_none(),
+                        "#{k}: {a:?} for {c:?} with {ctx:?}"
+                    );
+                    assert!(sound(&c, &a), "#{k}: {a:?} from {c:?} with {ctx:?}");
+                }
+            }
+        }
+        // every command both passed its rules and broke one, often
+        for r in COMMANDS {
+            let (yes, no) = outcomes[&(r.command as u32)];
+            assert!(
+                yes >= 20 && no >= 20,
+                "{:?}: {yes} passed, {no} denied",
+                r.command
+            );
+        }
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! untrusted: a refused input gets its answer (ACK, PARAM_VALUE with the old value, STATUSTEXT)
 //! and a counter, never a panic; what a link sends is bounded per peer and per cause.
 
+pub mod command_rules;
 pub mod commands;
 pub mod heartbeat;
 pub mod identity;
@@ -808,6 +809,17 @@ impl GcsLink {
                 }
                 self.ack(from, command, result, sys, comp, now);
             }
+            // a field broke its rule: DENIED, and the STATUSTEXT names the field (at most one
+            // a second however many come)
+            Action::Denied(breach) => {
+                self.ack(from, command, MavResult::MAV_RESULT_DENIED, sys, comp, now);
+                self.status_text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &breach.to_string(),
+                    Cause::RefusedCommand,
+                    now,
+                );
+            }
         }
     }
 
@@ -1209,6 +1221,51 @@ mod tests {
         }
         assert!(decimated);
         assert!(streamed_at > 500, "{streamed_at}");
+    }
+
+    #[test]
+    fn a_field_that_breaks_its_rule_is_denied_and_named_once_a_second() {
+        let (mut l, rx) = link();
+        let now = Instant::now();
+        let gcs: SocketAddr = "127.0.0.1:40000".parse().unwrap();
+        let inf = f32::INFINITY;
+        let takeoff = frame(&command(
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, inf, f32::NAN, f32::NAN, f32::NAN],
+        ));
+        for k in 0..100 {
+            l.on_bytes(&takeoff, gcs, now + Duration::from_millis(k));
+        }
+        assert!(rx.try_recv().is_err(), "a refused command reached the loop");
+        let out = sent(&mut l);
+        let denied = out
+            .iter()
+            .filter(|m| {
+                matches!(m, MavMessage::COMMAND_ACK(a)
+                    if a.result == MavResult::MAV_RESULT_DENIED
+                        && a.command == MavCmd::MAV_CMD_NAV_TAKEOFF)
+            })
+            .count();
+        assert_eq!(denied, 100);
+        let texts: Vec<String> = out
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap().to_string()),
+                _ => None,
+            })
+            .collect();
+        // one text, to each of the two peers (the default one and the sender)
+        assert_eq!(texts, ["Takeoff denied: param4 Yaw inf not in ±360"; 2]);
+        assert_eq!(l.texts.suppressed, 99);
+        // a second on: said again
+        l.on_bytes(&takeoff, gcs, now + Duration::from_millis(1100));
+        assert_eq!(
+            sent(&mut l)
+                .iter()
+                .filter(|m| matches!(m, MavMessage::STATUSTEXT(_)))
+                .count(),
+            2
+        );
     }
 
     #[test]

@@ -47,10 +47,11 @@ pub fn messages(severity: MavSeverity, text: &str, chunk_id: u16) -> Vec<MavMess
 /// Why a text is said: its own rate limit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Cause {
-    /// Caused by what a client sent (an unknown parameter, a refused value or mode): at most
-    /// one a second per cause, the rest counted.
+    /// Caused by what a client sent (an unknown parameter, a refused value or mode, a command
+    /// field that broke its rule): at most one a second per cause, the rest counted.
     UnknownParam,
     RefusedParam,
+    RefusedCommand,
     Mode,
     Link,
     /// An event of the control loop (arming, modes, failsafes): said once each by it, so only
