@@ -246,8 +246,16 @@ impl Plant {
         }
         let body = &self.state.body;
         if body.position.z > 0.0 && body.world_velocity().z <= 0.0 {
-            // the legs stopped the descent: the vehicle comes to rest (plastic contact)
+            // the legs stopped the descent: the vehicle comes to rest (plastic contact), level;
+            // that levelling is a rotation of the body, which the gyro measures (left out, a
+            // vehicle hopping on its legs drifted its attitude estimate by tens of degrees)
+            // (and the legs' grip stops what horizontal speed is left: a change of velocity the
+            // accelerometer measures, as a vehicle's estimate needs to see it stop)
+            let (before, moving) = (body.attitude, body.world_velocity());
             self.rest_on_ground();
+            let level = self.state.body.attitude;
+            integrals.delta_angle += (before.inverse() * level).scaled_axis();
+            integrals.delta_velocity += level.inverse() * -moving;
         }
         integrals
     }

@@ -71,13 +71,14 @@ fn lq_servo_settles_the_thesis_initial_condition_in_half_its_times() {
     eprintln!(
         "LQR settling (s): x {x:.2} y {y:.2} z {z:.2} roll {roll:.2} pitch {pitch:.2} yaw {yaw:.2}"
     );
-    // thesis LQ-servo: X/Y 4 s, Z 9 s, attitude 5 s
+    // thesis LQ-servo: X/Y 4 s, Z 9 s, attitude 5 s. Its 2 m descent is held to
+    // MPC_Z_VEL_MAX_DN (1.5 m/s) as the PID's is (issue 18: it descended at 3.7 m/s), which
+    // leaves the roll a longer tail in the 2 % band: 2.87 s, 0.57 of the thesis's (2.40 s
+    // before the bound); the other axes stay under half
     assert!(x < 2.0 && y < 2.0, "x {x} y {y}");
     assert!(z < 4.5, "z {z}");
-    assert!(
-        roll < 2.5 && pitch < 2.5 && yaw < 2.5,
-        "attitude {roll} {pitch} {yaw}"
-    );
+    assert!(roll < 3.0, "roll {roll}");
+    assert!(pitch < 2.5 && yaw < 2.5, "attitude {roll} {pitch} {yaw}");
 }
 
 #[test]

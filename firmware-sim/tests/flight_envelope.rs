@@ -26,7 +26,9 @@
 //!    vehicle is slower than LNDMC_XY_VEL_MAX and LNDMC_Z_VEL_MAX: a position setpoint at
 //!    ground level makes a vehicle bob on its legs by millimetres, which must not restart the
 //!    clock, but one skidding along the ground on its sticks is not something a land detector
-//!    can call landed.
+//!    can call landed. The clock waits while an offboard attitude setpoint sets the thrust at
+//!    or above LNDMC_LOW_T_THR of hover: a client commanding the thrust directly asks to fly,
+//!    and neither PX4's land detector nor Kestrel's calls that landed.
 //! 2. **Never faster than the velocity limits** by more than 1 m/s: truth horizontal speed
 //!    ≤ MPC_XY_VEL_MAX, climb ≤ MPC_Z_VEL_MAX_UP, descent ≤ MPC_Z_VEL_MAX_DN, whatever the
 //!    commands ask (a reposition at 100 m/s, an offboard velocity of 1e38, a far target, a

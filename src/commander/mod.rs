@@ -1022,6 +1022,16 @@ impl Commander {
         }
         self.armed_idle_for = 0.0;
         sp.ground_contact = down && self.land_detector.ground_contact;
+        if sp.ground_contact {
+            // as PX4's position controller in ground contact: nothing horizontal is asked (a
+            // tilt against the ground only rocks the vehicle on its legs), the heading held
+            sp.position.x = state.position.x;
+            sp.position.y = state.position.y;
+            sp.velocity.x = 0.0;
+            sp.velocity.y = 0.0;
+            sp.acceleration = Vector3::zeros();
+            sp.yaw = manual::heading(state);
+        }
         if let Some(c) = self.thrust_ceiling() {
             sp.max_thrust = Some(sp.max_thrust.map_or(c, |m| m.min(c)));
         }

@@ -37,6 +37,10 @@ pub struct LqrLimits {
     pub roll_rate_max: f64,
     /// The largest yaw rate it commands, rad/s: MC_YAWRATE_MAX.
     pub yaw_rate_max: f64,
+    /// The fastest climb and descent a position error may ask for, m/s: MPC_Z_VEL_MAX_UP and
+    /// MPC_Z_VEL_MAX_DN (the PID cascade bounds its velocity setpoint to them).
+    pub up_speed: f64,
+    pub down_speed: f64,
 }
 
 impl LqrLimits {
@@ -46,6 +50,8 @@ impl LqrLimits {
             tilt_max: deg("MPC_TILTMAX_AIR"),
             roll_rate_max: deg("MC_ROLLRATE_MAX"),
             yaw_rate_max: deg("MC_YAWRATE_MAX"),
+            up_speed: p.get("MPC_Z_VEL_MAX_UP") as f64,
+            down_speed: p.get("MPC_Z_VEL_MAX_DN") as f64,
         }
     }
 }
@@ -354,7 +360,8 @@ impl LqrController {
 
     /// The 12-state error in the heading frame, with the position errors bounded so that a far
     /// setpoint asks for a bounded tilt.
-    fn error_state(&self, state: &VehicleState, sp: &Setpoint) -> SVector<f64, STATES> {
+    /// Also whether the vertical error was bounded to the climb or descent speed limit.
+    fn error_state(&self, state: &VehicleState, sp: &Setpoint) -> (SVector<f64, STATES>, bool) {
         let e = Euler::from_quaternion(&state.attitude);
         let eta_dot = euler_rates(&e, &state.body_rates);
         let (s, c) = e.yaw.sin_cos();
@@ -364,6 +371,27 @@ impl LqrController {
         if let Some(vz) = sp.vertical_velocity {
             pos_err.z = 0.0;
             vel_err.z = state.velocity.z - vz;
+        }
+        // the collective row settles where k_z·e_z + k_vz·e_vz = 0: a vertical position error
+        // e_z asks for a speed (k_z/k_vz)·e_z, bounded here to MPC_Z_VEL_MAX_UP/DN (NED: a
+        // positive error is a target above, a climb)
+        let (kz, kvz) = (self.design.k[(0, idx::Z)], self.design.k[(0, idx::VZ)]);
+        let mut z_speed_limited = false;
+        if kz.abs() > 1e-9 && (kvz / kz) > 0.0 {
+            let per_speed = kvz / kz;
+            let (up, down) = (
+                self.limits.up_speed.max(0.1),
+                self.limits.down_speed.max(0.1),
+            );
+            // smoothly (tanh: the small-signal law unchanged, the bound approached without a
+            // corner that would kick the collective when the descent ends)
+            let bound = if pos_err.z > 0.0 {
+                up * per_speed
+            } else {
+                down * per_speed
+            };
+            z_speed_limited = pos_err.z.abs() > 0.5 * bound;
+            pos_err.z = bound * (pos_err.z / bound).tanh();
         }
         pos_err = pos_err.map(|x| x.clamp(-POSITION_ERROR_LIMIT, POSITION_ERROR_LIMIT));
         vel_err = vel_err.map(|x| x.clamp(-4.0, 4.0));
@@ -385,13 +413,13 @@ impl LqrController {
         x[idx::PITCH_RATE] = eta_dot.y;
         x[idx::YAW] = wrap_pi(e.yaw - sp.yaw);
         x[idx::YAW_RATE] = eta_dot.z;
-        x
+        (x, z_speed_limited)
     }
 }
 
 impl Controller for LqrController {
     fn update(&mut self, state: &VehicleState, setpoint: &Setpoint, dt: f64) -> ThrustTorque {
-        let x = self.error_state(state, setpoint);
+        let (x, z_speed_limited) = self.error_state(state, setpoint);
         // ξ̇ = r − y = −e for x, y, z, ψ; held while the mixer saturates (anti-windup)
         let blocked = self.saturation.thrust_upper || self.saturation.thrust_lower || self.at_floor;
         if setpoint.ground_contact {
@@ -410,7 +438,8 @@ impl Controller for LqrController {
                 break;
             }
             let far = errors[k].abs() > near[k];
-            if k == 2 && far && !blocked && setpoint.vertical_velocity.is_none() {
+            if k == 2 && far && !blocked && setpoint.vertical_velocity.is_none() && !z_speed_limited
+            {
                 let e = errors[k].clamp(-near[k], near[k]);
                 self.integral[k] = (self.integral[k] - e * dt).clamp(-limits[k], limits[k]);
                 continue;
@@ -418,7 +447,7 @@ impl Controller for LqrController {
             // and not while the tilt or rate demand is bounded: the bound, not the error,
             // decides the response then (conditional integration as anti-windup)
             let freeze = far
-                || (k == 2 && (blocked || setpoint.vertical_velocity.is_some()))
+                || (k == 2 && (blocked || setpoint.vertical_velocity.is_some() || z_speed_limited))
                 || (k == 3
                     && (self.limited.0
                         || self.limited.1
@@ -594,6 +623,47 @@ mod tests {
             (b.torque[2] / kr - -limits.yaw_rate_max).abs() < 1e-9,
             "{b:?}"
         );
+    }
+
+    #[test]
+    fn a_far_vertical_target_asks_for_no_more_than_the_climb_and_descent_limits() {
+        let v = Vehicle::draganflyer();
+        let mut c = LqrController::new(&v, &LqrWeights::default(), 0.004).unwrap();
+        let (up, down) = (c.limits.up_speed, c.limits.down_speed);
+        let weight = v.mass * v.gravity;
+        let collective_of = |c: &mut LqrController, target_z: f64, vz: f64| {
+            c.reset();
+            let sp = Setpoint::hold(Vector3::new(0.0, 0.0, target_z), 0.0);
+            c.update(
+                &hover_state(Vector3::zeros(), Vector3::new(0.0, 0.0, vz)),
+                &sp,
+                0.004,
+            )
+            .thrust
+                - weight
+        };
+        let mut collective = |target_z: f64, vz: f64| collective_of(&mut c, target_z, vz);
+        // 50 m above: at rest it pushes up; climbing at MPC_Z_VEL_MAX_UP it no longer
+        // accelerates, and 10 % beyond it brakes (NED: a climb is a negative vz)
+        assert!(collective(-50.0, 0.0) > 0.0);
+        assert!(
+            collective(-50.0, -up).abs() < 0.05 * weight,
+            "{}",
+            collective(-50.0, -up)
+        );
+        assert!(collective(-50.0, -1.1 * up) < 0.0);
+        // 50 m below: the same about MPC_Z_VEL_MAX_DN
+        assert!(collective(50.0, 0.0) < 0.0);
+        assert!(
+            collective(50.0, down).abs() < 0.05 * weight,
+            "{}",
+            collective(50.0, down)
+        );
+        assert!(collective(50.0, 1.1 * down) > 0.0);
+        // near the setpoint the law is the linear one: 5 cm off, the same as without the bound
+        let near = collective(-0.05, 0.0);
+        c.limits.up_speed = 100.0;
+        assert!((collective_of(&mut c, -0.05, 0.0) - near).abs() < 1e-3 * weight);
     }
 
     #[test]

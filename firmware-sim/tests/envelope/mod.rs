@@ -1189,7 +1189,14 @@ impl Monitor {
         // along the ground by the sticks, it is not a vehicle any detector calls landed)
         let v = truth.velocity;
         let still = v.xy().norm() < l.still_xy && v.z.abs() < l.still_z;
-        if out.armed && (truth.landed || (self.grounded && still)) {
+        // a thrust the client sets itself (offboard attitude setpoints) at or above the land
+        // detector's low-thrust bar asks to fly, for PX4's detector as for Kestrel's: the clock
+        // starts when it ends (a vehicle on the ground held at hover thrust is not landed)
+        let c = &ap.commander;
+        let thrust_commanded = c.mode == FlightMode::Offboard
+            && matches!(c.offboard.last, Some(OffboardSetpoint::Attitude { thrust, .. })
+                if thrust >= c.config.land_detector.low_thrust * c.hover_thrust);
+        if out.armed && !thrust_commanded && (truth.landed || (self.grounded && still)) {
             self.ground_armed_for += DT;
             let allowed = l.ground_allowance(self.flew);
             if self.ground_armed_for > allowed + 1e-9 {
