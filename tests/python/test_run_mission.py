@@ -117,9 +117,21 @@ def test_a_wpl_file_reads_as_the_equivalent_plan():
     assert a["items"][2]["p"][0] == 1.0  # the jump goes to item 1 either way
 
 
+# The square at seed 1 through both processes, as the code flew it when these were taken
+# (issue 19: moving code between files changes no result bit; a change meant to alter the
+# flight updates them and says so in its commit).
+SQUARE_SEED_1_SHA256 = {
+    "pid": "07b04024488a935b5250f78acb339401cd1c9cb8aae3cbf120deefa04bc07ef7",
+    "lqr": "6a55abfa87ae3673553fa3114592ffc2ac7de11ff7418e48f78fe801004f3859",
+}
+
+
 @pytest.mark.timeout(300)
 def test_the_same_plan_and_seed_give_the_same_truth_log(tmp_path):
     a, _ = fly_square(tmp_path, 1, "a")
+    assert a["truth_sha256"] == SQUARE_SEED_1_SHA256["pid"], a
+    lqr, _ = fly_square(tmp_path, 1, "lqr", extra=("--controller", "lqr"))
+    assert lqr["truth_sha256"] == SQUARE_SEED_1_SHA256["lqr"], lqr
     b, _ = fly_square(tmp_path, 1, "b")
     c, _ = fly_square(tmp_path, 2, "c")
     assert a["truth_sha256"] == b["truth_sha256"], (a, b)
