@@ -13,10 +13,11 @@
 //!
 //! The 4×n matrix is inverted exactly for a quadrotor and by the Moore-Penrose pseudo-inverse
 //! Mᵀ(MMᵀ)⁻¹ (the least-squares rotor speeds) for a hexa- or octorotor.
+//!
+//! It knows rotors only: a vehicle's allocation, `Allocation::new(&vehicle)`, is built in
+//! `vehicle.rs`, which resolves the vehicle's rotors, so the dependency runs one way.
 
 use nalgebra::{DVector, DVectorView, Matrix4, Matrix4xX, MatrixXx4, Vector3, Vector4};
-
-use super::vehicle::Vehicle;
 
 /// The most rotors a vehicle may have.
 pub const MAX_ROTORS: usize = 8;
@@ -101,12 +102,6 @@ pub struct Allocation {
 const SINGULAR: f64 = 1e-6;
 
 impl Allocation {
-    /// The allocation of `vehicle`'s rotors. Panics on a geometry [`Vehicle::validate`] refuses.
-    pub fn new(vehicle: &Vehicle) -> Self {
-        Self::from_rotors(&vehicle.rotors())
-            .unwrap_or_else(|e| panic!("vehicle {}: {e}", vehicle.name))
-    }
-
     /// The allocation of `rotors`, refused when they cannot give independent thrust and roll,
     /// pitch and yaw torques, or when some rotor would have to pull downward to hover.
     pub fn from_rotors(rotors: &[Rotor]) -> Result<Self, GeometryError> {
@@ -277,7 +272,8 @@ fn collective(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::model::vehicle::{FrameGeometry, RotorSpec, SpinDirection};
+    // the tests build their rotors from vehicles, as the autopilot and the plant do
+    use crate::model::vehicle::{FrameGeometry, RotorSpec, SpinDirection, Vehicle};
 
     fn quad(frame: FrameGeometry) -> Vehicle {
         Vehicle {

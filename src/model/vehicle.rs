@@ -442,6 +442,15 @@ impl Vehicle {
     }
 }
 
+impl Allocation {
+    /// The allocation of `vehicle`'s rotors. Panics on a geometry [`Vehicle::validate`] refuses.
+    /// (Here, with the vehicle: the allocation itself knows rotors only.)
+    pub fn new(vehicle: &Vehicle) -> Self {
+        Self::from_rotors(&vehicle.rotors())
+            .unwrap_or_else(|e| panic!("vehicle {}: {e}", vehicle.name))
+    }
+}
+
 fn in_file(path: &str, e: VehicleError) -> VehicleError {
     VehicleError::InFile {
         path: path.to_string(),
