@@ -3,7 +3,7 @@
 
 mod common;
 use common::*;
-use firmware_sim::hil::{HilConfig, HilSession, Speed, Transport};
+use firmware_sim::hil::{HilConfig, Speed, Transport};
 use firmware_sim::sim::{SimConfig, Simulator};
 use kestrel::mavlink::dialects::common::HIL_SENSOR_DATA;
 
@@ -340,18 +340,10 @@ fn a_flood_on_the_hil_port_cannot_hold_the_clock_lockstep_or_free_running() {
             duration: Some(1.0),
             ..Default::default()
         };
-        let mut session = HilSession::new(ideal(EIGHT_METRES_UP), Flood(datagram.clone()), config);
-        // in a thread of its own: a plant the flood holds fails the test instead of hanging it
-        let plant = std::thread::spawn(move || {
-            session.run(&std::sync::atomic::AtomicBool::new(false));
-            session.sim.time()
-        });
-        let deadline = Deadline::new(WAIT, "a flooded plant to run its 1 s");
-        while !plant.is_finished() {
-            deadline.check();
-            std::thread::sleep(std::time::Duration::from_millis(5));
-        }
-        let t = plant.join().expect("the plant's thread panicked");
+        // in a thread of its own: a plant the flood holds fails the test (within WAIT) instead
+        // of hanging it
+        let plant = Plant::spawn(ideal(EIGHT_METRES_UP), Flood(datagram.clone()), config);
+        let t = plant.join().sim.time();
         assert!(t >= 1.0 - 1e-9, "lockstep {lockstep}: {t} s");
     }
 }

@@ -1,35 +1,20 @@
 //! The TCP server mode PX4's simulator_mavlink connects to, one autopilot at a time.
 
 mod common;
-use firmware_sim::hil::{HilConfig, HilSession, Speed, TcpTransport, Transport};
+use firmware_sim::hil::Transport;
 use kestrel::link::codec::{encode_v2, header};
 use kestrel::mavlink::dialects::common::*;
 use kestrel::mavlink::MavlinkReader;
 use std::io::Write;
 use std::net::TcpStream;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 
 #[test]
 fn lockstep_over_tcp_and_a_second_connection_is_refused() {
-    let transport = TcpTransport::bind("127.0.0.1:0".parse().unwrap()).unwrap();
-    let addr = transport.local_addr();
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    let sim = common::ideal(common::EIGHT_METRES_UP);
-    let handle = std::thread::spawn(move || {
-        let mut session = HilSession::new(
-            sim,
-            transport,
-            HilConfig {
-                speed: Speed::Max,
-                truth_addr: None,
-                ..HilConfig::default()
-            },
-        );
-        session.run(&s);
-        session
-    });
+    let plant = testkit::tcp_plant(
+        common::ideal(common::EIGHT_METRES_UP),
+        testkit::config(|_| {}),
+    );
+    let addr = plant.addr;
     let mut stream = TcpStream::connect(addr).unwrap();
     stream.set_nodelay(true).unwrap();
     let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
@@ -76,8 +61,7 @@ fn lockstep_over_tcp_and_a_second_connection_is_refused() {
             break;
         }
     }
-    stop.store(true, Ordering::Relaxed);
-    let session = handle.join().unwrap();
+    let session = plant.finish();
     assert_eq!(session.sim.time_us(), last + 4000);
     // every answer stepped the plant, but those to samples of the running clock already on
     // their way when the first answer arrived

@@ -1,74 +1,22 @@
-//! Helpers of the Rust integration tests that talk to the processes: free ports, children that
-//! are always stopped, and a small ground station with bounded waits.
+//! Helpers of the Rust integration tests that talk to the processes: the binaries and their
+//! command lines, and a small ground station with bounded waits. Free ports, temporary folders,
+//! children that are always stopped and the plant come from `testkit`, which firmware-sim's
+//! tests share.
 #![allow(dead_code)]
 
-use std::collections::BTreeSet;
 use std::net::UdpSocket;
-use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use kestrel::link::codec::{decode_datagram, encode_v2};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
-
-/// A loopback port for a process this test starts, chosen at random (so two `cargo test` runs
-/// side by side do not pick the same sequence) below the kernel's ephemeral range (so no
-/// socket bound to port 0 can take it before the process binds it) and above the ports
-/// Kestrel uses by default and the Python suite's range (10000-20000); never the same twice
-/// in this process, and free when checked. The process may still lose a race for it:
-/// a test that starts one may retry with another port.
-pub fn free_port() -> u16 {
-    static HANDED_OUT: Mutex<BTreeSet<u16>> = Mutex::new(BTreeSet::new());
-    let ephemeral_low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
-        .ok()
-        .and_then(|s| s.split_whitespace().next()?.parse::<u16>().ok())
-        .unwrap_or(32768);
-    let (lo, hi) = (21000u16, ephemeral_low.saturating_sub(1000).max(22000));
-    let mut handed_out = HANDED_OUT.lock().unwrap();
-    for _ in 0..1000 {
-        let p = rand::random_range(lo..hi);
-        if handed_out.contains(&p) {
-            continue;
-        }
-        let free = std::net::UdpSocket::bind(("127.0.0.1", p)).is_ok()
-            && std::net::TcpListener::bind(("127.0.0.1", p)).is_ok();
-        if free {
-            handed_out.insert(p);
-            return p;
-        }
-    }
-    panic!("no free loopback port in {lo}..{hi} after 1000 tries")
-}
+// each test crate uses a part of these, as of the rest of this module
+#[allow(unused_imports)]
+pub use testkit::{free_port, Proc, TempDir};
 
 pub fn bin(name: &str) -> std::path::PathBuf {
     std::path::PathBuf::from(env!("CARGO_BIN_EXE_kestrel")).with_file_name(name)
-}
-
-/// A temporary folder of the test's own, removed when it goes out of scope (also when the test
-/// fails).
-pub struct TempDir(pub std::path::PathBuf);
-
-impl TempDir {
-    pub fn new(what: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "kestrel-{what}-{}-{}",
-            std::process::id(),
-            free_port()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-
-    pub fn join(&self, name: &str) -> std::path::PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 /// `kestrel` (the autopilot alone) streaming its GCS link to `gcs_port` on loopback, with every
@@ -94,41 +42,15 @@ pub fn autopilot_command(hil_port: u16, gcs_port: u16) -> Command {
     cmd
 }
 
+/// The plant, `firmware-sim`, on loopback port `hil_port`: unpaced, no truth stream.
+pub fn plant_command(hil_port: u16) -> Command {
+    testkit::plant::command(&bin("firmware-sim"), hil_port)
+}
+
 /// Where the tests' processes write their telemetry logs: cargo's scratch folder for
 /// integration tests (under target/), never the repository's logs/.
 pub fn tlog_dir() -> std::path::PathBuf {
     std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("tlogs")
-}
-
-/// A child whose stderr goes to a file, killed at drop.
-pub struct Proc {
-    pub child: Child,
-    pub log: std::path::PathBuf,
-}
-
-impl Proc {
-    pub fn start(cmd: &mut Command, log: std::path::PathBuf) -> Self {
-        let file = std::fs::File::create(&log).unwrap();
-        let child = cmd
-            .stdout(Stdio::null())
-            .stderr(Stdio::from(file))
-            .spawn()
-            .unwrap();
-        Self { child, log }
-    }
-
-    pub fn tail(&self) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        lines[lines.len().saturating_sub(30)..].join("\n")
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 /// The ground station's side: telemetry in, commands out, STATUSTEXTs kept.

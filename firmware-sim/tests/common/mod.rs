@@ -1,4 +1,5 @@
-// Shared set-up for the plant's integration tests.
+// Shared set-up for the plant's integration tests: the seeds' ideal vehicle, open-loop runs, a
+// stand-in autopilot; the plant in a thread and the waits come from `testkit`.
 #![allow(dead_code)]
 
 use firmware_sim::scenario::Scenario;
@@ -31,124 +32,14 @@ pub fn run_open_loop(sim: &mut Simulator, rotor_speed: [f64; 4], seconds: f64) {
 
 pub const EIGHT_METRES_UP: &str = "[initial]\nposition = [0.0, 0.0, -8.0]\n";
 
-use firmware_sim::hil::{HilConfig, HilSession, Speed, UdpTransport};
 use kestrel::link::codec::{decode_datagram, encode_v1, encode_v2, header};
 use kestrel::mavlink::dialects::common::*;
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// The longest any test waits for one message, or for the plant's thread to stop.
-pub const WAIT: Duration = Duration::from_secs(10);
-
-/// Panics with `what` once `limit` of wall time has passed since `new`: the bound of a
-/// test's loop that waits for something.
-pub struct Deadline {
-    end: Instant,
-    limit: Duration,
-    what: &'static str,
-}
-
-impl Deadline {
-    pub fn new(limit: Duration, what: &'static str) -> Self {
-        Self {
-            end: Instant::now() + limit,
-            limit,
-            what,
-        }
-    }
-
-    pub fn check(&self) {
-        assert!(
-            Instant::now() < self.end,
-            "waited {:?} of wall time for {}",
-            self.limit,
-            self.what
-        );
-    }
-}
-
-/// A fresh folder under the system's temporary directory, removed (with what is in it) when
-/// dropped, even when the test panics.
-pub struct TempDir(std::path::PathBuf);
-
-impl TempDir {
-    pub fn new(name: &str) -> Self {
-        use std::sync::atomic::{AtomicU32, Ordering};
-        static N: AtomicU32 = AtomicU32::new(0);
-        let path = std::env::temp_dir().join(format!(
-            "firmware-sim-test-{name}-{}-{}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&path);
-        std::fs::create_dir_all(&path).unwrap();
-        Self(path)
-    }
-
-    pub fn path(&self) -> &std::path::Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// A plant on an ephemeral loopback port (bound here, on port 0, and handed to the session:
-/// no port is chosen before it is taken), run in a thread until `stop` is set.
-pub struct RunningPlant {
-    pub addr: SocketAddr,
-    pub stop: Arc<AtomicBool>,
-    pub handle: std::thread::JoinHandle<HilSession<UdpTransport>>,
-}
-
-pub fn start_plant(sim: Simulator, tweak: impl FnOnce(&mut HilConfig)) -> RunningPlant {
-    let mut config = HilConfig {
-        bind: "127.0.0.1:0".parse().unwrap(),
-        speed: Speed::Max,
-        truth_addr: None,
-        resend_after: Duration::from_millis(50),
-        ..HilConfig::default()
-    };
-    tweak(&mut config);
-    let transport = UdpTransport::bind(config.bind).unwrap();
-    let addr = kestrel_local_addr(&transport);
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    let handle = std::thread::spawn(move || {
-        let mut session = HilSession::new(sim, transport, config);
-        session.run(&s);
-        session
-    });
-    RunningPlant { addr, stop, handle }
-}
-
-fn kestrel_local_addr(t: &UdpTransport) -> SocketAddr {
-    use firmware_sim::hil::Transport;
-    t.local_addr()
-}
-
-impl RunningPlant {
-    /// Stops the plant and returns its session.
-    pub fn finish(self) -> HilSession<UdpTransport> {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        self.join()
-    }
-
-    /// The session once the plant's thread ends by itself (its --duration), within [`WAIT`].
-    pub fn join(self) -> HilSession<UdpTransport> {
-        let deadline = Deadline::new(WAIT, "the plant's thread to stop");
-        while !self.handle.is_finished() {
-            deadline.check();
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        self.handle.join().expect("the plant's thread panicked")
-    }
-}
+// the plant in a thread, bounded waits and temporary folders, shared with kestrel's tests
+// each test crate uses a part of these, as of the rest of this module
+#[allow(unused_imports)]
+pub use testkit::{start_plant, Deadline, Plant, TempDir, WAIT};
 
 /// A stand-in autopilot on its own socket.
 pub struct FakeAutopilot {

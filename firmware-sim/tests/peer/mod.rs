@@ -1,89 +1,20 @@
-// Helpers for the tests that drive the plant as PX4 does: free loopback ports chosen at random
-// (so that two copies of the suite run side by side), a plant on them, and a test peer that
-// behaves as PX4's simulator module (src/modules/simulation/simulator_mavlink in PX4 v1.16).
+// Helpers for the tests that drive the plant as PX4 does: a test peer that behaves as PX4's
+// simulator module (src/modules/simulation/simulator_mavlink in PX4 v1.16), on a free loopback
+// port chosen at random (so that two copies of the suite run side by side); the plant it talks
+// to is `testkit`'s, in a thread.
 #![allow(dead_code)]
 
-use std::net::{SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::net::{SocketAddr, TcpStream, UdpSocket};
 use std::sync::mpsc::{self, Receiver};
-use std::sync::Arc;
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use firmware_sim::hil::{
-    HilConfig, HilSession, Speed, TcpTransport, Transport, TransportKind, UdpTransport,
-};
-use firmware_sim::sim::Simulator;
 use kestrel::link::codec::{decode_datagram, encode_v2, header};
 use kestrel::mavlink::dialects::common::*;
 use kestrel::mavlink::MavlinkReader;
-use rand::Rng;
-
-/// Binds with `bind` on a random loopback port in 20000–30000 until one is free.
-pub fn on_free_port<T>(mut bind: impl FnMut(SocketAddr) -> std::io::Result<T>) -> T {
-    let mut rng = rand::rng();
-    for _ in 0..1000 {
-        let port: u16 = rng.random_range(20_000..30_000);
-        if let Ok(t) = bind(SocketAddr::from(([127, 0, 0, 1], port))) {
-            return t;
-        }
-    }
-    panic!("no free loopback port in 20000–30000")
-}
-
-/// A plant served in a thread until `stop` is set (or its duration has passed).
-pub struct Plant<T: Transport> {
-    pub addr: SocketAddr,
-    pub stop: Arc<AtomicBool>,
-    pub handle: JoinHandle<HilSession<T>>,
-}
-
-impl<T: Transport> Plant<T> {
-    pub fn finish(self) -> HilSession<T> {
-        self.stop.store(true, Ordering::Relaxed);
-        self.handle.join().unwrap()
-    }
-}
-
-/// The test configuration: no truth address, short resends; `tweak` changes the rest.
-pub fn config(tweak: impl FnOnce(&mut HilConfig)) -> HilConfig {
-    let mut c = HilConfig {
-        speed: Speed::Max,
-        truth_addr: None,
-        resend_after: Duration::from_millis(50),
-        ..HilConfig::default()
-    };
-    tweak(&mut c);
-    c
-}
-
-fn spawn<T: Transport + Send + 'static>(sim: Simulator, transport: T, c: HilConfig) -> Plant<T> {
-    let addr = transport.local_addr();
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    let handle = std::thread::spawn(move || {
-        let mut session = HilSession::new(sim, transport, c);
-        session.run(&s);
-        session
-    });
-    Plant { addr, stop, handle }
-}
-
-pub fn udp_plant(sim: Simulator, c: HilConfig) -> Plant<UdpTransport> {
-    let transport = on_free_port(UdpTransport::bind);
-    spawn(sim, transport, c)
-}
-
-pub fn tcp_plant(sim: Simulator, mut c: HilConfig) -> Plant<TcpTransport> {
-    c.transport = TransportKind::Tcp;
-    // TcpTransport binds a listener; check the port with a plain bind first so that a busy
-    // port is skipped rather than reported
-    let transport = on_free_port(|a| {
-        drop(TcpListener::bind(a)?);
-        TcpTransport::bind(a)
-    });
-    spawn(sim, transport, c)
-}
+// the plant in a thread and the ports, shared with kestrel's tests
+// each test crate uses a part of these, as of the rest of this module
+#[allow(unused_imports)]
+pub use testkit::{config, on_free_port, tcp_plant, udp_plant, Plant};
 
 /// How the test peer reaches the plant.
 enum Link {
