@@ -1,8 +1,8 @@
 //! Benchmark and soak of the flight envelope: many more random command sequences than the
 //! property test (`tests/flight_envelope.rs`, whose generator, flight and invariants it shares
-//! through `tests/envelope/mod.rs`, and whose fixed seed it starts from: its first sequences
-//! are the test's), flown on every core. Prints "N sequences in T s: X sequences/s (Y simulated
-//! s/s)", then each invariant that failed, by kind (the mode it happened in, what exceeded
+//! through `tests/envelope/`, and whose fixed seed it starts from: its first sequences are the
+//! test's), flown on every core. Prints "N sequences in T s: X sequences/s (Y simulated s/s)",
+//! then each invariant that failed, by kind (the mode it happened in, what exceeded
 //! what), with how often and its first sequence, and exits 1 if any did.
 //!
 //! `cargo bench -p firmware-sim --bench envelope` (2000 sequences); `-- N` for another count,
