@@ -1,0 +1,51 @@
+//! The link's tally of what it refused or could not do, printed at exit: every refusal of
+//! untrusted input counts here instead of panicking.
+
+/// What the link refused or could not do; printed at exit.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LinkCounters {
+    pub received: u64,
+    pub garbage: u64,
+    pub bad_frames: u64,
+    pub not_for_us: u64,
+    pub unsupported_commands: u64,
+    pub refused_params: u64,
+    pub busy: u64,
+    pub unhandled: u64,
+    /// Retries answered from memory, not executed again.
+    pub retries: u64,
+    pub refused_setpoints: u64,
+    /// Messages over a peer's send budget, or that its socket or connection could not take.
+    pub over_budget: u64,
+    pub send_failures: u64,
+    pub texts_suppressed: u64,
+    pub peers_evicted: u64,
+    pub connections: u64,
+    pub connections_refused: u64,
+    pub tlog_dropped: u64,
+    /// Mission-protocol transfers refused or failed (each with its MISSION_ACK).
+    pub refused_missions: u64,
+}
+
+impl std::fmt::Display for LinkCounters {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} datagrams; refused: garbage {}, bad frames {}, not for us {}, unsupported commands {}, parameters {}, busy {}, unhandled {}",
+            self.received, self.garbage, self.bad_frames, self.not_for_us, self.unsupported_commands, self.refused_params, self.busy, self.unhandled)?;
+        write!(f, ", setpoints {}; retries answered {}; not sent: over budget {}, send failures {}, texts suppressed {}; peers evicted {}",
+            self.refused_setpoints, self.retries, self.over_budget, self.send_failures, self.texts_suppressed, self.peers_evicted)?;
+        if self.connections > 0 || self.connections_refused > 0 {
+            write!(
+                f,
+                "; TCP connections {} (refused {})",
+                self.connections, self.connections_refused
+            )?;
+        }
+        if self.refused_missions > 0 {
+            write!(f, "; mission transfers refused {}", self.refused_missions)?;
+        }
+        if self.tlog_dropped > 0 {
+            write!(f, "; tlog frames dropped {}", self.tlog_dropped)?;
+        }
+        Ok(())
+    }
+}
