@@ -364,14 +364,14 @@ mod tests {
 
     /// A quad with a stronger rotor 3: the collective is not the same Ω² on every rotor.
     fn uneven() -> Vehicle {
-        let mut v = crate::model::allocation::tests::fl_cw();
+        let mut v = crate::model::fixtures::fl_cw();
         v.rotor[2].thrust_coefficient = Some(4e-5);
         v
     }
 
     #[test]
     fn fl_cw_hexa_and_uneven_vehicles_mix_what_is_asked_when_feasible() {
-        use crate::model::allocation::tests::{fl_cw, hexa};
+        use crate::model::fixtures::{fl_cw, hexa};
         for v in [fl_cw(), hexa(), uneven()] {
             let m = Mixer::new(&v);
             let demand = tt(6.0, 0.05, -0.03, 0.004);
@@ -390,7 +390,7 @@ mod tests {
 
     #[test]
     fn priority_holds_for_the_hexa_and_an_uneven_quad() {
-        use crate::model::allocation::tests::hexa;
+        use crate::model::fixtures::hexa;
         for v in [hexa(), uneven()] {
             let m = Mixer::new(&v);
             let out = m.mix_rotors(&tt(4.9, 0.1, 0.0, 0.5));

@@ -230,7 +230,7 @@ pub mod euler_lagrange {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::allocation::tests::{fl_cw, hexa};
+    use crate::model::fixtures::{fl_cw, hexa};
     use crate::model::rotation::{euler_rate_matrix, euler_rate_matrix_derivative, euler_rates};
     use crate::model::vehicle::SpinDirection;
     use crate::model::FrameGeometry;

@@ -188,7 +188,7 @@ mod tests {
     fn analytic_linearisation_matches_finite_differences() {
         // the seeds' ideal vehicle and the default one with drag, at two headings
         // and a vehicle whose rotors hover at unequal speeds, where the gyroscopic term counts
-        let mut uneven = crate::model::allocation::tests::fl_cw();
+        let mut uneven = crate::model::fixtures::fl_cw();
         uneven.rotor[0].thrust_coefficient = Some(4e-5);
         uneven.rotor_inertia = 1e-3;
         assert!(rotor_angular_momentum(&uneven, &uneven.hover_rotor_speeds()).abs() > 1e-4);

@@ -4,6 +4,8 @@
 pub mod allocation;
 pub mod atmosphere;
 pub mod dynamics;
+#[cfg(test)]
+pub(crate) mod fixtures;
 pub mod geodesy;
 pub mod linear;
 pub mod rotation;
