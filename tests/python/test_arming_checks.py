@@ -1,6 +1,6 @@
 """A simulator that sends only some sensor groups: the vehicle refuses to arm and says why."""
 
-from sitl import PREARM_CHECK, Sitl
+from kestrel_tools.harness import PREARM_CHECK, Sitl
 
 GPS_HEALTH = 0x20
 ARM, DENIED = 400, 2

@@ -11,8 +11,8 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from conftest import binary, bound_udp_socket
-from sitl import WALL_FACTOR, client, has_flag
+from kestrel_tools.binaries import find as binary
+from kestrel_tools.harness import WALL_FACTOR, bound_udp_socket, client, has_flag
 
 GYRO_ACCEL = 0x1 | 0x2
 FIELDS = 0x1FFF

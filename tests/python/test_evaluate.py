@@ -1,4 +1,4 @@
-"""tools/evaluate.py: its pure parts (settling time, bands, overshoot, scenario and vehicle
+"""kestrel-evaluate (kestrel_tools.evaluation): its pure parts (settling time, bands, overshoot, scenario and vehicle
 generation) on synthetic data, then a short evaluation (S1 on ground truth, both controllers)
 and the S6 square mission (both controllers, ground truth), and a 4-flight Monte-Carlo campaign on a
 local Dask cluster, so the tool cannot rot."""
@@ -6,18 +6,17 @@ local Dask cluster, so the tool cannot rot."""
 import json
 import math
 import random
-import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tools"))
+from kestrel_tools.evaluation import cli as evaluate
+from kestrel_tools.evaluation import metrics, report, scenarios, thesis
+from kestrel_tools.mission import planfile
 
-import evaluate  # noqa: E402
-from evaluation import metrics, report, scenarios, thesis  # noqa: E402
+ROOT = Path(__file__).resolve().parents[2]
 
 
 # --- pure parts -----------------------------------------------------------------------------------
@@ -107,10 +106,9 @@ def test_scenarios_and_vehicles_are_valid_toml():
 
 
 def test_mission_metrics_of_a_square_flown_off_by_a_known_amount():
-    import run_mission
-    plan, _ = run_mission.shifted(run_mission.load(ROOT / scenarios.SQUARE_PLAN), run_mission.PLANT_HOME)
+    plan, _ = planfile.shifted(planfile.load(ROOT / scenarios.SQUARE_PLAN), planfile.PLANT_HOME)
     # the plan's own corners on the WGS-84 tangent plane (its file's 20 m are 19.997 m by 20.059 m there)
-    corners = [ne for ne in run_mission.legs_ne(plan, run_mission.PLANT_HOME) if ne is not None][:5]
+    corners = [ne for ne in planfile.legs_ne(plan, planfile.PLANT_HOME) if ne is not None][:5]
     assert corners[0] == (0.0, 0.0) and corners[2] == pytest.approx((20.0, 20.0), abs=0.1)
     # 5 m/s along each side, the north leg 0.3 m to the east of its segment, 10 m up
     t, x, y, vn, ve, reached, now = [], [], [], [], [], [(0, 0.0)], 0.0
@@ -140,7 +138,7 @@ def test_mission_metrics_of_a_square_flown_off_by_a_known_amount():
 
 
 def test_s4_split_puts_a_drifting_estimate_on_the_estimate_not_the_controller():
-    from evaluation import gps_drift
+    from kestrel_tools.evaluation import gps_drift
     t = np.arange(0.0, 105.0, 0.004)
     landed = (t < 3.0).astype(float)
     drift = 0.01 * np.clip(t - 3.0, 0, None)  # the estimate's frame walks north at 1 cm/s

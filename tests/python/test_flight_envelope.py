@@ -6,8 +6,8 @@ which reports ON_GROUND and disarms. Lockstep; every wait in simulated time."""
 
 import re
 
-from flight import FRAME_GLOBAL, NAN, POSITION_ONLY, REPOSITION, Offboard, home, offset, take_off
-from sitl import ACCEPTED, DENIED, ON_GROUND, MODES, Sitl
+from kestrel_tools.harness import ACCEPTED, DENIED, MODES, ON_GROUND, Sitl
+from kestrel_tools.harness.flight import FRAME_GLOBAL, NAN, POSITION_ONLY, REPOSITION, Offboard, home, take_off
 from test_missions import GLOBAL, REL, WAYPOINT, item, upload
 
 # MAV_MISSION_RESULT

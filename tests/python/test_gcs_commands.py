@@ -5,20 +5,19 @@ failsafe, the battery, and the mission protocol's empty answers. Lockstep, the p
 seed; waits in simulated time."""
 
 import math
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
-from flight import (ARM, CAPABILITIES, CHANGE_SPEED, LAND, FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, GET_HOME,
-                    MISSION_START, NAN, POSITION_ONLY, PREARM_CHECKS, REPOSITION, REQUEST_MESSAGE, RTL, SET_HOME,
-                    SET_INTERVAL, SET_MODE, STORAGE, TAKEOFF, VELOCITY_ONLY, Joystick, Offboard, home, ne_between,
-                    offset, position, statustexts_since, take_off)
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
-import run_mission  # noqa: E402  (its KES_CMD_SIM_HOLD client)
-from sitl import (ACCEPTED, ARMED, DENIED, LANDING, MODES, ON_GROUND, PREARM_CHECK, TEMPORARILY_REJECTED,
-                  UNSUPPORTED, Sitl, mode_name, protocol_version)
+from kestrel_tools.geodesy import ne_between, offset
+from kestrel_tools.harness import (ACCEPTED, ARMED, DENIED, LANDING, MODES, ON_GROUND, PREARM_CHECK,
+                                   TEMPORARILY_REJECTED, UNSUPPORTED, Sitl, mode_name, protocol_version)
+from kestrel_tools.harness.flight import (ARM, CAPABILITIES, CHANGE_SPEED, FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT,
+                                          GET_HOME, LAND, MISSION_START, NAN, POSITION_ONLY, PREARM_CHECKS, REPOSITION,
+                                          REQUEST_MESSAGE, RTL, SET_HOME, SET_INTERVAL, SET_MODE, STORAGE, TAKEOFF,
+                                          VELOCITY_ONLY, Joystick, Offboard, home, position, statustexts_since,
+                                          take_off)
+from kestrel_tools.harness.hold import KES_CMD_SIM_HOLD, sim_hold
 
 # AUTOPILOT_VERSION capabilities (MAV_PROTOCOL_CAPABILITY)
 CAP_MISSION_INT, CAP_COMMAND_INT, CAP_SET_ATT_TARGET, CAP_SET_POS_TARGET_LOCAL = 4, 8, 64, 128
@@ -372,14 +371,14 @@ def test_reposition_goto_change_altitude_change_speed_and_pause(spawn, tmp_path,
     # while the simulation is held (KES_CMD_SIM_HOLD), 2 s of simulated time apart: at 20x a
     # loaded machine could otherwise deliver the pause when the vehicle is nearly there
     back = offset(goal[0], goal[1], 0.0, 0.0)
-    held = run_mission.sim_hold(sitl, 0.0)
+    held = sim_hold(sitl, 0.0)
     assert sitl.command(CHANGE_SPEED, 1, -2, -1) == ACCEPTED  # -2: back to the default (MPC_XY_CRUISE)
     assert sitl.command(REPOSITION, -1, 1, 0, NAN, back[0], back[1], home_alt + 12.0) == ACCEPTED
-    run_mission.sim_hold(sitl, held + 2.0)
+    sim_hold(sitl, held + 2.0)
     moving = sitl.last["LOCAL_POSITION_NED"]
     assert math.hypot(moving.vx, moving.vy) > 3.0, f"2 s into the go-to back: {math.hypot(moving.vx, moving.vy):.2f} m/s"
     assert sitl.command(REPOSITION, -1, 1, 0, NAN, NAN, NAN, NAN) == ACCEPTED
-    assert sitl.command(run_mission.KES_CMD_SIM_HOLD, -1) == ACCEPTED
+    assert sitl.command(KES_CMD_SIM_HOLD, -1) == ACCEPTED
     t0 = sitl.sim_ms
     sitl.wait_position("stopped after the pause (below 0.2 m/s)", lambda p: math.hypot(p.vx, p.vy) < 0.2, sim_s=6.0)
     where = position(sitl)

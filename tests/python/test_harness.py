@@ -11,9 +11,8 @@ import time
 
 import pytest
 
-import sitl as harness
-from conftest import bound_udp_socket
-from sitl import RCVBUF, Sitl
+from kestrel_tools.harness import client as harness  # its session-wide RESENDS
+from kestrel_tools.harness import RCVBUF, Sitl, bound_udp_socket
 
 ARM, REQUEST_MESSAGE, AUTOPILOT_VERSION = 400, 512, 148
 COMMAND_ACK = 77

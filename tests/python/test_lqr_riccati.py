@@ -7,7 +7,7 @@ import subprocess
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
-from conftest import binary
+from kestrel_tools.binaries import find as binary
 
 
 def design(*args):

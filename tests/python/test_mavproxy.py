@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from conftest import free_port
-from flight import NAN, REPOSITION, ne_between, offset, home
-from sitl import ACCEPTED, WALL_FACTOR, Sitl, int32
+from kestrel_tools.geodesy import ne_between, offset
+from kestrel_tools.harness import ACCEPTED, WALL_FACTOR, Sitl, free_port, int32
+from kestrel_tools.harness.flight import NAN, REPOSITION, home
 
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 

@@ -20,9 +20,8 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, Veloc
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-from conftest import free_port
-from flight import ne_between, offset
-from sitl import Sitl
+from kestrel_tools.geodesy import ne_between, offset
+from kestrel_tools.harness import Sitl, free_port
 
 SPEED = "4"
 

@@ -22,9 +22,8 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.plugins.mission import MissionItem, MissionPlan
 from mavsdk.plugins.mission_raw import MissionItem as RawItem
 
-from conftest import free_port
-from flight import ne_between, offset
-from sitl import Sitl
+from kestrel_tools.geodesy import ne_between, offset
+from kestrel_tools.harness import Sitl, free_port
 from test_mavsdk import connected, ready
 from test_missions import FENCE_ITEMS, MISSION_ITEMS, RALLY_ITEMS, same
 

@@ -9,8 +9,9 @@ import math
 import pytest
 from pymavlink import mavutil
 
-from flight import MISSION_START, NAN, REPOSITION, RTL, SET_MODE, offset, take_off
-from sitl import ACCEPTED, MODES, Sitl
+from kestrel_tools.geodesy import offset
+from kestrel_tools.harness import ACCEPTED, MODES, Sitl
+from kestrel_tools.harness.flight import MISSION_START, NAN, REPOSITION, RTL, SET_MODE, take_off
 
 MISSION, FENCE, RALLY = 0, 1, 2
 # MAV_MISSION_RESULT

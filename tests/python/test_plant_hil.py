@@ -7,8 +7,8 @@ import time
 
 from pymavlink import mavutil
 
-from conftest import binary, free_port
-from sitl import WALL_FACTOR
+from kestrel_tools.binaries import find as binary
+from kestrel_tools.harness import WALL_FACTOR, free_port
 
 ARMED = 128
 ACCEL_GYRO = 0x3F

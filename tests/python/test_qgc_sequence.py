@@ -9,9 +9,10 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from flight import ARM, NAN, REPOSITION, REQUEST_MESSAGE, TAKEOFF, FRAME_GLOBAL, ne_between, offset
-from sitl import (ACCEPTED, ARMED, IN_AIR, PREARM_CHECK, UNSUPPORTED, WALL_FACTOR, Sitl, custom_mode, int32,
-                  mode_name, protocol_version)
+from kestrel_tools.geodesy import ne_between, offset
+from kestrel_tools.harness import (ACCEPTED, ARMED, IN_AIR, PREARM_CHECK, UNSUPPORTED, WALL_FACTOR, Sitl, custom_mode,
+                                   int32, mode_name, protocol_version)
+from kestrel_tools.harness.flight import ARM, FRAME_GLOBAL, NAN, REPOSITION, REQUEST_MESSAGE, TAKEOFF
 
 QGC_SYSTEM, QGC_COMPONENT = 255, 190  # QGC's own ids (MAV_COMP_ID_MISSIONPLANNER)
 GPS_HEALTH = 0x20

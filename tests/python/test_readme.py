@@ -20,8 +20,10 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, binary, bound_udp_socket, free_port
-from sitl import WALL_FACTOR
+from kestrel_tools.binaries import find as binary
+from kestrel_tools.harness import WALL_FACTOR, bound_udp_socket, free_port
+
+ROOT = Path(__file__).resolve().parents[2]
 
 GCS_PORT = 14550
 LOCK_WAIT_S = 150.0

@@ -1,4 +1,4 @@
-"""tools/run_mission.py: the square plan (and each other example plan: lawnmower, DO_JUMP loop, fenced, the square turned 30° off north)
+"""kestrel-mission (kestrel_tools.mission): the square plan (and each other example plan: lawnmower, DO_JUMP loop, fenced, the square turned 30° off north)
 flown end to end on its own SITL at --speed max with a
 fixed seed (exit 0, every item reached, each leg within 1.5 m of its line by the plant's truth,
 the JSON report and the PNG written); flown twice with the same seed it gives the same truth log
@@ -20,24 +20,23 @@ from pathlib import Path
 
 import pytest
 
-from conftest import free_port
-from sitl import ACCEPTED, ARMED, CLOCKED, ON_GROUND, Sitl
+from kestrel_tools.harness import ACCEPTED, ARMED, CLOCKED, ON_GROUND, Sitl, free_port
+
+from kestrel_tools.mission import attached, planfile
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tools"))
-
-import run_mission  # noqa: E402
+RUNNER = [sys.executable, "-m", "kestrel_tools.mission"]  # what `kestrel-mission` runs
 
 SQUARE = ROOT / "tools" / "missions" / "square.plan"
 
 
 def fly_square(tmp_path, seed, name="square", timeout=110, plan=SQUARE, extra=()):
-    """tools/run_mission.py on a plan (the square) at --speed max: (report, output dir)."""
+    """kestrel-mission on a plan (the square) at --speed max: (report, output dir)."""
     out = tmp_path / name
     env = dict(os.environ)
     env.setdefault("KESTREL_BIN_DIR", str(ROOT / "target" / "release"))
     # --own-sitl: never attach to a SITL someone else runs on the default ports
-    run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(plan), "--own-sitl", "--speed", "max",
+    run = subprocess.run([*RUNNER, str(plan), "--own-sitl", "--speed", "max",
                           "--seed", str(seed), "--out", str(out), *extra], capture_output=True, text=True, timeout=timeout,
                          env=env, cwd=tmp_path)
     print(run.stdout[-4000:], run.stderr[-4000:])
@@ -105,8 +104,8 @@ def test_a_wpl_file_reads_as_the_equivalent_plan():
                 # QGC writes a DO_JUMP's target as its doJumpId (2: PX4's item 1)
                 simple(177, 2, [2, 2, 0, 0, 0, 0, 0], 3),
                 simple(21, 3, [0, 0, 0, None, 47.397742, 8.545594, 0], 4, auto=False)]}}
-    a = run_mission.parse_wpl(WPL)
-    b = run_mission.parse_plan_json(plan)
+    a = planfile.parse_wpl(WPL)
+    b = planfile.parse_plan_json(plan)
     assert a["home"] == b["home"] == [47.397742, 8.545594, 488.0]
     assert len(a["items"]) == len(b["items"]) == 4
 
@@ -145,17 +144,17 @@ def test_the_same_plan_and_seed_give_the_same_truth_log(tmp_path):
 
 def test_the_runner_picks_its_own_sitl_a_given_address_or_the_api_port_of_the_instance():
     ns = lambda **kw: type("Args", (), dict(dict(instance=None, own_sitl=False, connect=None), **kw))
-    assert run_mission.choose(ns(own_sitl=True)) == ("own", None)
-    assert run_mission.choose(ns()) == ("probe", ("out", "127.0.0.1", 14580))
-    assert run_mission.choose(ns(instance=3)) == ("probe", ("out", "127.0.0.1", 14583))
-    assert run_mission.choose(ns(connect="127.0.0.1:18571")) == ("attach", ("out", "127.0.0.1", 18571))
-    assert run_mission.parse_connect("udpout:10.0.0.2:14580") == ("out", "10.0.0.2", 14580)
-    assert run_mission.parse_connect("udpin:127.0.0.1:14540") == ("in", "127.0.0.1", 14540)
-    assert run_mission.parse_connect(":14580") == ("out", "127.0.0.1", 14580)
+    assert attached.choose(ns(own_sitl=True)) == ("own", None)
+    assert attached.choose(ns()) == ("probe", ("out", "127.0.0.1", 14580))
+    assert attached.choose(ns(instance=3)) == ("probe", ("out", "127.0.0.1", 14583))
+    assert attached.choose(ns(connect="127.0.0.1:18571")) == ("attach", ("out", "127.0.0.1", 18571))
+    assert attached.parse_connect("udpout:10.0.0.2:14580") == ("out", "10.0.0.2", 14580)
+    assert attached.parse_connect("udpin:127.0.0.1:14540") == ("in", "127.0.0.1", 14540)
+    assert attached.parse_connect(":14580") == ("out", "127.0.0.1", 14580)
     for bad in ("14580", "host:", "udpin:h:0", "h:70000", "h:x"):
         with pytest.raises(ValueError):
-            run_mission.parse_connect(bad)
-    assert run_mission.parse_addr("none") is None and run_mission.parse_addr("127.0.0.1:19411") == ("127.0.0.1", 19411)
+            attached.parse_connect(bad)
+    assert attached.parse_addr("none") is None and attached.parse_addr("127.0.0.1:19411") == ("127.0.0.1", 19411)
 
 
 # the user's SITL as fast as it goes: attached, the runner cannot hold it, so its commands land
@@ -174,7 +173,7 @@ def test_attached_to_a_running_sitl_the_runner_flies_measures_from_its_truth_and
     sitl.api.wait_heartbeat()
     (api_host, api_port), = sitl.api.m.clients  # the API link's own port, where the runner talks to it
     out = tmp_path / "attached"
-    run = subprocess.run([sys.executable, str(ROOT / "tools" / "run_mission.py"), str(SQUARE),
+    run = subprocess.run([*RUNNER, str(SQUARE),
                           "--connect", f"{api_host}:{api_port}", "--truth-addr", f"127.0.0.1:{truth_port}",
                           "--out", str(out)], capture_output=True, text=True, timeout=70, cwd=tmp_path)
     print(run.stdout[-4000:], run.stderr[-4000:])

@@ -1,4 +1,4 @@
-"""tools/run_mission.py refuses a bad plan in one line (issue 18 item 7): a file it cannot decode,
+"""kestrel-mission (kestrel_tools.mission) refuses a bad plan in one line (issue 18 item 7): a file it cannot decode,
 an empty one, one that is no QGC plan, or a plan holding what it cannot send (a NaN latitude, an
 altitude that is no number, a command out of MISSION_ITEM_INT's range) ends with exit status 2 and
 one line on stderr naming the file and the problem (the item by its index and command), before
@@ -19,12 +19,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from kestrel_tools.mission import cli, flying, planfile
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tools"))
 
-import run_mission  # noqa: E402
-
-RUNNER = ROOT / "tools" / "run_mission.py"
+RUNNER = [sys.executable, "-m", "kestrel_tools.mission"]  # what `kestrel-mission` runs
 PLANS = Path(__file__).resolve().parent / "plans"
 MISSIONS = ROOT / "tools" / "missions"
 SQUARE = MISSIONS / "square.plan"
@@ -44,7 +43,7 @@ def no_sitl(tmp_path):
 
 def start(plan, cwd, bin_dir, *extra):
     env = dict(os.environ, KESTREL_BIN_DIR=str(bin_dir))
-    return subprocess.Popen([sys.executable, str(RUNNER), str(plan), *extra], cwd=cwd, env=env,
+    return subprocess.Popen([*RUNNER, str(plan), *extra], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -56,7 +55,7 @@ def refused(proc, plan, timeout=20):
     assert "Traceback" not in err and out == "", (out[-2000:], err[-3000:])
     lines = err.splitlines()
     assert len(lines) == 1 and err.endswith("\n"), err
-    prefix = f"run_mission: {plan}: "
+    prefix = f"kestrel-mission: {plan}: "
     assert lines[0].startswith(prefix) and len(lines[0]) > len(prefix), lines[0]
     return lines[0][len(prefix):]
 
@@ -108,7 +107,7 @@ def test_two_plans_with_the_same_name_get_two_reports(tmp_path):
     env = dict(os.environ)
     env.setdefault("KESTREL_BIN_DIR", str(ROOT / "target" / "release"))
     for plan in plans:
-        run = subprocess.run([sys.executable, str(RUNNER), str(plan.relative_to(tmp_path)), "--own-sitl", "--speed", "max"],
+        run = subprocess.run([*RUNNER, str(plan.relative_to(tmp_path)), "--own-sitl", "--speed", "max"],
                              capture_output=True, text=True, timeout=55, env=env, cwd=tmp_path)
         assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     reports = sorted((tmp_path / "runs").glob("*/report.json"))
@@ -116,18 +115,18 @@ def test_two_plans_with_the_same_name_get_two_reports(tmp_path):
     assert {json.loads(r.read_text())["plan"] for r in reports} == {"a/square.plan", "b/square.plan"}
     for r in reports:
         assert r.parent.name.startswith("square-") and (r.parent / "report.png").stat().st_size > 10_000
-    assert {r.parent.name for r in reports} == {run_mission.default_out(p).name for p in plans}
+    assert {r.parent.name for r in reports} == {cli.default_out(p).name for p in plans}
 
 
 def test_the_report_folder_is_one_per_plan_file():
     a, b = Path("/x/a/square.plan"), Path("/x/b/square.plan")
-    assert run_mission.default_out(a) == run_mission.default_out(Path("/x/a/../a/square.plan"))
-    assert run_mission.default_out(a) != run_mission.default_out(b)
-    assert run_mission.default_out(a).parent == Path("runs") and run_mission.default_out(a).name.startswith("square-")
+    assert cli.default_out(a) == cli.default_out(Path("/x/a/../a/square.plan"))
+    assert cli.default_out(a) != cli.default_out(b)
+    assert cli.default_out(a).parent == Path("runs") and cli.default_out(a).name.startswith("square-")
 
 
 def test_the_runner_help_says_where_the_report_goes():
-    run = subprocess.run([sys.executable, str(RUNNER), "--help"], capture_output=True, text=True, timeout=20)
+    run = subprocess.run([*RUNNER, "--help"], capture_output=True, text=True, timeout=20)
     assert run.returncode == 0, run.stderr
     assert "runs/STEM-HASH/" in run.stdout and "full path" in run.stdout, run.stdout
 
@@ -161,54 +160,54 @@ FIXTURES = {
 def test_every_bad_plan_fixture_is_refused_in_one_line_by_the_validator_and_by_main(tmp_path, monkeypatch, capsys):
     assert sorted(p.name for p in PLANS.iterdir()) == sorted(FIXTURES)
     for name, problem in FIXTURES.items():
-        with pytest.raises(run_mission.PlanError) as e:
-            run_mission.load(PLANS / name)
+        with pytest.raises(planfile.PlanError) as e:
+            planfile.load(PLANS / name)
         assert str(e.value) == problem, name
 
     def no(*args, **kw):
         raise AssertionError("a refused plan reached the flight")
 
     # main() in this process (the subprocess tests above and below run the command itself)
-    monkeypatch.setattr(run_mission, "fly", no)
-    monkeypatch.setattr(run_mission, "attached_client", no)
+    monkeypatch.setattr(cli, "fly", no)
+    monkeypatch.setattr(cli, "attached_client", no)
     monkeypatch.chdir(tmp_path)
     for name, problem in FIXTURES.items():
         for extra in (["--own-sitl"], []):
-            assert run_mission.main([str(PLANS / name), *extra]) == 2, name
+            assert cli.main([str(PLANS / name), *extra]) == 2, name
             out, err = capsys.readouterr()
-            assert out == "" and err == f"run_mission: {PLANS / name}: {problem}\n", (name, out, err)
+            assert out == "" and err == f"kestrel-mission: {PLANS / name}: {problem}\n", (name, out, err)
     assert not (tmp_path / "runs").exists()
 
 
 def test_a_missing_file_a_folder_and_a_bad_address_are_refused_in_one_line(tmp_path, no_sitl):
     assert refuse(tmp_path / "nowhere.plan", tmp_path, no_sitl[0]) == "cannot read it: No such file or directory"
     assert refuse(tmp_path, tmp_path, no_sitl[0]).startswith("cannot read it: ")
-    run = subprocess.run([sys.executable, str(RUNNER), str(SQUARE), "--connect", "nowhere"], capture_output=True,
+    run = subprocess.run([*RUNNER, str(SQUARE), "--connect", "nowhere"], capture_output=True,
                          text=True, timeout=20)
     assert run.returncode == 2 and "Traceback" not in run.stderr and "--connect 'nowhere'" in run.stderr, run.stderr
 
 
 def test_the_example_plans_and_what_qgc_leaves_unset_are_accepted():
     for plan in sorted(MISSIONS.glob("*.plan")):
-        assert_sendable(run_mission.load(plan))
+        assert_sendable(planfile.load(plan))
     doc = json.loads(SQUARE.read_text())
     items = doc["mission"]["items"]
     # a TAKEOFF and a LAND with no position (null, as QGC writes "not set"): where the vehicle is
     for k in (0, len(items) - 1):
         items[k]["params"][4:6] = [None, None]
     items[1]["params"][3] = None  # a yaw left to the vehicle
-    plan = run_mission.read_plan(json.dumps(doc).encode())
+    plan = planfile.read_plan(json.dumps(doc).encode())
     assert math.isnan(plan["items"][0]["lat"]) and math.isnan(plan["items"][1]["p"][3])
     assert_sendable(plan)
     # NaN in params 1-4 (as Python's json writes a float("nan")) is MAVLink's "not set" too
     items[2]["params"][3] = math.nan
-    assert math.isnan(run_mission.read_plan(json.dumps(doc).encode())["items"][2]["p"][3])
+    assert math.isnan(planfile.read_plan(json.dumps(doc).encode())["items"][2]["p"][3])
     # ... but a waypoint needs a position, and no parameter is infinite
     for k, v, problem in ((4, None, "no latitude (param 5)"), (0, math.inf, "param 1 is Infinity, not a finite number")):
         bad = copy.deepcopy(doc)
         bad["mission"]["items"][1]["params"][k] = v
-        with pytest.raises(run_mission.PlanError) as e:
-            run_mission.read_plan(json.dumps(bad).encode())
+        with pytest.raises(planfile.PlanError) as e:
+            planfile.read_plan(json.dumps(bad).encode())
         assert str(e.value) == f"item 1 (command 16 NAV_WAYPOINT): {problem}"
 
 
@@ -220,7 +219,7 @@ def test_a_plan_far_from_its_home_that_cannot_be_shifted_to_the_plants_is_refuse
         it["params"][4] += 80.0 - 47.397742
     path = tmp_path / "far.plan"
     path.write_text(json.dumps(doc))
-    run_mission.load(path)  # as written it is in range
+    planfile.load(path)  # as written it is in range
     problem = refuse(path, tmp_path, no_sitl[0])
     assert problem.startswith("shifted to the plant's home: item 0 (command 22 NAV_TAKEOFF): latitude (param 5) "), problem
     assert problem.endswith("out of range (-90 to 90)") and not no_sitl[1].exists()
@@ -240,16 +239,16 @@ def assert_sendable(plan):
             for seq, i in enumerate(p[name]):
                 mavutil.mavlink.MAVLink_mission_item_int_message(
                     1, 1, seq, i["frame"], i["command"], 0, int(i["autocontinue"]), *i["p"],
-                    *run_mission.item_xyz(i), kind).pack(MAV)
+                    *flying.item_xyz(i), kind).pack(MAV)
     pack(plan)
-    shifted, _ = run_mission.shifted(plan, run_mission.PLANT_HOME)
+    shifted, _ = planfile.shifted(plan, planfile.PLANT_HOME)
     try:
-        run_mission.check_plan(shifted, "shifted")
-    except run_mission.PlanError as e:
+        planfile.check_plan(shifted, "shifted")
+    except planfile.PlanError as e:
         assert_one_line(e)
     else:
         pack(shifted)
-        assert not math.isnan(run_mission.sim_budget(shifted, run_mission.legs_ne(shifted, run_mission.PLANT_HOME)))
+        assert not math.isnan(flying.sim_budget(shifted, planfile.legs_ne(shifted, planfile.PLANT_HOME)))
 
 
 def assert_one_line(e):
@@ -261,8 +260,8 @@ def verdict(data):
     """read_plan on `data` (bytes): "refused" (a PlanError of one line) or "accepted" (sendable);
     anything else raised fails the test."""
     try:
-        plan = run_mission.read_plan(data)
-    except run_mission.PlanError as e:
+        plan = planfile.read_plan(data)
+    except planfile.PlanError as e:
         assert_one_line(e)
         return "refused"
     assert_sendable(plan)
@@ -399,7 +398,7 @@ def test_generated_bad_plans_are_refused_in_one_line_or_accepted_as_sendable(tmp
         path.write_bytes(data)
         procs.append((label, path, data, start(path, tmp_path, no_sitl[0], "--own-sitl")))
     for label, path, data, proc in procs:
-        with pytest.raises(run_mission.PlanError) as e:
-            run_mission.read_plan(data)
+        with pytest.raises(planfile.PlanError) as e:
+            planfile.read_plan(data)
         assert refused(proc, path) == str(e.value), label
     assert not no_sitl[1].exists() and not (tmp_path / "runs").exists()

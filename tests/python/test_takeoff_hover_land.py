@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl import Sitl, rms
+from kestrel_tools.harness import Sitl, rms
 
 NAN = float("nan")
 ARM, TAKEOFF, LAND = 400, 22, 21

@@ -3,7 +3,7 @@ rate other than 250 Hz, and a free-running plant on the wall clock: all take off
 
 import pytest
 
-from sitl import Sitl
+from kestrel_tools.harness import Sitl
 
 NAN = float("nan")
 

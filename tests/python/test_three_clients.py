@@ -7,9 +7,8 @@ import time
 
 import pytest
 
-from conftest import free_port
-from flight import ARM, LAND, NAN, TAKEOFF
-from sitl import ACCEPTED, IN_AIR, WALL_FACTOR, Client, Sitl, client
+from kestrel_tools.harness import ACCEPTED, IN_AIR, WALL_FACTOR, Client, Sitl, client, free_port
+from kestrel_tools.harness.flight import ARM, LAND, NAN, TAKEOFF
 
 CAPABILITIES = 520
 

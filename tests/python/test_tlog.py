@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from flight import ARM
-from sitl import ACCEPTED, Sitl, has_flag
+from kestrel_tools.harness import ACCEPTED, Sitl, has_flag
+from kestrel_tools.harness.flight import ARM
 
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
 

@@ -2,7 +2,7 @@
 UNSUPPORTED like any unknown command, and leave the vehicle as it was: the autopilot reads their
 id from the raw frame, since the message does not decode."""
 
-from sitl import ARMED, Sitl
+from kestrel_tools.harness import ARMED, Sitl
 
 UNSUPPORTED = 3
 

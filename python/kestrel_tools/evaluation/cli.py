@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Kestrel's evaluation: the thesis's chapter 4 flown on the two-process SITL.
 
 Each scenario (S1 initial condition, S2 velocity and rate steps, S3 side jerks along −X and the
@@ -7,16 +6,16 @@ vertical, S4 5 m/s wind with turbulence, S5 takeoff-hover-land, S6 the 20 m squa
 a fixed seed, for the PID cascade and the LQ-servo, on ground truth (`--truth`) and on the
 estimator. Tables (Markdown, beside the thesis's settling times) and plots (PNG) land in --out.
 
-  .venv/bin/python tools/evaluate.py                       # everything, results/
-  .venv/bin/python tools/evaluate.py --scenarios S1 --sources truth --no-s7
-  .venv/bin/python tools/evaluate.py --campaign 20         # 20 seeds × random mismatch
-  .venv/bin/python tools/evaluate.py --campaign 200 --dask tcp://scheduler:8786
+  kestrel-evaluate                       # everything, results/
+  kestrel-evaluate --scenarios S1 --sources truth --no-s7
+  kestrel-evaluate --campaign 20         # 20 seeds × random mismatch
+  kestrel-evaluate --campaign 200 --dask tcp://scheduler:8786
 
 Flights are independent process pairs on distinct --instance numbers and free ports, run as
 dask.distributed tasks: on a LocalCluster of --workers processes (default: the cores), or on
 an existing cluster with --dask ADDRESS (its workers need this checkout, built, at the same
-path). Needs `cargo build --release --workspace` and the packages of
-tests/python/requirements.txt. docs/EVALUATION.md says what each figure means.
+path). Needs `cargo build --release --workspace` (the binaries found as kestrel_tools.binaries
+says) and this package's dependencies. docs/EVALUATION.md says what each figure means.
 """
 
 import argparse
@@ -28,18 +27,25 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from .. import binaries
+from . import report, scenarios
+from .flight import fly
 
-from evaluation import report, scenarios  # noqa: E402
-from evaluation.flight import fly  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
+PROG = "kestrel-evaluate"
 ALL = ("S1", "S2", "S3x", "S3z", "S4", "S5", "S6")
 
 
+def default_out():
+    """results/ of the checkout (an editable install), else of the current folder."""
+    root = binaries.checkout()
+    return (root / "results") if root is not None else Path("results")
+
+
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default=str(ROOT / "results"), help="results folder (default: results/)")
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default=str(default_out()), help="results folder (default: results/ of the Kestrel "
+                   "checkout this package is installed from, else of the current folder)")
     p.add_argument("--scenarios", default=",".join(ALL), help=f"comma-separated, of {', '.join(ALL)}, S7")
     p.add_argument("--controllers", default="pid,lqr")
     p.add_argument("--sources", default="truth,estimator", help="truth (--truth) and/or estimator")
@@ -253,9 +259,10 @@ def main(argv=None):
     sources = tuple(args.sources.split(","))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for b in ("kestrel", "firmware-sim"):
-        if not (ROOT / "target" / "release" / b).exists():
-            sys.exit(f"target/release/{b} missing: cargo build --release --workspace")
+    try:
+        binaries.sitl()
+    except binaries.BinaryNotFound as e:
+        sys.exit(f"{PROG}: {e}")
     header = (f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} on {machine()}; "
               f"`kestrel sitl --speed max` in lockstep, seed {args.seed}.")
     client, cluster = make_client(args)
@@ -304,7 +311,3 @@ def main(argv=None):
         if cluster is not None:
             cluster.close()
     return 0 if all(r.get("ok") for r in results) else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,8 +1,7 @@
-#!/usr/bin/env python3
 """Benchmark of the ground-station links under a flood (a benchmark, not a test: issue 9's
 "Performance" figures for the README).
 
-Each phase starts its own `target/release/kestrel sitl --speed 1 --instance N` (a random free
+Each phase starts its own `kestrel sitl --speed 1 --instance N` (a random free
 instance, its own temporary folder and --log-dir; killed at the end whatever happens) and
 connects three clients, each sending a GCS heartbeat at 1 Hz:
 
@@ -32,8 +31,8 @@ Phases are interleaved ABBA (quiet, flood, flood, quiet, ...) so the machine's l
 alike; the load average is printed with each phase. `--runs` repetitions (default 3); the table
 gives the medians and the flood/quiet ratio.
 
-Usage: .venv/bin/python tools/bench_gcs_flood.py [--runs 3] [--seconds 20] [--json FILE]
-Needs `cargo build --release --workspace` and pymavlink, numpy (tests/python/requirements.txt).
+Usage: kestrel-bench gcs-flood [--runs 3] [--seconds 20] [--json FILE]
+Needs `cargo build --release --workspace` (the kestrel found as kestrel_tools.binaries says).
 """
 
 import argparse
@@ -54,14 +53,13 @@ import time
 import warnings
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
-from host import child_pids, cpu_seconds, status_kib, threads_cpu, threads_percent  # noqa: E402
+from .. import binaries
+from ..host import child_pids, cpu_seconds, status_kib, threads_cpu, threads_percent
 
-ROOT = Path(__file__).resolve().parents[1]
-KESTREL = ROOT / "target" / "release" / "kestrel"
+KESTREL = None  # binaries.sitl(), set by main
 LOOP_HZ = 250.0
 PAGE_KIB = os.sysconf("SC_PAGE_SIZE") // 1024
 
@@ -779,17 +777,20 @@ def report(results, args):
     return "\n".join(lines), table, verdicts
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def main(argv=None):
+    global KESTREL
+    ap = argparse.ArgumentParser(prog="kestrel-bench gcs-flood", description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=3, help="repetitions of each phase (median)")
     ap.add_argument("--seconds", type=float, default=20.0, help="measurement window, wall seconds")
     ap.add_argument("--warmup", type=float, default=5.0, help="seconds after connecting before the window")
     ap.add_argument("--rate", type=float, default=10000.0, help="flood rate, messages/s")
     ap.add_argument("--json", type=Path, help="write every figure here")
     ap.add_argument("--keep", action="store_true", help="keep each phase's folder (console, tlog)")
-    args = ap.parse_args()
-    if not KESTREL.exists():
-        sys.exit(f"{KESTREL} not found: cargo build --release --workspace")
+    args = ap.parse_args(argv)
+    try:
+        KESTREL = binaries.sitl()
+    except binaries.BinaryNotFound as e:
+        sys.exit(f"kestrel-bench gcs-flood: {e}")
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
@@ -852,7 +853,3 @@ def main():
                                          "cpus": os.cpu_count(), "table": table,
                                          "bounds_hold": ok, "runs": results}, indent=1))
         print(f"figures: {args.json}")
-
-
-if __name__ == "__main__":
-    main()

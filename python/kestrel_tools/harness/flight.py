@@ -1,16 +1,12 @@
-"""What several client tests share: MAVLink numbers, positions in metres from a geodetic point,
-the offboard and joystick streams, and a takeoff to a height."""
-
-import math
+"""What several clients share: MAVLink command, frame and type-mask numbers, the vehicle's home and
+position now, the offboard and joystick streams, and a takeoff to a height. (Positions in metres
+from a geodetic point: kestrel_tools.geodesy.)"""
 
 from pymavlink import mavutil
 
-from sitl import ACCEPTED, IN_AIR
+from .mavlink import ACCEPTED, IN_AIR
 
 NAN = float("nan")
-# WGS-84, as the plant and the autopilot (src/model/geodesy.rs)
-WGS84_A, WGS84_E2 = 6378137.0, 6.69437999014e-3
-
 # commands
 ARM, TAKEOFF, LAND, RTL, SET_MODE, REPOSITION, CHANGE_SPEED = 400, 22, 21, 20, 176, 192, 178
 SET_HOME, GET_HOME, MISSION_START, REQUEST_MESSAGE, SET_INTERVAL, CAPABILITIES = 179, 410, 300, 512, 511, 520
@@ -22,29 +18,6 @@ FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT, FRAME_LOCAL_NED = 0, 
 IGNORE_POS, IGNORE_VEL, IGNORE_ACC, IGNORE_YAW, IGNORE_YAW_RATE = 0x7, 0x38, 0x1C0, 0x400, 0x800
 POSITION_ONLY = IGNORE_VEL | IGNORE_ACC | IGNORE_YAW_RATE  # position and yaw
 VELOCITY_ONLY = IGNORE_POS | IGNORE_ACC | IGNORE_YAW  # velocity and yaw rate
-
-
-def radii(lat_deg):
-    """The WGS-84 meridian and prime-vertical radii at `lat_deg`, m: the tangent plane the plant's
-    truth and the autopilot's NED frame are on (src/model/geodesy.rs)."""
-    s = math.sin(math.radians(lat_deg))
-    w = 1.0 - WGS84_E2 * s * s
-    return WGS84_A * (1.0 - WGS84_E2) / w ** 1.5, WGS84_A / math.sqrt(w)
-
-
-def offset(lat_deg, lon_deg, north_m, east_m):
-    """The point `north_m`, `east_m` from (lat, lon), degrees, on the tangent plane at (lat, lon)."""
-    meridian, prime_vertical = radii(lat_deg)
-    lat = lat_deg + math.degrees(north_m / meridian)
-    lon = lon_deg + math.degrees(east_m / (prime_vertical * math.cos(math.radians(lat_deg))))
-    return lat, lon
-
-
-def ne_between(lat0, lon0, lat1, lon1):
-    """(north, east) metres from point 0 to point 1, degrees, on the tangent plane at point 0."""
-    meridian, prime_vertical = radii(lat0)
-    return (math.radians(lat1 - lat0) * meridian,
-            math.radians(lon1 - lon0) * prime_vertical * math.cos(math.radians(lat0)))
 
 
 def home(c):

@@ -9,8 +9,10 @@ is the thesis's initial-condition response about the hover point the autopilot h
 """
 
 from dataclasses import dataclass, field
+from importlib import resources
 import itertools
 import random
+from pathlib import PurePosixPath
 
 # When the studied event happens, simulated s: ready to arm takes about 17 s (the estimator
 # converging on the ground), the takeoff to 8 m about 4 s, then 20 s of hover settle it.
@@ -122,6 +124,12 @@ SQUARE_PLAN = "tools/missions/square.plan"
 # the square's 20 m sides, its 10 m altitude and its 5 m/s (MPC_XY_CRUISE) legs
 SQUARE_SIDE_M = 20.0
 SQUARE_ALT_M = 10.0
+
+
+def plan_path(scenario):
+    """The plan file a mission scenario flies, as this package holds it (its missions/ folder: a
+    link to the repository's tools/missions, so an installed package has it too)."""
+    return resources.files(__package__) / "missions" / PurePosixPath(scenario.plan).name
 
 
 def s6_square():

@@ -1,66 +1,32 @@
 """One flight of the evaluation: `kestrel sitl --speed max` in lockstep, flown by a pymavlink
-ground station with the harness of tests/python/sitl.py (every wait bounded in simulated and in
+ground station with the harness (kestrel_tools.harness: every wait bounded in simulated and in
 wall time; commands resent as ground stations resend them; the process group killed at the end
 whatever happens), then measured from the plant's truth log.
 
 The flight starts held (`--start-held`) and is driven by the simulation hold (KES_CMD_SIM_HOLD,
-as tools/run_mission.py drives it): parameters, arming, takeoff and landing are sent while the
+as the mission runner drives it): parameters, arming, takeoff and landing are sent while the
 simulation stands at a sample and apply at exactly that sample, so a job gives the same truth
 log bytes on every run, however loaded the machine."""
 
 import contextlib
 import io
 import math
-import os
 import struct
-import sys
 import time
 import traceback
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "tests" / "python"))
-sys.path.insert(0, str(ROOT / "tools"))  # run_mission: the mission runner's plan reading, upload and legs
-os.environ.setdefault("MAVLINK20", "1")
-
-import run_mission as rm  # noqa: E402
-from conftest import Process  # noqa: E402
-from sitl import Sitl  # noqa: E402
-
-from . import metrics  # noqa: E402
-from .scenarios import NOMINAL, vehicle_toml  # noqa: E402
+from ..harness import Sitl, Spawner, hold
+from ..mission import flying, planfile  # the mission runner's plan reading, upload and legs
+from . import metrics
+from .scenarios import NOMINAL, plan_path, vehicle_toml
 
 NAN = float("nan")
 ARM, TAKEOFF, LAND = 400, 22, 21
 SETTLE_BEFORE_EVENT_S = 15.0  # the takeoff must have this long to settle before the event
 PLOT_RATE_HZ = 50.0  # the time series kept in the result, for plots
-
-
-class Spawner:
-    """What tests/python/conftest.py's `spawn` fixture is, outside pytest: processes started in
-    their own group with PR_SET_PDEATHSIG, stopped (SIGINT, then SIGKILL) by close()."""
-
-    def __init__(self, directory):
-        self.directory = Path(directory)
-        self.started, self.finalizers = [], []
-
-    def __call__(self, args, name="proc", **kwargs):
-        """As the fixture: keywords (cwd, ...) go to the Process."""
-        p = Process(args, self.directory / f"{name}.log", **kwargs)
-        self.started.append(p)
-        return p
-
-    def on_teardown(self, f):
-        self.finalizers.append(f)
-
-    def close(self):
-        for f in reversed(self.finalizers):
-            with contextlib.suppress(Exception):
-                f()
-        for p in self.started:
-            p.stop()
 
 
 class EventTooEarly(RuntimeError):
@@ -130,7 +96,7 @@ def _fly_once(job, run_dir, instance, pin):
             # beats on the wall clock, as a ground station's: they must not (and do not) change the flight
             sitl.heartbeat_wall_s = 1.0
             sitl.wait_heartbeat()
-            held = rm.sim_hold(sitl, 0.0)  # --start-held: held at the second sample
+            held = hold.sim_hold(sitl, 0.0)  # --start-held: held at the second sample
             assert sitl.set_param("MIS_TAKEOFF_ALT", sc.takeoff_alt).param_value == sc.takeoff_alt
             assert sitl.set_param("COM_DISARM_PRFLT", 0.0).param_value == 0.0
             for name, value in job.params:
@@ -151,7 +117,7 @@ def _fly_once(job, run_dir, instance, pin):
         # the autopilot's log has each item's simulated time exactly; the client's clock lags
         # the simulation at --speed max
         log = run_dir / "sitl.log"
-        exact = rm.logged_reached(log.read_text(errors="replace")) if log.exists() else []
+        exact = flying.logged_reached(log.read_text(errors="replace")) if log.exists() else []
         if exact:
             mission["reached"] = exact
         out = {"t_ack": mission["t0"], "t_land": mission["t_end"], "statustexts": texts[-20:],
@@ -181,7 +147,7 @@ def _fly_once(job, run_dir, instance, pin):
 
 def _step(sitl):
     """Moves a held simulation on to the k-th next chance (a hold every HOLD_STEP_S s)."""
-    return lambda k: rm.sim_hold(sitl, k * rm.HOLD_STEP_S, sim_s=rm.HOLD_STEP_S)
+    return lambda k: hold.sim_hold(sitl, k * hold.HOLD_STEP_S, sim_s=hold.HOLD_STEP_S)
 
 
 def _fly_takeoff_and_event(sitl, sc, held):
@@ -192,22 +158,22 @@ def _fly_takeoff_and_event(sitl, sc, held):
     step, k = _step(sitl), 0
     while sitl.command(ARM, 1) != 0:
         k += 1
-        if k * rm.HOLD_STEP_S > rm.READY_LIMIT_S:
-            raise RuntimeError(f"not ready to arm within {rm.READY_LIMIT_S:g} s: " + "; ".join(sitl.texts[-3:]))
+        if k * hold.HOLD_STEP_S > hold.READY_LIMIT_S:
+            raise RuntimeError(f"not ready to arm within {hold.READY_LIMIT_S:g} s: " + "; ".join(sitl.texts[-3:]))
         held = step(k)
     assert sitl.command(TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN) == 0, "takeoff refused"
     t_ack = held
     t_land = math.nan
     if sc.kind == "flight":
-        t_land = rm.sim_hold(sitl, t_ack + 36.0, sim_s=36.0)
+        t_land = hold.sim_hold(sitl, t_ack + 36.0, sim_s=36.0)
         assert sitl.command(LAND) == 0, "land refused"
-        end = rm.sim_hold(sitl, t_land + 40.0, rm.HOLD_ON_DISARMED, sim_s=40.0)
+        end = hold.sim_hold(sitl, t_land + 40.0, hold.HOLD_ON_DISARMED, sim_s=40.0)
         if end >= t_land + 40.0 - 1e-3:
             raise RuntimeError("not disarmed within 40 s of the landing: " + "; ".join(sitl.texts[-3:]))
     else:
         if t_ack + SETTLE_BEFORE_EVENT_S > sc.event_time:
             raise EventTooEarly(f"takeoff at {t_ack:.2f} s: too late for the event at {sc.event_time:g} s")
-        rm.sim_hold(sitl, -1.0)  # run free: the plant's --duration ends both processes
+        hold.sim_hold(sitl, -1.0)  # run free: the plant's --duration ends both processes
         # wait for that, bounded in wall time (the truth log then says whether the whole
         # record was flown)
         deadline = time.monotonic() + sitl.wall_bound(sc.duration - t_ack + 5.0)
@@ -221,14 +187,14 @@ def _fly_takeoff_and_event(sitl, sc, held):
 
 
 def _fly_mission(sitl, sc, held):
-    """S6, from a hold, as tools/run_mission.py flies its own SITL (`fly_held`). Returns the plan,
+    """S6, from a hold, as the mission runner flies its own SITL (`fly_held`). Returns the plan,
     the (seq, simulated s) of each MISSION_ITEM_REACHED, the arming and end times and the
     battery's charge drawn."""
-    plan, _ = rm.shifted(rm.load(ROOT / sc.plan), rm.PLANT_HOME)
-    flown = rm.fly_held(sitl, plan, held)
+    plan, _ = planfile.shifted(planfile.load(plan_path(sc)), planfile.PLANT_HOME)
+    flown = flying.fly_held(sitl, plan, held)
     b0, b1 = flown["battery"]
     volts = [v / 1000.0 for b in (b0, b1) for v in b.voltages[:1] if 0 < v < 65535]
     mah = b1.current_consumed - max(b0.current_consumed, 0) if b1.current_consumed >= 0 else math.nan
     return {"plan": plan, "reached": flown["reached"], "t0": flown["t0"], "t_end": flown["t_end"], "mAh": float(mah),
             "volts": sum(volts) / len(volts) if volts else math.nan,
-            "corners": [k for k, it in enumerate(plan["items"]) if it["command"] == rm.WAYPOINT]}
+            "corners": [k for k, it in enumerate(plan["items"]) if it["command"] == planfile.WAYPOINT]}

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Benchmarks of the whole two-process SITL (a benchmark, not a test: figures for the README).
 
 1. Lockstep real-time factor while hovering at 250 Hz, unpaced (--speed max): median, spread
@@ -10,9 +9,10 @@
 4. Aggregate simulated seconds per wall second with 1, 2 and 4 instances side by side (at
    rest, --speed max, distinct ports).
 
-Usage: .venv/bin/python tools/bench_sitl.py [--runs 10] [--hover S] [--realtime S] [--pin CPU]
+Usage: kestrel-bench sitl [--runs 10] [--hover S] [--realtime S] [--pin CPU]
        [--spin-us US] [--hil-transport udp|shm|udp,shm] [--only lockstep,startup,realtime,instances] [--kestrel PATH]
-Needs `cargo build --release --workspace` and pymavlink (tests/python/requirements.txt).
+Needs `cargo build --release --workspace` (the kestrel found as kestrel_tools.binaries says, or
+--kestrel PATH).
 The machine is described on the first lines (CPUs, load): other work on it moves every figure.
 """
 
@@ -21,17 +21,17 @@ import os
 import re
 import statistics
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from host import child_pids, cpu_seconds, free_port, status_mib, threads_cpu, threads_percent  # noqa: E402
+from .. import binaries
+from ..host import child_pids, cpu_seconds, free_port, status_mib, threads_cpu, threads_percent
 
-ROOT = Path(__file__).resolve().parents[1]
-KESTREL = ROOT / "target" / "release" / "kestrel"
+KESTREL = None  # the kestrel measured: --kestrel, else binaries.sitl() (set by main)
 LOGS = tempfile.mkdtemp(prefix="bench-sitl-")
 
 
@@ -180,9 +180,9 @@ def bench_instances(args, extra):
               f"({sum(sims):.0f} s in {wall:.2f} s, load {load()})")
 
 
-def main():
+def main(argv=None):
     global KESTREL
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(prog="kestrel-bench sitl", description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=10, help="runs of the lockstep and start-up figures")
     ap.add_argument("--hover", type=float, default=60.0, help="simulated seconds of hover measured at --speed max")
     ap.add_argument("--realtime", type=float, default=30.0, help="wall seconds of hover at --speed 1")
@@ -195,9 +195,13 @@ def main():
                     help="kestrel sitl --hil-transport: udp (kestrel's default), shm (shared memory), or "
                          "udp,shm to measure both, one after the other")
     ap.add_argument("--only", default="lockstep,startup,realtime,instances")
-    ap.add_argument("--kestrel", type=Path, default=KESTREL, help="the kestrel to measure (another build: before/after)")
-    args = ap.parse_args()
-    KESTREL = args.kestrel
+    ap.add_argument("--kestrel", type=Path, help="the kestrel to measure (another build: before/after; default: "
+                    "the one kestrel_tools.binaries finds)")
+    args = ap.parse_args(argv)
+    try:
+        KESTREL = args.kestrel or binaries.sitl()
+    except binaries.BinaryNotFound as e:
+        sys.exit(f"kestrel-bench sitl: {e}")
     extra = []
     if args.pin is not None:
         extra += ["--pin", str(args.pin)]
@@ -214,7 +218,3 @@ def main():
             if name in only:
                 bench(args, flags)
     print(f"load at the end {load()}")
-
-
-if __name__ == "__main__":
-    main()

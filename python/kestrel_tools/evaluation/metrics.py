@@ -26,6 +26,9 @@ import math
 
 import numpy as np
 
+from ..mission import measure as mission_measure
+from ..mission.planfile import WAYPOINT
+
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 ANGLES = ("roll", "pitch", "yaw")
 FLOOR = {"x": 0.005, "y": 0.005, "z": 0.005, "roll": 5e-4, "pitch": 5e-4, "yaw": 5e-4}
@@ -268,12 +271,10 @@ def mission(truth, flown):
     """A mission flown (S6; `flown` from flight._fly_mission: the plan, each item's
     MISSION_ITEM_REACHED (seq, simulated s), the arming and end times, the charge drawn): per leg
     the cross-track maximum and RMS of the truth from the planned segment (the mission runner's
-    measure, tools/run_mission.py), the corners reached, the duration from arming to the disarm,
+    measure, kestrel_tools.mission.measure), the corners reached, the duration from arming to the disarm,
     the peak horizontal speed and the height error over the legs, the energy."""
-    import run_mission
-
     plan, reached = flown["plan"], flown["reached"]
-    legs = run_mission.measure(plan, {"reached": reached}, truth)
+    legs = mission_measure.measure(plan, {"reached": reached}, truth)
     t = truth["time_s"]
     seen = {s for s, _ in reached}
     corners = flown["corners"]
@@ -283,7 +284,7 @@ def mission(truth, flown):
     legs_window = (t >= first_leg) & (t <= max(times, default=first_leg))
     i0 = min(int(np.searchsorted(t, flown["t0"])), t.size - 1)
     height = truth["z_m"][i0] - truth["z_m"]
-    alt = [it["z"] for it in plan["items"] if it["command"] == run_mission.WAYPOINT]
+    alt = [it["z"] for it in plan["items"] if it["command"] == WAYPOINT]
     speed = np.hypot(truth["vn_mps"], truth["ve_mps"])
     mah = flown["mAh"]
     return {

@@ -2,14 +2,14 @@
 """S4 split in two: how much of the position-hold error is the estimate's (the GPS receiver's drift
 since takeoff) and how much the controller's.
 
-    .venv/bin/python tools/evaluation/gps_drift.py --controller pid --seeds 1,2,3
-    .venv/bin/python tools/evaluation/gps_drift.py --campaign-draws 8 [--mismatch]
+    kestrel-gps-drift --controller pid --seeds 1,2,3
+    kestrel-gps-drift --campaign-draws 8 [--mismatch]
 
 Each seed flies S4 (5 m/s wind, Dryden turbulence, the plant's default receiver GPS error) on the
 estimator at `--speed 20`, where the telemetry is not decimated much, with LOCAL_POSITION_NED (the
 autopilot's estimate) asked at 20 Hz. Over the hold window it prints, per flight, as JSON:
 
-- truth_rms_from_takeoff: S4's figure (tools/evaluation/metrics.hold), the truth's horizontal RMS
+- truth_rms_from_takeoff: S4's figure (kestrel_tools.evaluation.metrics.hold), the truth's horizontal RMS
   distance from where it lifted off;
 - est_drift_rms: the RMS change of the estimate's error (estimate − truth) since liftoff: where the
   estimate's frame has moved to under the vehicle;
@@ -18,7 +18,7 @@ autopilot's estimate) asked at 20 Hz. Over the hold window it prints, per flight
 - spread_rms: the truth's spread about its own mean point over the window.
 
 When truth_rms_from_takeoff ≈ est_drift_rms and est_vs_setpoint_rms is small, the hold error is the
-estimate's. `--campaign-draws N` flies the seeds of evaluate.py's `--campaign N` draws (nominal
+estimate's. `--campaign-draws N` flies the seeds of `kestrel-evaluate --campaign N`'s draws (nominal
 plant; with `--mismatch`, each draw's plant mismatch too).
 """
 
@@ -32,10 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from evaluation import metrics, scenarios  # noqa: E402
-from evaluation.flight import ARM, NAN, TAKEOFF, Sitl, Spawner  # noqa: E402
+from ..harness import Sitl, Spawner
+from . import metrics, scenarios
+from .flight import ARM, NAN, TAKEOFF
 
 SET_MESSAGE_INTERVAL, LOCAL_POSITION_NED = 511, 32
 
@@ -92,10 +91,10 @@ def fly(controller, seed, out, instance, mismatch=None, speed="20"):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="kestrel-gps-drift", description=__doc__.split("\n\n")[0])
     p.add_argument("--controller", default="pid", choices=("pid", "lqr"))
     p.add_argument("--seeds", default="1", help="comma-separated plant seeds")
-    p.add_argument("--campaign-draws", type=int, metavar="N", help="the seeds of evaluate.py --campaign N (seed 1)")
+    p.add_argument("--campaign-draws", type=int, metavar="N", help="the seeds of kestrel-evaluate --campaign N (seed 1)")
     p.add_argument("--mismatch", action="store_true", help="with --campaign-draws: each draw's plant mismatch too")
     p.add_argument("--out", default="results/gps_drift")
     args = p.parse_args(argv)

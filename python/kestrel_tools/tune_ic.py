@@ -1,19 +1,23 @@
-#!/usr/bin/env python3
 """Random search over controller gains on the thesis's initial-condition study (the way the
 default PID gains and LQR weights were found). Prints every improvement of the worst settling
 time relative to its requirement (< 1 passes all).
 
 Usage: cargo build --release -p firmware-sim --example initial_condition
-       python3 tools/tune_initial_condition.py pid|lqr [SAMPLES] [SEED]
+       kestrel-tune-ic pid|lqr [SAMPLES] [SEED]
+
+The example is found as kestrel_tools.binaries says (KESTREL_BIN_DIR/examples/, the checkout's
+target/release/examples/).
 """
 
 import random
 import re
 import subprocess
 import sys
-from pathlib import Path
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "target" / "release" / "examples" / "initial_condition"
+from . import binaries
+
+EXAMPLE = "examples/initial_condition"
+PROG = "kestrel-tune-ic"
 
 SPACES = {
     "lqr": lambda r: {
@@ -34,15 +38,25 @@ LIMITS = {
 }
 
 
-def main():
-    kind = sys.argv[1]
-    samples = int(sys.argv[2]) if len(sys.argv) > 2 else 500
-    r = random.Random(int(sys.argv[3]) if len(sys.argv) > 3 else 1)
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] not in SPACES:
+        print(__doc__.split("\n\n")[0] + "\n\nusage: " + PROG + " pid|lqr [SAMPLES] [SEED]",
+              file=sys.stdout if argv[:1] in (["-h"], ["--help"]) else sys.stderr)
+        return 0 if argv[:1] in (["-h"], ["--help"]) else 2
+    kind = argv[0]
+    samples = int(argv[1]) if len(argv) > 1 else 500
+    r = random.Random(int(argv[2]) if len(argv) > 2 else 1)
+    try:
+        example = binaries.find(EXAMPLE)
+    except binaries.BinaryNotFound as e:
+        print(f"{PROG}: {e}", file=sys.stderr)
+        return 2
     best = float("inf")
     for _ in range(samples):
         params = SPACES[kind](r)
         args = [f"{k}={v:.4g}" for k, v in params.items()]
-        out = subprocess.run([EXAMPLE, *args], capture_output=True, text=True).stdout
+        out = subprocess.run([example, *args], capture_output=True, text=True).stdout
         times = {k: float(v) for k, v in re.findall(r"(x|y|z|roll|pitch|yaw) ([0-9.]+)", out)}
         if len(times) < 6:
             continue
@@ -53,4 +67,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Benchmarks behind docs/EVALUATION.md (figures, never asserted by a test):
 
 1. the plant alone: RK4 steps per second (`cargo bench -p firmware-sim --bench physics`);
@@ -10,7 +9,7 @@
 4. campaigns: flights per minute (S1 on ground truth, 75 s simulated each, process start to
    truth-log metrics) on a LocalCluster of 1 worker and of every core.
 
-  .venv/bin/python tools/bench_evaluation.py [--repeat 3] [--hover 40] [--flights 8] [--skip-physics]
+  kestrel-bench evaluation [--repeat 3] [--hover 40] [--flights 8] [--skip-physics]
       [--hil-transport udp|shm] [--skip-campaign]
 
 Prints the machine and its load average with the figures: on a shared machine they vary with
@@ -28,19 +27,21 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from .. import binaries
+from ..evaluation import cli as evaluate
+from ..evaluation import scenarios
+from ..harness import Sitl, Spawner
+from ..host import child_pids, cpu_seconds, status_mib
 
-from evaluation import flight, scenarios  # noqa: E402
-from host import child_pids, cpu_seconds, status_mib  # noqa: E402
-from evaluation.flight import Sitl, Spawner  # noqa: E402
-import evaluate  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
 NAN = float("nan")
 
 
 def physics():
-    out = subprocess.run(["cargo", "bench", "-q", "-p", "firmware-sim", "--bench", "physics"], cwd=ROOT,
+    root = binaries.checkout()
+    if root is None:
+        sys.exit("kestrel-bench evaluation: the plant's benchmark (cargo bench) needs the Kestrel checkout, and this "
+                 "package is not installed from one: pass --skip-physics")
+    out = subprocess.run(["cargo", "bench", "-q", "-p", "firmware-sim", "--bench", "physics"], cwd=root,
                          capture_output=True, text=True, timeout=600)
     return (out.stdout + out.stderr).strip().splitlines()[-3:]
 
@@ -123,8 +124,8 @@ def campaign_rate(workers, flights):
     return flights / wall * 60.0, bad
 
 
-def main():
-    p = argparse.ArgumentParser()
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="kestrel-bench evaluation", description=__doc__.split("\n\n")[0])
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--hover", type=float, default=40.0, help="simulated seconds of hover per run")
     p.add_argument("--flights", type=int, default=8, help="flights per campaign measurement")
@@ -133,7 +134,11 @@ def main():
     p.add_argument("--hil-transport", choices=["udp", "shm"], default="udp",
                    help="kestrel sitl --hil-transport: loopback UDP (the default) or shared memory")
     p.add_argument("--skip-campaign", action="store_true")
-    a = p.parse_args()
+    a = p.parse_args(argv)
+    try:
+        binaries.sitl()
+    except binaries.BinaryNotFound as e:
+        sys.exit(f"kestrel-bench evaluation: {e}")
     extra = ["--hil-transport", a.hil_transport]
     print(evaluate.machine(), f"HIL link: {a.hil_transport}")
     if not a.skip_physics:
@@ -156,7 +161,3 @@ def main():
               f"{', failed: ' + ', '.join(bad) if bad else ''})")
     load = os.getloadavg()
     print(f"load average at the end {load[0]:.2f}")
-
-
-if __name__ == "__main__":
-    main()
