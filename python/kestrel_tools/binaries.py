@@ -50,12 +50,13 @@ def find(name: str) -> Path:
         path = root / "target" / "release" / name
         if path.is_file() and os.access(path, os.X_OK):
             return path
-    found = shutil.which(name) if "/" not in name else None
+    on_path = "/" not in name  # a binary of a subfolder (examples/...) is no command on PATH
+    found = shutil.which(name) if on_path else None
     if found:
         return Path(found)
     where = (f"{root / 'target' / 'release'} (build it: {_build(name)} in {root})"
              if root is not None else "this package's folder is no Kestrel checkout")
-    raise BinaryNotFound(f"{name} not found: not in {where}, nor on PATH; "
+    raise BinaryNotFound(f"{name} not found: not in {where}{', nor on PATH' if on_path else ''}; "
                          f"set {ENV} to the folder of the built binaries")
 
 

@@ -5,7 +5,7 @@ package's (kestrel_tools.harness), imported as any user imports it."""
 import pytest
 
 from kestrel_tools.harness import Process
-from kestrel_tools.harness import client as harness_client
+from kestrel_tools.harness import mavclient as harness_client
 
 
 @pytest.fixture

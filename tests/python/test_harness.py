@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from kestrel_tools.harness import client as harness  # its session-wide RESENDS
+from kestrel_tools.harness import mavclient as harness  # its session-wide RESENDS
 from kestrel_tools.harness import RCVBUF, Sitl, bound_udp_socket
 
 ARM, REQUEST_MESSAGE, AUTOPILOT_VERSION = 400, 512, 148

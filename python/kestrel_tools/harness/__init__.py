@@ -2,11 +2,11 @@
 evaluation): `kestrel sitl` on free ports, waits bounded in simulated and in wall time, commands
 and parameters resent until answered, processes that always get stopped.
 
-The names most used are here; the rooms: mavlink (numbers, modes), client (the ground station's
+The names most used are here; the rooms: mavlink (numbers, modes), mavclient (the ground station's
 waits and commands), sitl (starting one), process (child processes), sockets (loopback ports),
 hold (the simulation hold), flight (takeoff, offboard and joystick streams)."""
 
-from .client import ATTEMPTS, RCVBUF, RESEND_WALL_S, WALL_FACTOR, Client, client, tcp_client
+from .mavclient import ATTEMPTS, RCVBUF, RESEND_WALL_S, WALL_FACTOR, Client, client, tcp_client
 from .mavlink import (ACCEPTED, ARMED, CLOCKED, DENIED, FAILED, IN_AIR, LANDING, MODES, ON_GROUND, PREARM_CHECK,
                       TAKING_OFF, TEMPORARILY_REJECTED, UNSUPPORTED, custom_mode, int32, mode_name, protocol_version)
 from .process import Process, Spawner

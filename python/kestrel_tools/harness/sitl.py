@@ -9,7 +9,7 @@ import re
 import subprocess
 
 from ..binaries import find as binary
-from .client import Client, client, tcp_client
+from .mavclient import Client, client, tcp_client
 from .sockets import bound_udp_socket, free_port, set_rcvbuf
 
 
