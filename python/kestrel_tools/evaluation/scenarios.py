@@ -2,7 +2,7 @@
 
 Every scenario is flown the same way on the two-process SITL (`kestrel sitl --speed max`): the
 vehicle starts on the ground, a ground station arms it and takes off to the hover height
-(MAVLink, as tests/python/sitl.py does), and the scenario's event comes at a fixed simulated time
+(MAVLink, as kestrel_tools.harness does), and the scenario's event comes at a fixed simulated time
 (EVENT_TIME), well after the takeoff has settled. The thesis's studies start in the air; S1 poses
 its initial state to the hovering autopilot with the plant's `set_state` event, so the response
 is the thesis's initial-condition response about the hover point the autopilot holds.

@@ -38,8 +38,8 @@ def tcp_server_flag():
 
 
 def takes_keyword(f, name) -> bool:
-    """Whether f accepts the keyword `name` (tools/evaluation's Spawner stands in for the spawn
-    fixture, with fewer keywords)."""
+    """Whether f accepts the keyword `name` (harness.process.Spawner stands in for the tests'
+    spawn fixture, with fewer keywords)."""
     import inspect
     try:
         params = inspect.signature(f).parameters
