@@ -1,0 +1,168 @@
+//! The flags both commands share (the autopilot's), the ports an instance adds to, and the
+//! checks the autopilot's own do not make.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::Args;
+
+/// The autopilot's flags, which both commands share (global: before or after the command).
+#[derive(Args, Debug, Clone)]
+pub struct AutopilotArgs {
+    /// Instance i: adds i to the HIL, API, local GCS and TCP ports and to the system id
+    /// (i + 1): 0-253; up to 46125 (19410+i, the highest port, is then 65535) with --sysid or
+    /// MAV_SYS_ID from --params.
+    #[arg(
+        long,
+        default_value_t = 0,
+        global = true,
+        allow_negative_numbers = true
+    )]
+    pub instance: u16,
+    /// MAVLink system id (1-254); default: MAV_SYS_ID from --params, else instance + 1.
+    #[arg(long, value_name = "ID", global = true, allow_negative_numbers = true)]
+    pub sysid: Option<u8>,
+    /// The simulator's HIL address (default 127.0.0.1:4560+i).
+    #[arg(long, value_name = "ADDR", global = true)]
+    pub hil: Option<SocketAddr>,
+    /// Connect to the simulator over TCP, as PX4 does, instead of UDP.
+    #[arg(long, global = true)]
+    pub tcp: bool,
+    /// Where the GCS stream goes (QGroundControl's port).
+    #[arg(
+        long,
+        default_value = "127.0.0.1:14550",
+        value_name = "ADDR",
+        global = true
+    )]
+    pub gcs: SocketAddr,
+    /// Where the API/offboard stream goes (default 127.0.0.1:14540+i, MAVSDK's port).
+    #[arg(long, value_name = "ADDR", global = true)]
+    pub api: Option<SocketAddr>,
+    /// Local address of the GCS link (default 127.0.0.1:18570+i).
+    #[arg(long, value_name = "ADDR", global = true)]
+    pub gcs_bind: Option<SocketAddr>,
+    /// Local address of the API link (default 127.0.0.1:14580+i).
+    #[arg(long, value_name = "ADDR", global = true)]
+    pub api_bind: Option<SocketAddr>,
+    /// The ground stations' TCP server (QGC, MAVProxy: tcp:127.0.0.1:5760); default
+    /// 127.0.0.1:5760+i, "none" for no TCP link.
+    #[arg(long, value_name = "ADDR|none", global = true)]
+    pub tcp_gcs: Option<String>,
+    /// Where each run's telemetry log of the ground-station links (.tlog) is written.
+    #[arg(long, default_value = "logs", value_name = "DIR", global = true)]
+    pub log_dir: PathBuf,
+    /// Vehicle TOML file (default: the thesis's DraganFlyer); the plant gets the same one.
+    #[arg(long, value_name = "FILE", global = true)]
+    pub vehicle: Option<PathBuf>,
+    /// Parameter file: loaded at start, saved on every accepted change.
+    #[arg(long, value_name = "FILE", global = true)]
+    pub params: Option<PathBuf>,
+    /// Controller (sets KES_CTRL): pid or lqr.
+    #[arg(long, value_name = "pid|lqr", global = true)]
+    pub controller: Option<String>,
+    /// Fly on ground truth instead of the estimator (sets KES_EST_SRC = 1).
+    #[arg(long, global = true)]
+    pub truth: bool,
+    /// Loop rate the LQR is first designed for, Hz (redesigned for the plant's actual rate).
+    #[arg(
+        long,
+        default_value_t = 250.0,
+        value_name = "HZ",
+        global = true,
+        allow_negative_numbers = true
+    )]
+    pub rate: f64,
+    /// Hold the simulation after its first step until a ground station releases it with
+    /// KES_CMD_SIM_HOLD (deterministic scripted runs: nothing moves before the script is ready).
+    #[arg(long, global = true)]
+    pub start_held: bool,
+    /// Unpaced lockstep: how long a receive on the simulator link may busy-poll before it
+    /// blocks, µs (adapted to how soon the answers come, never longer; `sitl` passes it to the
+    /// plant too). Default 0, but 50 over shared memory with `--pin none`; on one CPU it is
+    /// never used (README, Performance).
+    #[arg(long, value_name = "US", global = true, allow_negative_numbers = true)]
+    pub spin_us: Option<u64>,
+    /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+}
+
+/// A default address with the instance added to its port ([`check_args`] keeps it in range).
+pub(crate) fn offset(addr: &str, i: u16) -> SocketAddr {
+    let mut a: SocketAddr = addr.parse().expect("a literal address");
+    a.set_port(a.port().saturating_add(i));
+    a
+}
+
+/// The highest default port an instance adds to: the truth stream's 19410+i (`kestrel sitl`).
+const HIGHEST_PORT_BASE: u16 = 19410;
+/// The highest instance whose ports all fit in a u16 (46125; with --sysid or MAV_SYS_ID from
+/// the parameter file: without them the system id, instance + 1, stops it at 253).
+const MAX_INSTANCE: u16 = u16::MAX - HIGHEST_PORT_BASE;
+
+/// The flags both commands share that the autopilot's own checks ([`build_autopilot`]) do
+/// not see: checked before a socket or a log is opened.
+pub(crate) fn check_args(args: &AutopilotArgs) -> Result<(), String> {
+    if args.instance > MAX_INSTANCE {
+        return Err(format!(
+            "--instance must be at most {MAX_INSTANCE} (its highest port, {HIGHEST_PORT_BASE}+i, \
+             must fit in 65535), got {}",
+            args.instance
+        ));
+    }
+    match args.tcp_gcs.as_deref() {
+        None | Some("none") => {}
+        Some(a) => {
+            a.parse::<SocketAddr>()
+                .map_err(|_| format!("--tcp-gcs must be host:port or none, got {a}"))?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Params;
+    use crate::run::configure::system_id;
+    use clap::Parser;
+
+    /// The autopilot's flags, as the binary parses them.
+    #[derive(Parser, Debug)]
+    struct Cli {
+        #[command(flatten)]
+        autopilot: AutopilotArgs,
+    }
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("kestrel").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn the_instance_keeps_the_system_id_and_the_ports_in_range() {
+        let id = |args: &[&str]| {
+            let cli = parse(args).unwrap();
+            check_args(&cli.autopilot)?;
+            system_id(&cli.autopilot, &Params::default())
+        };
+        assert_eq!(id(&["--instance", "0"]), Ok(1));
+        assert_eq!(id(&["--instance", "253"]), Ok(254));
+        assert!(id(&["--instance", "254"])
+            .unwrap_err()
+            .contains("needs --sysid"));
+        assert_eq!(id(&["--instance", "254", "--sysid", "7"]), Ok(7));
+        assert_eq!(id(&["--instance", "46125", "--sysid", "7"]), Ok(7));
+        assert!(id(&["--instance", "46126", "--sysid", "7"])
+            .unwrap_err()
+            .contains("at most 46125"));
+        // 65535 + 1 wrapped to system id 0 in a release build
+        assert!(id(&["--instance", "65535", "--sysid", "7"]).is_err());
+        assert!(id(&["--instance", "65535"]).is_err());
+        assert_eq!(
+            offset("127.0.0.1:19410", MAX_INSTANCE).port(),
+            u16::MAX,
+            "the highest port fits"
+        );
+    }
+}
