@@ -385,7 +385,7 @@ impl<T: Transport> ControlLoop<T> {
                     continue;
                 }
                 let is_sensor = matches!(d.message, MavMessage::HIL_SENSOR(_));
-                if !self.from_our_plant(from, d.header.system_id, is_sensor) {
+                if !self.sent_by_our_plant(from, d.header.system_id, is_sensor) {
                     continue;
                 }
                 self.on_plant_message(d.message);

@@ -92,7 +92,7 @@ impl<T: Transport> ControlLoop<T> {
     /// Whether a message from `from`, of system `system_id`, is our plant's: the first plant to
     /// send sensors is ours; a second one is refused while ours talks, and taken as a new
     /// simulation once ours has fallen silent.
-    pub(super) fn from_our_plant(
+    pub(super) fn sent_by_our_plant(
         &mut self,
         from: SocketAddr,
         system_id: u32,
