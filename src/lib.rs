@@ -1,8 +1,9 @@
 //! Kestrel: a software-in-the-loop quadrotor autopilot.
 //!
 //! `model` (the seeds' vehicle, frames and equations) and `link::codec` (MAVLink framing) are
-//! shared with the plant, `firmware-sim`. `run` and `sitl` are the `kestrel` binary's two
-//! processes' set-up (its `main.rs` only parses the command line and dispatches).
+//! shared with the plant, `firmware-sim`. `run` (the autopilot process: its flags, wiring and
+//! exit statuses) and `sitl` (the plant found, started and supervised beside it) are the
+//! `kestrel` binary's commands; its `main.rs` only parses the command line and dispatches.
 
 pub mod autopilot;
 pub mod commander;

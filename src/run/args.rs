@@ -101,8 +101,9 @@ const HIGHEST_PORT_BASE: u16 = 19410;
 /// the parameter file: without them the system id, instance + 1, stops it at 253).
 const MAX_INSTANCE: u16 = u16::MAX - HIGHEST_PORT_BASE;
 
-/// The flags both commands share that the autopilot's own checks ([`build_autopilot`]) do
-/// not see: checked before a socket or a log is opened.
+/// The flags both commands share that the autopilot's own checks
+/// ([`build_autopilot`](super::build_autopilot)) do not see: checked before a socket or a log
+/// is opened.
 pub(crate) fn check_args(args: &AutopilotArgs) -> Result<(), String> {
     if args.instance > MAX_INSTANCE {
         return Err(format!(
