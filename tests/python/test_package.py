@@ -1,16 +1,14 @@
 """kestrel_tools is one package a user installs (issue 19, item 2): every module imports without
 pytest or the suite's conftest; its import graph has no circle; no Python file of the repository
 edits the interpreter's module search path; each dependency is declared and pinned; the console
-entry points answer; the binaries are found by the documented rule and a missing one is one line;
-and a fresh venv with `pip install -e .` flies the square plan with `kestrel-mission`."""
+entry points answer; the binaries are found by the documented rule and a missing one is one line.
+A fresh venv's `pip install -e .` flying the square is test_readme.py's (the README's own lines)."""
 
 import ast
-import json
 import os
 import re
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -208,30 +206,3 @@ def test_a_missing_binary_is_one_line_not_a_traceback(tmp_path):
         assert run.returncode != 0, cmd
         assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr, (cmd, run.stderr)
         assert run.stderr.startswith(cmd[0]) and "KESTREL_BIN_DIR" in run.stderr, (cmd, run.stderr)
-
-
-@pytest.mark.timeout(600)
-def test_a_fresh_venv_installs_the_package_and_flies_the_square(tmp_path):
-    """The honest install a user makes (network to the package index allowed): a new venv, `pip
-    install -e` of the checkout with the tested versions as constraints, then the square plan
-    flown by the venv's `kestrel-mission` from the repository's root (--own-sitl: never attach to
-    a SITL someone runs on the default ports). The binaries: KESTREL_BIN_DIR, as the suite's."""
-    venv = tmp_path / "venv"
-    t0 = time.monotonic()
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
-    install = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                              "-c", str(ROOT / "tests" / "python" / "requirements.txt"), "-e", str(ROOT)],
-                             capture_output=True, text=True, timeout=420, env=env)
-    installed_s = time.monotonic() - t0
-    print(f"fresh venv and pip install -e: {installed_s:.1f} s of wall time")
-    assert install.returncode == 0, install.stdout[-3000:] + install.stderr[-3000:]
-    out = tmp_path / "square"
-    t1 = time.monotonic()
-    run = subprocess.run([str(venv / "bin" / "kestrel-mission"), "tools/missions/square.plan", "--speed", "max",
-                          "--own-sitl", "--out", str(out)], capture_output=True, text=True, timeout=150, env=env, cwd=ROOT)
-    print(f"the square flown: {time.monotonic() - t1:.1f} s of wall time")
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    report = json.loads((out / "report.json").read_text())
-    assert report["result"] == "completed" and report["not_reached"] == [], report
-    assert (out / "report.png").stat().st_size > 10_000

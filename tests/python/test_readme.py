@@ -1,16 +1,27 @@
-"""The README's "Flying it" snippet, run as it stands (extracted from README.md) with this venv's
-Python against `kestrel sitl` at ten times real time: it exits 0, and the vehicle climbed, landed
-and disarmed.
+"""Every runnable snippet of README.md, as it stands there (extracted from the file):
 
-The snippet listens on the fixed UDP port 14550, as a newcomer's would: suites running side by
-side take turns on a lock file, and the test refuses to start while anything else listens or
-streams there."""
+- "Flying it": the pymavlink script, with this venv's Python, against `kestrel sitl` at ten
+  times real time: it exits 0, and the vehicle climbed, landed and disarmed;
+- every line of every ```sh block is classified below (run to completion, started and stopped
+  as a long-running job, or skipped with the reason): a line the table does not know, or a
+  classified line the README no longer has, fails the first test;
+- the main job (`cargo run --release -- sitl`) comes up ready to arm and stops cleanly on
+  Ctrl-C; the PX4 recipe's plant comes up with the quad_x vehicle and waits for PX4;
+- the tools' install (a fresh venv, `pip install -e .` from the package index, network allowed),
+  the square flown by `kestrel-mission` and the quick evaluation, in a folder that looks like the
+  repository's root.
+
+The snippets use the fixed UDP port 14550, as a newcomer's would: suites running side by side
+take turns on a lock file, and the tests refuse to start while anything else listens or streams
+there."""
 
 import csv
 import errno
 import fcntl
+import json
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
@@ -117,3 +128,110 @@ def test_readme_snippet_flies_a_circuit_verbatim(spawn, tmp_path):
     assert last["landed"] == 1.0 and abs(last["z_m"] - home) < 0.05, last
     assert max(abs(last[f"rotor{i}_radps"]) for i in range(1, 5)) < 1.0, last
     assert "hard landings 0" in log, log
+
+
+# Every line of the README's ```sh blocks, and what this file does with it.
+MAIN_JOB = "cargo run --release -- sitl"
+PX4_PLANT = "cargo run --release -p firmware-sim -- --tcp --vehicle vehicles/quad_x_1kg.toml"
+TOOLS = [  # run in order, each to exit 0, in a folder that looks like the repository's root
+    "python3 -m venv tools-venv",
+    "tools-venv/bin/pip install -e .",
+    "tools-venv/bin/kestrel-mission tools/missions/square.plan --speed max",
+    "tools-venv/bin/kestrel-evaluate --scenarios S1 --sources truth --no-s7 --out results-S1",
+]
+LONG_RUNNING = {MAIN_JOB: "Ready to arm", PX4_PLANT: "waiting for an autopilot"}  # the line that says it is up
+SKIPPED = {
+    "bash tools/test-all.sh": "the suite itself",
+    "tools-venv/bin/kestrel-evaluate": "the whole evaluation (76 flights, a minute or more): test_evaluate.py flies "
+                                       "its S1 and S6, results/README.md records its last run",
+}
+
+
+def sh_lines():
+    """Every non-blank line of every ```sh block in README.md."""
+    text = (ROOT / "README.md").read_text()
+    return [line for block in re.findall(r"^```sh\n(.*?)^```", text, re.S | re.M)
+            for line in block.splitlines() if line.strip()]
+
+
+def test_every_shell_line_of_the_readme_is_run_or_skipped_with_a_reason():
+    lines = sh_lines()
+    known = set(TOOLS) | set(LONG_RUNNING) | set(SKIPPED)
+    unknown = [line for line in lines if line not in known]
+    assert not unknown, f"README lines this test neither runs nor skips: {unknown}"
+    gone = sorted(known - set(lines))
+    assert not gone, f"lines this test runs that the README no longer has: {gone}"
+    fences = re.findall(r"^```(\w*)$", (ROOT / "README.md").read_text(), re.M)
+    openers = fences[0::2]
+    assert set(openers) <= {"sh", "python", "text"}, f"a README block of another kind: {openers}"
+
+
+def start_and_stop(line, ready, tmp_path, wall_s=600.0):
+    """`line` from the repository's root (a shell, as a user types it), until it prints
+    `ready` (or exits, or `wall_s` of wall time pass: a build may come first); then Ctrl-C. Its
+    whole output and exit status."""
+    out_path = tmp_path / "out.log"
+    with open(out_path, "w") as out:
+        proc = subprocess.Popen(["bash", "-c", f"exec {line}"], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    deadline = time.monotonic() + wall_s * WALL_FACTOR
+    try:
+        while ready not in out_path.read_text() and proc.poll() is None:
+            assert time.monotonic() < deadline, f"{line!r} did not print {ready!r}:\n{out_path.read_text()[-3000:]}"
+            time.sleep(0.2)  # a real-time process: its output is watched on the wall clock
+        assert proc.poll() is None, f"{line!r} exited ({proc.returncode}):\n{out_path.read_text()[-3000:]}"
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in the terminal: the whole foreground group
+        status = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return out_path.read_text(), status
+
+
+@pytest.mark.timeout(LOCK_WAIT_S + 700 * WALL_FACTOR)
+def test_the_main_job_comes_up_ready_to_arm_and_stops_on_ctrl_c(spawn, tmp_path):
+    lock = lock_port(LOCK_WAIT_S)
+    spawn.on_teardown(lock.close)
+    check_port_is_quiet()
+    output, status = start_and_stop(MAIN_JOB, LONG_RUNNING[MAIN_JOB], tmp_path)
+    print(output[-3000:])
+    tlog = re.search(r"telemetry log (\S+\.tlog)", output)
+    assert tlog, output[-3000:]
+    (ROOT / tlog.group(1)).unlink(missing_ok=True)  # the run's own tlog: a test leaves none in the checkout
+    assert status == 0, f"exit status {status}\n{output[-3000:]}"
+    assert "Home set" in output and "firmware-sim summary" in output, output[-3000:]
+
+
+@pytest.mark.timeout(700 * WALL_FACTOR)
+def test_the_px4_recipe_s_plant_flies_the_quad_x_and_waits_for_px4(tmp_path):
+    output, status = start_and_stop(PX4_PLANT, LONG_RUNNING[PX4_PLANT], tmp_path)
+    print(output[-2000:])
+    assert status == 0, f"exit status {status}\n{output[-3000:]}"
+    assert "quad_x" in output and "on TCP 127.0.0.1:4560" in output, output[-3000:]
+
+
+@pytest.mark.timeout(900)
+def test_the_tools_install_alone_and_fly_the_square_and_the_quick_evaluation(tmp_path):
+    """The install a user makes (network to the package index allowed, no pins: what pip picks
+    today), in a folder with the checkout's pyproject.toml, python/ and tools/ (so `.` and the
+    plan's relative path are what they are at the root), the binaries from KESTREL_BIN_DIR."""
+    root = tmp_path / "checkout"
+    root.mkdir()
+    (root / "pyproject.toml").write_text((ROOT / "pyproject.toml").read_text())
+    for name in ("python", "tools"):
+        (root / name).symlink_to(ROOT / name)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep) if not p.startswith(sys.prefix))
+    for line in TOOLS:
+        t0 = time.monotonic()
+        run = subprocess.run(["bash", "-c", line], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+        print(f"{line}: exit {run.returncode} in {time.monotonic() - t0:.1f} s of wall time")
+        assert run.returncode == 0, f"{line}\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}"
+    reports = list((root / "runs").glob("square-*/report.json"))
+    assert len(reports) == 1, list((root / "runs").glob("*"))
+    report = json.loads(reports[0].read_text())
+    assert report["result"] == "completed" and report["not_reached"] == [], report
+    assert (reports[0].parent / "report.png").stat().st_size > 10_000
+    summary = (root / "results-S1" / "evaluation.md").read_text()
+    assert "S1" in summary and "LQ-servo" in summary, summary[:2000]

@@ -257,7 +257,7 @@ def main(argv=None):
             sys.exit(f"unknown scenario {k}: of {', '.join(ALL)}, S7")
     controllers = tuple(args.controllers.split(","))
     sources = tuple(args.sources.split(","))
-    out = Path(args.out)
+    out = Path(args.out).resolve()  # the flights run in folders of their own: a relative --out would name another place
     out.mkdir(parents=True, exist_ok=True)
     try:
         binaries.sitl()
