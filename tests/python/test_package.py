@@ -206,3 +206,14 @@ def test_a_missing_binary_is_one_line_not_a_traceback(tmp_path):
         assert run.returncode != 0, cmd
         assert run.stderr.count("\n") == 1 and "Traceback" not in run.stderr, (cmd, run.stderr)
         assert run.stderr.startswith(cmd[0]) and "KESTREL_BIN_DIR" in run.stderr, (cmd, run.stderr)
+
+
+def test_no_module_of_the_package_holds_more_than_800_lines_of_code():
+    """One concern per room, as for the Rust sources (tests/rooms.rs): blank and comment-only
+    lines not counted."""
+    over = {}
+    for path in (ROOT / "python" / "kestrel_tools").rglob("*.py"):
+        code = [line for line in path.read_text().splitlines() if line.strip() and not line.strip().startswith("#")]
+        if len(code) > 800:
+            over[str(path.relative_to(ROOT))] = len(code)
+    assert not over, over
