@@ -30,6 +30,8 @@ enum Cmd {
     Params,
     /// Print the LQ-servo design (A, B, Q, R, P, K) as JSON.
     Lqr,
+    /// Print the ports of --instance (the port plan, with the flags' addresses) as JSON.
+    Ports,
 }
 
 fn main() -> ExitCode {
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Some(Cmd::Lqr) => build_autopilot(&cli.autopilot)
             .map_err(Failure::Usage)
             .and_then(|(ap, _)| lqr_json(&ap).map_err(Failure::Run)),
+        Some(Cmd::Ports) => kestrel::run::print_ports(&cli.autopilot),
     };
     // 0: a clean stop; 1: a failure while running; 2: a usage error (README, Exit statuses)
     match result {

@@ -196,7 +196,7 @@ fn refused(instance: u16, sysid: Option<u8>, args: &[&str], message: &str) {
 #[test]
 fn a_speed_of_zero_is_refused_before_anything_starts() {
     refused(
-        41101,
+        801,
         Some(200),
         &["--speed", "0", "--duration", "5"],
         "--speed must be a positive number or max, got 0",
@@ -206,7 +206,7 @@ fn a_speed_of_zero_is_refused_before_anything_starts() {
 #[test]
 fn a_negative_speed_is_a_value_refused_not_a_flag_unknown() {
     refused(
-        41102,
+        802,
         Some(200),
         &["--speed", "-1", "--duration", "5"],
         "--speed must be a positive number or max, got -1",
@@ -237,14 +237,14 @@ fn every_bad_speed_and_duration_is_refused_with_its_own_line() {
             "--duration must be a positive number of seconds, got nan",
         ),
     ] {
-        refused(41103, Some(200), &args, message);
+        refused(803, Some(200), &args, message);
     }
 }
 
 #[test]
 fn a_flag_the_plant_refuses_is_a_usage_error_with_the_plant_s_words() {
     refused(
-        41104,
+        804,
         Some(200),
         &["--speed", "max", "--duration", "5", "--", "--no-such-flag"],
         "firmware-sim refused its flags: unexpected argument '--no-such-flag' found",
@@ -255,7 +255,7 @@ fn a_flag_the_plant_refuses_is_a_usage_error_with_the_plant_s_words() {
 fn a_truth_log_that_cannot_be_written_fails_the_run_with_the_plant_s_words() {
     // a folder that is not there: refused by kestrel itself, before anything starts
     refused(
-        41105,
+        805,
         Some(200),
         &[
             "--speed",
@@ -271,7 +271,7 @@ fn a_truth_log_that_cannot_be_written_fails_the_run_with_the_plant_s_words() {
     // a folder where no file can be created (also as root): the plant's own message
     let path = "/proc/kestrel-sitl-exit-truth.csv";
     let (status, stderr, logs) = Sitl::start(
-        41105,
+        805,
         Some(200),
         None,
         &["--speed", "max", "--duration", "5", "--truth-log", path],
@@ -311,12 +311,7 @@ fn children(pid: u32) -> Vec<u32> {
 #[test]
 fn a_plant_killed_in_flight_makes_sitl_fail_naming_the_signal() {
     // paced, for longer than the test: the plant is killed while both run
-    let mut sitl = Sitl::start(
-        41106,
-        Some(200),
-        None,
-        &["--speed", "1", "--duration", "300"],
-    );
+    let mut sitl = Sitl::start(806, Some(200), None, &["--speed", "1", "--duration", "300"]);
     sitl.wait_line("firmware-sim: first answer at", Duration::from_secs(30));
     // the plant: kestrel's child, the one it names
     let plant = children(sitl.child.id())
@@ -372,12 +367,11 @@ fn instances_0_to_253_have_system_ids_1_to_254_and_above_need_a_sysid() {
     let (status, stderr, _) =
         Sitl::start(254, Some(201), None, &["--speed", "max", "--duration", "1"]).exit();
     assert!(status.success(), "{stderr}");
-    // the ports' limit: 19410+i, the highest, must fit in 65535
+    // the port plan's limit: 840 instances, each with ports of its own
     refused(
-        46126,
+        840,
         Some(201),
         &["--speed", "max", "--duration", "1"],
-        "--instance must be at most 46125 (its highest port, 19410+i, must fit in 65535), got \
-         46126",
+        "--instance must be at most 839 (the port plan has 840 ports of each kind), got 840",
     );
 }

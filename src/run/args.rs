@@ -1,5 +1,5 @@
-//! The flags both commands share (the autopilot's), the ports an instance adds to, and the
-//! checks the autopilot's own do not make.
+//! The flags both commands share (the autopilot's), and the checks the autopilot's own do not
+//! make; the ports an instance uses are the port plan's (`ports.rs`).
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -9,9 +9,8 @@ use clap::Args;
 /// The autopilot's flags, which both commands share (global: before or after the command).
 #[derive(Args, Debug, Clone)]
 pub struct AutopilotArgs {
-    /// Instance i: adds i to the HIL, API, local GCS and TCP ports and to the system id
-    /// (i + 1): 0-253; up to 46125 (19410+i, the highest port, is then 65535) with --sysid or
-    /// MAV_SYS_ID from --params.
+    /// Instance i: its ports from the port plan (docs/PORTS-AND-MESSAGES.md) and the system id
+    /// i + 1: 0-253; up to 839 (the plan's last) with --sysid or MAV_SYS_ID from --params.
     #[arg(
         long,
         default_value_t = 0,
@@ -28,15 +27,12 @@ pub struct AutopilotArgs {
     /// Connect to the simulator over TCP, as PX4 does, instead of UDP.
     #[arg(long, global = true)]
     pub tcp: bool,
-    /// Where the GCS stream goes (QGroundControl's port).
-    #[arg(
-        long,
-        default_value = "127.0.0.1:14550",
-        value_name = "ADDR",
-        global = true
-    )]
-    pub gcs: SocketAddr,
-    /// Where the API/offboard stream goes (default 127.0.0.1:14540+i, MAVSDK's port).
+    /// Where the GCS stream goes (default 127.0.0.1:14550, QGroundControl's port, for every
+    /// instance).
+    #[arg(long, value_name = "ADDR", global = true)]
+    pub gcs: Option<SocketAddr>,
+    /// Where the API/offboard stream goes (default MAVSDK's port: 127.0.0.1:14540+i for i < 10,
+    /// else 127.0.0.1:15540+i).
     #[arg(long, value_name = "ADDR", global = true)]
     pub api: Option<SocketAddr>,
     /// Local address of the GCS link (default 127.0.0.1:18570+i).
@@ -88,38 +84,12 @@ pub struct AutopilotArgs {
     pub verbose: u8,
 }
 
-/// A default address with the instance added to its port ([`check_args`] keeps it in range).
-pub(crate) fn offset(addr: &str, i: u16) -> SocketAddr {
-    let mut a: SocketAddr = addr.parse().expect("a literal address");
-    a.set_port(a.port().saturating_add(i));
-    a
-}
-
-/// The highest default port an instance adds to: the truth stream's 19410+i (`kestrel sitl`).
-const HIGHEST_PORT_BASE: u16 = 19410;
-/// The highest instance whose ports all fit in a u16 (46125; with --sysid or MAV_SYS_ID from
-/// the parameter file: without them the system id, instance + 1, stops it at 253).
-const MAX_INSTANCE: u16 = u16::MAX - HIGHEST_PORT_BASE;
-
 /// The flags both commands share that the autopilot's own checks
 /// ([`build_autopilot`](super::build_autopilot)) do not see: checked before a socket or a log
 /// is opened.
 pub(crate) fn check_args(args: &AutopilotArgs) -> Result<(), String> {
-    if args.instance > MAX_INSTANCE {
-        return Err(format!(
-            "--instance must be at most {MAX_INSTANCE} (its highest port, {HIGHEST_PORT_BASE}+i, \
-             must fit in 65535), got {}",
-            args.instance
-        ));
-    }
-    match args.tcp_gcs.as_deref() {
-        None | Some("none") => {}
-        Some(a) => {
-            a.parse::<SocketAddr>()
-                .map_err(|_| format!("--tcp-gcs must be host:port or none, got {a}"))?;
-        }
-    }
-    Ok(())
+    // the instance within the port plan, and --tcp-gcs an address or none
+    super::ports::Addresses::of(args).map(|_| ())
 }
 
 #[cfg(test)]
@@ -153,17 +123,12 @@ mod tests {
             .unwrap_err()
             .contains("needs --sysid"));
         assert_eq!(id(&["--instance", "254", "--sysid", "7"]), Ok(7));
-        assert_eq!(id(&["--instance", "46125", "--sysid", "7"]), Ok(7));
-        assert!(id(&["--instance", "46126", "--sysid", "7"])
+        assert_eq!(id(&["--instance", "839", "--sysid", "7"]), Ok(7));
+        assert!(id(&["--instance", "840", "--sysid", "7"])
             .unwrap_err()
-            .contains("at most 46125"));
+            .contains("at most 839"));
         // 65535 + 1 wrapped to system id 0 in a release build
         assert!(id(&["--instance", "65535", "--sysid", "7"]).is_err());
         assert!(id(&["--instance", "65535"]).is_err());
-        assert_eq!(
-            offset("127.0.0.1:19410", MAX_INSTANCE).port(),
-            u16::MAX,
-            "the highest port fits"
-        );
     }
 }

@@ -1,13 +1,12 @@
 //! The autopilot process's wiring: the ground-station links opened, the telemetry log, the
 //! stored lists, the control loop started on its simulator link, and the summary at the end.
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::sync_channel;
 use std::sync::{Arc, Mutex};
 
-use super::{build_autopilot, offset, AutopilotArgs};
+use super::{build_autopilot, Addresses, AutopilotArgs};
 use crate::link::gcs::net::{LinkTask, Socket};
 use crate::link::gcs::{identity, tlog::Tlog, GcsLink, LinkConfig};
 use crate::link::shm::ShmTransport;
@@ -84,33 +83,22 @@ pub(crate) fn run_autopilot(
     ));
     let i = args.instance;
     let system_id = autopilot.params.get("MAV_SYS_ID") as u8;
-    let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
-    let api = args.api.unwrap_or_else(|| offset("127.0.0.1:14540", i));
-    let tcp = match args.tcp_gcs.as_deref() {
-        Some("none") => None,
-        Some(a) => Some((
-            a.parse::<SocketAddr>()
-                .map_err(|e| format!("--tcp-gcs {a}: {e}"))?,
-            true,
-        )),
-        None => Some((offset("127.0.0.1:5760", i), false)),
-    };
+    // every port from the plan, unless a flag gave it (src/run/ports.rs)
+    let ports = Addresses::of(args)?;
+    let hil = ports.hil;
+    let tcp = ports.tcp.map(|bind| (bind, ports.tcp_explicit));
     let mut links = vec![
         LinkConfig {
             name: "gcs",
-            bind: args
-                .gcs_bind
-                .unwrap_or_else(|| offset("127.0.0.1:18570", i)),
-            default_peer: Some(args.gcs),
+            bind: ports.gcs_bind,
+            default_peer: Some(ports.gcs_target),
             system_id,
             tcp: false,
         },
         LinkConfig {
             name: "api",
-            bind: args
-                .api_bind
-                .unwrap_or_else(|| offset("127.0.0.1:14580", i)),
-            default_peer: Some(api),
+            bind: ports.api_bind,
+            default_peer: Some(ports.api_target),
             system_id,
             tcp: false,
         },

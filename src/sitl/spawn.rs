@@ -6,7 +6,14 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 
 use super::SitlArgs;
-use crate::run::{offset, AutopilotArgs};
+use crate::run::{Addresses, AutopilotArgs};
+
+/// Where the plant streams ground truth: `--truth-addr` (an address or none), else the plan's.
+pub(super) fn truth_addr(ports: &Addresses, sitl: &SitlArgs) -> String {
+    sitl.truth_addr
+        .clone()
+        .unwrap_or_else(|| ports.truth.to_string())
+}
 
 /// Starts the plant with the flags that make it `sitl`'s: its HIL address, speed, seed and
 /// truth stream, the simulator link (`peer`: our bound UDP end; `shm`: the mapping), the spin
@@ -19,12 +26,10 @@ pub(super) fn spawn_plant(
     shm: Option<&Path>,
     spin_us: u64,
 ) -> Result<Child, String> {
-    let i = args.instance;
-    let hil = args.hil.unwrap_or_else(|| offset("127.0.0.1:4560", i));
-    let truth = sitl
-        .truth_addr
-        .clone()
-        .unwrap_or_else(|| offset("127.0.0.1:19410", i).to_string());
+    // the plant's ports from the plan, unless a flag gave them (src/run/ports.rs)
+    let ports = Addresses::of(args)?;
+    let hil = ports.hil;
+    let truth = truth_addr(&ports, sitl);
     let mut cmd = Command::new(plant);
     cmd.args([
         "--bind",

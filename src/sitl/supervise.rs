@@ -7,11 +7,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use super::plant_exit::{plant_failure, relay_plant_stderr};
-use super::spawn::spawn_plant;
+use super::spawn::{spawn_plant, truth_addr};
 use super::{HilTransport, SitlArgs};
 use crate::link::shm::{ShmTransport, ShmWaker, Side};
 use crate::link::transport::{Transport, UdpTransport};
-use crate::run::{offset, run_autopilot, AutopilotArgs, Failure, HilLink, RunInfo};
+use crate::run::{run_autopilot, Addresses, AutopilotArgs, Failure, HilLink, RunInfo};
 
 /// What ended first in `sitl`.
 enum Ended {
@@ -28,6 +28,9 @@ pub(super) fn run_sitl(
     spin_us: u64,
     info: &mut RunInfo,
 ) -> Result<(), Failure> {
+    // every port of this run, from the plan unless a flag gave it, said before anything opens
+    let ports = Addresses::of(args).map_err(Failure::Usage)?;
+    log::info!("sitl: {}", ports.describe(Some(&truth_addr(&ports, sitl))));
     // on one CPU the transports do not spin (UdpTransport::set_spin; shared memory spins only
     // while the peer posts from another CPU)
     // UDP: our end of the simulator link is bound first and the plant told to send there, so
@@ -67,11 +70,9 @@ pub(super) fn run_sitl(
     log::info!(
         "sitl: plant pid {pid} ({}); ground stations: UDP {} (QGroundControl listens there) or TCP {}, MAVSDK UDP {}",
         plant.display(),
-        args.gcs,
-        args.tcp_gcs
-            .clone()
-            .unwrap_or_else(|| offset("127.0.0.1:5760", args.instance).to_string()),
-        args.api.unwrap_or_else(|| offset("127.0.0.1:14540", args.instance))
+        ports.gcs_target,
+        ports.tcp.map_or("none".to_string(), |a| a.to_string()),
+        ports.api_target
     );
     let (ended_tx, ended) = std::sync::mpsc::channel();
     let plant_tx = ended_tx.clone();

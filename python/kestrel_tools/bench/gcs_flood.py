@@ -57,6 +57,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .. import binaries
+from ..harness import port_plan
 from ..host import child_pids, cpu_seconds, status_kib, threads_cpu, threads_percent
 
 KESTREL = None  # binaries.sitl(), set by main
@@ -96,8 +97,9 @@ def pick_instance():
     TCP 5760+i) are free now."""
     for _ in range(200):
         i = random.randint(20, 250)
-        udp = [4560 + i, 14580 + i, 18570 + i]
-        if all(port_free(p, socket.SOCK_DGRAM) for p in udp) and port_free(5760 + i, socket.SOCK_STREAM):
+        plan = port_plan(i)
+        udp = [plan.hil, plan.api_bind, plan.gcs_bind]
+        if all(port_free(p, socket.SOCK_DGRAM) for p in udp) and port_free(plan.tcp, socket.SOCK_STREAM):
             return i
     raise RuntimeError("no free instance found")
 
@@ -448,9 +450,10 @@ def run_phase(mode, args, run_no):
     gcs_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     api_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     api_sock.bind(("127.0.0.1", 0))
-    gcs_target = ("127.0.0.1", 18570 + instance)
-    api_target = ("127.0.0.1", 14580 + instance)
-    tcp_target = ("127.0.0.1", 5760 + instance)
+    plan = port_plan(instance)
+    gcs_target = ("127.0.0.1", plan.gcs_bind)
+    api_target = ("127.0.0.1", plan.api_bind)
+    tcp_target = ("127.0.0.1", plan.tcp)
 
     # the flooder is forked before any thread starts; it waits for `go`
     ctx = mp.get_context("fork")

@@ -10,6 +10,7 @@ import subprocess
 
 from ..binaries import find as binary
 from .mavclient import Client, client, tcp_client
+from .ports import port_plan
 from .sockets import bound_udp_socket, free_port, set_rcvbuf
 
 
@@ -58,7 +59,7 @@ class Sitl(Client):
     (MAVSDK's `udpin://0.0.0.0:PORT`). api_client=True: a second pymavlink client on the API link,
     `self.api`. Otherwise the API stream goes to a socket nobody reads.
     `self.tcp_port`: the ground-station TCP server's port (a free one when this build has a flag
-    for it, else 5760 + a random instance). `self.log_dir`: where the tlog goes (the process runs in
+    for it, else the plan's 5760+i of a random instance). `self.log_dir`: where the tlog goes (the process runs in
     tmp_path, so the default `logs/` lands there too; log_dir=False passes no --log-dir)."""
 
     def __init__(self, spawn, tmp_path, *args, speed="max", truth_log=False, gcs_via=None, gcs_to=None, api_to=None,
@@ -98,7 +99,7 @@ class Sitl(Client):
         else:
             # no flag for the TCP server: a random instance keeps suites side by side apart
             self.instance = instance if instance is not None else random.SystemRandom().randrange(1, 200)
-            self.tcp_port = 5760 + self.instance
+            self.tcp_port = port_plan(self.instance).tcp
         if self.instance:
             extra += ["--instance", str(self.instance)]
         plant_args = []
@@ -125,7 +126,7 @@ class Sitl(Client):
         return client_
 
     def tcp(self, wall_s=10.0):
-        """A TCP client of the ground-station server (5760+i), waiting for its first HEARTBEAT."""
+        """A TCP client of the ground-station server (the plan's 5760+i), waiting for its first HEARTBEAT."""
         c = self.connect(Client(tcp_client(self.tcp_port, wall_s), self.proc, self.speed, name="TCP"))
         c.send_heartbeat()  # a TCP peer is known from its connection; say who we are anyway
         return c

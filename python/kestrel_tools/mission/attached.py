@@ -10,14 +10,12 @@ import sys
 import time
 
 from ..geodesy import ne_between
-from ..harness import CLOCKED, RCVBUF, Client, client, set_rcvbuf
+from ..harness import CLOCKED, RCVBUF, Client, client, port_plan, set_rcvbuf
 from ..harness.hold import HOLD_STEP_S, READY_LIMIT_S
 from .flying import arm_in_mission, sim_budget, upload
 from .planfile import (ARM, COMPLETE, FENCE, LAND, MISSION, POSITIONAL, RALLY, RETURN, check_plan, legs_ne,
                        shifted)
 
-API_BIND_PORT = 14580  # kestrel's API link binds 127.0.0.1:14580+i: scripts talk to it from any port
-TRUTH_PORT = 19410  # `kestrel sitl` has its plant stream ground truth to 127.0.0.1:19410+i
 PROBE_WALL_S = 1.5  # how long the runner looks for a running SITL before it starts its own
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 HOME_POSITION, EXTENDED_SYS_STATE, GPS_GLOBAL_ORIGIN, HEARTBEAT_ID = 242, 245, 49, 0
@@ -62,7 +60,8 @@ def choose(args):
         return "own", None
     if args.connect:
         return "attach", parse_connect(args.connect)
-    return "probe", ("out", "127.0.0.1", API_BIND_PORT + i)
+    # the API link's own port (the plan's 14580+i): scripts talk to it from any port
+    return "probe", ("out", "127.0.0.1", port_plan(i).api_bind)
 
 
 def hil_state_ne(msg, ref):

@@ -33,9 +33,10 @@ with neither it looks for about PROBE_WALL_S (1.5 s) of wall time for a Kestrel 
 (i = --instance, default 0) and attaches to it if one answers, else starts its own. 14580+i is
 the autopilot's own API-link port (docs/PORTS-AND-MESSAGES.md): the runner talks to it from a
 port of its own and the link answers it as one more peer, so QGroundControl on 14550 and MAVSDK
-on 14540+i keep their streams (binding either port would take it from them). ADDR is that kind
+on its port (14540+i for i < 10, else 15540+i: the port plan, kestrel_tools.harness.ports) keep
+their streams (binding either port would take it from them). ADDR is that kind
 of address, `[udpout:]HOST:PORT` (18570+i, the GCS link's own port, works too), or
-`udpin:HOST:PORT` to listen where a link streams (14540+i when no MAVSDK holds it).
+`udpin:HOST:PORT` to listen where a link streams (MAVSDK's port when no MAVSDK holds it).
 
 Its own SITL: `kestrel sitl` (found as kestrel_tools.binaries says: KESTREL_BIN_DIR, the checkout's
 target/release, PATH) in a temporary
@@ -83,7 +84,8 @@ import time
 from pathlib import Path
 
 from .. import binaries
-from .attached import PROBE_WALL_S, TRUTH_PORT, attached_client, choose, fly_attached, parse_addr, probe
+from ..harness import port_plan
+from .attached import PROBE_WALL_S, attached_client, choose, fly_attached, parse_addr, probe
 from .flying import fly
 from .measure import REACH_SLACK_S, load_truth, measure, nearest_approach, plot
 from .planfile import PLANT_HOME, POSITIONAL, PlanError, check_plan, load, shifted
@@ -113,7 +115,7 @@ def main(argv=None):
                     "without its suffix, HASH 8 hex digits of the SHA-256 of the file's full path (symlinks "
                     "resolved), so two plans of the same name in different folders never overwrite each "
                     "other's report, and a plan flown again replaces its own")
-    ap.add_argument("--instance", type=int, help="instance i: attach to 127.0.0.1:14580+i, truth on 19410+i; "
+    ap.add_argument("--instance", type=int, help="instance i (0-839): attach to 127.0.0.1:14580+i, truth on 19410+i; "
                     "or start the own SITL as instance i")
     ap.add_argument("--own-sitl", action="store_true", help="always start an own SITL (deterministic), never attach")
     ap.add_argument("--connect", metavar="ADDR", help="attach to the autopilot at [udpout:]HOST:PORT (its own "
@@ -126,7 +128,7 @@ def main(argv=None):
     try:
         how, where = choose(args)
         i = args.instance or 0
-        truth_addr = parse_addr(args.truth_addr) if args.truth_addr else ("127.0.0.1", TRUTH_PORT + i)
+        truth_addr = parse_addr(args.truth_addr) if args.truth_addr else ("127.0.0.1", port_plan(i).truth)
     except ValueError as e:
         ap.error(str(e))
     src = Path(args.file)
