@@ -571,8 +571,11 @@ def test_gcs_heartbeat_loss_does_nav_dll_act(spawn, tmp_path, action, mode):
     sitl.heartbeat_wall_s = 1.0
     sitl.wait_for(2.0)
     beat = hb(sitl)
-    if mode == "AUTO.LAND" and not beat.base_mode & ARMED:
-        return  # the landing from 5 m was over (landed, disarmed) before the link came back
+    if mode in ("AUTO.LAND", "AUTO.RTL") and not beat.base_mode & ARMED:
+        # the failsafe ran to its end (landed, disarmed) before the link came back: on a busy
+        # machine the 5 s of wall time the loss needs can be a minute of simulated time here
+        assert any("Landed" in t for t in sitl.texts[since:]), statustexts_since(sitl, since)
+        return
     assert mode_name(beat.custom_mode) == mode, "the failsafe's mode left when the link came back"
 
 
