@@ -27,6 +27,8 @@ pub struct DecodedDatagram {
     /// MISSION_ITEM / MISSION_ITEM_INT frames with a command, frame or mission type the dialect
     /// does not define: the upload they belong to is refused with the matching result.
     pub unknown_mission_items: Vec<UnknownMissionItem>,
+    /// Frames with a valid CRC that the door (`decode_datagram_with`'s gate: signing) kept out.
+    pub refused: u32,
 }
 
 /// A mission item the dialect cannot hold, read from the raw frame.
@@ -123,7 +125,7 @@ const V2_PAYLOAD: usize = 10;
 
 /// Writes the checksum of one MAVLink 2 frame (`frame[..V2_PAYLOAD]` its header, the payload
 /// after it) from its header and payload, with the message's CRC_EXTRA.
-fn seal_v2(frame: &mut [u8]) {
+pub(crate) fn seal_v2(frame: &mut [u8]) {
     let len = frame[1] as usize;
     let id = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
     let end = V2_PAYLOAD + len;
@@ -200,7 +202,7 @@ fn raw_frame(bytes: &[u8], version: MavlinkVersion) -> MAVLinkMessageRaw {
 
 /// Decodes every MAVLink 1 or 2 frame in `bytes`.
 pub fn decode_datagram(bytes: &[u8]) -> DecodedDatagram {
-    decode_datagram_with(bytes, |_| {})
+    decode_datagram_with(bytes, |_| true)
 }
 
 thread_local! {
@@ -215,9 +217,13 @@ pub fn recycle(mut messages: Vec<Decoded>) {
     SPARE.with(|s| s.set(messages));
 }
 
-/// Decodes every frame in `bytes`, handing each CRC-checked frame's bytes to `frame` as well
-/// (the telemetry log keeps what arrived as it arrived).
-pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> DecodedDatagram {
+/// Decodes every frame in `bytes`, handing each CRC-checked frame's bytes to `frame` first (the
+/// telemetry log keeps what arrived as it arrived; the signing door decides): a frame it says
+/// false of is not decoded, and counts in `refused`.
+pub fn decode_datagram_with(
+    bytes: &[u8],
+    mut frame: impl FnMut(&[u8]) -> bool,
+) -> DecodedDatagram {
     let mut messages = SPARE.with(|s| s.take());
     if messages.capacity() == 0 {
         // a lockstep step's datagram: ODOMETRY, HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION
@@ -231,7 +237,10 @@ pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> Decod
     while let Some((start, len, version)) = next_frame(bytes, at) {
         at = start + len;
         let bytes = &bytes[start..at];
-        frame(bytes);
+        if !frame(bytes) {
+            out.refused += 1;
+            continue;
+        }
         // the common case where the frame lies: copying it into a zeroed 280-byte buffer first
         // cost more than the parse (the generated parsers zero-extend a truncated payload alike)
         if let Some(d) = decode_in_place(bytes, version) {
@@ -250,6 +259,7 @@ pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8])) -> Decod
     }
     out.garbage = !bytes.is_empty()
         && out.messages.is_empty()
+        && out.refused == 0
         && out.bad_frames == 0
         && out.unknown_commands.is_empty()
         && out.unknown_mission_items.is_empty();
@@ -415,6 +425,25 @@ pub fn frame_v2(header: MavHeader, message: &MavMessage) -> mavlink::MAVLinkV2Me
     raw
 }
 
+/// Signs a MAVLink 2 frame built by [`frame_v2`]: the signed flag, the checksum again, then
+/// the link id, the timestamp (10 µs since 2015) and mavlink's SHA-256 signature after it.
+pub fn sign_frame(
+    raw: &mut mavlink::MAVLinkV2MessageRaw,
+    key: &crate::link::gcs::signing::SecretKey,
+    link_id: u8,
+    timestamp: u64,
+) {
+    crate::link::gcs::signing::sign_raw(raw, key, link_id, timestamp, seal_v2);
+}
+
+/// A MAVLink 2 frame's bytes (unsigned, 8-bit system id) back in mavlink's raw frame, to sign.
+pub fn raw_v2(frame: &[u8]) -> mavlink::MAVLinkV2MessageRaw {
+    let mut r = mavlink::MAVLinkV2MessageRaw::new();
+    let n = frame.len().min(r.as_mut_slice().len());
+    r.as_mut_slice()[..n].copy_from_slice(&frame[..n]);
+    r
+}
+
 /// A MAVLink 1 frame (for tests that play a MAVLink 1 peer).
 pub fn encode_v1(header: MavHeader, message: &MavMessage) -> Vec<u8> {
     let mut buf = Vec::with_capacity(64);
@@ -541,7 +570,10 @@ mod tests {
                 }
             }
             let mut ours = Vec::new();
-            decode_datagram_with(&bytes, |f| ours.push(f.to_vec()));
+            decode_datagram_with(&bytes, |f| {
+                ours.push(f.to_vec());
+                true
+            });
             assert_eq!(ours, reader_frames(&bytes), "case {case}: {bytes:02x?}");
             found += ours.len();
         }

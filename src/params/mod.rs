@@ -87,6 +87,7 @@ pub const PARAMS: &[ParamDef] = &[
     float("KES_POS_RATE", 50.0, 10.0, 250.0, "Hz", "Rate of the position and velocity loops (a divider of the sensor rate)").disarmed_only(),
     float("KES_MAG_DECL", 3.0, -180.0, 180.0, "deg", "Magnetic declination used by the attitude filter").disarmed_only(),
     int("MAV_SYS_ID", 1.0, 1.0, 254.0, "MAVLink system id; read at start (--sysid, then this, then --instance + 1)"),
+    int("MAV_SIGN_CFG", 0.0, 0.0, 2.0, "MAVLink 2 signing, read-only (set by --signing-key, --require-signing): 0 off, 1 frames signed and checked, unsigned accepted, 2 signing required on every link"),
     float("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "Takeoff altitude above home when NAV_TAKEOFF gives none"),
     float("MPC_TKO_SPEED", 3.0, 0.5, 5.0, "m/s", "Climb speed of a takeoff"),
     float("MPC_LAND_SPEED", 0.5, 0.2, 1.0, "m/s", "Descent speed near the ground when landing"),

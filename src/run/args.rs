@@ -83,6 +83,15 @@ pub struct AutopilotArgs {
     /// never used (README, Performance).
     #[arg(long, value_name = "US", global = true, allow_negative_numbers = true)]
     pub spin_us: Option<u64>,
+    /// MAVLink 2 signing on every ground-station link: the 32-byte secret as 64 hex characters
+    /// in FILE (mode 0600: a file group or others may read is refused); outgoing frames are
+    /// signed, signed frames checked. SETUP_SIGNING signed with this key replaces it in FILE.
+    #[arg(long, value_name = "FILE", global = true)]
+    pub signing_key: Option<PathBuf>,
+    /// Drop (and count) every message not signed with --signing-key's key, except unsigned
+    /// HEARTBEAT and RADIO_STATUS; MAVLink 1 is refused. Without a usable key: no start.
+    #[arg(long, global = true)]
+    pub require_signing: bool,
     /// More console output (-v debug, -vv trace); RUST_LOG overrides (e.g. RUST_LOG=warn).
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
     pub verbose: u8,
@@ -119,6 +128,8 @@ pub(crate) fn check_args(args: &AutopilotArgs) -> Result<(), String> {
                 .map_err(|_| format!("--tcp-gcs must be host:port or none, got {a}"))?;
         }
     }
+    // a loose, missing or malformed key, or signing required without one: no start
+    crate::link::gcs::signing::from_flags(args.signing_key.as_deref(), args.require_signing)?;
     Ok(())
 }
 

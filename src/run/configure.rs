@@ -54,6 +54,15 @@ pub fn build_autopilot(args: &AutopilotArgs) -> Result<(Autopilot, Option<Persis
     if !(args.rate.is_finite() && (100.0..=1000.0).contains(&args.rate)) {
         return Err(format!("--rate {}: must be in [100, 1000] Hz", args.rate));
     }
+    // the state the flags set (the key itself is checked by `check_args`)
+    let sign_cfg = match (&args.signing_key, args.require_signing) {
+        (None, _) => crate::link::gcs::signing::CFG_OFF,
+        (Some(_), false) => crate::link::gcs::signing::CFG_SIGNING,
+        (Some(_), true) => crate::link::gcs::signing::CFG_REQUIRED,
+    };
+    params
+        .set("MAV_SIGN_CFG", sign_cfg)
+        .map_err(|e| e.to_string())?;
     let id = system_id(args, &params)?;
     params
         .set("MAV_SYS_ID", id as f32)

@@ -142,6 +142,23 @@ pub(crate) fn run_autopilot(
         }
     };
     let persist = persist.take().map(|p| Arc::new(Mutex::new(p)));
+    // one key and one clock for every link (SETUP_SIGNING on any of them rotates it for all)
+    let signing = crate::link::gcs::signing::from_flags(
+        args.signing_key.as_deref(),
+        args.require_signing,
+    )?
+    .map(|config| {
+        log::info!(
+            "MAVLink 2 signing with the key in {}{}",
+            config.key_path.display(),
+            if config.require {
+                ": required on every link"
+            } else {
+                " (unsigned messages accepted: --require-signing refuses them)"
+            }
+        );
+        crate::link::gcs::signing::Shared::new(&config)
+    });
     // requests: bounded (a full queue answers TEMPORARILY_REJECTED); replies: lossless;
     // telemetry: the latest snapshot, which each link takes when it can
     let (to_control, from_links) = sync_channel(64);
@@ -183,6 +200,10 @@ pub(crate) fn run_autopilot(
         link.missions = missions.clone();
         link.mission_store = mission_store.clone();
         link.saves_params = index == 0;
+        // link ids: 0 GCS, 1 API, 2 TCP (one stream each, so replay checks never mix them)
+        link.signing = signing
+            .as_ref()
+            .map(|s| crate::link::gcs::signing::LinkSigning::new(s.clone(), index as u8));
         if name != "api" {
             link.tlog = tlog.clone();
         }
@@ -270,6 +291,9 @@ pub(crate) fn run_autopilot(
     eprintln!("kestrel summary\n{summary}");
     for (name, counters) in links_thread.join().unwrap_or_default() {
         eprintln!("  {name} link           {counters}");
+    }
+    if let Some(s) = &signing {
+        s.save_timestamp(true);
     }
     Ok(())
 }

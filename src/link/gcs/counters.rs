@@ -25,6 +25,30 @@ pub struct LinkCounters {
     pub tlog_dropped: u64,
     /// Mission-protocol transfers refused or failed (each with its MISSION_ACK).
     pub refused_missions: u64,
+    /// Frames that came in with a good signature (MAVLink 2 signing).
+    pub signed: u64,
+    /// Unsigned frames (MAVLink 1 among them) dropped where signing is required.
+    pub unsigned_dropped: u64,
+    /// Frames flagged as signed whose signature is not our key's (or that no key can check).
+    pub bad_signature: u64,
+    /// Signed frames not newer than their stream's last one (replays), or too old to start one.
+    pub replayed: u64,
+    /// SETUP_SIGNING refused: not signed with the current key, or no key to change.
+    pub refused_key_changes: u64,
+}
+
+impl LinkCounters {
+    /// The signing counts, as the summary and `-v` show them.
+    pub fn signing(&self) -> String {
+        format!(
+            "signing: signed {}, unsigned dropped {}, bad signature {}, replayed {}, key changes refused {}",
+            self.signed, self.unsigned_dropped, self.bad_signature, self.replayed, self.refused_key_changes
+        )
+    }
+
+    fn any_signing(&self) -> bool {
+        self.signed + self.unsigned_dropped + self.bad_signature + self.replayed + self.refused_key_changes > 0
+    }
 }
 
 impl std::fmt::Display for LinkCounters {
@@ -42,6 +66,9 @@ impl std::fmt::Display for LinkCounters {
         }
         if self.refused_missions > 0 {
             write!(f, "; mission transfers refused {}", self.refused_missions)?;
+        }
+        if self.any_signing() {
+            write!(f, "; {}", self.signing())?;
         }
         if self.tlog_dropped > 0 {
             write!(f, "; tlog frames dropped {}", self.tlog_dropped)?;

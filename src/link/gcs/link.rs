@@ -14,7 +14,8 @@ use super::commands::RetryMemory;
 use super::peers::{self, PeerTable};
 use super::statustext::{self, TextLimiter};
 use super::tlog::Tlog;
-use super::{identity, mission_protocol, missions, offboard, LinkCounters, ToControl, ToLink};
+use super::signing_service::DoorTally;
+use super::{identity, mission_protocol, missions, offboard, signing, LinkCounters, ToControl, ToLink};
 use crate::link::codec::{command_ack_for_id, decode_datagram_with};
 use crate::link::streams::Streams;
 use crate::link::telemetry::{self, Snapshot};
@@ -85,6 +86,9 @@ pub struct GcsLink {
     pub missions: Arc<Mutex<mission_protocol::Protocol>>,
     /// Where accepted lists are saved (beside the parameter file), if anywhere.
     pub mission_store: Option<missions::Store>,
+    /// MAVLink 2 signing (`--signing-key`): what arrives is checked at the door, what leaves
+    /// is signed. None: no key (a frame flagged as signed is dropped, it cannot be checked).
+    pub signing: Option<signing::LinkSigning>,
 }
 
 impl GcsLink {
@@ -127,6 +131,7 @@ impl GcsLink {
             out: Vec::new(),
             missions: Arc::default(),
             mission_store: None,
+            signing: None,
         }
     }
 
@@ -167,11 +172,20 @@ impl GcsLink {
     /// The bytes of one datagram (UDP) or of the whole frames a connection delivered (TCP).
     pub fn on_bytes(&mut self, bytes: &[u8], from: SocketAddr, now: Instant) {
         let tlog = self.tlog.clone();
+        // the wall clock only where it is needed: a new signed stream's window
+        let wall = match &self.signing {
+            Some(_) => signing::wall_timestamp(std::time::SystemTime::now()),
+            None => 0,
+        };
+        let mut tally = DoorTally::default();
+        let link_signing = &mut self.signing;
         let d = decode_datagram_with(bytes, |frame| {
             if let Some(t) = &tlog {
                 t.frame(frame);
             }
+            tally.note(Self::door(link_signing, frame, wall), frame)
         });
+        tally.add_to(&mut self.counters, self.config.name, from);
         self.counters.received += 1;
         if d.garbage {
             self.counters.garbage += 1;
@@ -198,10 +212,18 @@ impl GcsLink {
                 c.header.system_id as u8,
                 c.header.component_id,
             );
+            let ack = self.signed(ack);
             self.send_frame(from, ack, now);
         }
-        // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1)
+        // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1), unless signing is
+        // required (the door kept MAVLink 1 out)
+        let mut setups = 0;
         for m in d.messages {
+            if let MavMessage::SETUP_SIGNING(s) = &m.message {
+                self.on_setup_signing(s, tally.setup_signed(setups), now);
+                setups += 1;
+                continue;
+            }
             self.handle(from, m.header, m.message, now);
         }
     }
@@ -232,7 +254,11 @@ impl GcsLink {
             }
             MavMessage::PARAM_REQUEST_LIST(p) => self.on_param_request_list(from, &p, now),
             MavMessage::PARAM_REQUEST_READ(p) => self.on_param_request_read(from, &p, now),
-            MavMessage::PARAM_SET(p) => self.on_param_set(from, &p, now),
+            MavMessage::PARAM_SET(p) => {
+                if !self.refuse_sign_cfg(from, &p, now) {
+                    self.on_param_set(from, &p, now)
+                }
+            }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                 if self.setpoint_for_us(s.target_system, s.target_component) {
                     let sp = offboard::local_ned(&s, &self.frame());

@@ -30,6 +30,8 @@ mod param_service;
 pub mod params;
 pub mod peers;
 mod send;
+pub mod signing;
+mod signing_service;
 pub mod statustext;
 mod stream_service;
 #[cfg(test)]

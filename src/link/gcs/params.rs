@@ -103,7 +103,8 @@ pub fn changes(now: &Params, target: &Params) -> Vec<(String, f32)> {
         .filter_map(|i| {
             let def = Params::def(i)?;
             let (a, b) = (now.get_index(i)?, target.get_index(i)?);
-            (a != b).then(|| (def.name.to_string(), b))
+            // the command line's signing state: no file or reset changes it
+            (a != b && def.name != "MAV_SIGN_CFG").then(|| (def.name.to_string(), b))
         })
         .collect()
 }

@@ -9,7 +9,7 @@ use mavlink::MavHeader;
 
 use super::statustext::{self, Cause};
 use super::{GcsLink, Reply};
-use crate::link::codec::encode_v2;
+use crate::link::codec::{frame_v2, raw_v2};
 
 impl GcsLink {
     /// Our header for the next frame this link sends.
@@ -21,6 +21,27 @@ impl GcsLink {
         };
         self.sequence = self.sequence.wrapping_add(1);
         header
+    }
+
+    /// One frame of `msg` from `header`: signed when this link signs.
+    pub(super) fn encode(&self, header: MavHeader, msg: &MavMessage) -> Vec<u8> {
+        let mut raw = frame_v2(header, msg);
+        if let Some(s) = &self.signing {
+            s.sign(&mut raw);
+        }
+        raw.raw_bytes().to_vec()
+    }
+
+    /// A frame built elsewhere (unsigned, MAVLink 2), signed when this link signs.
+    pub(super) fn signed(&self, frame: Vec<u8>) -> Vec<u8> {
+        match &self.signing {
+            Some(s) => {
+                let mut raw = raw_v2(&frame);
+                s.sign(&mut raw);
+                raw.raw_bytes().to_vec()
+            }
+            None => frame,
+        }
     }
 
     fn log_frame(&self, frame: &[u8]) {
@@ -41,7 +62,8 @@ impl GcsLink {
 
     pub(super) fn send_to(&mut self, addr: SocketAddr, msg: &MavMessage, now: Instant) {
         let header = self.next_header();
-        self.send_frame(addr, encode_v2(header, msg), now);
+        let frame = self.encode(header, msg);
+        self.send_frame(addr, frame, now);
     }
 
     /// To the default peer and everyone heard recently (TCP: every client), logged once. For
@@ -58,7 +80,7 @@ impl GcsLink {
 
     fn broadcast_within(&mut self, msg: &MavMessage, now: Instant, budgeted: bool) {
         let header = self.next_header();
-        let frame = encode_v2(header, msg);
+        let frame = self.encode(header, msg);
         let mut logged = false;
         for t in self.peers.targets(now) {
             if !budgeted || self.peers.spend(t, now) {
