@@ -220,10 +220,7 @@ pub fn recycle(mut messages: Vec<Decoded>) {
 /// Decodes every frame in `bytes`, handing each CRC-checked frame's bytes to `frame` first (the
 /// telemetry log keeps what arrived as it arrived; the signing door decides): a frame it says
 /// false of is not decoded, and counts in `refused`.
-pub fn decode_datagram_with(
-    bytes: &[u8],
-    mut frame: impl FnMut(&[u8]) -> bool,
-) -> DecodedDatagram {
+pub fn decode_datagram_with(bytes: &[u8], mut frame: impl FnMut(&[u8]) -> bool) -> DecodedDatagram {
     let mut messages = SPARE.with(|s| s.take());
     if messages.capacity() == 0 {
         // a lockstep step's datagram: ODOMETRY, HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION

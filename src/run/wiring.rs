@@ -143,22 +143,20 @@ pub(crate) fn run_autopilot(
     };
     let persist = persist.take().map(|p| Arc::new(Mutex::new(p)));
     // one key and one clock for every link (SETUP_SIGNING on any of them rotates it for all)
-    let signing = crate::link::gcs::signing::from_flags(
-        args.signing_key.as_deref(),
-        args.require_signing,
-    )?
-    .map(|config| {
-        log::info!(
-            "MAVLink 2 signing with the key in {}{}",
-            config.key_path.display(),
-            if config.require {
-                ": required on every link"
-            } else {
-                " (unsigned messages accepted: --require-signing refuses them)"
-            }
-        );
-        crate::link::gcs::signing::Shared::new(&config)
-    });
+    let signing =
+        crate::link::gcs::signing::from_flags(args.signing_key.as_deref(), args.require_signing)?
+            .map(|config| {
+                log::info!(
+                    "MAVLink 2 signing with the key in {}{}",
+                    config.key_path.display(),
+                    if config.require {
+                        ": required on every link"
+                    } else {
+                        " (unsigned messages accepted: --require-signing refuses them)"
+                    }
+                );
+                crate::link::gcs::signing::Shared::new(&config)
+            });
     // requests: bounded (a full queue answers TEMPORARILY_REJECTED); replies: lossless;
     // telemetry: the latest snapshot, which each link takes when it can
     let (to_control, from_links) = sync_channel(64);

@@ -31,7 +31,11 @@ Phases are interleaved ABBA (quiet, flood, flood, quiet, ...) so the machine's l
 alike; the load average is printed with each phase. `--runs` repetitions (default 3); the table
 gives the medians and the flood/quiet ratio.
 
-Usage: kestrel-bench gcs-flood [--runs 3] [--seconds 20] [--json FILE]
+`--require-signing`: every phase runs kestrel with `--signing-key` (a fresh key, mode 0600) and
+`--require-signing`; the three clients sign with pymavlink, the flooder does not (its frames are
+dropped at the door and counted): the autopilot's CPU under the flood with signing required.
+
+Usage: kestrel-bench gcs-flood [--runs 3] [--seconds 20] [--json FILE] [--require-signing]
 Needs `cargo build --release --workspace` (the kestrel found as kestrel_tools.binaries says).
 """
 
@@ -131,8 +135,12 @@ def med(values):
 class Packer:
     """Encodes messages with one sender identity, counting the sequence."""
 
-    def __init__(self, ids):
+    def __init__(self, ids, key=None, link_id=0):
         self.mav = mavlink2.MAVLink(None, srcSystem=ids[0], srcComponent=ids[1])
+        if key is not None:  # MAVLink 2 signing, timestamps from the wall clock (10 µs since 2015)
+            self.mav.signing.secret_key, self.mav.signing.sign_outgoing = key, True
+            self.mav.signing.link_id = link_id
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
         self.lock = threading.Lock()
 
     def __call__(self, msg):
@@ -474,6 +482,12 @@ def run_phase(mode, args, run_no):
            "--gcs", "127.0.0.1:%d" % gcs_sock.getsockname()[1],
            "--api", "127.0.0.1:%d" % api_sock.getsockname()[1],
            "--log-dir", str(tmp / "logs"), "--truth-addr", "none"]
+    key = os.urandom(32) if args.require_signing else None
+    if key is not None:
+        key_file = tmp / "signing.key"
+        key_file.write_text(key.hex() + "\n")
+        key_file.chmod(0o600)
+        cmd += ["--signing-key", str(key_file), "--require-signing"]
     proc = subprocess.Popen(cmd, cwd=tmp, stdout=console, stderr=subprocess.STDOUT, start_new_session=True)
     _children.append(proc)
     stop = threading.Event()
@@ -492,7 +506,7 @@ def run_phase(mode, args, run_no):
                 if now() > t_end or proc.poll() is not None:
                     raise RuntimeError(f"kestrel did not open its TCP link: see {log_path}")
                 time.sleep(0.1)
-        packers = {"gcs": Packer(GCS_ID), "api": Packer(API_ID), "tcp": Packer(TCP_ID)}
+        packers = {"gcs": Packer(GCS_ID, key, 1), "api": Packer(API_ID, key, 2), "tcp": Packer(TCP_ID, key, 3)}
         senders = {
             "gcs": lambda b: gcs_sock.sendto(b, gcs_target),
             "api": lambda b: api_sock.sendto(b, api_target),
@@ -786,6 +800,8 @@ def main(argv=None):
     ap.add_argument("--rate", type=float, default=10000.0, help="flood rate, messages/s")
     ap.add_argument("--json", type=Path, help="write every figure here")
     ap.add_argument("--keep", action="store_true", help="keep each phase's folder (console, tlog)")
+    ap.add_argument("--require-signing", action="store_true",
+                    help="kestrel requires MAVLink 2 signing: the clients sign, the flooder does not")
     args = ap.parse_args(argv)
     try:
         KESTREL = binaries.sitl()
@@ -798,7 +814,8 @@ def main(argv=None):
     signal.signal(signal.SIGTERM, on_term)
     started_load = list(os.getloadavg())
     print(f"# GCS flood benchmark: {args.runs} runs × (quiet, flood), window {args.seconds:.0f} s, "
-          f"warm-up {args.warmup:.0f} s, flood {args.rate:.0f} msg/s; {os.cpu_count()} CPUs; "
+          f"warm-up {args.warmup:.0f} s, flood {args.rate:.0f} msg/s"
+          f"{' (unsigned) into links requiring signing' if args.require_signing else ''}; {os.cpu_count()} CPUs; "
           f"load average {started_load}", flush=True)
     results = []
     try:

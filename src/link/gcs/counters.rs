@@ -47,7 +47,12 @@ impl LinkCounters {
     }
 
     fn any_signing(&self) -> bool {
-        self.signed + self.unsigned_dropped + self.bad_signature + self.replayed + self.refused_key_changes > 0
+        self.signed
+            + self.unsigned_dropped
+            + self.bad_signature
+            + self.replayed
+            + self.refused_key_changes
+            > 0
     }
 }
 

@@ -12,10 +12,12 @@ use mavlink::MavHeader;
 
 use super::commands::RetryMemory;
 use super::peers::{self, PeerTable};
+use super::signing_service::DoorTally;
 use super::statustext::{self, TextLimiter};
 use super::tlog::Tlog;
-use super::signing_service::DoorTally;
-use super::{identity, mission_protocol, missions, offboard, signing, LinkCounters, ToControl, ToLink};
+use super::{
+    identity, mission_protocol, missions, offboard, signing, LinkCounters, ToControl, ToLink,
+};
 use crate::link::codec::{command_ack_for_id, decode_datagram_with};
 use crate::link::streams::Streams;
 use crate::link::telemetry::{self, Snapshot};

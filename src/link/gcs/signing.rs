@@ -156,9 +156,9 @@ impl SigningConfig {
 /// back to unsigned).
 pub fn from_flags(key: Option<&Path>, require: bool) -> Result<Option<SigningConfig>, String> {
     match key {
-        None if require => Err(
-            "--require-signing needs --signing-key FILE: refusing to run unsigned".to_string(),
-        ),
+        None if require => {
+            Err("--require-signing needs --signing-key FILE: refusing to run unsigned".to_string())
+        }
         None => Ok(None),
         Some(path) => Ok(Some(SigningConfig {
             key_path: path.to_path_buf(),
@@ -479,7 +479,9 @@ mod tests {
         std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
         assert!(load_key(&path).unwrap_err().contains("group or others"));
         assert!(load_key(&dir.join("missing")).is_err());
-        assert!(from_flags(None, true).unwrap_err().contains("--signing-key"));
+        assert!(from_flags(None, true)
+            .unwrap_err()
+            .contains("--signing-key"));
         assert!(from_flags(None, false).unwrap().is_none());
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -543,7 +545,10 @@ mod tests {
         // another link id is another stream: within the window of our time (now + 1, the last
         // accepted) it starts, beyond it is stale
         assert_eq!(
-            l.door(&signed(&arm(), &key(42), 2, now + 1 - NEW_STREAM_WINDOW), now),
+            l.door(
+                &signed(&arm(), &key(42), 2, now + 1 - NEW_STREAM_WINDOW),
+                now
+            ),
             Door::Accept { signed: true }
         );
         assert_eq!(

@@ -86,7 +86,11 @@ impl DoorTally {
 
 impl GcsLink {
     /// The door for one frame: this link's signing, or none (a signed frame cannot be checked).
-    pub(super) fn door(signing: &mut Option<signing::LinkSigning>, frame: &[u8], wall: u64) -> Door {
+    pub(super) fn door(
+        signing: &mut Option<signing::LinkSigning>,
+        frame: &[u8],
+        wall: u64,
+    ) -> Door {
         match signing {
             Some(s) => s.door(frame, wall),
             None => signing::door_without_key(frame),
@@ -97,12 +101,7 @@ impl GcsLink {
     /// a key where none is configured, and never "no key" (signing cannot be switched off
     /// from the network). Saved over the key file (atomically, 0600) and confirmed by a
     /// STATUSTEXT that never holds the key.
-    pub(super) fn on_setup_signing(
-        &mut self,
-        s: &SETUP_SIGNING_DATA,
-        signed: bool,
-        now: Instant,
-    ) {
+    pub(super) fn on_setup_signing(&mut self, s: &SETUP_SIGNING_DATA, signed: bool, now: Instant) {
         if !self.for_us(s.target_system, s.target_component) {
             self.counters.not_for_us += 1;
             return;
@@ -113,7 +112,10 @@ impl GcsLink {
             Some(_) if s.secret_key.iter().all(|&b| b == 0) => {
                 Some("Signing key refused: signing cannot be turned off".to_string())
             }
-            Some(l) => match l.shared.rotate(SecretKey(s.secret_key), s.initial_timestamp) {
+            Some(l) => match l
+                .shared
+                .rotate(SecretKey(s.secret_key), s.initial_timestamp)
+            {
                 Ok(()) => None,
                 Err(e) => Some(format!("Signing key not saved: {e}")),
             },
@@ -125,8 +127,14 @@ impl GcsLink {
                 (MavSeverity::MAV_SEVERITY_WARNING, why)
             }
             None => {
-                log::info!("{} link: signing key updated by SETUP_SIGNING", self.config.name);
-                (MavSeverity::MAV_SEVERITY_NOTICE, "Signing key updated".to_string())
+                log::info!(
+                    "{} link: signing key updated by SETUP_SIGNING",
+                    self.config.name
+                );
+                (
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "Signing key updated".to_string(),
+                )
             }
         };
         self.status_text(severity, &text, statustext::event(&text), now);
@@ -134,16 +142,183 @@ impl GcsLink {
 
     /// A PARAM_SET of MAV_SIGN_CFG: refused (the command line sets it), the value kept echoed
     /// to the sender. False for any other parameter.
-    pub(super) fn refuse_sign_cfg(&mut self, from: SocketAddr, p: &PARAM_SET_DATA, now: Instant) -> bool {
-        if params::param_name(&p.param_id) != "MAV_SIGN_CFG" || !self.for_us(p.target_system, p.target_component) {
+    pub(super) fn refuse_sign_cfg(
+        &mut self,
+        from: SocketAddr,
+        p: &PARAM_SET_DATA,
+        now: Instant,
+    ) -> bool {
+        if params::param_name(&p.param_id) != "MAV_SIGN_CFG"
+            || !self.for_us(p.target_system, p.target_component)
+        {
             return false;
         }
         self.counters.refused_params += 1;
         let text = "MAV_SIGN_CFG is read-only: set by --signing-key";
-        self.status_text(MavSeverity::MAV_SEVERITY_WARNING, text, statustext::Cause::RefusedParam, now);
-        if let Some(m) = Params::index_of("MAV_SIGN_CFG").and_then(|i| params::param_value(&self.params, i)) {
+        self.status_text(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            text,
+            statustext::Cause::RefusedParam,
+            now,
+        );
+        if let Some(m) =
+            Params::index_of("MAV_SIGN_CFG").and_then(|i| params::param_value(&self.params, i))
+        {
             self.send_to(from, &m, now);
         }
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::signing::{signature_holds, LinkSigning, Shared, SigningConfig};
+    use super::super::test_support::*;
+    use super::*;
+    use crate::link::codec::{decode_datagram, frame_v2, header, sign_frame};
+
+    fn key(b: u8) -> SecretKey {
+        SecretKey([b; 32])
+    }
+
+    /// A link signing with key 42 from a key file in its own folder (`require`: unsigned out).
+    fn signing_link(require: bool, dir: &str) -> (GcsLink, std::path::PathBuf) {
+        let (mut l, _rx) = link();
+        let dir = std::env::temp_dir().join(format!("kestrel-{dir}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("signing.key");
+        signing::save_key(&path, &key(42)).unwrap();
+        let config = SigningConfig {
+            key_path: path.clone(),
+            key: key(42),
+            require,
+        };
+        l.signing = Some(LinkSigning::new(Shared::new(&config), 0));
+        (l, path)
+    }
+
+    fn signed(msg: &MavMessage, k: &SecretKey, ts: u64) -> Vec<u8> {
+        let mut raw = frame_v2(header(255, 190, 0), msg);
+        sign_frame(&mut raw, k, 5, ts);
+        raw.raw_bytes().to_vec()
+    }
+
+    fn setup(new: u8) -> MavMessage {
+        MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+            initial_timestamp: 0,
+            target_system: 1,
+            target_component: 1,
+            secret_key: [new; 32],
+        })
+    }
+
+    fn texts(out: &[MavMessage]) -> Vec<String> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn without_a_key_a_signed_frame_is_dropped_and_setup_signing_refused() {
+        // before: a frame flagged as signed, junk signature and all, was executed
+        let (mut l, rx) = link();
+        let from: SocketAddr = "127.0.0.1:40000".parse().unwrap();
+        let now = Instant::now();
+        let arm = command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        l.on_bytes(&signed(&arm, &key(9), 1), from, now);
+        assert!(rx.try_recv().is_err(), "the ARM went on");
+        assert_eq!(l.counters.bad_signature, 1);
+        assert!(!l.counters.to_string().contains("garbage 1"));
+        // and no key can be set from the network where none is configured
+        l.on_bytes(&frame(&setup(7)), from, now);
+        assert_eq!(l.counters.refused_key_changes, 1);
+        let t = texts(&sent(&mut l));
+        assert!(t.iter().any(|t| t.contains("no key configured")), "{t:?}");
+    }
+
+    #[test]
+    fn setup_signing_rotates_the_key_only_when_signed_with_it() {
+        let (mut l, path) = signing_link(false, "rotate");
+        let from: SocketAddr = "127.0.0.1:40000".parse().unwrap();
+        let now = Instant::now();
+        let wall = signing::wall_timestamp(std::time::SystemTime::now());
+        // unsigned, or signed with another key: refused, the file unchanged
+        l.on_bytes(&frame(&setup(7)), from, now);
+        assert!(texts(&sent(&mut l))
+            .iter()
+            .any(|t| t.contains("not signed with the key")));
+        l.on_bytes(&signed(&setup(7), &key(8), wall), from, now);
+        assert_eq!(l.counters.bad_signature, 1);
+        // all zeros (signing off) is refused even signed
+        l.on_bytes(&signed(&setup(0), &key(42), wall + 1), from, now);
+        assert_eq!(l.counters.refused_key_changes, 2);
+        assert_eq!(signing::load_key(&path).unwrap(), key(42));
+        // signed with the key: rotated, saved 0600, confirmed without the key
+        l.out.clear();
+        l.on_bytes(&signed(&setup(7), &key(42), wall + 2), from, now);
+        assert_eq!(signing::load_key(&path).unwrap(), key(7));
+        let frames: Vec<Vec<u8>> = l.out.drain(..).map(|(_, f)| f).collect();
+        let t: Vec<String> = frames
+            .iter()
+            .flat_map(|f| decode_datagram(f).messages)
+            .filter_map(|d| match d.message {
+                MavMessage::STATUSTEXT(t) => Some(t.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect();
+        // (to the default ground station and the sender)
+        assert!(
+            !t.is_empty() && t.iter().all(|t| t == "Signing key updated"),
+            "{t:?}"
+        );
+        // what the link sends from now on is signed with the new key
+        for f in &frames {
+            assert!(f[2] & 1 == 1 && signature_holds(f, &key(7)), "{f:02x?}");
+        }
+        assert_eq!(l.counters.signed, 2);
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    }
+
+    #[test]
+    fn required_signing_counts_what_it_drops_and_shows_it() {
+        let (mut l, path) = signing_link(true, "required");
+        let from: SocketAddr = "127.0.0.1:40000".parse().unwrap();
+        let now = Instant::now();
+        let arm = command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        );
+        l.on_bytes(&frame(&arm), from, now);
+        assert_eq!(l.counters.unsigned_dropped, 1);
+        let wall = signing::wall_timestamp(std::time::SystemTime::now());
+        let good = signed(&arm, &key(42), wall);
+        l.on_bytes(&good, from, now);
+        l.on_bytes(&good, from, now);
+        assert_eq!((l.counters.signed, l.counters.replayed), (1, 1));
+        let shown = l.counters().to_string();
+        assert!(
+            shown.contains("signing: signed 1, unsigned dropped 1, bad signature 0, replayed 1"),
+            "{shown}"
+        );
+        // MAV_SIGN_CFG: no PARAM_SET changes it, the value kept is echoed
+        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 0.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: params::param_id("MAV_SIGN_CFG").into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+        });
+        l.out.clear();
+        l.on_bytes(&signed(&set, &key(42), wall + 1), from, now);
+        let out = sent(&mut l);
+        assert!(out.iter().any(|m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap_or("") == "MAV_SIGN_CFG")));
+        assert_eq!(l.counters.refused_params, 1);
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
     }
 }
