@@ -750,6 +750,25 @@ mod tests {
     }
 
     #[test]
+    fn a_frame_the_door_refuses_is_not_decoded_and_is_no_garbage() {
+        let mut bytes = encode_v2(header(1, 1, 0), &heartbeat());
+        bytes.extend(encode_v2(header(2, 1, 1), &heartbeat()));
+        let mut k = 0;
+        let d = decode_datagram_with(&bytes, |_| {
+            k += 1;
+            k == 2
+        });
+        assert_eq!((d.messages.len(), d.refused), (1, 1));
+        assert_eq!(d.messages[0].header.system_id, 2);
+        let none = decode_datagram_with(&bytes[..bytes.len() / 2], |_| false);
+        assert_eq!(none.refused, 1);
+        assert!(
+            !none.garbage,
+            "a refused frame is counted where it was refused"
+        );
+    }
+
+    #[test]
     fn round_trip_both_versions_and_several_frames_per_datagram() {
         let mut bytes = encode_v2(header(1, 1, 0), &heartbeat());
         bytes.extend(encode_v1(header(2, 1, 1), &heartbeat()));

@@ -219,12 +219,24 @@ impl GcsLink {
         }
         // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1), unless signing is
         // required (the door kept MAVLink 1 out)
-        let mut setups = 0;
+        let (mut setups, mut heartbeats) = (0, 0);
+        let required = self.signing.as_ref().is_some_and(|s| s.shared.require);
         for m in d.messages {
-            if let MavMessage::SETUP_SIGNING(s) = &m.message {
-                self.on_setup_signing(s, tally.setup_signed(setups), now);
-                setups += 1;
-                continue;
+            match &m.message {
+                MavMessage::SETUP_SIGNING(s) => {
+                    self.on_setup_signing(s, tally.setup_signed(setups), now);
+                    setups += 1;
+                    continue;
+                }
+                MavMessage::HEARTBEAT(_) => {
+                    heartbeats += 1;
+                    // an unsigned one where signing is required: its sender hears us (it was
+                    // let in for that), but it cannot keep the ground-station link alive
+                    if required && !tally.heartbeat_signed(heartbeats - 1) {
+                        continue;
+                    }
+                }
+                _ => {}
             }
             self.handle(from, m.header, m.message, now);
         }

@@ -14,6 +14,8 @@ use crate::params::Params;
 
 /// SETUP_SIGNING's message id.
 const SETUP_SIGNING_ID: u32 = 256;
+/// HEARTBEAT's: let in unsigned where signing is required, but then it keeps no link alive.
+const HEARTBEAT_ID: u32 = 0;
 
 /// What the door made of one datagram's frames.
 #[derive(Debug, Default)]
@@ -25,6 +27,9 @@ pub(super) struct DoorTally {
     /// Bit k: the k-th SETUP_SIGNING let in carried a good signature.
     setup_signed: u32,
     setups: u32,
+    /// The same for HEARTBEATs: bit k, the k-th was signed.
+    heartbeat_signed: u64,
+    heartbeats: u32,
 }
 
 impl DoorTally {
@@ -33,12 +38,20 @@ impl DoorTally {
         match door {
             Door::Accept { signed } => {
                 self.signed += signed as u64;
-                let v2 = frame[0] == mavlink::MAV_STX_V2;
-                if v2 && u32::from_le_bytes([frame[7], frame[8], frame[9], 0]) == SETUP_SIGNING_ID {
+                let id = match frame[0] == mavlink::MAV_STX_V2 {
+                    true => u32::from_le_bytes([frame[7], frame[8], frame[9], 0]),
+                    false => frame[5] as u32,
+                };
+                if id == SETUP_SIGNING_ID {
                     if signed && self.setups < 32 {
                         self.setup_signed |= 1 << self.setups;
                     }
                     self.setups += 1;
+                } else if id == HEARTBEAT_ID {
+                    if signed && self.heartbeats < 64 {
+                        self.heartbeat_signed |= 1 << self.heartbeats;
+                    }
+                    self.heartbeats += 1;
                 }
                 true
             }
@@ -60,6 +73,11 @@ impl DoorTally {
     /// Whether the k-th SETUP_SIGNING of the datagram was signed with our key.
     pub fn setup_signed(&self, k: u32) -> bool {
         k < 32 && self.setup_signed & (1 << k) != 0
+    }
+
+    /// Whether the k-th HEARTBEAT of the datagram was signed with our key.
+    pub fn heartbeat_signed(&self, k: u32) -> bool {
+        k < 64 && self.heartbeat_signed & (1 << k) != 0
     }
 
     fn dropped(&self) -> u64 {
@@ -282,6 +300,29 @@ mod tests {
             assert!(f[2] & 1 == 1 && signature_holds(f, &key(7)), "{f:02x?}");
         }
         assert_eq!(l.counters.signed, 2);
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    }
+
+    #[test]
+    fn an_unsigned_heartbeat_is_let_in_but_keeps_no_link_alive_where_signing_is_required() {
+        let (mut l, path) = signing_link(true, "heartbeat");
+        let (tx, rx) = std::sync::mpsc::sync_channel(8);
+        l.to_control = tx;
+        let from: SocketAddr = "127.0.0.1:40001".parse().unwrap();
+        let now = Instant::now();
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            ..HEARTBEAT_DATA::default()
+        });
+        l.on_bytes(&frame(&hb), from, now);
+        assert!(
+            rx.try_recv().is_err(),
+            "an unsigned heartbeat kept the GCS link alive"
+        );
+        assert_eq!(l.counters.unsigned_dropped, 0, "let in, not dropped");
+        let wall = signing::wall_timestamp(std::time::SystemTime::now());
+        l.on_bytes(&signed(&hb, &key(42), wall), from, now);
+        assert!(matches!(rx.try_recv(), Ok(ToControl::GcsHeartbeat { .. })));
         std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
     }
 
