@@ -12,9 +12,12 @@ use mavlink::MavHeader;
 
 use super::commands::RetryMemory;
 use super::peers::{self, PeerTable};
+use super::signing_service::DoorTally;
 use super::statustext::{self, TextLimiter};
 use super::tlog::Tlog;
-use super::{identity, mission_protocol, missions, offboard, LinkCounters, ToControl, ToLink};
+use super::{
+    identity, mission_protocol, missions, offboard, signing, LinkCounters, ToControl, ToLink,
+};
 use crate::link::codec::{command_ack_for_id, decode_datagram_with};
 use crate::link::streams::Streams;
 use crate::link::telemetry::{self, Snapshot};
@@ -85,6 +88,9 @@ pub struct GcsLink {
     pub missions: Arc<Mutex<mission_protocol::Protocol>>,
     /// Where accepted lists are saved (beside the parameter file), if anywhere.
     pub mission_store: Option<missions::Store>,
+    /// MAVLink 2 signing (`--signing-key`): what arrives is checked at the door, what leaves
+    /// is signed. None: no key (a frame flagged as signed is dropped, it cannot be checked).
+    pub signing: Option<signing::LinkSigning>,
 }
 
 impl GcsLink {
@@ -127,6 +133,7 @@ impl GcsLink {
             out: Vec::new(),
             missions: Arc::default(),
             mission_store: None,
+            signing: None,
         }
     }
 
@@ -167,11 +174,20 @@ impl GcsLink {
     /// The bytes of one datagram (UDP) or of the whole frames a connection delivered (TCP).
     pub fn on_bytes(&mut self, bytes: &[u8], from: SocketAddr, now: Instant) {
         let tlog = self.tlog.clone();
+        // the wall clock only where it is needed: a new signed stream's window
+        let wall = match &self.signing {
+            Some(_) => signing::wall_timestamp(std::time::SystemTime::now()),
+            None => 0,
+        };
+        let mut tally = DoorTally::default();
+        let link_signing = &mut self.signing;
         let d = decode_datagram_with(bytes, |frame| {
             if let Some(t) = &tlog {
                 t.frame(frame);
             }
+            tally.note(Self::door(link_signing, frame, wall), frame)
         });
+        tally.add_to(&mut self.counters, self.config.name, from);
         self.counters.received += 1;
         if d.garbage {
             self.counters.garbage += 1;
@@ -198,10 +214,30 @@ impl GcsLink {
                 c.header.system_id as u8,
                 c.header.component_id,
             );
+            let ack = self.signed(ack);
             self.send_frame(from, ack, now);
         }
-        // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1)
+        // MAVLink 1 and 2 are both accepted here (pymavlink defaults to 1), unless signing is
+        // required (the door kept MAVLink 1 out)
+        let (mut setups, mut heartbeats) = (0, 0);
+        let required = self.signing.as_ref().is_some_and(|s| s.shared.require);
         for m in d.messages {
+            match &m.message {
+                MavMessage::SETUP_SIGNING(s) => {
+                    self.on_setup_signing(s, tally.setup_signed(setups), now);
+                    setups += 1;
+                    continue;
+                }
+                MavMessage::HEARTBEAT(_) => {
+                    heartbeats += 1;
+                    // an unsigned one where signing is required: its sender hears us (it was
+                    // let in for that), but it cannot keep the ground-station link alive
+                    if required && !tally.heartbeat_signed(heartbeats - 1) {
+                        continue;
+                    }
+                }
+                _ => {}
+            }
             self.handle(from, m.header, m.message, now);
         }
     }
@@ -232,7 +268,11 @@ impl GcsLink {
             }
             MavMessage::PARAM_REQUEST_LIST(p) => self.on_param_request_list(from, &p, now),
             MavMessage::PARAM_REQUEST_READ(p) => self.on_param_request_read(from, &p, now),
-            MavMessage::PARAM_SET(p) => self.on_param_set(from, &p, now),
+            MavMessage::PARAM_SET(p) => {
+                if !self.refuse_sign_cfg(from, &p, now) {
+                    self.on_param_set(from, &p, now)
+                }
+            }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
                 if self.setpoint_for_us(s.target_system, s.target_component) {
                     let sp = offboard::local_ned(&s, &self.frame());
