@@ -139,6 +139,7 @@ TOOLS = [  # run in order, each to exit 0, in a folder that looks like the repos
     "tools-venv/bin/kestrel-mission tools/missions/square.plan --speed max",
     "tools-venv/bin/kestrel-evaluate --scenarios S1 --sources truth --no-s7 --out results-S1",
 ]
+KEY_RECIPE = "printf %s my-passphrase | sha256sum | cut -c1-64 > signing.key && chmod 600 signing.key"
 LONG_RUNNING = {MAIN_JOB: "Ready to arm", PX4_PLANT: "waiting for an autopilot"}  # the line that says it is up
 SKIPPED = {
     "bash tools/test-all.sh": "the suite itself",
@@ -156,7 +157,7 @@ def sh_lines():
 
 def test_every_shell_line_of_the_readme_is_run_or_skipped_with_a_reason():
     lines = sh_lines()
-    known = set(TOOLS) | set(LONG_RUNNING) | set(SKIPPED)
+    known = set(TOOLS) | set(LONG_RUNNING) | set(SKIPPED) | {KEY_RECIPE}
     unknown = [line for line in lines if line not in known]
     assert not unknown, f"README lines this test neither runs nor skips: {unknown}"
     gone = sorted(known - set(lines))
@@ -235,3 +236,20 @@ def test_the_tools_install_alone_and_fly_the_square_and_the_quick_evaluation(tmp
     assert (reports[0].parent / "report.png").stat().st_size > 10_000
     summary = (root / "results-S1" / "evaluation.md").read_text()
     assert "S1" in summary and "LQ-servo" in summary, summary[:2000]
+
+
+@pytest.mark.timeout(120)
+def test_the_signing_recipe_makes_a_key_a_sitl_that_requires_signing_starts_with(tmp_path):
+    """The Security section's key, then the SITL it names with it (on instance 700's ports, the
+    GCS stream to the discard port: no client is disturbed), for 2 simulated seconds."""
+    run = subprocess.run(["bash", "-c", KEY_RECIPE], cwd=tmp_path, capture_output=True, text=True, timeout=30)
+    assert run.returncode == 0, run.stderr
+    key = tmp_path / "signing.key"
+    assert re.fullmatch(r"[0-9a-f]{64}\n?", key.read_text()), key.read_text()
+    assert key.stat().st_mode & 0o077 == 0, oct(key.stat().st_mode)
+    sitl = subprocess.run([str(binary("kestrel")), "sitl", "--signing-key", "signing.key", "--require-signing",
+                           "--instance", "700", "--sysid", "77", "--gcs", "127.0.0.1:9", "--speed", "max", "--duration", "2",
+                           "--log-dir", str(tmp_path / "logs")],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=60 * WALL_FACTOR)
+    assert sitl.returncode == 0, sitl.stderr[-3000:]
+    assert "signing with the key in signing.key: required on every link" in sitl.stderr, sitl.stderr[-3000:]
