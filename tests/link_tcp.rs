@@ -1,6 +1,7 @@
 //! The ground-station links over real sockets: `kestrel sitl --speed max` serves TCP clients on
 //! their own connections beside the UDP ground station, answers identity and the (empty) plan,
-//! answers a retried command twice but runs it once, and writes a telemetry log that parses.
+//! answers a retried command twice but runs it once, and writes a telemetry log that parses;
+//! clients that connect and never read cannot lock a ground station out of its slots.
 
 mod common;
 
@@ -276,4 +277,61 @@ fn tcp_clients_identity_plan_retries_and_the_tlog() {
         senders.contains(&1) && senders.contains(&255),
         "{senders:?}"
     );
+}
+
+/// Stops `kestrel sitl` as Ctrl-C does and returns its tcp link's summary line.
+fn stop_and_tcp_summary(sitl: &mut Proc) -> String {
+    unsafe {
+        libc::kill(sitl.child.id() as i32, libc::SIGINT);
+    }
+    let start = Instant::now();
+    while sitl.child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "kestrel did not stop\n{}",
+            sitl.tail()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let log = std::fs::read_to_string(&sitl.log).unwrap();
+    log.lines()
+        .find(|l| l.starts_with("  tcp link"))
+        .unwrap_or_else(|| panic!("no tcp link line in\n{log}"))
+        .to_string()
+}
+
+#[test]
+fn eight_clients_that_never_read_cannot_lock_a_ground_station_out() {
+    let dir = TempDir::new("link-tcp-slots");
+    let tcp_port = free_port();
+    let mut cmd = Command::new(bin("kestrel"));
+    cmd.args(["sitl", "--speed", "1", "--truth-addr", "none"])
+        .args(["--hil", &format!("127.0.0.1:{}", free_port())])
+        .args(["--gcs", &format!("127.0.0.1:{}", free_port())])
+        .args(["--gcs-bind", "127.0.0.1:0"])
+        .args(["--api", &format!("127.0.0.1:{}", free_port())])
+        .args(["--api-bind", "127.0.0.1:0"])
+        .args(["--tcp-gcs", &format!("127.0.0.1:{tcp_port}")])
+        .arg("--log-dir")
+        .arg(dir.join("logs"));
+    let mut sitl = Proc::start(&mut cmd, dir.join("sitl.log"));
+    // eight clients take every slot and never read nor send
+    let holders: Vec<TcpGcs> = (0..8)
+        .map(|_| TcpGcs::connect(tcp_port, &[&sitl]))
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    // a ground station still gets in, and hears the autopilot within 10 s of wall time (the
+    // heartbeat is 1 Hz of wall time)
+    let mut gcs = TcpGcs::connect(tcp_port, &[&sitl]);
+    let started = Instant::now();
+    gcs.wait("HEARTBEAT", 10, &[&sitl], |h, m| {
+        matches!(m, MavMessage::HEARTBEAT(_) if h.system_id == 1 && h.component_id == 1)
+            .then_some(())
+    });
+    assert!(started.elapsed() < Duration::from_secs(10));
+    let tcp_line = stop_and_tcp_summary(&mut sitl);
+    drop(holders);
+    // the slot it took was the oldest silent holder's
+    assert!(tcp_line.contains("TCP connections 9"), "{tcp_line}");
+    assert!(tcp_line.contains("evicted idle 1)"), "{tcp_line}");
 }

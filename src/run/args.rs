@@ -77,6 +77,10 @@ pub struct AutopilotArgs {
     /// KES_CMD_SIM_HOLD (deterministic scripted runs: nothing moves before the script is ready).
     #[arg(long, global = true)]
     pub start_held: bool,
+    /// Scripts may hold this simulation with KES_CMD_SIM_HOLD (implied by --start-held);
+    /// without either, a hold is DENIED: any process on the host could freeze it.
+    #[arg(long, global = true)]
+    pub allow_sim_hold: bool,
     /// Unpaced lockstep: how long a receive on the simulator link may busy-poll before it
     /// blocks, µs (adapted to how soon the answers come, never longer; `sitl` passes it to the
     /// plant too). Default 0, but 50 over shared memory with `--pin none`; on one CPU it is

@@ -232,12 +232,14 @@ pub(crate) fn run_autopilot(
             loop_dt,
         );
         l.start_held = args.start_held;
+        l.may_hold = args.start_held || args.allow_sim_hold;
         l.run(&stop);
         (l.counters.to_string(), l.counters.sensor_messages)
     } else if let Some(mut transport) = hil_link.shm {
         transport.set_spin(hil_link.spin);
         let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
         l.start_held = args.start_held;
+        l.may_hold = args.start_held || args.allow_sim_hold;
         l.run(&stop);
         let dropped = l.transport.dropped_datagrams();
         if dropped > 0 {
@@ -262,6 +264,7 @@ pub(crate) fn run_autopilot(
         transport.set_spin(hil_link.spin);
         let mut l = ControlLoop::new(autopilot, transport, hil, system_id, links, loop_dt);
         l.start_held = args.start_held;
+        l.may_hold = args.start_held || args.allow_sim_hold;
         l.run(&stop);
         (l.counters.to_string(), l.counters.sensor_messages)
     };

@@ -76,6 +76,11 @@ pub struct ControlLoop<T: Transport> {
     pub(super) datalink: DataLinkClock,
     /// Hold the simulation after the first answered sample until KES_CMD_SIM_HOLD releases it.
     pub start_held: bool,
+    /// KES_CMD_SIM_HOLD is obeyed (--start-held or --allow-sim-hold); otherwise DENIED: any
+    /// process on the host could freeze the simulation.
+    pub may_hold: bool,
+    /// When a denied hold was last said (a flood of them says it once in a while).
+    pub(super) hold_denied_said: Option<Instant>,
     pub(super) hold: SimHold<Reply>,
     /// The held sample, run on release.
     pub(super) held: Option<HIL_SENSOR_DATA>,
@@ -133,6 +138,8 @@ impl<T: Transport> ControlLoop<T> {
             logged_state: None,
             datalink: DataLinkClock::default(),
             start_held: false,
+            may_hold: false,
+            hold_denied_said: None,
             hold: SimHold::default(),
             held: None,
             deferred: Vec::new(),

@@ -28,6 +28,8 @@ pub struct LoopCounters {
     pub held_resends: u64,
     pub deferred: u64,
     pub deferred_dropped: u64,
+    /// KES_CMD_SIM_HOLD refused: the simulation was not started to be held by scripts.
+    pub holds_denied: u64,
     /// HIL_GPS, HIL_STATE_QUATERNION or ODOMETRY stamped as the last one of its kind: a resend
     /// (the plant resends a sample's messages together), not handled twice.
     pub resent_messages: u64,
@@ -49,7 +51,7 @@ impl std::fmt::Display for LoopCounters {
         )?;
         writeln!(f, "  events             sensor timeouts {}, plant restarts {}; replies to stopped links {}",
             self.sensor_timeouts, self.plant_restarts, self.links_gone)?;
-        write!(f, "  simulation holds   {} (resends of a held sample {}; messages kept for after it {}, dropped {}); resent messages not handled twice {}",
-            self.holds, self.held_resends, self.deferred, self.deferred_dropped, self.resent_messages)
+        write!(f, "  simulation holds   {} (denied {}; resends of a held sample {}; messages kept for after it {}, dropped {}); resent messages not handled twice {}",
+            self.holds, self.holds_denied, self.held_resends, self.deferred, self.deferred_dropped, self.resent_messages)
     }
 }

@@ -47,6 +47,12 @@ impl<W> Default for SimHold<W> {
 /// Waiters of one hold kept at most (each retry of a hold in progress is owed its ACK).
 const HOLD_WAITERS: usize = 8;
 
+/// Why a hold is refused, said with its DENIED.
+pub const HOLD_DENIED: &str =
+    "Simulation hold denied: start the SITL with --start-held or --allow-sim-hold";
+/// A flood of refused holds says so at most this often (each is counted and answered).
+const HOLD_DENIED_SAID_EVERY: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// What a KES_CMD_SIM_HOLD request was answered.
 #[derive(Debug, PartialEq)]
 pub struct HoldAnswer<W> {
@@ -159,6 +165,19 @@ impl<T: Transport> ControlLoop<T> {
     }
 
     pub(super) fn on_sim_hold(&mut self, request: SimHoldRequest, retry: bool, reply: Reply) {
+        if !self.may_hold {
+            self.counters.holds_denied += 1;
+            let now = Instant::now();
+            if self
+                .hold_denied_said
+                .is_none_or(|t| now.saturating_duration_since(t) >= HOLD_DENIED_SAID_EVERY)
+            {
+                self.hold_denied_said = Some(now);
+                self.say(HOLD_DENIED.into());
+            }
+            self.hold_ack(reply, MavResult::MAV_RESULT_DENIED, None);
+            return;
+        }
         if request == SimHoldRequest::Release {
             // a release before the first sample cancels --start-held too
             self.start_held = false;
@@ -336,6 +355,7 @@ mod tests {
         let plant = "127.0.0.1:4560".parse().unwrap();
         let mut l = ControlLoop::new(ap, Recorder::default(), plant, 1, links, 0.004);
         l.start_held = true;
+        l.may_hold = true;
         let reply = Reply {
             link: 0,
             addr: "127.0.0.1:40000".parse().unwrap(),
@@ -401,6 +421,7 @@ mod tests {
             .send(ToControl::SetParam {
                 name: "MPC_XY_CRUISE".into(),
                 value: 7.0,
+                from: None,
             })
             .unwrap();
         l.handle_link_requests();
@@ -416,5 +437,50 @@ mod tests {
         }
         assert_eq!(answered(&mut l), vec![24000, 28000]);
         assert_eq!(l.counters.holds, 2);
+    }
+
+    #[test]
+    fn a_hold_is_denied_with_its_reason_unless_the_simulation_may_be_held() {
+        let (_to_control, from_links) = std::sync::mpsc::sync_channel(16);
+        let (to_link, mut replies) = tokio::sync::mpsc::unbounded_channel();
+        let (telemetry, _snapshots) = watch::channel(Snapshot::default());
+        let links = LoopLinks {
+            from_links,
+            to_links: vec![to_link],
+            telemetry,
+        };
+        let vehicle = crate::model::Vehicle::draganflyer();
+        let ap = Autopilot::new(vehicle, crate::params::Params::default(), 0.004).unwrap();
+        let plant = "127.0.0.1:4560".parse().unwrap();
+        let mut l = ControlLoop::new(ap, Recorder::default(), plant, 1, links, 0.004);
+        let reply = Reply {
+            link: 0,
+            addr: "127.0.0.1:40000".parse().unwrap(),
+            command: crate::link::gcs::commands::KES_CMD_SIM_HOLD,
+            system_id: 255,
+            component_id: 190,
+            token: 0,
+        };
+        l.on_plant_message(sample(4000));
+        for _ in 0..3 {
+            l.on_sim_hold(at(0), false, reply);
+        }
+        // the simulation runs on: the next samples are answered
+        l.on_plant_message(sample(8000));
+        l.on_plant_message(sample(12000));
+        assert_eq!(answered(&mut l), vec![4000, 8000, 12000]);
+        let out: Vec<ToLink> = std::iter::from_fn(|| replies.try_recv().ok()).collect();
+        let denied = out
+            .iter()
+            .filter(|m| {
+                matches!(m, ToLink::Ack { result, .. } if *result == MavResult::MAV_RESULT_DENIED)
+            })
+            .count();
+        let said = out
+            .iter()
+            .filter(|m| matches!(m, ToLink::StatusText { text, .. } if text == HOLD_DENIED))
+            .count();
+        assert_eq!((denied, said), (3, 1), "{out:?}");
+        assert_eq!((l.counters.holds, l.counters.holds_denied), (0, 3));
     }
 }

@@ -42,7 +42,7 @@ impl<T: Transport> ControlLoop<T> {
                         result_param2: 0,
                     });
                 }
-                ToControl::SetParam { name, value } => {
+                ToControl::SetParam { name, value, from } => {
                     let was_truth = self.autopilot.uses_truth();
                     let index = crate::params::Params::index_of(&name).unwrap_or(0);
                     match self.autopilot.set_param(&name, value) {
@@ -57,6 +57,7 @@ impl<T: Transport> ControlLoop<T> {
                     self.send_to_links(ToLink::ParamValue {
                         index,
                         value: stored,
+                        to: from,
                     });
                     if was_truth != self.autopilot.uses_truth() {
                         self.request_truth();
@@ -89,6 +90,7 @@ impl<T: Transport> ControlLoop<T> {
                         self.send_to_links(ToLink::ParamValue {
                             index,
                             value: stored,
+                            to: None,
                         });
                     }
                     self.send_to_links(ToLink::Ack {

@@ -342,7 +342,9 @@ def test_takeoff_altitude_meanings(spawn, tmp_path, how):
 def test_reposition_goto_change_altitude_change_speed_and_pause(spawn, tmp_path, source):
     # flown on the estimator (as by default) and on ground truth (--truth: the reference and the
     # controllers alone, without the estimate's lag)
-    sitl = Sitl(spawn, tmp_path, *(["--truth"] if source == "truth" else []), speed=FLIGHT_SPEED, truth_log=True)
+    # --allow-sim-hold: the test holds the simulation (KES_CMD_SIM_HOLD) for its pause below
+    truth = ["--truth"] if source == "truth" else []
+    sitl = Sitl(spawn, tmp_path, "--allow-sim-hold", *truth, speed=FLIGHT_SPEED, truth_log=True)
     take_off(sitl, 5.0)
     lat0, lon0, home_alt = home(sitl)
     lat, lon, amsl, _ = position(sitl)

@@ -7,7 +7,7 @@ KES_CMD_SIM_HOLD = 31010  # MAV_CMD_USER_1: param1 hold at this simulated time (
 HOLD_ON_DISARMED, HOLD_ON_MISSION_COMPLETE = 1, 2
 HOLD_STEP_S = 0.5  # the steps in which the runner advances the held simulation until it arms
 READY_LIMIT_S = 60.0  # ready to arm within this much simulated time, or fail
-ACCEPTED, IN_PROGRESS, CANCELLED = 0, 5, 6  # MAV_RESULT
+ACCEPTED, DENIED, IN_PROGRESS, CANCELLED = 0, 2, 5, 6  # MAV_RESULT
 
 
 def sim_hold(c, at_s, events=0, sim_s=30.0):
@@ -23,6 +23,9 @@ def sim_hold(c, at_s, events=0, sim_s=30.0):
             break
     else:
         raise RuntimeError(f"no answer to KES_CMD_SIM_HOLD({at_s}, {events})")
+    if ack.result == DENIED:
+        # only a SITL started to be held obeys (a stranger on the host must not freeze it)
+        raise RuntimeError("KES_CMD_SIM_HOLD denied: the SITL was not started with --start-held or --allow-sim-hold")
     if ack.result == IN_PROGRESS:
         ack = c.wait(f"the hold at {at_s} s (events {events})", lambda m: match(m) and m.result != IN_PROGRESS,
                      sim_s=sim_s + 5.0)

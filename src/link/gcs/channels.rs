@@ -16,9 +16,12 @@ pub enum ToControl {
         request: Request,
         reply: Reply,
     },
+    /// `from`: the link and peer that sent the PARAM_SET, answered at once (the others hear
+    /// the change coalesced).
     SetParam {
         name: String,
         value: f32,
+        from: Option<(usize, SocketAddr)>,
     },
     /// Several parameters at once (PREFLIGHT_STORAGE read or reset), answered by one ACK.
     SetParams {
@@ -75,9 +78,11 @@ pub enum ToLink {
         text: String,
     },
     /// A parameter changed (or a set was refused: the value now stored).
+    /// `to`: the link and peer whose PARAM_SET this answers (None: a storage operation's).
     ParamValue {
         index: usize,
         value: f32,
+        to: Option<(usize, SocketAddr)>,
     },
     /// The mission reached item `seq` (MISSION_ITEM_REACHED).
     MissionReached {

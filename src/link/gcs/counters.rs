@@ -22,6 +22,10 @@ pub struct LinkCounters {
     pub peers_evicted: u64,
     pub connections: u64,
     pub connections_refused: u64,
+    /// TCP clients dropped: their connection did not drain (`tcp_slots::STALL_LIMIT`); or
+    /// evicted, idle longest, for a newcomer when every slot was taken.
+    pub tcp_stalled: u64,
+    pub tcp_evicted: u64,
     pub tlog_dropped: u64,
     /// Mission-protocol transfers refused or failed (each with its MISSION_ACK).
     pub refused_missions: u64,
@@ -36,8 +40,8 @@ impl std::fmt::Display for LinkCounters {
         if self.connections > 0 || self.connections_refused > 0 {
             write!(
                 f,
-                "; TCP connections {} (refused {})",
-                self.connections, self.connections_refused
+                "; TCP connections {} (refused {}, dropped not draining {}, evicted idle {})",
+                self.connections, self.connections_refused, self.tcp_stalled, self.tcp_evicted
             )?;
         }
         if self.refused_missions > 0 {

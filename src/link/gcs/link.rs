@@ -23,7 +23,8 @@ use crate::params::Params;
 /// UDP peers a link answers at once; a newcomer beyond this replaces the one heard least
 /// recently (the configured ground station is never replaced).
 pub const MAX_PEERS: usize = 16;
-/// TCP clients a link serves at once; more are refused (closed at once).
+/// TCP clients a link serves at once; a newcomer beyond takes the slot of the one idle longest
+/// (`tcp_slots`).
 pub const MAX_TCP_CLIENTS: usize = 8;
 /// A UDP peer silent this long is no longer sent the streams.
 pub const PEER_EXPIRY: Duration = Duration::from_secs(10);
@@ -77,6 +78,7 @@ pub struct GcsLink {
     pub(super) text_id: u16,
     pub(super) texts: TextLimiter,
     pub(super) retries: RetryMemory,
+    pub(super) param_fanout: super::param_fanout::ParamFanout,
     pub(super) streamed_inputs: peers::TokenBucket,
     pub tlog: Option<Tlog>,
     /// Frames to send, and to whom: the shell (`net`) takes them after each event.
@@ -118,6 +120,7 @@ impl GcsLink {
             text_id: 0,
             texts: TextLimiter::default(),
             retries: RetryMemory::default(),
+            param_fanout: Default::default(),
             streamed_inputs: peers::TokenBucket::new(
                 STREAMED_INPUT_RATE,
                 STREAMED_INPUT_BURST,
@@ -279,7 +282,7 @@ impl GcsLink {
                 let m = MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq });
                 self.broadcast(&m, now);
             }
-            ToLink::ParamValue { index, value } => self.on_param_value(index, value, now),
+            ToLink::ParamValue { index, value, to } => self.on_param_value(index, value, to, now),
         }
     }
 }

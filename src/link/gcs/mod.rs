@@ -4,7 +4,7 @@
 //! answered; each microservice has its link side (`command_service`, `param_service`,
 //! `missions`, `offboard_service`, `stream_service`) beside its pure parts (`commands` with
 //! `command_rules`, `params`, `mission_protocol`, `offboard`, `heartbeat`, `identity`,
-//! `statustext`); `tlog` records; `net` runs each link as a task on a small tokio runtime.
+//! `statustext`, `param_fanout`, `tcp_slots`); `tlog` records; `net` runs each link as a task on a small tokio runtime.
 //!
 //! A link meets the control loop only through channels that cannot delay it (`channels`):
 //! requests go in a bounded queue (full: TEMPORARILY_REJECTED), replies come back on a lossless
@@ -26,12 +26,14 @@ pub mod missions;
 pub mod net;
 pub mod offboard;
 mod offboard_service;
+pub mod param_fanout;
 mod param_service;
 pub mod params;
 pub mod peers;
 mod send;
 pub mod statustext;
 mod stream_service;
+pub mod tcp_slots;
 #[cfg(test)]
 mod test_support;
 pub mod tlog;

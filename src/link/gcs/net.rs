@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::sync::{mpsc, watch};
 
+use super::tcp_slots::{self, Slot};
 use super::{GcsLink, LinkCounters, ToLink, MAX_TCP_CLIENTS};
 use crate::link::codec::StreamFramer;
 use crate::link::telemetry::Snapshot;
@@ -23,7 +24,7 @@ const MAX_SLEEP: Duration = Duration::from_secs(1);
 /// A tick comes at least this long after the last one (the clock's work moves its time on).
 const MIN_TICK: Duration = Duration::from_millis(1);
 /// Frames queued for one TCP client at most; beyond, dropped (a stalled client must not hold
-/// the link).
+/// the link), and one whose queue stays full is dropped itself (`tcp_slots`).
 const TCP_QUEUE: usize = 512;
 /// The UDP sockets' receive buffer, bytes: a client's burst (a parameter upload, a flood) must
 /// wait for a link that a loaded machine starves, not be dropped by the kernel (Linux caps it
@@ -334,6 +335,26 @@ enum FromClient {
     Closed,
 }
 
+/// One TCP client: its queue to its writer, its slot's activity, and its two tasks (aborted
+/// when it is dropped, which closes the connection).
+struct Client {
+    /// Which connection this is (an address may come back on a later one).
+    id: u64,
+    tx: mpsc::Sender<Vec<u8>>,
+    slot: Slot,
+    tasks: [tokio::task::AbortHandle; 2],
+}
+
+/// Closes a client's connection and frees its slot.
+fn drop_client(link: &mut GcsLink, clients: &mut HashMap<SocketAddr, Client>, addr: SocketAddr) {
+    if let Some(c) = clients.remove(&addr) {
+        for t in &c.tasks {
+            t.abort();
+        }
+        link.disconnected(addr);
+    }
+}
+
 async fn run_tcp(
     mut link: GcsLink,
     listener: tokio::net::TcpListener,
@@ -348,8 +369,9 @@ async fn run_tcp(
     };
     let mut open = (true, true);
     // each client's reader hands whole frames over this (bounded: a flooding client waits)
-    let (in_tx, mut in_rx) = mpsc::channel::<(SocketAddr, FromClient)>(256);
-    let mut writers: HashMap<SocketAddr, mpsc::Sender<Vec<u8>>> = HashMap::new();
+    let (in_tx, mut in_rx) = mpsc::channel::<(SocketAddr, u64, FromClient)>(256);
+    let mut clients: HashMap<SocketAddr, Client> = HashMap::new();
+    let mut next_id = 0u64;
     let demand = telemetry.latest.borrow().demand.slot();
     loop {
         tokio::select! {
@@ -362,30 +384,39 @@ async fn run_tcp(
                     break;
                 }
             }
-            Some((from, m)) = in_rx.recv() => match m {
-                FromClient::Bytes(b) => {
-                    let now = Instant::now();
-                    refresh(&mut link, &telemetry, now);
-                    link.on_bytes(&b, from, now);
-                }
-                FromClient::Closed => {
-                    writers.remove(&from);
-                    link.disconnected(from);
-                    log::info!("{} link: {from} disconnected", link.config.name);
+            Some((from, id, m)) = in_rx.recv() => {
+                // what a dropped client's reader had sent before it was aborted
+                let Some(c) = clients.get_mut(&from).filter(|c| c.id == id) else { continue };
+                match m {
+                    FromClient::Bytes(b) => {
+                        let now = Instant::now();
+                        c.slot.received(now);
+                        refresh(&mut link, &telemetry, now);
+                        link.on_bytes(&b, from, now);
+                    }
+                    FromClient::Closed => {
+                        drop_client(&mut link, &mut clients, from);
+                        log::info!("{} link: {from} disconnected", link.config.name);
+                    }
                 }
             },
             r = listener.accept() => {
                 let Ok((stream, from)) = r else { continue };
-                if writers.len() >= MAX_TCP_CLIENTS {
-                    link.counters.connections_refused += 1;
-                    drop(stream);
-                    continue;
+                let now = Instant::now();
+                if clients.len() >= MAX_TCP_CLIENTS {
+                    let slots = clients.iter().map(|(a, c)| (*a, c.slot));
+                    let Some(idle) = tcp_slots::evict(slots) else {
+                        link.counters.connections_refused += 1;
+                        continue;
+                    };
+                    drop_client(&mut link, &mut clients, idle);
+                    link.counters.tcp_evicted += 1;
+                    log::debug!("{} link: {idle} evicted, idle longest, for {from}", link.config.name);
                 }
                 let _ = stream.set_nodelay(true);
                 let (mut read, mut write) = stream.into_split();
                 let (tx, mut rx) = mpsc::channel::<Vec<u8>>(TCP_QUEUE);
-                writers.insert(from, tx);
-                tokio::spawn(async move {
+                let writer = tokio::spawn(async move {
                     while let Some(frame) = rx.recv().await {
                         if write.write_all(&frame).await.is_err() {
                             break;
@@ -393,7 +424,9 @@ async fn run_tcp(
                     }
                 });
                 let in_tx = in_tx.clone();
-                tokio::spawn(async move {
+                next_id += 1;
+                let id = next_id;
+                let reader = tokio::spawn(async move {
                     let mut framer = StreamFramer::default();
                     let mut buf = vec![0u8; 4096];
                     loop {
@@ -402,24 +435,44 @@ async fn run_tcp(
                             Ok(n) => {
                                 let frames = framer.push(&buf[..n]);
                                 if !frames.is_empty()
-                                    && in_tx.send((from, FromClient::Bytes(frames))).await.is_err()
+                                    && in_tx.send((from, id, FromClient::Bytes(frames))).await.is_err()
                                 {
                                     return;
                                 }
                             }
                         }
                     }
-                    let _ = in_tx.send((from, FromClient::Closed)).await;
+                    let _ = in_tx.send((from, id, FromClient::Closed)).await;
                 });
+                let tasks = [writer.abort_handle(), reader.abort_handle()];
+                clients.insert(from, Client { id, tx, slot: Slot::new(now), tasks });
                 log::info!("{} link: {from} connected", link.config.name);
-                link.connected(from, Instant::now());
+                link.connected(from, now);
             }
         }
+        let now = Instant::now();
+        let mut stalled = Vec::new();
         for (to, frame) in link.out.drain(..) {
-            match writers.get(&to) {
-                Some(w) if w.try_send(frame).is_ok() => {}
-                _ => link.counters.send_failures += 1,
+            let Some(c) = clients.get_mut(&to) else {
+                link.counters.send_failures += 1;
+                continue;
+            };
+            let queued = c.tx.try_send(frame).is_ok();
+            if !queued {
+                link.counters.send_failures += 1;
             }
+            if c.slot.sent(queued, now) && !stalled.contains(&to) {
+                stalled.push(to);
+            }
+        }
+        for addr in stalled {
+            drop_client(&mut link, &mut clients, addr);
+            link.counters.tcp_stalled += 1;
+            log::debug!(
+                "{} link: {addr} dropped: its connection did not drain for {} s",
+                link.config.name,
+                tcp_slots::STALL_LIMIT.as_secs()
+            );
         }
         demand.set(link.next_stream_due());
     }

@@ -83,8 +83,8 @@ impl GcsLink {
         }
     }
 
-    /// When [`tick`](Self::tick) has work next: the next heartbeat, or the mission upload's
-    /// retry.
+    /// When [`tick`](Self::tick) has work next: the next heartbeat, the mission upload's
+    /// retry, or the changed parameters' broadcast.
     pub fn next_tick(&self) -> Instant {
         let beat = self
             .last_heartbeat
@@ -94,13 +94,18 @@ impl GcsLink {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .deadline(self.index);
-        upload.map_or(beat, |u| u.min(beat))
+        let params = self.param_fanout.due_at();
+        [upload, params]
+            .into_iter()
+            .flatten()
+            .fold(beat, Instant::min)
     }
 
     /// The wall clock's work: the heartbeat every second (a GCS measures link loss in its own
     /// time), and Kestrel's name with the first one.
     pub fn tick(&mut self, now: Instant) {
         self.mission_tick(now);
+        self.fan_out_params(now);
         let first = self.last_heartbeat.is_none();
         if self
             .last_heartbeat
