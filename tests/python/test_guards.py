@@ -89,7 +89,7 @@ def test_a_param_set_flood_is_answered_to_its_sender_and_not_multiplied_to_the_g
     sitl = Sitl(spawn, tmp_path, speed="1", api_client=True)
     sitl.wait_heartbeat()
     sitl.recv(["ATTITUDE"], what="the simulated clock")
-    autopilot = sitl.m.last_address  # the GCS link's own address: where its stream comes from
+    autopilot = next(iter(sitl.m.clients))  # the GCS link's own address: where its stream comes from
     stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stranger.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
     stranger.bind(("127.0.0.1", 0))
@@ -121,7 +121,10 @@ def test_a_param_set_flood_is_answered_to_its_sender_and_not_multiplied_to_the_g
     assert under_flood <= 200, f"the ground station received {under_flood:.0f} messages a second under the flood"
     # the flooder is answered (within its own send budget, 1 500 a second)
     assert answers >= 1000, f"the flooder got {answers} answers to {result['sent']} sets"
-    # a normal set from the API client is confirmed to it and reaches the ground station
+    # a normal set from the API client is confirmed to it and reaches the ground station (the
+    # flood's last coalesced values, at most 100 ms late, read first)
+    for c in (sitl, sitl.api):
+        c.wait("", lambda m: False, wall_s=0.5, fail=False)
     got = sitl.api.set_param(FLOODED_PARAM.decode(), 8.0)
     assert got.param_value == 8.0
     sitl.wait("PARAM_VALUE MPC_XY_CRUISE 8 on the GCS link", lambda m: m.get_type() == "PARAM_VALUE"
