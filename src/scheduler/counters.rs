@@ -51,7 +51,7 @@ impl std::fmt::Display for LoopCounters {
         )?;
         writeln!(f, "  events             sensor timeouts {}, plant restarts {}; replies to stopped links {}",
             self.sensor_timeouts, self.plant_restarts, self.links_gone)?;
-        write!(f, "  simulation holds   {} (denied {}; resends of a held sample {}; messages kept for after it {}, dropped {}); resent messages not handled twice {}",
-            self.holds, self.holds_denied, self.held_resends, self.deferred, self.deferred_dropped, self.resent_messages)
+        write!(f, "  simulation holds   {} (resends of a held sample {}; messages kept for after it {}, dropped {}), denied {}; resent messages not handled twice {}",
+            self.holds, self.held_resends, self.deferred, self.deferred_dropped, self.holds_denied, self.resent_messages)
     }
 }
