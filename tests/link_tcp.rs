@@ -335,3 +335,82 @@ fn eight_clients_that_never_read_cannot_lock_a_ground_station_out() {
     assert!(tcp_line.contains("TCP connections 9"), "{tcp_line}");
     assert!(tcp_line.contains("evicted idle 1)"), "{tcp_line}");
 }
+
+/// A TCP client on loopback whose receive buffer is `bytes` from the start (before the window
+/// is advertised), so that not reading fills its connection soon.
+fn connect_with_receive_buffer(port: u16, bytes: libc::c_int) -> TcpStream {
+    use std::os::fd::FromRawFd;
+    // SAFETY: a new socket of ours, options and address of the sizes given; the fd is handed to
+    // the TcpStream, which closes it
+    unsafe {
+        let fd = libc::socket(libc::AF_INET, libc::SOCK_STREAM, 0);
+        assert!(fd >= 0);
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            (&bytes as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        );
+        let addr = libc::sockaddr_in {
+            sin_family: libc::AF_INET as libc::sa_family_t,
+            sin_port: port.to_be(),
+            sin_addr: libc::in_addr {
+                s_addr: u32::from_ne_bytes([127, 0, 0, 1]),
+            },
+            sin_zero: [0; 8],
+        };
+        let r = libc::connect(
+            fd,
+            (&addr as *const libc::sockaddr_in).cast(),
+            std::mem::size_of::<libc::sockaddr_in>() as libc::socklen_t,
+        );
+        assert_eq!(r, 0, "connect to {port}");
+        TcpStream::from_raw_fd(fd)
+    }
+}
+
+#[test]
+fn a_client_whose_connection_does_not_drain_is_dropped() {
+    let dir = TempDir::new("link-tcp-stall");
+    let tcp_port = free_port();
+    let mut cmd = Command::new(bin("kestrel"));
+    cmd.args(["sitl", "-v", "--speed", "4", "--truth-addr", "none"])
+        .args(["--hil", &format!("127.0.0.1:{}", free_port())])
+        .args(["--gcs", &format!("127.0.0.1:{}", free_port())])
+        .args(["--gcs-bind", "127.0.0.1:0"])
+        .args(["--api", &format!("127.0.0.1:{}", free_port())])
+        .args(["--api-bind", "127.0.0.1:0"])
+        .args(["--tcp-gcs", &format!("127.0.0.1:{tcp_port}")])
+        .arg("--log-dir")
+        .arg(dir.join("logs"));
+    let mut sitl = Proc::start(&mut cmd, dir.join("sitl.log"));
+    drop(TcpGcs::connect(tcp_port, &[&sitl])); // the server is up
+    let mut stalled = TcpGcs {
+        stream: connect_with_receive_buffer(tcp_port, 1024),
+        framer: StreamFramer::default(),
+        pending: Default::default(),
+        sequence: 0,
+    };
+    // asks for two streams at their fastest, then never reads
+    for id in [30.0, 31.0] {
+        let interval = [id, 1000.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        stalled.command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, interval, 0);
+    }
+    // its queue fills (the kernel's buffers first: about 20 s), stays full 2 s: dropped
+    let start = Instant::now();
+    let said = |p: &Proc| {
+        std::fs::read_to_string(&p.log).is_ok_and(|l| l.contains("did not drain for 2 s"))
+    };
+    while !said(&sitl) {
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "a client that never reads is still served after 90 s\n{}",
+            sitl.tail()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let tcp_line = stop_and_tcp_summary(&mut sitl);
+    drop(stalled);
+    assert!(tcp_line.contains("dropped not draining 1,"), "{tcp_line}");
+}

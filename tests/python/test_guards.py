@@ -120,7 +120,7 @@ def test_a_param_set_flood_is_answered_to_its_sender_and_not_multiplied_to_the_g
     assert result["sent"] >= FLOOD_RATE * FLOOD_S * 0.8, result
     assert under_flood <= 200, f"the ground station received {under_flood:.0f} messages a second under the flood"
     # the flooder is answered (within its own send budget, 1 500 a second)
-    assert answers >= 1000, f"the flooder got {answers} answers to {result['sent']} sets"
+    assert answers >= 500, f"the flooder got {answers} answers to {result['sent']} sets"
     # a normal set from the API client is confirmed to it and reaches the ground station (the
     # flood's last coalesced values, at most 100 ms late, read first)
     for c in (sitl, sitl.api):

@@ -62,13 +62,21 @@ impl Socket {
 /// SO_RCVBUF; a refusal leaves the system's default, which still works, only drops sooner.
 fn set_receive_buffer(socket: &std::net::UdpSocket, bytes: usize) {
     use std::os::fd::AsRawFd;
+    set_buffer(socket.as_raw_fd(), libc::SO_RCVBUF, bytes);
+}
+
+/// A TCP client's kernel send buffer, bytes: a client that does not read fills it and its
+/// queue within a minute at rest (autotuned, it took megabytes first), and is dropped then.
+const TCP_SEND_BUFFER: usize = 64 << 10;
+
+fn set_buffer(fd: std::os::fd::RawFd, option: libc::c_int, bytes: usize) {
     let value = bytes as libc::c_int;
     // SAFETY: a valid socket and a c_int option of the size given
     let _ = unsafe {
         libc::setsockopt(
-            socket.as_raw_fd(),
+            fd,
             libc::SOL_SOCKET,
-            libc::SO_RCVBUF,
+            option,
             (&value as *const libc::c_int).cast(),
             std::mem::size_of::<libc::c_int>() as libc::socklen_t,
         )
@@ -414,6 +422,7 @@ async fn run_tcp(
                     log::debug!("{} link: {idle} evicted, idle longest, for {from}", link.config.name);
                 }
                 let _ = stream.set_nodelay(true);
+                set_buffer(std::os::fd::AsRawFd::as_raw_fd(&stream), libc::SO_SNDBUF, TCP_SEND_BUFFER);
                 let (mut read, mut write) = stream.into_split();
                 let (tx, mut rx) = mpsc::channel::<Vec<u8>>(TCP_QUEUE);
                 let writer = tokio::spawn(async move {
