@@ -65,8 +65,8 @@ fn set_receive_buffer(socket: &std::net::UdpSocket, bytes: usize) {
     set_buffer(socket.as_raw_fd(), libc::SO_RCVBUF, bytes);
 }
 
-/// A TCP client's kernel send buffer, bytes: a client that does not read fills it and its
-/// queue within a minute at rest (autotuned, it took megabytes first), and is dropped then.
+/// A TCP client's kernel send buffer, bytes: what a client that does not read holds of ours
+/// stays small, and it is found out (its queue full) sooner than behind megabytes autotuned.
 const TCP_SEND_BUFFER: usize = 64 << 10;
 
 fn set_buffer(fd: std::os::fd::RawFd, option: libc::c_int, bytes: usize) {
