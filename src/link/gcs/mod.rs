@@ -3,8 +3,9 @@
 //! the dispatch of what arrives), `send` what goes where within which budget, `peers` who is
 //! answered; each microservice has its link side (`command_service`, `param_service`,
 //! `missions`, `offboard_service`, `stream_service`) beside its pure parts (`commands` with
-//! `command_rules`, `params`, `mission_protocol`, `offboard`, `heartbeat`, `identity`,
-//! `statustext`, `param_fanout`, `tcp_slots`); `tlog` records; `net` runs each link as a task on a small tokio runtime.
+//! `command_rules`, `params`, `param_fanout`, `mission_protocol`, `offboard`, `heartbeat`,
+//! `identity`, `statustext`, `tcp_slots`); `tlog` records; `net` runs each link as a task on a
+//! small tokio runtime.
 //!
 //! A link meets the control loop only through channels that cannot delay it (`channels`):
 //! requests go in a bounded queue (full: TEMPORARILY_REJECTED), replies come back on a lossless
