@@ -236,23 +236,7 @@ fn tcp_clients_identity_plan_retries_and_the_tlog() {
     );
 
     // stop it as Ctrl-C does: the summary says what the links did
-    unsafe {
-        libc::kill(sitl.child.id() as i32, libc::SIGINT);
-    }
-    let start = Instant::now();
-    while sitl.child.try_wait().unwrap().is_none() {
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "kestrel did not stop\n{}",
-            sitl.tail()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let log = std::fs::read_to_string(&sitl.log).unwrap();
-    let tcp_line = log
-        .lines()
-        .find(|l| l.starts_with("  tcp link"))
-        .unwrap_or_else(|| panic!("no tcp link line in\n{log}"));
+    let tcp_line = stop_and_tcp_summary(&mut sitl);
     assert!(tcp_line.contains("retries answered 1;"), "{tcp_line}");
     assert!(tcp_line.contains("TCP connections 2"), "{tcp_line}");
 
@@ -279,6 +263,27 @@ fn tcp_clients_identity_plan_retries_and_the_tlog() {
     );
 }
 
+/// `kestrel sitl` with `flags` on free ports, its TCP server on the port returned, no truth
+/// stream, its logs in a folder of its own.
+fn sitl_on_free_ports(name: &str, flags: &[&str]) -> (TempDir, u16, Proc) {
+    let dir = TempDir::new(name);
+    let tcp_port = free_port();
+    let mut cmd = Command::new(bin("kestrel"));
+    cmd.arg("sitl")
+        .args(flags)
+        .args(["--truth-addr", "none"])
+        .args(["--hil", &format!("127.0.0.1:{}", free_port())])
+        .args(["--gcs", &format!("127.0.0.1:{}", free_port())])
+        .args(["--gcs-bind", "127.0.0.1:0"])
+        .args(["--api", &format!("127.0.0.1:{}", free_port())])
+        .args(["--api-bind", "127.0.0.1:0"])
+        .args(["--tcp-gcs", &format!("127.0.0.1:{tcp_port}")])
+        .arg("--log-dir")
+        .arg(dir.join("logs"));
+    let sitl = Proc::start(&mut cmd, dir.join("sitl.log"));
+    (dir, tcp_port, sitl)
+}
+
 /// Stops `kestrel sitl` as Ctrl-C does and returns its tcp link's summary line.
 fn stop_and_tcp_summary(sitl: &mut Proc) -> String {
     unsafe {
@@ -302,19 +307,7 @@ fn stop_and_tcp_summary(sitl: &mut Proc) -> String {
 
 #[test]
 fn eight_clients_that_never_read_cannot_lock_a_ground_station_out() {
-    let dir = TempDir::new("link-tcp-slots");
-    let tcp_port = free_port();
-    let mut cmd = Command::new(bin("kestrel"));
-    cmd.args(["sitl", "--speed", "1", "--truth-addr", "none"])
-        .args(["--hil", &format!("127.0.0.1:{}", free_port())])
-        .args(["--gcs", &format!("127.0.0.1:{}", free_port())])
-        .args(["--gcs-bind", "127.0.0.1:0"])
-        .args(["--api", &format!("127.0.0.1:{}", free_port())])
-        .args(["--api-bind", "127.0.0.1:0"])
-        .args(["--tcp-gcs", &format!("127.0.0.1:{tcp_port}")])
-        .arg("--log-dir")
-        .arg(dir.join("logs"));
-    let mut sitl = Proc::start(&mut cmd, dir.join("sitl.log"));
+    let (dir, tcp_port, mut sitl) = sitl_on_free_ports("link-tcp-slots", &["--speed", "1"]);
     // eight clients take every slot and never read nor send
     let holders: Vec<TcpGcs> = (0..8)
         .map(|_| TcpGcs::connect(tcp_port, &[&sitl]))
@@ -372,19 +365,7 @@ fn connect_with_receive_buffer(port: u16, bytes: libc::c_int) -> TcpStream {
 
 #[test]
 fn a_client_whose_connection_does_not_drain_is_dropped() {
-    let dir = TempDir::new("link-tcp-stall");
-    let tcp_port = free_port();
-    let mut cmd = Command::new(bin("kestrel"));
-    cmd.args(["sitl", "-v", "--speed", "4", "--truth-addr", "none"])
-        .args(["--hil", &format!("127.0.0.1:{}", free_port())])
-        .args(["--gcs", &format!("127.0.0.1:{}", free_port())])
-        .args(["--gcs-bind", "127.0.0.1:0"])
-        .args(["--api", &format!("127.0.0.1:{}", free_port())])
-        .args(["--api-bind", "127.0.0.1:0"])
-        .args(["--tcp-gcs", &format!("127.0.0.1:{tcp_port}")])
-        .arg("--log-dir")
-        .arg(dir.join("logs"));
-    let mut sitl = Proc::start(&mut cmd, dir.join("sitl.log"));
+    let (dir, tcp_port, mut sitl) = sitl_on_free_ports("link-tcp-stall", &["-v", "--speed", "4"]);
     drop(TcpGcs::connect(tcp_port, &[&sitl])); // the server is up
     let mut stalled = TcpGcs {
         stream: connect_with_receive_buffer(tcp_port, 1024),

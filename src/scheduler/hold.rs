@@ -225,6 +225,40 @@ mod tests {
     const ACCEPTED: MavResult = MavResult::MAV_RESULT_ACCEPTED;
     const IN_PROGRESS: MavResult = MavResult::MAV_RESULT_IN_PROGRESS;
 
+    /// A control loop of the default vehicle on a recording plant, with one link's channels.
+    fn control_loop() -> (
+        ControlLoop<Recorder>,
+        std::sync::mpsc::SyncSender<ToControl>,
+        tokio::sync::mpsc::UnboundedReceiver<ToLink>,
+        watch::Receiver<Snapshot>,
+    ) {
+        let (to_control, from_links) = std::sync::mpsc::sync_channel(16);
+        let (to_link, replies) = tokio::sync::mpsc::unbounded_channel();
+        let (telemetry, snapshots) = watch::channel(Snapshot::default());
+        let links = LoopLinks {
+            from_links,
+            to_links: vec![to_link],
+            telemetry,
+        };
+        let vehicle = crate::model::Vehicle::draganflyer();
+        let ap = Autopilot::new(vehicle, crate::params::Params::default(), 0.004).unwrap();
+        let plant = "127.0.0.1:4560".parse().unwrap();
+        let l = ControlLoop::new(ap, Recorder::default(), plant, 1, links, 0.004);
+        (l, to_control, replies, snapshots)
+    }
+
+    /// Where a ground station's KES_CMD_SIM_HOLD is answered.
+    fn hold_reply() -> Reply {
+        Reply {
+            link: 0,
+            addr: "127.0.0.1:40000".parse().unwrap(),
+            command: crate::link::gcs::commands::KES_CMD_SIM_HOLD,
+            system_id: 255,
+            component_id: 190,
+            token: 0,
+        }
+    }
+
     fn at(ms: u64) -> SimHoldRequest {
         SimHoldRequest::Hold {
             at_us: ms * 1000,
@@ -342,28 +376,10 @@ mod tests {
 
     #[test]
     fn a_held_sample_waits_unanswered_with_what_came_after_it_and_runs_on_release() {
-        let (to_control, from_links) = std::sync::mpsc::sync_channel(16);
-        let (to_link, mut replies) = tokio::sync::mpsc::unbounded_channel();
-        let (telemetry, snapshots) = watch::channel(Snapshot::default());
-        let links = LoopLinks {
-            from_links,
-            to_links: vec![to_link],
-            telemetry,
-        };
-        let vehicle = crate::model::Vehicle::draganflyer();
-        let ap = Autopilot::new(vehicle, crate::params::Params::default(), 0.004).unwrap();
-        let plant = "127.0.0.1:4560".parse().unwrap();
-        let mut l = ControlLoop::new(ap, Recorder::default(), plant, 1, links, 0.004);
+        let (mut l, to_control, mut replies, snapshots) = control_loop();
         l.start_held = true;
         l.may_hold = true;
-        let reply = Reply {
-            link: 0,
-            addr: "127.0.0.1:40000".parse().unwrap(),
-            command: crate::link::gcs::commands::KES_CMD_SIM_HOLD,
-            system_id: 255,
-            component_id: 190,
-            token: 0,
-        };
+        let reply = hold_reply();
         let hold = |request| ToControl::SimHold {
             request,
             retry: false,
@@ -441,26 +457,8 @@ mod tests {
 
     #[test]
     fn a_hold_is_denied_with_its_reason_unless_the_simulation_may_be_held() {
-        let (_to_control, from_links) = std::sync::mpsc::sync_channel(16);
-        let (to_link, mut replies) = tokio::sync::mpsc::unbounded_channel();
-        let (telemetry, _snapshots) = watch::channel(Snapshot::default());
-        let links = LoopLinks {
-            from_links,
-            to_links: vec![to_link],
-            telemetry,
-        };
-        let vehicle = crate::model::Vehicle::draganflyer();
-        let ap = Autopilot::new(vehicle, crate::params::Params::default(), 0.004).unwrap();
-        let plant = "127.0.0.1:4560".parse().unwrap();
-        let mut l = ControlLoop::new(ap, Recorder::default(), plant, 1, links, 0.004);
-        let reply = Reply {
-            link: 0,
-            addr: "127.0.0.1:40000".parse().unwrap(),
-            command: crate::link::gcs::commands::KES_CMD_SIM_HOLD,
-            system_id: 255,
-            component_id: 190,
-            token: 0,
-        };
+        let (mut l, _to_control, mut replies, _snapshots) = control_loop();
+        let reply = hold_reply();
         l.on_plant_message(sample(4000));
         for _ in 0..3 {
             l.on_sim_hold(at(0), false, reply);
