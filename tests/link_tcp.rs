@@ -307,7 +307,7 @@ fn stop_and_tcp_summary(sitl: &mut Proc) -> String {
 
 #[test]
 fn eight_clients_that_never_read_cannot_lock_a_ground_station_out() {
-    let (dir, tcp_port, mut sitl) = sitl_on_free_ports("link-tcp-slots", &["--speed", "1"]);
+    let (_dir, tcp_port, mut sitl) = sitl_on_free_ports("link-tcp-slots", &["--speed", "1"]);
     // eight clients take every slot and never read nor send
     let holders: Vec<TcpGcs> = (0..8)
         .map(|_| TcpGcs::connect(tcp_port, &[&sitl]))
@@ -365,7 +365,7 @@ fn connect_with_receive_buffer(port: u16, bytes: libc::c_int) -> TcpStream {
 
 #[test]
 fn a_client_whose_connection_does_not_drain_is_dropped() {
-    let (dir, tcp_port, mut sitl) = sitl_on_free_ports("link-tcp-stall", &["-v", "--speed", "4"]);
+    let (_dir, tcp_port, mut sitl) = sitl_on_free_ports("link-tcp-stall", &["-v", "--speed", "4"]);
     drop(TcpGcs::connect(tcp_port, &[&sitl])); // the server is up
     let mut stalled = TcpGcs {
         stream: connect_with_receive_buffer(tcp_port, 1024),
