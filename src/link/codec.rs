@@ -433,7 +433,8 @@ pub fn sign_frame(
     crate::link::gcs::signing::sign_raw(raw, key, link_id, timestamp, seal_v2);
 }
 
-/// A MAVLink 2 frame's bytes (unsigned, 8-bit system id) back in mavlink's raw frame, to sign.
+/// A MAVLink 2 frame's bytes back in mavlink's raw frame (to sign it, or to check its
+/// signature); what does not fit a frame is cut.
 pub fn raw_v2(frame: &[u8]) -> mavlink::MAVLinkV2MessageRaw {
     let mut r = mavlink::MAVLinkV2MessageRaw::new();
     let n = frame.len().min(r.as_mut_slice().len());

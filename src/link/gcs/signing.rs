@@ -312,13 +312,6 @@ pub fn door_without_key(frame: &[u8]) -> Door {
     }
 }
 
-/// The raw copy of a MAVLink 2 frame, for mavlink's signature.
-fn raw_of(frame: &[u8]) -> MAVLinkV2MessageRaw {
-    let mut raw = MAVLinkV2MessageRaw::new();
-    raw.as_mut_slice()[..frame.len()].copy_from_slice(frame);
-    raw
-}
-
 /// Compares without stopping at the first difference (the time says nothing of the value).
 fn same(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
@@ -326,7 +319,7 @@ fn same(a: &[u8], b: &[u8]) -> bool {
 
 /// Whether a signed MAVLink 2 frame's signature is `key`'s.
 pub fn signature_holds(frame: &[u8], key: &SecretKey) -> bool {
-    let raw = raw_of(frame);
+    let raw = crate::link::codec::raw_v2(frame);
     let mut want = [0u8; SIGNATURE_VALUE_SIZE];
     raw.calculate_signature(&key.0, &mut want);
     same(&want, raw.signature_value())
@@ -388,7 +381,7 @@ impl LinkSigning {
         if !signature_holds(frame, &self.shared.key()) {
             return Door::BadSignature;
         }
-        let raw = raw_of(frame);
+        let raw = crate::link::codec::raw_v2(frame);
         let stream = (raw.system_id(), raw.component_id(), raw.signature_link_id());
         let timestamp = raw.signature_timestamp();
         if !self.replay.fresh(stream, timestamp, self.shared.now(wall)) {
